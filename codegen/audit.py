@@ -1,0 +1,248 @@
+"""The paper audit: every printed number beside ours, computed, with a verdict.
+
+Each :class:`Row` says ``agrees`` or ``differs`` and by how much.  Nothing in a
+row is typed in by hand except the paper's printed value (:mod:`codegen.paper`);
+the other column and the verdict are computed from the robot file every time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from decimal import ROUND_HALF_UP, Decimal
+
+import numpy as np
+
+from . import paper
+from .model import LinearModel, constants, linear_model
+from .robot import Robot
+from .synth import design_lmi_hinf, design_lmi_smc, design_lqr, design_pp
+
+
+@dataclass(frozen=True)
+class Row:
+    section: str
+    item: str
+    paper: str
+    ours: str
+    agrees: bool
+    detail: str
+
+    @property
+    def verdict(self) -> str:
+        return "agrees" if self.agrees else "differs"
+
+    def as_dict(self) -> dict:
+        return {
+            "section": self.section,
+            "item": self.item,
+            "paper": self.paper,
+            "ours": self.ours,
+            "verdict": self.verdict,
+            "detail": self.detail,
+        }
+
+
+def _fmt(v: float, digits: int = 4) -> str:
+    return f"{v:.{digits}f}" if abs(v) < 1e4 else f"{v:.4g}"
+
+
+def _vec(v, digits: int = 4) -> str:
+    return "[" + ", ".join(_fmt(float(x), digits) for x in np.ravel(v)) + "]"
+
+
+def _max_real(M: np.ndarray) -> float:
+    return float(np.max(np.linalg.eigvals(M).real))
+
+
+def _rho(M: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def round_half_up(value: float, decimals: int) -> Decimal:
+    return Decimal(repr(float(value))).quantize(Decimal(1).scaleb(-decimals), rounding=ROUND_HALF_UP)
+
+
+def printed_digits_match(printed: float, value: float, decimals: int) -> tuple[bool, str]:
+    """Does ``value`` print as ``printed`` with ``decimals`` decimals?
+
+    Accepts a single rounding, or the double rounding of a value first shown with
+    one more decimal (62.79350 -> 62.7935 -> 62.794): tables copied from a
+    4-decimal display are rounded twice.
+    """
+    target = Decimal(repr(float(printed))).quantize(Decimal(1).scaleb(-decimals))
+    once = round_half_up(value, decimals)
+    if once == target:
+        return True, f"rounds to {once}"
+    twice = round_half_up(float(round_half_up(value, decimals + 1)), decimals)
+    if twice == target:
+        return True, f"rounds to {once}; {round_half_up(value, decimals + 1)} rounded again gives {twice}"
+    return False, f"rounds to {once}, |diff| {abs(printed - value):.1e}"
+
+
+def _eq38_rows(m: LinearModel) -> list[Row]:
+    rows = []
+    entries = [(f"A1({i + 1},{j + 1})", paper.EQ38_A1[i, j], m.A1[i, j]) for i, j in [(2, 1), (2, 2), (2, 3), (3, 1), (3, 2), (3, 3)]]
+    entries += [(f"B1({i + 1})", paper.EQ38_B1[i, 0], m.B1[i, 0]) for i in (2, 3)]
+    for item, p, o in entries:
+        ok, why = printed_digits_match(p, o, paper.EQ38_DECIMALS)
+        rows.append(Row("Eq. 38", item, _fmt(p, 3), _fmt(o, 5), ok, why))
+    return rows
+
+
+def _eq39_rows(robot: Robot, m: LinearModel) -> list[Row]:
+    p = robot.plant
+    k = constants(p)
+    rows = []
+    I_alt = 0.5 * p.m * p.W**2 + p.Jphi + p.n**2 * p.Jm
+    for item, printed, ours, alt in [
+        ("A2(2,2) = -J/I", paper.EQ39_A2[1, 1], m.A2[1, 1], -k.J / I_alt),
+        ("B2(2,2) = K/I", paper.EQ39_B2[1, 1], m.B2[1, 1], k.K / I_alt),
+    ]:
+        ok, _ = printed_digits_match(printed, ours, paper.EQ38_DECIMALS)
+        rows.append(
+            Row("Eq. 39", item + " (Eq. 31, Table 1)", _fmt(printed, 3), _fmt(ours, 5), ok,
+                f"printed / ours = {printed / ours:.3f}")
+        )
+        ok, why = printed_digits_match(printed, alt, paper.EQ38_DECIMALS)
+        rows.append(
+            Row("Eq. 39", item + " with I = mW^2/2 + Jphi + n^2 Jm", _fmt(printed, 3), _fmt(alt, 5),
+                ok, why + ": the printed value drops W^2/(2R^2) and Jw from I")
+        )
+    return rows
+
+
+def _best_sign(printed: np.ndarray, ours: np.ndarray) -> tuple[float, float]:
+    """Sign s in {+1, -1} with s*printed closest to ours, and the relative difference."""
+    best = min((1.0, -1.0), key=lambda s: np.linalg.norm(s * printed - ours))
+    return best, float(np.linalg.norm(best * printed - ours) / max(np.linalg.norm(ours), 1e-300))
+
+
+def _stabilises(K: np.ndarray, m: LinearModel) -> tuple[str, bool, float, float]:
+    """Which of u1 = -Kx, u1 = +Kx stabilises Eq. 38 (continuous), and the spectral radius at T."""
+    A, b, Ad, bd = m.A1, m.b1, m.A1d, m.b1d
+    out = []
+    for s, label in ((1.0, "u1 = -Kx"), (-1.0, "u1 = +Kx")):
+        Ks = s * K[None, :]
+        out.append((label, _max_real(A - b @ Ks), _rho(Ad - bd @ Ks)))
+    label, re, rho = min(out, key=lambda r: r[1])
+    return label, re < 0, re, rho
+
+
+def _table2_rows(robot: Robot, m: LinearModel) -> list[Row]:
+    ours = {
+        "pp": design_pp(m, robot.design["pole_placement"]).params["K"],
+        "lqr": design_lqr(m, robot.design["lqr"]).params["K"],
+        "lmi_smc": design_lmi_smc(m, robot.design["lmi_smc"]).params["K"],
+        "lmi_hinf": design_lmi_hinf(m, robot.design["lmi_hinf"]).params["K"],
+    }
+    rows = []
+    tol = 0.5 * 10.0**-paper.TABLE2_DECIMALS + 1e-9
+    for name, printed in paper.TABLE2_K.items():
+        o = np.array(ours[name])
+        s, rel = _best_sign(printed, o)
+        same = bool(np.max(np.abs(s * printed - o)) <= tol)
+        rows.append(
+            Row("Table 2", f"K {name} (same design parameters)", _vec(printed), _vec(o), same,
+                f"relative difference {rel:.2%} (printed sign x {s:+.0f})")
+        )
+        label, ok, re, rho = _stabilises(printed, m)
+        rows.append(
+            Row("Table 2", f"printed K {name} stabilises Eq. 38", "stable (implied)", f"max Re(eig) {re:+.3f} ({label})", ok,
+                "best of both sign conventions")
+        )
+        rows.append(
+            Row("Table 2", f"printed K {name} at T = {m.T:g} s", "stable (implied)", f"spectral radius {rho:.4f}", rho < 1,
+                "sampled-data loop, ZOH plant")
+        )
+    return rows
+
+
+def _sec41_rows(robot: Robot, m: LinearModel) -> list[Row]:
+    P, K = paper.SEC41_P, paper.SEC41_K
+    A, b = m.A1, m.b1
+    rows = [Row("Sec. 4.1", "printed P > 0", "P > 0", f"min eig {np.min(np.linalg.eigvalsh(P)):.4f}", bool(np.min(np.linalg.eigvalsh(P)) > 0), "Eq. 57")]
+    worst = []
+    for s, label in ((1.0, "u1 = -Kx"), (-1.0, "u1 = +Kx")):
+        Ab = A - b @ (s * K[None, :])
+        worst.append((float(np.max(np.linalg.eigvalsh(P @ Ab + Ab.T @ P))), label))
+    val, label = min(worst)
+    rows.append(Row("Sec. 4.1", "printed (P, K) satisfy Eq. 52", "P A1bar + A1bar' P < 0", f"max eig {val:+.2f} ({label})", val < 0, "best of both sign conventions"))
+    label, ok, re, _ = _stabilises(K, m)
+    rows.append(Row("Sec. 4.1", "printed K makes A1 - b1 K Hurwitz", "Hurwitz (claimed)", f"max Re(eig) {re:+.3f} ({label})", ok, "claimed below the printed P, K"))
+    bPb = float((b.T @ P @ b)[0, 0])
+    rate = (abs(bPb) * paper.SEC41_DELTA_F + paper.SEC41_EPS0) / paper.SEC41_BOUNDARY  # ds/dt = -rate s in the layer
+    ours = design_lmi_smc(m, robot.design["lmi_smc"])
+    our_rate = ours.params["bPb"] * ours.law.kappa / ours.law.Delta
+    T = m.T
+    rows.append(
+        Row("Sec. 4.1", "sat(s) boundary layer acts linearly at T", f"layer pole {rate:.0f} 1/s (b1'Pb1 = {bPb:.1f})",
+            f"layer pole {our_rate:.1f} 1/s (b1'Pb1 = 1)", rate * T < 2,
+            f"explicit sampling needs pole x T < 2: paper {rate * T:.1f}, ours {our_rate * T:.2f}; with the printed P the sat law switches like sgn")
+    )
+    return rows
+
+
+def _sec42_rows(m_printed: LinearModel) -> list[Row]:
+    A2, B2 = paper.EQ39_A2, paper.EQ39_B2
+    P, F = paper.SEC42_P, paper.SEC42_F
+    Acl = A2 + B2 @ F
+    omega = Acl.T @ P + P @ Acl
+    rows = [
+        Row("Sec. 4.2", "printed F, P = 1e5 I satisfy Eq. 65", "Omega < 0", f"max eig {np.max(np.linalg.eigvalsh(omega)):+.3g}",
+            bool(np.max(np.linalg.eigvalsh(omega)) < 0), "on the printed Eq. 39"),
+        Row("Sec. 4.2", "P = p I can satisfy Eq. 66 strictly", "yes (used)", f"Omega(1,1) = {omega[0, 0]:.3g} for every F",
+            False, "B2's first row is zero, so (P B2 F)(1,1) = 0 and A2(1,1) = 0: Omega cannot be negative definite"),
+    ]
+    ev = np.linalg.eigvals(Acl)
+    slow = float(np.max(ev.real))
+    rows.append(Row("Sec. 4.2", "tracking-error poles of A2 + B2 F", "fast, no overshoot (Fig. 12)", _vec(np.sort(ev.real), 5), slow < -0.1,
+                    f"slowest time constant {(-1 / slow if slow < 0 else float('inf')):.3g} s"))
+    Ad, Bd = m_printed.A2d, m_printed.B2d
+    rho = _rho(Ad + Bd @ F)
+    rows.append(Row("Sec. 4.2", f"printed F at T = {m_printed.T:g} s", "works (implied)", f"spectral radius {rho:.4g}", rho < 1, "sampled-data loop on the printed Eq. 39"))
+    rows.append(Row("Sec. 4.2", "B2^-1 and (P B2)^-1 exist", "used in Eqs. 59-66", f"rank B2 = {np.linalg.matrix_rank(B2)}", False,
+                    "B2 = [[0, 0], [-k, k]]; we use b2 with u2 = v_r - v_l and the pseudo-inverse (docs/synthesis.md)"))
+    return rows
+
+
+def _text_rows() -> list[Row]:
+    rows = [
+        Row("Sec. 2.1", "steering input", "u2 = v_l - v_r", "u2 = v_r - v_l", False, "Eqs. 25 and 31 use v_r - v_l; we follow the equations"),
+    ]
+    for name, printed in paper.PER.items():
+        vals = [v[3] for (e, c), v in paper.TABLE3.items() if c == name]
+        per = (max(vals) - min(vals)) / max(vals)
+        rows.append(Row("Eq. 71", f"Per {name} from Table 3's CWPEI", f"{printed:.2%}", f"{per:.2%}", abs(per - printed) < 5e-5,
+                        f"over {len(vals)} printed CWPEI values"))
+    rows.append(Row("Sec. 4.1.3", "experiment 3 wheel mass", f"m = {paper.EXP3['m']} kg", "m = 0.051 kg (Table 1)", False, "experiment 3's text contradicts Table 1"))
+    rows.append(Row("Sec. 4.1.3", "experiment 3 payload", f"M {paper.EXP3['M'][0]} -> {paper.EXP3['M'][1]} kg", "M = 0.703 kg (Table 1)", False, "docs/assumptions.md: how our experiment 3 applies the change"))
+    rows.append(Row("Sec. 4.1.3", "experiment 3 height", f"H {paper.EXP3['H'][0]} -> {paper.EXP3['H'][1]} m", "H = 0.112 m (Table 1)", False, "docs/assumptions.md"))
+    return rows
+
+
+def audit(robot: Robot) -> list[Row]:
+    """All audit rows for a robot (the paper's numbers concern its Table 1 robot)."""
+    m = linear_model(robot.plant, robot.T, "derived")
+    m_printed = linear_model(robot.plant, robot.T, "printed")
+    return (
+        _eq38_rows(m)
+        + _eq39_rows(robot, m)
+        + _table2_rows(robot, m)
+        + _sec41_rows(robot, m)
+        + _sec42_rows(m_printed)
+        + _text_rows()
+    )
+
+
+def format_audit(rows: list[Row]) -> str:
+    """A fixed-width text table of the audit."""
+    head = ("section", "item", "paper", "ours", "verdict", "by how much / why")
+    table = [head] + [(r.section, r.item, r.paper, r.ours, r.verdict, r.detail) for r in rows]
+    widths = [max(len(t[i]) for t in table) for i in range(5)]
+    lines = []
+    for t in table:
+        lines.append("  ".join(t[i].ljust(widths[i]) for i in range(5)) + "  " + t[5])
+    lines.insert(1, "-" * min(200, sum(widths) + 12 + 20))
+    agree = sum(r.agrees for r in rows)
+    lines.append(f"\n{agree} of {len(rows)} rows agree; {len(rows) - agree} differ")
+    return "\n".join(lines)

@@ -1,0 +1,125 @@
+"""The ``twsbr`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+from .errors import TwsbrError
+from .robot import DEFAULT_ROBOT, load_robot
+
+DEFAULT_GAINS = Path("build/gains.json")
+
+
+def _robot_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", type=Path, default=None, help=f"robot file (default: {DEFAULT_ROBOT.name}, the paper's robot)")
+
+
+def _print_synthesis(syn, out=None) -> None:
+    from .pipeline import STEERING_CONTROLLERS
+
+    out = out or sys.stdout
+    r = syn.robot
+    print(f"robot {r.name} ({r.source}), T = {r.T:g} s, design model: {syn.model.source}", file=out)
+    head = f"{'controller':12s} {'family':9s} {'design':10s} {'rho@T':>9s}  {'stable_at_T':11s} check"
+    print(head, file=out)
+    print("-" * len(head), file=out)
+    for name, d in syn.designs.items():
+        c = syn.checks[name]
+        kind = "discrete" if d.discrete else "continuous"
+        note = ""
+        if c.sim is not None and not c.sim.diverged:
+            if name in STEERING_CONTROLLERS:
+                note = f"tracking error {c.sim.tracking_error:.2e} rad, peak {c.sim.peak_command:.2f} V"
+            elif c.sim.settle_time is not None:
+                note = f"|psi| < {r.verify['psi_tol']:g} from {c.sim.settle_time:.2f} s, band |s| {c.sim.band_s:.1e}, peak {c.sim.peak_command:.2f} V"
+        if c.reasons:
+            note = "; ".join(c.reasons)
+        print(f"{name:12s} {d.family:9s} {kind:10s} {c.spectral_radius:9.4f}  {'yes' if c.stable_at_T else 'NO':11s} {note}", file=out)
+    for name, why in syn.failed.items():
+        print(f"{name:12s} {'':9s} {'':10s} {'':>9s}  {'NO':11s} design failed: {why}", file=out)
+    bad = [n for n, c in syn.checks.items() if not c.stable_at_T] + list(syn.failed)
+    if bad:
+        print(f"not emittable at T without --force: {', '.join(bad)}", file=out)
+
+
+def cmd_synth(args) -> int:
+    from .gains import write_gains
+    from .pipeline import require_stable, synthesize
+
+    t0 = time.perf_counter()
+    robot = load_robot(args.robot)
+    syn = synthesize(robot, args.controller or None, "printed" if args.printed_model else None)
+    if args.controller:
+        require_stable(syn, args.controller, force=args.force)
+    path, sha = write_gains(syn, args.output)
+    _print_synthesis(syn)
+    print(f"wrote {path} (sha256 {sha[:16]}...) in {time.perf_counter() - t0:.2f} s")
+    return 0
+
+
+def cmd_audit(args) -> int:
+    from .audit import audit, format_audit
+    from .fsutil import write_atomic
+
+    rows = audit(load_robot(args.robot))
+    print(format_audit(rows))
+    if args.json:
+        write_atomic(args.json, json.dumps([r.as_dict() for r in rows], indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    """The main job on one robot: synth and audit (later stages are added by their issues)."""
+    args.controller = None
+    args.printed_model = False
+    args.force = False
+    args.output = Path(args.build) / "gains.json"
+    cmd_synth(args)
+    print()
+    args.json = Path(args.build) / "audit.json"
+    return cmd_audit(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="twsbr", description="LMI-SMC TWSBR controller synthesis, C generation and HIL")
+    parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("synth", help="design and check every controller; write gains.json")
+    _robot_arg(p)
+    p.add_argument("-o", "--output", type=Path, default=DEFAULT_GAINS, help="gains file (default build/gains.json)")
+    p.add_argument("--controller", action="append", help="design only this controller (repeatable); refuses one that fails at T")
+    p.add_argument("--printed-model", action="store_true", help="design on the paper's printed Eq. 38/39 matrices")
+    p.add_argument("--force", action="store_true", help="write a requested controller even if it fails at T")
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("audit", help="the paper's printed numbers beside ours, with verdicts")
+    _robot_arg(p)
+    p.add_argument("--json", type=Path, help="also write the rows as JSON")
+    p.set_defaults(func=cmd_audit)
+
+    p = sub.add_parser("run", help="the main job on a robot: synth, audit")
+    _robot_arg(p)
+    p.add_argument("--build", type=Path, default=Path("build"), help="output directory (default build/)")
+    p.set_defaults(func=cmd_run)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except TwsbrError as exc:
+        print(f"twsbr {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

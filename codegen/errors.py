@@ -1,0 +1,26 @@
+"""The project's exception hierarchy.
+
+Every error the tool raises on bad input derives from :class:`TwsbrError`, so a
+command-line front end can print it as one line and exit non-zero, while library
+users can catch the precise kind.
+"""
+
+
+class TwsbrError(Exception):
+    """Base class of every error raised on purpose by twsbr."""
+
+
+class RobotFileError(TwsbrError, ValueError):
+    """A robot file is missing, malformed, or physically impossible."""
+
+
+class SynthesisError(TwsbrError):
+    """An LMI is infeasible or a design step cannot produce a controller."""
+
+
+class VerificationError(TwsbrError):
+    """A controller fails its check at the sample period T."""
+
+
+class GainsFileError(TwsbrError, ValueError):
+    """A gains.json file does not follow the documented schema."""

@@ -1,0 +1,142 @@
+"""The control laws in double precision: the reference the generated C is held to.
+
+Every controller of ``gains.json`` reduces to one implementable form, its ``law``
+block (docs/gains-json.md)::
+
+    balance   u1 = -K . x - kappa * sw(c . x)                       x = [theta, psi, dtheta, dpsi]
+    steering  u2 = -K . z + ff . r - kappa * sw(c . z)              z = [phi - phi_r, dphi - dphi_r]
+                                                                    r = [phi_r, dphi_r, ddphi_r]
+    wheels    v_l = (u1 - u2) / 2,  v_r = (u1 + u2) / 2, each clamped to +-limit
+    PWM       duty = round(v / supply_voltage * pwm_top)
+
+A linear controller has ``kappa = 0``.  The switching functions, with boundary
+layer ``Delta``::
+
+    sgn   sign(s)                 (0 at s = 0)
+    sat   clip(s / Delta, -1, 1)
+    tanh  tanh(s / Delta)
+    cont  s / (|s| + Delta)       (the paper's "continuous function" th(S))
+
+This module and the templates are the only two places the law is written.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+SWITCHING = ("none", "sgn", "sat", "tanh", "cont")
+
+
+@dataclass(frozen=True)
+class Law:
+    """One controller in implementable form (see module docstring)."""
+
+    subsystem: str  # "balance" | "steering"
+    K: tuple[float, ...]
+    c: tuple[float, ...]
+    kappa: float
+    switching: str
+    Delta: float
+    ff: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = 4 if self.subsystem == "balance" else 2
+        if self.subsystem not in ("balance", "steering"):
+            raise ValueError(f"law subsystem {self.subsystem!r}: expected 'balance' or 'steering'")
+        if len(self.K) != n or len(self.c) != n:
+            raise ValueError(f"{self.subsystem} law: K and c need {n} entries, found {len(self.K)} and {len(self.c)}")
+        if self.switching not in SWITCHING:
+            raise ValueError(f"switching {self.switching!r}: expected one of {', '.join(SWITCHING)}")
+        if self.subsystem == "steering" and len(self.ff) != 3:
+            raise ValueError(f"steering law: ff needs 3 entries, found {len(self.ff)}")
+        if self.Delta <= 0:
+            raise ValueError(f"Delta = {self.Delta}: expected > 0")
+
+    @property
+    def is_linear(self) -> bool:
+        return self.switching == "none" or self.kappa == 0.0
+
+    def as_dict(self) -> dict:
+        return {
+            "subsystem": self.subsystem,
+            "K": list(self.K),
+            "c": list(self.c),
+            "kappa": self.kappa,
+            "switching": self.switching,
+            "Delta": self.Delta,
+            "ff": list(self.ff),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Law":
+        return cls(
+            subsystem=d["subsystem"],
+            K=tuple(float(v) for v in d["K"]),
+            c=tuple(float(v) for v in d["c"]),
+            kappa=float(d["kappa"]),
+            switching=d["switching"],
+            Delta=float(d["Delta"]),
+            ff=tuple(float(v) for v in d["ff"]),
+        )
+
+
+def switch(kind: str, s: float, Delta: float) -> float:
+    """The switching function ``sw(s)`` of the module docstring."""
+    if kind == "sgn":
+        return (s > 0) - (s < 0)
+    if kind == "sat":
+        return max(-1.0, min(1.0, s / Delta))
+    if kind == "tanh":
+        return math.tanh(s / Delta)
+    if kind == "cont":
+        return s / (abs(s) + Delta)
+    if kind == "none":
+        return 0.0
+    raise ValueError(f"switching {kind!r}: expected one of {', '.join(SWITCHING)}")
+
+
+def sliding_variable(law: Law, x) -> float:
+    """``c . x`` (balance) or ``c . z`` (steering, ``x`` already the error)."""
+    return sum(ci * xi for ci, xi in zip(law.c, x))
+
+
+def balance_u1(law: Law, x) -> float:
+    """``u1`` in volts for the balance state ``x = [theta, psi, dtheta, dpsi]``."""
+    u = -sum(k * xi for k, xi in zip(law.K, x))
+    if not law.is_linear:
+        u -= law.kappa * switch(law.switching, sliding_variable(law, x), law.Delta)
+    return u
+
+
+def steering_u2(law: Law, phi: float, dphi: float, ref=(0.0, 0.0, 0.0)) -> float:
+    """``u2`` in volts for yaw ``phi, dphi`` and reference ``[phi_r, dphi_r, ddphi_r]``."""
+    z = (phi - ref[0], dphi - ref[1])
+    u = -(law.K[0] * z[0] + law.K[1] * z[1]) + sum(f * r for f, r in zip(law.ff, ref))
+    if not law.is_linear:
+        u -= law.kappa * switch(law.switching, sliding_variable(law, z), law.Delta)
+    return u
+
+
+def wheel_voltages(u1: float, u2: float, limit: float) -> tuple[float, float]:
+    """Mix ``u1, u2`` into ``(v_l, v_r)``, each clamped to ``+-limit``."""
+    v_l = max(-limit, min(limit, 0.5 * (u1 - u2)))
+    v_r = max(-limit, min(limit, 0.5 * (u1 + u2)))
+    return v_l, v_r
+
+
+def voltage_to_duty(v: float, supply_voltage: float, pwm_top: int, duty_limit: int) -> int:
+    """Signed PWM duty for a wheel voltage: round half away from zero, clamped."""
+    d = v / supply_voltage * pwm_top
+    q = int(math.floor(abs(d) + 0.5))
+    q = min(q, duty_limit)
+    return q if d >= 0 else -q
+
+
+def step(balance: Law, steering: Law | None, x6, ref, limit: float) -> tuple[float, float, float]:
+    """One controller step on the full state: ``(v_l, v_r, s)`` with ``s`` the balance sliding variable."""
+    xb = x6[:4]
+    u1 = balance_u1(balance, xb)
+    u2 = steering_u2(steering, x6[4], x6[5], ref) if steering is not None else 0.0
+    v_l, v_r = wheel_voltages(u1, u2, limit)
+    return v_l, v_r, sliding_variable(balance, xb)

@@ -1,0 +1,232 @@
+"""What "works at T" means, and the check of every controller against it.
+
+Linear laws (PP, LQR, dLQR, LMI-H-infinity and their discrete variants): the
+sampled-data closed loop ``x[k+1] = (Ad - bd K) x[k]`` (ZOH plant, controller
+updated every T) has spectral radius < 1.
+
+Sliding-mode laws are nonlinear, so two conditions (docs/verification.md):
+
+1. *Local*: for a smooth switching function (sat, tanh, cont) the law is linear
+   near the origin, ``u = -(K + kappa/Delta c) x``; that sampled loop must have
+   spectral radius < 1.  For sgn the law has no linearisation; the spectral
+   radius of the equivalent-control loop ``Ad - bd K`` is reported (it is 1 by
+   construction for the continuous law: the s-direction is left to switching).
+2. *Nonlinear sampled run*: RK4 on the nonlinear plant, input held over T and
+   clamped to the actuator limit, from the robot's ``[verify] x0``.  Balance:
+   ``|psi|`` must fall below ``psi_tol`` within ``duration`` and stay there for one
+   more second; the quasi-sliding band (``max |s|``) and the ultimate bound of the
+   state over that last second are reported.  Steering: tracking of
+   ``[sin t, cos t]`` with the final-half error below ``phi_tol``.
+
+``stable_at_T`` is true only when every condition of the controller's kind holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.sim import Trajectory, sine_reference, simulate
+
+from .laws import Law
+from .model import LinearModel
+from .robot import Robot
+from .synth import Design
+
+SETTLE_HOLD = 1.0  # s the balance law must stay inside psi_tol after settling
+STEER_DURATION = 10.0  # s of the steering tracking check
+PHI_TOL = 0.02  # rad, tracking error allowed over the second half of the steering check
+
+
+@dataclass(frozen=True)
+class SimReport:
+    duration: float
+    settle_time: float | None  # first t after which |psi| < psi_tol for the rest of the run
+    band_s: float  # max |s| over the last second (quasi-sliding band)
+    ultimate_bound: tuple[float, ...]  # max |x_i| over the last second, 6 states
+    peak_command: float  # max |commanded wheel voltage| before the clamp, V
+    time_saturated: float  # s during which a command exceeded the limit
+    tracking_error: float | None  # steering: max |phi - phi_r| over the second half
+    diverged: bool
+
+    def as_dict(self) -> dict:
+        return {
+            "duration": self.duration,
+            "settle_time": self.settle_time,
+            "band_s": self.band_s,
+            "ultimate_bound": list(self.ultimate_bound),
+            "peak_command": self.peak_command,
+            "time_saturated": self.time_saturated,
+            "tracking_error": self.tracking_error,
+            "diverged": self.diverged,
+        }
+
+
+@dataclass(frozen=True)
+class Check:
+    criterion: str
+    eigenvalues: tuple[complex, ...]  # continuous closed loop of the law's linear part
+    eigenvalues_T: tuple[complex, ...]  # sampled-data closed loop at T
+    spectral_radius: float
+    equivalent_spectral_radius: float | None  # SMC: equivalent-control loop at T
+    sim: SimReport | None
+    stable_at_T: bool
+    reasons: tuple[str, ...]  # why it failed; empty when it passed
+
+
+def _matrices(model: LinearModel, subsystem: str):
+    if subsystem == "balance":
+        return model.A1, model.b1, model.A1d, model.b1d
+    return model.A2, model.b2, model.A2d, model.b2d
+
+
+def local_gain(law: Law) -> np.ndarray:
+    """Row gain of the law's linearisation at the origin (``u = -K_loc x``).
+
+    Steering gains act on the tracking error ``z``.  For sgn (no linearisation)
+    this is the equivalent-control part alone.
+    """
+    K = np.array(law.K, dtype=float)
+    if not law.is_linear and law.switching != "sgn":
+        K = K + law.kappa / law.Delta * np.array(law.c, dtype=float)
+    return K[None, :]
+
+
+def _spectral(A, b, Ad, bd, K):
+    ev = np.linalg.eigvals(A - b @ K)
+    evT = np.linalg.eigvals(Ad - bd @ K)
+    return tuple(complex(v) for v in ev), tuple(complex(v) for v in evT), float(np.max(np.abs(evT)))
+
+
+def _window(traj: Trajectory, seconds: float) -> slice:
+    n = len(traj.t)
+    k = max(0, n - int(round(seconds / (traj.t[1] - traj.t[0]))) - 1)
+    return slice(k, n)
+
+
+def report(traj: Trajectory, limit: float, psi_tol: float, tracking: bool) -> SimReport:
+    """Summarise a closed-loop run (see the module docstring)."""
+    T = float(traj.t[1] - traj.t[0])
+    diverged = bool(np.any(~np.isfinite(traj.x)))
+    last = _window(traj, SETTLE_HOLD)
+    if diverged:
+        nan6 = (float("inf"),) * 6
+        return SimReport(float(traj.t[-1]), None, float("inf"), nan6, float("inf"), float("inf"), None, True)
+    outside = np.nonzero(np.abs(traj.x[:, 1]) >= psi_tol)[0]
+    if len(outside) == 0:
+        settle = 0.0
+    elif outside[-1] == len(traj.t) - 1:
+        settle = None
+    else:
+        settle = float(traj.t[outside[-1] + 1])
+    s_last = traj.s[last.start : len(traj.s)]
+    cmd = np.abs(traj.v_cmd)
+    err = None
+    if tracking:
+        half = len(traj.t) // 2
+        err = float(np.max(np.abs(traj.x[half:, 4] - traj.ref[half:, 0])))
+    return SimReport(
+        duration=float(traj.t[-1]),
+        settle_time=settle,
+        band_s=float(np.max(np.abs(s_last))) if len(s_last) else 0.0,
+        ultimate_bound=tuple(float(v) for v in np.max(np.abs(traj.x[last]), axis=0)),
+        peak_command=float(np.max(cmd)),
+        time_saturated=float(np.count_nonzero(np.max(cmd, axis=1) > limit) * T),
+        tracking_error=err,
+        diverged=False,
+    )
+
+
+def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Trajectory:
+    """The sampled nonlinear run of the balance check, from ``[verify] x0``."""
+    v = robot.verify
+    x0 = tuple(v["x0"]) + (0.0, 0.0)  # [theta, psi, dtheta, dpsi] + phi = dphi = 0
+    return simulate(
+        robot.plant,
+        law,
+        None,
+        x0,
+        (duration if duration is not None else v["duration"] + SETTLE_HOLD),
+        robot.T,
+        v["substeps"],
+        robot.actuator.limit,
+    )
+
+
+def steering_run(robot: Robot, balance: Law, steering: Law) -> Trajectory:
+    """Tracking of ``[sin t, cos t]`` from rest on the nonlinear plant."""
+    return simulate(
+        robot.plant,
+        balance,
+        steering,
+        (0.0,) * 6,
+        STEER_DURATION,
+        robot.T,
+        robot.verify["substeps"],
+        robot.actuator.limit,
+        reference=sine_reference,
+    )
+
+
+def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering: Law | None = None) -> Check:
+    """Check one design at the robot's sample period (module docstring).
+
+    Parameters
+    ----------
+    design : Design
+    model : LinearModel
+        The design model (its ZOH matrices give the sampled-data loop).
+    robot : Robot
+        Plant, actuator limit and ``[verify]`` settings of the nonlinear run.
+    balance_for_steering : Law, optional
+        The balance law that holds the robot up during the steering run; needed
+        for steering designs.
+
+    Raises
+    ------
+    ValueError
+        For a steering design without ``balance_for_steering``.
+    """
+    law = design.law
+    A, b, Ad, bd = _matrices(model, design.subsystem)
+    ev, evT, rho = _spectral(A, b, Ad, bd, local_gain(law))
+    reasons: list[str] = []
+    if law.is_linear:
+        if rho >= 1:
+            reasons.append(f"sampled-data spectral radius {rho:.4f} >= 1 at T = {model.T:g} s")
+        criterion = "spectral radius of Ad - bd K < 1"
+        return Check(criterion, ev, evT, rho, None, None, not reasons, tuple(reasons))
+
+    rho_eq = float(np.max(np.abs(np.linalg.eigvals(Ad - bd @ np.array(law.K)[None, :]))))
+    if law.switching != "sgn" and rho >= 1:
+        reasons.append(f"local (boundary-layer) sampled loop spectral radius {rho:.4f} >= 1")
+    v = robot.verify
+    if design.subsystem == "balance":
+        traj = balance_run(robot, law)
+        rep = report(traj, robot.actuator.limit, v["psi_tol"], tracking=False)
+        if rep.diverged:
+            reasons.append("the sampled nonlinear run diverged")
+        elif rep.settle_time is None or rep.settle_time > v["duration"]:
+            reasons.append(
+                f"|psi| did not stay below {v['psi_tol']:g} rad within {v['duration']:g} s "
+                f"(ultimate |psi| {rep.ultimate_bound[1]:.2e} rad)"
+            )
+        criterion = (
+            ("" if law.switching == "sgn" else "local spectral radius < 1 and ")
+            + f"nonlinear sampled run settles |psi| < {v['psi_tol']:g} rad within {v['duration']:g} s"
+        )
+    else:
+        if balance_for_steering is None:
+            raise ValueError("a steering check needs the balance law that holds the robot up")
+        traj = steering_run(robot, balance_for_steering, law)
+        rep = report(traj, robot.actuator.limit, v["psi_tol"], tracking=True)
+        if rep.diverged:
+            reasons.append("the sampled nonlinear tracking run diverged")
+        elif rep.tracking_error is None or rep.tracking_error > PHI_TOL:
+            reasons.append(f"tracking error {rep.tracking_error:.3g} rad > {PHI_TOL} rad over the last {STEER_DURATION / 2:g} s")
+        criterion = (
+            ("" if law.switching == "sgn" else "local spectral radius < 1 and ")
+            + f"nonlinear sampled tracking of sin t with error < {PHI_TOL} rad over the last {STEER_DURATION / 2:g} s"
+        )
+    return Check(criterion, ev, evT, rho, rho_eq, rep, not reasons, tuple(reasons))

@@ -1,0 +1,1 @@
+"""Hardware-in-the-loop harness: nonlinear plant, protocol, targets, runner, metrics."""

@@ -1,0 +1,46 @@
+"""Shared fixtures: the bundled robots, synthesised once per session."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from codegen.gains import canonical_bytes, gains_document
+from codegen.pipeline import synthesize
+from codegen.robot import load_robot
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOTS = ROOT / "robots"
+
+
+@pytest.fixture(scope="session")
+def paper_robot():
+    return load_robot(ROBOTS / "paper.toml")
+
+
+@pytest.fixture(scope="session")
+def hoverboard_robot():
+    return load_robot(ROBOTS / "hoverboard.toml")
+
+
+@pytest.fixture(scope="session")
+def paper_synthesis(paper_robot):
+    return synthesize(paper_robot)
+
+
+@pytest.fixture(scope="session")
+def hoverboard_synthesis(hoverboard_robot):
+    return synthesize(hoverboard_robot)
+
+
+@pytest.fixture(scope="session")
+def paper_gains(paper_synthesis):
+    """gains.json of the paper robot, as a reader of the file sees it."""
+    return json.loads(canonical_bytes(gains_document(paper_synthesis)))
+
+
+@pytest.fixture(scope="session")
+def hoverboard_gains(hoverboard_synthesis):
+    return json.loads(canonical_bytes(gains_document(hoverboard_synthesis)))

@@ -1,0 +1,88 @@
+"""Robot files: the bundled ones load; bad ones fail with an error naming the key."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from codegen.errors import RobotFileError
+from codegen.robot import DEFAULT_ROBOT, PLANT_FIELDS, load_robot, parse_robot
+
+PAPER_TEXT = DEFAULT_ROBOT.read_text()
+
+
+def _with(line_old: str, line_new: str) -> str:
+    assert re.search(line_old, PAPER_TEXT, flags=re.M), line_old
+    return re.sub(line_old, line_new, PAPER_TEXT, count=1, flags=re.M)
+
+
+def test_default_robot_is_table_1():
+    r = load_robot()
+    p = r.plant
+    assert (p.m, p.R, p.M, p.W, p.D, p.H) == (0.051, 0.0325, 0.703, 0.192, 0.082, 0.112)
+    assert p.L == pytest.approx(p.H / 2)
+    assert p.Jw == pytest.approx(p.m * p.R**2 / 2)
+    assert p.Jpsi == pytest.approx(p.M * p.L**2 / 3)
+    assert p.Jphi == pytest.approx(p.M * (p.W**2 + p.D**2) / 12)
+    assert r.T == 0.01
+    assert r.design["lmi_smc"]["delta_f"] == 0.90 and r.design["lmi_smc"]["eps0"] == 0.10
+    assert r.design["lqr"]["Q"] == (1e4, 1.0, 1e4, 1.0)
+
+
+@pytest.mark.parametrize(
+    "key, value, expected",
+    [
+        ("M", "-0.703", "> 0"),
+        ("m", "0", "> 0"),
+        ("R", "0.0", "> 0"),
+        ("H", "-0.1", "> 0"),
+        ("Rm", "0", "> 0"),
+        ("n", "-30", "> 0"),
+        ("fm", "-0.1", ">= 0"),
+        ("Kt", '"fast"', "finite number"),
+    ],
+)
+def test_physically_impossible_values_name_the_key(key, value, expected):
+    text = _with(rf"^{key} = .*$", f"{key} = {value}")
+    with pytest.raises(RobotFileError) as exc:
+        parse_robot(text, "bad.toml")
+    msg = str(exc.value)
+    assert f"[plant] {key} = " in msg and expected in msg and "bad.toml" in msg
+
+
+def test_zero_friction_is_allowed():
+    r = parse_robot(_with(r"^fm = .*$", "fm = 0"))
+    assert r.plant.fm == 0.0 and r.plant.fw == 0.0
+
+
+@pytest.mark.parametrize("key", sorted(PLANT_FIELDS))
+def test_missing_plant_key(key):
+    text = _with(rf"^{key} = .*$\n", "")
+    with pytest.raises(RobotFileError, match=rf"missing key '{key}'"):
+        parse_robot(text)
+
+
+def test_unknown_key_and_table():
+    with pytest.raises(RobotFileError, match=r"\[plant\]: unknown key 'Lm'"):
+        parse_robot(_with(r"^fw = .*$", "fw = 0.0\nLm = 0.001"))
+    with pytest.raises(RobotFileError, match=r"unknown table \[motor\]"):
+        parse_robot(PAPER_TEXT + "\n[motor]\nx = 1\n")
+
+
+def test_bad_choices_and_syntax():
+    with pytest.raises(RobotFileError, match=r"switching = 'sign': expected one of 'sgn', 'sat', 'tanh', 'cont'"):
+        parse_robot(_with(r'^switching = "sat"', 'switching = "sign"'))
+    with pytest.raises(RobotFileError, match="not valid TOML"):
+        parse_robot(PAPER_TEXT + "\n[plant\n")
+    with pytest.raises(RobotFileError, match="missing table \\[plant\\]"):
+        parse_robot("[sampling]\nT = 0.01\n")
+    with pytest.raises(RobotFileError, match="limit = 30.0: expected at most supply_voltage"):
+        parse_robot(_with(r"^limit = .*$", "limit = 30.0"))
+    with pytest.raises(RobotFileError, match="poles with negative real parts"):
+        parse_robot(_with(r"^poles = .*$", "poles = [[1.0, 0.0], [-2.0, 0.0], [-3.0, 0.0], [-4.0, 0.0]]"))
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(RobotFileError, match="cannot read robot file"):
+        load_robot(tmp_path / "nope.toml")
