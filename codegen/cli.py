@@ -74,6 +74,40 @@ def cmd_audit(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from .gains import load_gains
+    from .render import render
+
+    doc = load_gains(args.gains)
+    for name in [args.controller] + ([args.steering] if args.steering != "none" else []):
+        entry = doc["controllers"].get(name)
+        if entry is None:
+            raise TwsbrError(f"no controller {name!r} in {args.gains}; it has {', '.join(doc['controllers'])}")
+        if not entry["stable_at_T"] and not args.force:
+            raise TwsbrError(
+                f"{name} fails at T = {doc['T']:g} s ({'; '.join(entry['check']['reasons'])}); "
+                "refusing to emit it (--force emits it anyway)"
+            )
+    paths = render(doc, args.output, args.controller, None if args.steering == "none" else args.steering)
+    if args.copy_gains:
+        from .fsutil import write_atomic
+
+        paths.append(write_atomic(Path(args.output) / "gains.json", Path(args.gains).read_bytes()))
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_diff(args) -> int:
+    from .diff import diff, read_source
+
+    old, old_name = read_source(args.old)
+    new, new_name = read_source(args.new)
+    print(f"--- {old_name}\n+++ {new_name}")
+    print("\n".join(diff(old, new)))
+    return 0
+
+
 def cmd_run(args) -> int:
     """The main job on one robot: synth and audit (later stages are added by their issues)."""
     args.controller = None
@@ -103,6 +137,20 @@ def build_parser() -> argparse.ArgumentParser:
     _robot_arg(p)
     p.add_argument("--json", type=Path, help="also write the rows as JSON")
     p.set_defaults(func=cmd_audit)
+
+    p = sub.add_parser("render", help="render fixed-point and float C for a controller pair from gains.json")
+    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS, help="gains file (default build/gains.json)")
+    p.add_argument("--controller", default="lmi_smc", help="balance controller (default lmi_smc)")
+    p.add_argument("--steering", default="steering", help="steering controller, or 'none' (default steering)")
+    p.add_argument("-o", "--output", type=Path, default=Path("firmware/generated"), help="output directory")
+    p.add_argument("--copy-gains", action="store_true", help="also copy gains.json next to the sources (the committed input record)")
+    p.add_argument("--force", action="store_true", help="render controllers that fail at T")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("diff", help="changed gains between two gains.json files or git revisions, with the closed-loop effect")
+    p.add_argument("old", help="gains.json path, or a git revision (REV or REV:path; default path firmware/generated/gains.json)")
+    p.add_argument("new", help="as OLD")
+    p.set_defaults(func=cmd_diff)
 
     p = sub.add_parser("run", help="the main job on a robot: synth, audit")
     _robot_arg(p)

@@ -123,6 +123,8 @@ def gains_document(syn: Synthesis) -> dict:
             "duty_limit": r.actuator.duty_limit,
         },
         "envelope": dict(r.envelope),
+        "safety": dict(r.safety),
+        "sensors": dict(r.sensors),
         "model": {
             "source": m.source,
             **{k: getattr(m, k) for k in ("A1", "B1", "A2", "B2", "A1d", "B1d", "A2d", "B2d")},
@@ -141,7 +143,7 @@ def write_gains(syn: Synthesis, path: str | Path) -> tuple[Path, str]:
 # --------------------------------------------------------------------------
 # reading
 # --------------------------------------------------------------------------
-REQUIRED_TOP = ("schema", "T", "convention", "plant", "actuator", "envelope", "model", "controllers")
+REQUIRED_TOP = ("schema", "T", "convention", "plant", "actuator", "envelope", "safety", "sensors", "model", "controllers")
 REQUIRED_CONTROLLER = ("family", "subsystem", "discrete", "law", "spectral_radius", "stable_at_T")
 
 

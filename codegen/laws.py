@@ -22,8 +22,9 @@ This module and the templates are the only two places the law is written.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+import numpy as np
 
 SWITCHING = ("none", "sgn", "sat", "tanh", "cont")
 
@@ -81,56 +82,53 @@ class Law:
         )
 
 
-def switch(kind: str, s: float, Delta: float) -> float:
-    """The switching function ``sw(s)`` of the module docstring."""
+def switch(kind: str, s, Delta: float):
+    """The switching function ``sw(s)`` of the module docstring (scalars or arrays)."""
     if kind == "sgn":
-        return (s > 0) - (s < 0)
+        return np.sign(s)
     if kind == "sat":
-        return max(-1.0, min(1.0, s / Delta))
+        return np.clip(s / Delta, -1.0, 1.0)
     if kind == "tanh":
-        return math.tanh(s / Delta)
+        return np.tanh(s / Delta)
     if kind == "cont":
-        return s / (abs(s) + Delta)
+        return s / (np.abs(s) + Delta)
     if kind == "none":
-        return 0.0
+        return 0.0 * s
     raise ValueError(f"switching {kind!r}: expected one of {', '.join(SWITCHING)}")
 
 
-def sliding_variable(law: Law, x) -> float:
-    """``c . x`` (balance) or ``c . z`` (steering, ``x`` already the error)."""
+def sliding_variable(law: Law, x):
+    """``c . x`` (balance) or ``c . z`` (steering, ``x`` already the error); x may hold arrays."""
     return sum(ci * xi for ci, xi in zip(law.c, x))
 
 
-def balance_u1(law: Law, x) -> float:
+def balance_u1(law: Law, x):
     """``u1`` in volts for the balance state ``x = [theta, psi, dtheta, dpsi]``."""
     u = -sum(k * xi for k, xi in zip(law.K, x))
     if not law.is_linear:
-        u -= law.kappa * switch(law.switching, sliding_variable(law, x), law.Delta)
+        u = u - law.kappa * switch(law.switching, sliding_variable(law, x), law.Delta)
     return u
 
 
-def steering_u2(law: Law, phi: float, dphi: float, ref=(0.0, 0.0, 0.0)) -> float:
+def steering_u2(law: Law, phi, dphi, ref=(0.0, 0.0, 0.0)):
     """``u2`` in volts for yaw ``phi, dphi`` and reference ``[phi_r, dphi_r, ddphi_r]``."""
     z = (phi - ref[0], dphi - ref[1])
     u = -(law.K[0] * z[0] + law.K[1] * z[1]) + sum(f * r for f, r in zip(law.ff, ref))
     if not law.is_linear:
-        u -= law.kappa * switch(law.switching, sliding_variable(law, z), law.Delta)
+        u = u - law.kappa * switch(law.switching, sliding_variable(law, z), law.Delta)
     return u
 
 
-def wheel_voltages(u1: float, u2: float, limit: float) -> tuple[float, float]:
+def wheel_voltages(u1, u2, limit: float):
     """Mix ``u1, u2`` into ``(v_l, v_r)``, each clamped to ``+-limit``."""
-    v_l = max(-limit, min(limit, 0.5 * (u1 - u2)))
-    v_r = max(-limit, min(limit, 0.5 * (u1 + u2)))
-    return v_l, v_r
+    return np.clip(0.5 * (u1 - u2), -limit, limit), np.clip(0.5 * (u1 + u2), -limit, limit)
 
 
-def voltage_to_duty(v: float, supply_voltage: float, pwm_top: int, duty_limit: int) -> int:
+def voltage_to_duty(v, supply_voltage: float, pwm_top: int, duty_limit: int):
     """Signed PWM duty for a wheel voltage: round half away from zero, clamped."""
-    d = v / supply_voltage * pwm_top
-    q = int(math.floor(abs(d) + 0.5))
-    q = min(q, duty_limit)
-    return q if d >= 0 else -q
+    d = np.asarray(v, dtype=float) / supply_voltage * pwm_top
+    q = np.minimum(np.floor(np.abs(d) + 0.5), duty_limit)
+    return (np.sign(d) * q).astype(np.int64)
 
 
 def step(balance: Law, steering: Law | None, x6, ref, limit: float) -> tuple[float, float, float]:

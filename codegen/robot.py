@@ -203,6 +203,18 @@ TABLES: dict[str, dict[str, _Field]] = {
         "dphi": _Field("bound on |dphi| and |dphi_r|, rad/s", 10.0, "positive"),
         "ddphi": _Field("bound on |ddphi_r|, rad/s^2", 10.0, "positive"),
     },
+    "safety": {
+        "tip_over": _Field("|psi| beyond which the motors are cut and the robot disarms, rad", 0.7, "positive"),
+        "arm_max_pitch": _Field("largest |psi| at which arming is accepted, rad", 0.3, "positive"),
+        "link_timeout": _Field("periods without a sensor frame before the HIL failsafe cuts the motors", 2, "int_positive"),
+    },
+    "sensors": {
+        "encoder_cpr": _Field("encoder ticks per wheel revolution (after the gearbox)", 1320, "int_positive"),
+        "gyro_lsb_per_rad_s": _Field("gyro scale, LSB per rad/s (MPU-6050 at +-250 deg/s: 7505.75)", 7505.747, "positive"),
+        "acc_lsb_per_g": _Field("accelerometer scale, LSB per g (MPU-6050 at +-2 g: 16384)", 16384.0, "positive"),
+        "filter_tau": _Field("complementary filter time constant for psi, s", 0.5, "positive"),
+        "rate_tau": _Field("low-pass time constant of the encoder rates, s", 0.03, "positive"),
+    },
     "verify": {
         "x0": _Field(
             "initial balance state [theta, psi, dtheta, dpsi] of the sampled check",
@@ -313,6 +325,8 @@ class Robot:
     matrices: str
     design: dict[str, dict[str, Any]]
     envelope: dict[str, float]
+    safety: dict[str, Any]
+    sensors: dict[str, Any]
     verify: dict[str, Any]
     source: str  # path of the file, for messages
     sha256: str  # of the file bytes
@@ -385,6 +399,16 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
             f"{source}: [actuator] limit = {actuator.limit}: expected at most "
             f"supply_voltage = {actuator.supply_voltage} (PWM cannot exceed the supply)"
         )
+    if tables["safety"]["arm_max_pitch"] >= tables["safety"]["tip_over"]:
+        raise RobotFileError(
+            f"{source}: [safety] arm_max_pitch = {tables['safety']['arm_max_pitch']}: expected below "
+            f"tip_over = {tables['safety']['tip_over']}"
+        )
+    if tables["safety"]["tip_over"] >= tables["envelope"]["psi"]:
+        raise RobotFileError(
+            f"{source}: [safety] tip_over = {tables['safety']['tip_over']}: expected below the "
+            f"[envelope] psi bound {tables['envelope']['psi']} (the firmware must see the tip-over)"
+        )
     design_tables = ("lmi_smc", "lmi_smc_d", "steering", "steering_d", "pole_placement", "lqr", "dlqr", "lmi_hinf")
     return Robot(
         name=tables["robot"]["name"],
@@ -395,6 +419,8 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         matrices=tables["model"]["matrices"],
         design={name: tables[name] for name in design_tables},
         envelope=tables["envelope"],
+        safety=tables["safety"],
+        sensors=tables["sensors"],
         verify=tables["verify"],
         source=source,
         sha256=hashlib.sha256(text.encode()).hexdigest(),

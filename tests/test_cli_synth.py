@@ -85,7 +85,7 @@ def test_gains_reader_rejects_bad_files():
     with pytest.raises(GainsFileError, match="schema None"):
         parse_gains("{}")
     with pytest.raises(GainsFileError, match="missing key 'controllers'"):
-        parse_gains(json.dumps({"schema": SCHEMA, "T": 0.01, "convention": {}, "plant": {}, "actuator": {}, "envelope": {}, "model": {}}))
+        parse_gains(json.dumps({"schema": SCHEMA, "T": 0.01, "convention": {}, "plant": {}, "actuator": {}, "envelope": {}, "safety": {}, "sensors": {}, "model": {}}))
 
 
 def test_audit_is_computed_not_copied(paper_robot):

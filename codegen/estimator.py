@@ -1,0 +1,96 @@
+"""Fixed-point constants of the firmware's state estimator (docs/sensors.md).
+
+The estimator turns raw sensors into the controller's state each period:
+
+* wheel angle and yaw from the encoder counters,
+  ``theta = (ticks_l + ticks_r) pi / cpr``, ``phi = (ticks_r - ticks_l) 2 pi R / (W cpr)``;
+* their rates from the per-period count differences, low-passed with time
+  constant ``rate_tau``;
+* pitch rate from the gyro, ``dpsi = gyro_y / gyro_lsb_per_rad_s``;
+* pitch from a complementary filter: integrate ``dpsi`` and pull towards the
+  accelerometer's ``psi_acc = acc_x / acc_lsb_per_g`` (sin psi ~ psi) with time
+  constant ``filter_tau``.
+
+Each conversion is ``y = round(x * M / 2^S)`` with an int32 ``M`` chosen so that
+``|x| M < 2^31`` for the largest ``|x|`` the firmware lets through (it clamps
+first): the estimator cannot overflow either.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .quantise import FixedPoint, QuantisationError
+
+PSI_EXTRA = 8  # psi is integrated with 8 more fractional bits than its output format
+INT31 = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class Scale:
+    """``y = round(x * m / 2^s)`` for ``|x| <= x_max``."""
+
+    name: str
+    gain: float  # the real factor y/x in the formats' units
+    m: int
+    s: int
+    x_max: int
+    what: str
+
+
+def _scale(name: str, gain: float, x_max: int, what: str) -> Scale:
+    if gain == 0 or not math.isfinite(gain):
+        raise QuantisationError(f"estimator {name}: factor {gain!r} must be finite and non-zero")
+    best = None
+    for s in range(0, 31):
+        m = int(math.floor(abs(gain) * 2**s + 0.5))
+        if m == 0:
+            continue
+        if m * x_max > INT31 or m > INT31:
+            break
+        best = (m if gain > 0 else -m, s)
+    if best is None:
+        raise QuantisationError(f"estimator {name}: no int32 multiplier holds {gain:g} for inputs up to {x_max}")
+    return Scale(name, gain, best[0], best[1], x_max, what)
+
+
+def estimator_scales(doc: dict, fp: FixedPoint) -> dict:
+    """Every constant of the estimator, for the params header (all integers)."""
+    sens, plant, T = doc["sensors"], doc["plant"], doc["T"]
+    sig = fp.signals
+    cpr = sens["encoder_cpr"]
+    f = {n: sig[n].frac for n in ("theta", "psi", "dtheta", "dpsi", "phi", "dphi")}
+    # counters are clamped to what maps onto the envelope (+1 tick so the clamp of the output decides)
+    sum_lim = int(math.ceil(sig["theta"].bound * cpr / math.pi)) + 1
+    dif_lim = int(math.ceil(sig["phi"].bound * plant["W"] * cpr / (2 * math.pi * plant["R"]))) + 1
+    step_lim = int(math.ceil(sig["dtheta"].bound * T * cpr / math.pi)) + 1
+    dstep_lim = int(math.ceil(sig["dphi"].bound * T * plant["W"] * cpr / (2 * math.pi * plant["R"]))) + 1
+    psi_hi = f["psi"] + PSI_EXTRA
+    scales = [
+        _scale("theta", math.pi / cpr * 2 ** f["theta"], sum_lim, "ticks_l + ticks_r -> theta"),
+        _scale("phi", 2 * math.pi * plant["R"] / (plant["W"] * cpr) * 2 ** f["phi"], dif_lim, "ticks_r - ticks_l -> phi"),
+        _scale("dtheta", math.pi / cpr / T * 2 ** f["dtheta"], step_lim, "per-period ticks_l + ticks_r -> dtheta"),
+        _scale("dphi", 2 * math.pi * plant["R"] / (plant["W"] * cpr) / T * 2 ** f["dphi"], dstep_lim, "per-period ticks_r - ticks_l -> dphi"),
+        _scale("dpsi", 2 ** f["dpsi"] / sens["gyro_lsb_per_rad_s"], 32768, "gyro_y -> dpsi"),
+        _scale("psi_step", T * 2 ** (psi_hi - f["dpsi"]), sig["dpsi"].limit_q, "dpsi -> T dpsi in the psi integrator"),
+        _scale("psi_acc", 2**psi_hi / sens["acc_lsb_per_g"], 32768, "acc_x -> psi_acc (sin psi ~ psi)"),
+    ]
+    rate_b = int(math.floor(T / (sens["rate_tau"] + T) * 2**15 + 0.5))
+    cf_c = int(math.floor(T / sens["filter_tau"] * 2**15 + 0.5))
+    if not (0 < rate_b < 2**15 and 0 < cf_c < 2**15):
+        raise QuantisationError("estimator: rate_tau and filter_tau must be longer than about T/32768")
+    # (diff >> PSI_EXTRA) * cf_c < 2^31 for |diff| <= cf_diff_lim
+    cf_diff_lim = min(2**30, (INT31 // cf_c) << PSI_EXTRA)
+    return {
+        "cf_diff_lim": cf_diff_lim,
+        "scales": scales,
+        "sum_lim": sum_lim,
+        "dif_lim": dif_lim,
+        "step_lim": step_lim,
+        "dstep_lim": dstep_lim,
+        "psi_hi_frac": psi_hi,
+        "psi_extra": PSI_EXTRA,
+        "rate_b": rate_b,
+        "cf_c": cf_c,
+    }

@@ -1,0 +1,98 @@
+"""The one protocol schema of the firmware link (docs/protocol.md).
+
+Both codecs come from this table: the C one is rendered into
+``firmware/generated/twsbr_proto.[ch]`` and the Python one (:mod:`hil.protocol`)
+builds its struct layouts from it at import.
+
+Every message is ``id`` (u8), ``seq`` (u8) and at most 7 payload bytes, all
+little-endian, so it fits a classic 8-byte CAN frame (``seq`` + payload, the
+identifier carries ``id``).  On a serial line a message is one fixed-length
+frame::
+
+    COBS(id, seq, payload padded to 7 bytes)   10 bytes, no zero byte
+    CRC-16/X-25 of those 10 wire bytes         3 bytes, 6 bits each + marker 0x40
+    0x00                                       delimiter
+
+The CRC covers the bytes as they travel (after COBS), in UART bit order (the
+reflected CRC, sent LSB first), so any burst of up to 16 bits is detected; a
+damaged delimiter or a new zero byte changes the frame length, which is fixed,
+and is rejected for that.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+SIZES = {"u8": 1, "i16": 2, "u16": 2}
+STRUCT = {"u8": "B", "i16": "h", "u16": "H"}
+CTYPE = {"u8": "uint8_t", "i16": "int16_t", "u16": "uint16_t"}
+PAYLOAD_MAX = 7
+BODY_LEN = 2 + PAYLOAD_MAX  # id, seq, payload
+COBS_LEN = BODY_LEN + 1  # COBS adds one byte for bodies shorter than 254
+TRAILER_LEN = 3  # 16 CRC bits in 3 x 6 bits
+WIRE_LEN = COBS_LEN + TRAILER_LEN  # without the delimiter
+TRAILER_MARK = 0x40  # bit 6 set, bit 7 clear: never a zero byte
+CAN_BASE_ID = 0x100  # CAN identifier = CAN_BASE_ID + message id
+CRC_INIT = 0xFFFF
+CRC_POLY_REFLECTED = 0x8408  # x^16 + x^12 + x^5 + 1, reflected (CRC-16/X-25)
+CRC_XOROUT = 0xFFFF
+
+
+@dataclass(frozen=True)
+class Message:
+    name: str
+    id: int
+    direction: str  # "host" (plant/harness -> firmware) or "fw" (firmware -> harness)
+    fields: tuple[tuple[str, str], ...]
+    doc: str
+
+    @property
+    def size(self) -> int:
+        return sum(SIZES[t] for _, t in self.fields)
+
+
+SCHEMA: tuple[Message, ...] = (
+    Message("state_a", 0x01, "host", (("theta", "i16"), ("psi", "i16"), ("dtheta", "i16")),
+            "ideal-state mode, first half of the state (Q-formats of twsbr_params.h)"),
+    Message("state_b", 0x02, "host", (("dpsi", "i16"), ("phi", "i16"), ("dphi", "i16")),
+            "second half; must follow state_a with the next seq; completes a sample"),
+    Message("raw_a", 0x03, "host", (("enc_l", "i16"), ("enc_r", "i16"), ("gyro_y", "i16")),
+            "sensor mode: encoder counters (wrapping int16) and pitch-rate gyro (raw LSB)"),
+    Message("raw_b", 0x04, "host", (("acc_x", "i16"), ("acc_z", "i16")),
+            "sensor mode: accelerometer (raw LSB); must follow raw_a with the next seq"),
+    Message("reference", 0x05, "host", (("phi_r", "i16"), ("dphi_r", "i16"), ("ddphi_r", "i16")),
+            "steering reference (Q-formats of twsbr_params.h), held until the next one"),
+    Message("arm", 0x06, "host", (("arm", "u8"),), "1 arms (if no fault and |psi| small), 0 disarms"),
+    Message("mode", 0x07, "host", (("mode", "u8"),), "0 lockstep, 1 real-time, 2 standalone; disarms"),
+    Message("heartbeat_host", 0x08, "host", (("status", "u8"),), "keeps the link alive without data"),
+    Message("command", 0x10, "fw", (("ack", "u8"), ("duty_l", "i16"), ("duty_r", "i16"), ("cycles", "u16")),
+            "wheel duties of the step answering sensor sample ack; cycles the step took"),
+    Message("telemetry", 0x11, "fw", (("ack", "u8"), ("sigma", "i16"), ("status", "u8"), ("faults", "u8"), ("isr_cycles", "u16")),
+            "sliding variable (s/Delta), status and fault bits, timer-ISR cycles"),
+    Message("heartbeat_fw", 0x12, "fw", (("status", "u8"), ("faults", "u8"), ("rx_bad", "u16")),
+            "sent when no sample arrives; rx_bad counts rejected frames"),
+)
+
+# status bits (telemetry.status, heartbeat_fw.status)
+STATUS = {"armed": 0x01, "mode_realtime": 0x02, "mode_standalone": 0x04, "state_fresh": 0x08}
+# fault bits (telemetry.faults, heartbeat_fw.faults); latched until re-arm
+FAULTS = {"link_loss": 0x01, "tip_over": 0x02, "saturated": 0x04, "overrun": 0x08, "arm_refused": 0x10}
+MODES = {"lockstep": 0, "realtime": 1, "standalone": 2}
+
+
+def by_name(name: str) -> Message:
+    for m in SCHEMA:
+        if m.name == name:
+            return m
+    raise KeyError(f"no message {name!r} in the protocol schema")
+
+
+def _check_schema() -> None:
+    ids = [m.id for m in SCHEMA]
+    assert len(set(ids)) == len(ids), "duplicate message id"
+    for m in SCHEMA:
+        assert m.size <= PAYLOAD_MAX, f"{m.name}: {m.size} payload bytes > {PAYLOAD_MAX}"
+        assert 0 < m.id < 0x80
+
+
+_check_schema()

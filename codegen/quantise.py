@@ -1,0 +1,296 @@
+"""Fixed-point design by interval arithmetic over the robot's operating envelope.
+
+Stage ``quantise`` of the pipeline: a gains.json controller pair (balance +
+steering) -> Q-formats and int16 constants (docs/fixed-point.md).
+
+Numbers are int16 signals and constants, int32 accumulators.  Every input
+signal ``x_i`` gets the finest Q-format whose int16 range holds its envelope
+bound.  Gains are *pre-aligned*: a term ``k_i x_i`` is stored as the int16
+``round(k_i 2^(a - f_i))`` so that every product ``k_q x_q`` is already in the
+accumulator format ``Q(a)`` and the dot product is a plain int32 sum.  ``a`` is
+the largest value for which (i) every constant fits int16 and (ii) the interval
+bound of the accumulator over the envelope (with the constants as rounded)
+fits int32.
+Inputs are clamped to the envelope on entry, so inside it the step is proven
+free of overflow and outside it the law sees the envelope's edge: it saturates,
+it never wraps.
+
+The accumulators are in PWM duty units: the balance accumulator holds
+``u1 pwm_top / (2 supply_voltage)`` and the steering one ``u2 pwm_top / (2
+supply_voltage)``, so ``duty_l = acc1 - acc2`` and ``duty_r = acc1 + acc2``.
+The sliding variable is accumulated divided by the boundary layer,
+``sigma = s / Delta``, so ``sat(s/Delta)`` is a shift and a clamp.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .errors import TwsbrError
+from .laws import Law
+
+INT16_MAX = 32767
+INT32_MAX = 2**31 - 1
+SW_FRAC = 15  # switching function output: Q15 in [-1, 1]
+TANH_LUT_SEGMENTS = 64  # tanh(t) on t in [0, 4): 16 segments per unit, linear interpolation
+TANH_LUT_RANGE = 4.0
+GAIN_PRECISION_LSB = 0.5  # proven bound on the constants' rounding error, duty LSB, at the envelope corner
+SIGMA_PRECISION_LSB = 0.3  # same for s/Delta, in duty LSB after multiplication by kappa (sw has slope <= 1)
+
+
+class QuantisationError(TwsbrError, ValueError):
+    """A gain or signal cannot be represented in the fixed-point design."""
+
+
+@dataclass(frozen=True)
+class QSignal:
+    """One int16 input: ``value = q / 2^frac``, clamped to ``+-limit_q`` on entry."""
+
+    name: str
+    bound: float
+    frac: int
+
+    @property
+    def limit_q(self) -> int:
+        return min(INT16_MAX, int(math.floor(self.bound * 2**self.frac)))
+
+    def to_q(self, value: float) -> int:
+        """Round to nearest, clamp to the envelope (what the harness sends)."""
+        q = int(math.floor(value * 2**self.frac + 0.5))
+        return max(-self.limit_q, min(self.limit_q, q))
+
+    def from_q(self, q: int) -> float:
+        return q / 2**self.frac
+
+
+@dataclass(frozen=True)
+class QTerm:
+    """``gain * signal`` stored as the int16 ``q`` with ``q / 2^(acc_frac - signal.frac) = gain``."""
+
+    signal: str
+    gain: float  # real gain in accumulator units per signal unit
+    q: int
+    shift: int  # acc_frac - signal.frac: the constant's own Q-format
+
+
+@dataclass(frozen=True)
+class QDot:
+    """An int32 dot product in ``Q(acc_frac)``; terms whose constant rounds to 0 are dropped."""
+
+    terms: tuple[QTerm, ...]
+    acc_frac: int
+    bound: float  # interval bound of |sum| over the envelope, accumulator units
+    error_bound: float  # bound of |sum_C - sum_exact| from rounding the constants, same units
+
+    @property
+    def bound_q(self) -> int:
+        return int(math.ceil(self.bound * 2**self.acc_frac))
+
+
+@dataclass(frozen=True)
+class QLaw:
+    """One quantised law (balance or steering)."""
+
+    subsystem: str
+    switching: str  # none sgn sat tanh cont
+    lin: QDot  # -K x (+ ff r): duty units in Q(acc_frac)
+    sigma: QDot | None  # s / Delta in Q(sigma.acc_frac)
+    kappa: float  # switching amplitude, duty units
+    kappa_q: int  # int16, Q(acc_frac - 15): kappa_q * sw_q15 is in Q(acc_frac)
+    Delta: float
+
+
+@dataclass(frozen=True)
+class FixedPoint:
+    """The complete fixed-point design of a (balance, steering) controller pair."""
+
+    balance_name: str
+    steering_name: str | None
+    signals: dict[str, QSignal]
+    acc_frac: int
+    balance: QLaw
+    steering: QLaw | None
+    duty_per_volt: float  # pwm_top / supply_voltage
+    duty_limit: int
+    sigma_out_frac: int  # telemetry: sigma = s/Delta as int16 in Q(sigma_out_frac)
+    tanh_lut: tuple[int, ...]  # Q15 values of tanh at the LUT knots (empty unless used)
+
+
+BALANCE_SIGNALS = ("theta", "psi", "dtheta", "dpsi")
+STEERING_SIGNALS = ("phi", "dphi", "phi_r", "dphi_r", "ddphi_r")
+
+
+def _frac_for(bound: float, name: str) -> int:
+    """Finest Q-format (<= 15 fractional bits) whose int16 range holds ``bound``."""
+    if not (bound > 0 and math.isfinite(bound)):
+        raise QuantisationError(f"envelope bound of {name} = {bound!r}: expected a finite value > 0")
+    f = min(15, int(math.floor(math.log2(INT16_MAX / bound))))
+    if f < -16:
+        raise QuantisationError(f"envelope bound of {name} = {bound:g} is beyond int16 with any scaling")
+    return f
+
+
+def signals_for(envelope: dict) -> dict[str, QSignal]:
+    """Q-formats of every input.  The steering error ``z = phi - phi_r`` is an int16
+    difference, so ``phi``/``phi_r`` (and the rates) share a format that holds twice
+    the bound."""
+    sig = {n: QSignal(n, float(envelope[n]), _frac_for(envelope[n], n)) for n in BALANCE_SIGNALS}
+    for a, b, key in (("phi", "phi_r", "phi"), ("dphi", "dphi_r", "dphi")):
+        f = _frac_for(2 * envelope[key], key)
+        sig[a] = QSignal(a, float(envelope[key]), f)
+        sig[b] = QSignal(b, float(envelope[key]), f)
+    sig["ddphi_r"] = QSignal("ddphi_r", float(envelope["ddphi"]), _frac_for(envelope["ddphi"], "ddphi"))
+    return sig
+
+
+def _law_terms(law: Law, scale: float) -> tuple[list[tuple[str, float]], list[tuple[str, float]]]:
+    """(signal, gain) pairs of the linear part and of sigma = s/Delta, in accumulator units."""
+    if law.subsystem == "balance":
+        names = BALANCE_SIGNALS
+        lin = [(n, -k * scale) for n, k in zip(names, law.K)]
+    else:
+        names = ("z0", "z1")
+        lin = [(n, -k * scale) for n, k in zip(names, law.K)]
+        lin += [(n, f * scale) for n, f in zip(("phi_r", "dphi_r", "ddphi_r"), law.ff)]
+    sig = [(n, c / law.Delta) for n, c in zip(names, law.c)] if not law.is_linear else []
+    return lin, sig
+
+
+def _signal_of(name: str, signals: dict[str, QSignal]) -> QSignal:
+    # z0 = phi - phi_r has phi's format and twice its bound; z1 likewise
+    if name == "z0":
+        s = signals["phi"]
+        return QSignal("z0", 2 * s.bound, s.frac)
+    if name == "z1":
+        s = signals["dphi"]
+        return QSignal("z1", 2 * s.bound, s.frac)
+    return signals[name]
+
+
+def _quantum(gain: float, shift: int) -> int:
+    """The int16 constant of ``gain`` in Q(shift): round half away from zero."""
+    q = int(math.floor(abs(gain) * 2.0**shift + 0.5))
+    return q if gain >= 0 else -q
+
+
+def _rounded(gain: float, shift: int) -> float:
+    return _quantum(gain, shift) / 2.0**shift
+
+
+def _dot(pairs, signals, acc_frac) -> QDot:
+    terms = []
+    bound = err = 0.0
+    for name, gain in pairs:
+        sig = _signal_of(name, signals)
+        shift = acc_frac - sig.frac
+        q = _quantum(gain, shift)
+        if q != 0:
+            terms.append(QTerm(name, gain, q, shift))
+        bound += abs(gain) * sig.bound
+        err += abs(q / 2.0**shift - gain) * sig.bound
+    return QDot(tuple(terms), acc_frac, bound, err)
+
+
+def _largest_frac(pairs, signals, extra_bound: float, what: str, budget: float, unit: str) -> int:
+    """Largest accumulator format for which constants fit int16 and the bound fits int32."""
+    best = None
+    for a in range(40, -1, -1):
+        ok = True
+        for name, gain in pairs:
+            shift = a - _signal_of(name, signals).frac
+            if abs(gain) * 2.0**shift >= INT16_MAX + 0.5:
+                ok = False
+        # interval bound of the sum, with the constants as rounded (+1 for the rounding of extras)
+        bound = sum(abs(_rounded(g, a - _signal_of(n, signals).frac)) * _signal_of(n, signals).bound for n, g in pairs)
+        if (bound + extra_bound) * 2.0**a + 1 > INT32_MAX:
+            ok = False
+        if ok:
+            best = a
+            break
+    if best is None:
+        raise QuantisationError(f"{what}: no accumulator format holds the constants in int16 and the sum in int32")
+    err = sum(abs(_rounded(g, best - _signal_of(n, signals).frac) - g) * _signal_of(n, signals).bound for n, g in pairs)
+    if err > budget:
+        worst = max(pairs, key=lambda p: abs(p[1]))
+        raise QuantisationError(
+            f"{what}: the gains cannot be represented precisely enough: at Q{best} rounding the int16 "
+            f"constants costs up to {err:.3g} {unit} at the envelope corner (budget {budget:.3g}); the largest "
+            f"gain is {worst[1]:.6g} {unit} per unit of {worst[0]}. Narrow the [envelope] or reduce the gain."
+        )
+    return best
+
+
+def _tanh_lut() -> tuple[int, ...]:
+    step = TANH_LUT_RANGE / TANH_LUT_SEGMENTS
+    return tuple(min(INT16_MAX, int(math.floor(math.tanh(i * step) * 2**SW_FRAC + 0.5))) for i in range(TANH_LUT_SEGMENTS + 1))
+
+
+def quantise(doc: dict, balance: str, steering: str | None = "steering") -> FixedPoint:
+    """Fixed-point design of a balance controller and (optionally) a steering controller.
+
+    Parameters
+    ----------
+    doc : dict
+        A gains.json document.
+    balance, steering : str
+        Controller names in ``doc["controllers"]``; ``steering=None`` renders ``u2 = 0``.
+
+    Raises
+    ------
+    QuantisationError
+        If a gain cannot be represented in int16 with the required precision, or an
+        accumulator bound exceeds int32 for every format.
+    """
+    from .gains import law_of
+
+    act = doc["actuator"]
+    duty_per_volt = act["pwm_top"] / act["supply_voltage"]
+    scale = duty_per_volt / 2.0  # volts of u -> duty units of each wheel
+    signals = signals_for(doc["envelope"])
+    laws = {"balance": law_of(doc, balance)}
+    if laws["balance"].subsystem != "balance":
+        raise QuantisationError(f"{balance!r} is a {laws['balance'].subsystem} controller; expected a balance controller")
+    if steering is not None:
+        laws["steering"] = law_of(doc, steering)
+        if laws["steering"].subsystem != "steering":
+            raise QuantisationError(f"{steering!r} is a balance controller; expected a steering controller")
+
+    pieces = {k: _law_terms(law, scale) for k, law in laws.items()}
+    kappas = {k: (law.kappa * scale if not law.is_linear else 0.0) for k, law in laws.items()}
+    # one accumulator format for both laws: duty_l = acc1 - acc2 must also fit int32
+    all_lin = [p for lin, _ in pieces.values() for p in lin]
+    a = _largest_frac(all_lin, signals, sum(kappas.values()), "wheel-duty accumulator", GAIN_PRECISION_LSB, "duty LSB")
+    for k, kap in kappas.items():
+        if kap * 2.0 ** (a - SW_FRAC) >= INT16_MAX + 0.5:
+            a = min(a, int(math.floor(math.log2(INT16_MAX / kap))) + SW_FRAC)
+    qlaws = {}
+    sigma_bounds = []
+    for k, law in laws.items():
+        lin, sig = pieces[k]
+        qsig = None
+        if sig:
+            a_s = _largest_frac(
+                sig, signals, 0.0, f"{k} sliding variable s/Delta", SIGMA_PRECISION_LSB / max(kappas[k], 1e-9), "units of s/Delta"
+            )
+            if a_s < SW_FRAC:
+                raise QuantisationError(f"{k} sliding variable s/Delta needs Q{a_s} < Q15: Delta = {law.Delta:g} is too small for the envelope")
+            qsig = _dot(sig, signals, a_s)
+            sigma_bounds.append(qsig.bound)
+        kap = kappas[k]
+        kappa_q = int(math.floor(kap * 2.0 ** (a - SW_FRAC) + 0.5))
+        qlaws[k] = QLaw(law.subsystem, law.switching if not law.is_linear else "none", _dot(lin, signals, a), qsig, kap, kappa_q, law.Delta)
+    uses_tanh = any(q.switching == "tanh" for q in qlaws.values())
+    sigma_out = _frac_for(max(sigma_bounds), "sigma") if sigma_bounds else 15
+    return FixedPoint(
+        balance_name=balance,
+        steering_name=steering,
+        signals=signals,
+        acc_frac=a,
+        balance=qlaws["balance"],
+        steering=qlaws.get("steering"),
+        duty_per_volt=duty_per_volt,
+        duty_limit=int(act["duty_limit"]),
+        sigma_out_frac=sigma_out,
+        tanh_lut=_tanh_lut() if uses_tanh else (),
+    )

@@ -1,0 +1,290 @@
+"""Stages ``context`` and ``render``: a fixed-point design -> C sources from templates/.
+
+One jinja2 Environment with StrictUndefined; templates are named ``<out>.j2``
+and do no arithmetic: every number arrives here pre-formatted.  Output files
+carry a DO-NOT-EDIT header with the generator version and the SHA-256 of the
+canonical inputs, no timestamps, and are written atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import jinja2
+
+from . import __version__
+from .estimator import estimator_scales
+from .fsutil import write_atomic
+from .gains import canonical_bytes, sha256_of
+from .quantise import SW_FRAC, TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw, quantise
+
+TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
+CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c")
+
+UNITS = {
+    "theta": "rad",
+    "psi": "rad",
+    "dtheta": "rad/s",
+    "dpsi": "rad/s",
+    "phi": "rad",
+    "dphi": "rad/s",
+    "phi_r": "rad",
+    "dphi_r": "rad/s",
+    "ddphi_r": "rad/s^2",
+    "z0": "rad",
+    "z1": "rad/s",
+}
+
+
+def environment() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        autoescape=False,
+    )
+
+
+def _f(v: float, digits: int = 6) -> str:
+    """A real number for a comment."""
+    return f"{v:.{digits}g}"
+
+
+def _cfloat(v: float) -> str:
+    """A C float literal that round-trips to the float32 nearest v."""
+    s = f"{v:.9g}"
+    if "e" not in s and "." not in s:
+        s += ".0"
+    return s + "f"
+
+
+def _terms(prefix: str, dot: QDot, per_volt: float | None, u_name: str) -> list[dict]:
+    """Template rows of a dot product; ``per_volt`` converts duty units back to volts of ``u_name``."""
+    out = []
+    for t in dot.terms:
+        unit = UNITS[t.signal]
+        if per_volt:
+            comment = f"{_f(t.gain)} duty per {unit} = {_f(t.gain / per_volt)} V of {u_name} per {unit}"
+        else:
+            comment = f"{_f(t.gain)} per {unit}"
+        out.append(
+            {
+                "name": f"{prefix}_{t.signal.upper()}",
+                "q": str(t.q),
+                "qfmt": f"Q{t.shift}",
+                "var": t.signal,
+                "comment": comment,
+                "cfloat": _cfloat(t.gain),
+            }
+        )
+    return out
+
+
+def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: dict) -> dict:
+    scale = fp.duty_per_volt / 2.0
+    ctx = {
+        "tag": tag,
+        "TAG": tag.upper(),
+        "name": design_name,
+        "family": entry["family"],
+        "discrete": "discrete-time" if entry["discrete"] else "continuous-time",
+        "switching": law.switching,
+        "lin_terms": _terms(f"TWSBR_{tag.upper()}_K", law.lin, scale, "u1" if tag == "bal" else "u2"),
+        "lin_bound": _f(law.lin.bound),
+        "lin_error": _f(law.lin.error_bound, 3),
+        "has_sigma": law.sigma is not None,
+        "kappa_q": str(law.kappa_q),
+        "kappa_qfmt": f"Q{fp.acc_frac - SW_FRAC}",
+        "kappa_real": _f(law.kappa),
+        "kappa_volts": _f(law.kappa / scale),
+        "kappa_cfloat": _cfloat(law.kappa),
+        "Delta": _f(law.Delta),
+    }
+    used = [t.signal for t in law.lin.terms] + ([t.signal for t in law.sigma.terms] if law.sigma else [])
+    z_parts = {"z0": ("phi", "phi_r"), "z1": ("dphi", "dphi_r")}
+    ctx["z"] = [{"name": z, "a": z_parts[z][0], "b": z_parts[z][1]} for z in ("z0", "z1") if z in used]
+    raw = set(used) - set(z_parts)
+    for z in ctx["z"]:
+        raw |= {z["a"], z["b"]}
+    order = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi", "phi_r", "dphi_r", "ddphi_r")
+    ctx["inputs"] = [
+        {"name": n, "NAME": n.upper(), "src": ("r->" if n.endswith("_r") else "x->") + n, "bound_cfloat": _cfloat(fp.signals[n].bound)}
+        for n in order
+        if n in raw
+    ]
+    if law.sigma is not None:
+        ctx.update(
+            {
+                "sigma_terms": _terms(f"TWSBR_{tag.upper()}_C", law.sigma, None, "s/Delta"),
+                "sigma_frac": str(law.sigma.acc_frac),
+                "sigma_bound": _f(law.sigma.bound),
+                "sigma_error": _f(law.sigma.error_bound, 3),
+                "sigma_shift_out": str(law.sigma.acc_frac - fp.sigma_out_frac),
+                "delta_cfloat": _cfloat(law.Delta),
+            }
+        )
+    return ctx
+
+
+def selection_bytes(doc: dict, balance: str, steering: str | None) -> bytes:
+    """The canonical inputs of a render: gains.json bytes plus the controller selection."""
+    sel = json.dumps({"balance": balance, "steering": steering, "gains_sha256": sha256_of(doc)}, sort_keys=True)
+    return canonical_bytes(doc) + sel.encode()
+
+
+def build_context(doc: dict, fp: FixedPoint) -> dict:
+    """Everything the templates need, as strings."""
+    inputs_sha = hashlib.sha256(selection_bytes(doc, fp.balance_name, fp.steering_name)).hexdigest()
+    signals = []
+    for name, s in fp.signals.items():
+        signals.append(
+            {
+                "name": name,
+                "NAME": name.upper(),
+                "frac": str(s.frac),
+                "lim": str(s.limit_q),
+                "bound": _f(s.bound),
+                "bound_cfloat": _cfloat(s.bound),
+                "unit": UNITS[name],
+                "lsb": _f(2.0 ** -s.frac, 4),
+            }
+        )
+    bal = doc["controllers"][fp.balance_name]
+    est = estimator_scales(doc, fp)
+    psi = fp.signals["psi"]
+    ctx = {
+        "version": __version__,
+        "inputs_sha256": inputs_sha,
+        "gains_sha256": sha256_of(doc),
+        "robot": doc["robot"]["name"],
+        "robot_file": doc["robot"]["file"],
+        "T_us": str(int(round(doc["T"] * 1e6))),
+        "T": _f(doc["T"]),
+        "pwm_top": str(doc["actuator"]["pwm_top"]),
+        "supply": _f(doc["actuator"]["supply_voltage"]),
+        "limit": _f(doc["actuator"]["limit"]),
+        "duty_limit": str(fp.duty_limit),
+        "duty_per_volt": _f(fp.duty_per_volt),
+        "half_duty_per_volt": _f(fp.duty_per_volt / 2),
+        "acc_frac": str(fp.acc_frac),
+        "sigma_out_frac": str(fp.sigma_out_frac),
+        "sigma_out_scale": _cfloat(2.0**fp.sigma_out_frac),
+        "signals": signals,
+        "balance": _law_context("bal", fp.balance, fp, fp.balance_name, bal),
+        "has_steering": fp.steering is not None,
+        "tanh_lut": [str(v) for v in fp.tanh_lut],
+        "tanh_segments": str(TANH_LUT_SEGMENTS),
+        "tanh_range": _f(TANH_LUT_RANGE),
+        "tanh_t_frac": str(TANH_T_FRAC),
+        "tanh_seg_shift": str(TANH_T_FRAC - int(math.log2(TANH_LUT_SEGMENTS / TANH_LUT_RANGE))),
+        "tanh_t_cap": str(int(TANH_LUT_RANGE * 2**TANH_T_FRAC) - 1),
+        "stable_at_T": "yes" if bal["stable_at_T"] else "NO (rendered with --force)",
+        "safety": {
+            "tip_over_q": str(psi.to_q(doc["safety"]["tip_over"])),
+            "tip_over": _f(doc["safety"]["tip_over"]),
+            "arm_max_q": str(psi.to_q(doc["safety"]["arm_max_pitch"])),
+            "arm_max": _f(doc["safety"]["arm_max_pitch"]),
+            "link_timeout": str(doc["safety"]["link_timeout"]),
+        },
+        "est": {
+            "scales": [
+                {"NAME": sc.name.upper(), "m": str(sc.m), "s": str(sc.s), "x_max": str(sc.x_max), "what": sc.what, "gain": _f(sc.gain)}
+                for sc in est["scales"]
+            ],
+            "sum_lim": str(est["sum_lim"]),
+            "dif_lim": str(est["dif_lim"]),
+            "step_lim": str(est["step_lim"]),
+            "dstep_lim": str(est["dstep_lim"]),
+            "psi_hi_frac": str(est["psi_hi_frac"]),
+            "psi_extra": str(est["psi_extra"]),
+            "rate_b": str(est["rate_b"]),
+            "cf_c": str(est["cf_c"]),
+            "cf_diff_lim": str(est["cf_diff_lim"]),
+            "cpr": str(doc["sensors"]["encoder_cpr"]),
+            "rate_tau": _f(doc["sensors"]["rate_tau"]),
+            "filter_tau": _f(doc["sensors"]["filter_tau"]),
+        },
+    }
+    if fp.steering is not None:
+        st = doc["controllers"][fp.steering_name]
+        ctx["steering"] = _law_context("st", fp.steering, fp, fp.steering_name, st)
+        ctx["steering_stable"] = "yes" if st["stable_at_T"] else "NO (rendered with --force)"
+    return ctx
+
+
+def render_files(doc: dict, balance: str, steering: str | None = "steering") -> dict[str, str]:
+    """Render every controller output to text (nothing written)."""
+    fp = quantise(doc, balance, steering)
+    ctx = build_context(doc, fp)
+    env = environment()
+    return {out: env.get_template(out + ".j2").render(**ctx, output=out) for out in CONTROLLER_OUTPUTS}
+
+
+def protocol_context() -> dict:
+    """Template context of the protocol codec (codegen/protocol.py)."""
+    from dataclasses import asdict
+
+    from . import protocol as pr
+
+    canonical = json.dumps([asdict(m) for m in pr.SCHEMA], sort_keys=True).encode()
+    messages = []
+    for m in pr.SCHEMA:
+        fields, off = [], 0
+        for name, typ in m.fields:
+            at = f"p + {off}" if off else "p"
+            if typ == "u8":
+                read, write = f"p[{off}]", f"p[{off}] = m->u.{m.name}.{name}"
+            elif typ == "u16":
+                read, write = f"twsbr_rd16({at})", f"twsbr_wr16({at}, m->u.{m.name}.{name})"
+            else:
+                read, write = f"(int16_t)twsbr_rd16({at})", f"twsbr_wr16({at}, (uint16_t)m->u.{m.name}.{name})"
+            fields.append({"name": name, "ctype": pr.CTYPE[typ], "read": read, "write": write})
+            off += pr.SIZES[typ]
+        messages.append(
+            {
+                "name": m.name,
+                "NAME": m.name.upper(),
+                "id": m.id,
+                "size": str(m.size),
+                "side": "0" if m.direction == "host" else "1",
+                "direction_doc": "harness -> firmware" if m.direction == "host" else "firmware -> harness",
+                "doc": m.doc,
+                "fields": fields,
+            }
+        )
+    return {
+        "version": __version__,
+        "inputs_sha256": hashlib.sha256(canonical).hexdigest(),
+        "messages": messages,
+        "payload_max": pr.PAYLOAD_MAX,
+        "body_len": pr.BODY_LEN,
+        "cobs_len": pr.COBS_LEN,
+        "wire_len": pr.WIRE_LEN,
+        "can_base": pr.CAN_BASE_ID,
+        "crc_poly": f"0x{pr.CRC_POLY_REFLECTED:04X}",
+        "status": [(k.upper(), v) for k, v in pr.STATUS.items()],
+        "faults": [(k.upper(), v) for k, v in pr.FAULTS.items()],
+        "modes": [(k.upper(), v) for k, v in pr.MODES.items()],
+    }
+
+
+PROTOCOL_OUTPUTS = ("twsbr_proto.h", "twsbr_proto.c")
+
+
+def render_protocol_files() -> dict[str, str]:
+    ctx = protocol_context()
+    env = environment()
+    return {out: env.get_template(out + ".j2").render(**ctx, output=out) for out in PROTOCOL_OUTPUTS}
+
+
+def render(doc: dict, outdir: str | Path, balance: str, steering: str | None = "steering") -> list[Path]:
+    """Render and write atomically into ``outdir``; returns the written paths."""
+    outdir = Path(outdir)
+    files = {**render_files(doc, balance, steering), **render_protocol_files()}
+    return [write_atomic(outdir / name, text) for name, text in files.items()]

@@ -1,0 +1,50 @@
+/*
+ * twsbr_hal.h - the hardware abstraction every target implements.
+ *
+ * Implementations: hal/avr (ATmega328P / Arduino Uno), hal/host (Linux: a pty,
+ * a TCP socket or slcan for the link, a monotonic clock for the period) and
+ * hal/cortexm (LM3S6965, Cortex-M3).  The runtime and the generated controller
+ * never touch hardware except through these functions.
+ */
+#ifndef TWSBR_HAL_H
+#define TWSBR_HAL_H
+
+#include <stdint.h>
+
+#define TWSBR_LINK_SERIAL 0u
+#define TWSBR_LINK_CAN 1u
+
+void hal_init(void);
+
+/* 1 exactly once per sample period T (TWSBR_T_US), driven by a hardware timer. */
+uint8_t hal_tick(void);
+
+/* Wait for something to do: an interrupt, a received byte or the next tick. */
+void hal_idle(void);
+
+/* Free-running cycle counter and its conversion to CPU cycles (host: ns). */
+uint16_t hal_cycles_now(void);
+uint16_t hal_cycles_since(uint16_t start);
+
+/* Longest interrupt handler seen since the last call, in CPU cycles (host: 0). */
+uint16_t hal_isr_cycles_max(void);
+
+/* Which link this build/run uses: TWSBR_LINK_SERIAL or TWSBR_LINK_CAN. */
+uint8_t hal_link_kind(void);
+
+/* Serial link: next received byte or -1; blocking write of n bytes. */
+int16_t hal_link_read(void);
+void hal_link_write(const uint8_t *p, uint8_t n);
+
+/* CAN link: 1 and a frame if one was received; send one frame. */
+uint8_t hal_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc);
+void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc);
+
+/* Motors: signed PWM duty per wheel, |duty| <= TWSBR_PWM_TOP; 0 is off. */
+void hal_motors(int16_t duty_l, int16_t duty_r);
+
+/* Raw sensors for standalone running: wrapping encoder counters, MPU-6050 style
+ * pitch-rate gyro and accelerometer (docs/sensors.md has the conventions). */
+void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x, int16_t *acc_z);
+
+#endif /* TWSBR_HAL_H */

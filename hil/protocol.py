@@ -1,0 +1,255 @@
+"""Python codec of the firmware link, built from :data:`codegen.protocol.SCHEMA`.
+
+``encode`` makes one serial frame, :class:`Parser` takes a byte stream back to
+messages, counting every rejected frame by reason and resynchronising on the
+next delimiter.  :func:`to_can` / :func:`from_can` map the same messages to
+classic CAN frames.  See docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+from codegen.errors import TwsbrError
+from codegen.protocol import (
+    BODY_LEN,
+    CAN_BASE_ID,
+    COBS_LEN,
+    CRC_INIT,
+    CRC_POLY_REFLECTED,
+    CRC_XOROUT,
+    PAYLOAD_MAX,
+    SCHEMA,
+    STRUCT,
+    TRAILER_MARK,
+    WIRE_LEN,
+    Message,
+)
+
+BY_ID = {m.id: m for m in SCHEMA}
+BY_NAME = {m.name: m for m in SCHEMA}
+_LAYOUT = {m.name: struct.Struct("<" + "".join(STRUCT[t] for _, t in m.fields)) for m in SCHEMA}
+
+
+class ProtocolError(TwsbrError, ValueError):
+    """A message cannot be encoded (unknown name, missing field, value out of range)."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One decoded message."""
+
+    name: str
+    seq: int
+    fields: dict
+
+    def __getitem__(self, key: str):
+        return self.fields[key]
+
+
+def crc16_x25(data: bytes) -> int:
+    """CRC-16/X-25: reflected polynomial 0x1021, init and xorout 0xFFFF."""
+    crc = CRC_INIT
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ CRC_POLY_REFLECTED if crc & 1 else crc >> 1
+    return crc ^ CRC_XOROUT
+
+
+def cobs_encode(body: bytes) -> bytes:
+    out = bytearray([0])
+    code_at, code = 0, 1
+    for b in body:
+        if b == 0:
+            out[code_at] = code
+            code_at, code = len(out), 1
+            out.append(0)
+        else:
+            out.append(b)
+            code += 1
+            if code == 0xFF:
+                out[code_at] = code
+                code_at, code = len(out), 1
+                out.append(0)
+    out[code_at] = code
+    return bytes(out)
+
+
+def cobs_decode(enc: bytes) -> bytes | None:
+    """Decode COBS; None if the code chain is invalid."""
+    out = bytearray()
+    i, n = 0, len(enc)
+    while i < n:
+        code = enc[i]
+        if code == 0 or i + code > n:
+            return None
+        out += enc[i + 1 : i + code]
+        i += code
+        if code < 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def _trailer(crc: int) -> bytes:
+    return bytes((TRAILER_MARK | (crc & 0x3F), TRAILER_MARK | ((crc >> 6) & 0x3F), TRAILER_MARK | ((crc >> 12) & 0x0F)))
+
+
+def _untrailer(t: bytes) -> int | None:
+    if (t[0] & 0xC0) != TRAILER_MARK or (t[1] & 0xC0) != TRAILER_MARK or (t[2] & 0xF0) != TRAILER_MARK:
+        return None
+    return (t[0] & 0x3F) | ((t[1] & 0x3F) << 6) | ((t[2] & 0x0F) << 12)
+
+
+def payload(name: str, values: dict) -> bytes:
+    """Pack a message's fields (little-endian), checking names and ranges."""
+    msg = BY_NAME.get(name)
+    if msg is None:
+        raise ProtocolError(f"unknown message {name!r}; expected one of {', '.join(BY_NAME)}")
+    missing = [f for f, _ in msg.fields if f not in values]
+    extra = sorted(set(values) - {f for f, _ in msg.fields})
+    if missing or extra:
+        raise ProtocolError(f"{name}: fields {[f for f, _ in msg.fields]} expected; missing {missing}, unknown {extra}")
+    try:
+        return _LAYOUT[name].pack(*(int(values[f]) for f, _ in msg.fields))
+    except struct.error as exc:
+        raise ProtocolError(f"{name}: a field is out of range for its type ({exc}): {values}") from None
+
+
+def encode(name: str, seq: int, **values) -> bytes:
+    """One serial frame: COBS body, CRC trailer, delimiter."""
+    body = bytes((BY_NAME[name].id if name in BY_NAME else 0, seq & 0xFF)) + payload(name, values)
+    body = body.ljust(BODY_LEN, b"\0")
+    enc = cobs_encode(body)
+    assert len(enc) == COBS_LEN
+    return enc + _trailer(crc16_x25(enc)) + b"\0"
+
+
+def decode_fields(msg: Message, data: bytes) -> dict:
+    return dict(zip((f for f, _ in msg.fields), _LAYOUT[msg.name].unpack(data[: msg.size])))
+
+
+class SeqWindow:
+    """Accept a sequence number only if newer than the last (mod 256, window of 127)."""
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+
+    def accept(self, seq: int) -> bool:
+        if self.last is not None and not 1 <= ((seq - self.last) & 0xFF) <= 127:
+            return False
+        self.last = seq
+        return True
+
+
+@dataclass
+class Counters:
+    ok: int = 0
+    bad_length: int = 0  # frame between delimiters not WIRE_LEN bytes
+    bad_trailer: int = 0  # CRC trailer marker bits wrong
+    bad_crc: int = 0
+    bad_cobs: int = 0
+    unknown_id: int = 0
+    bad_padding: int = 0  # bytes after the payload not zero
+    stale_seq: int = 0  # replayed or out of order
+
+    @property
+    def rejected(self) -> int:
+        return self.bad_length + self.bad_trailer + self.bad_crc + self.bad_cobs + self.unknown_id + self.bad_padding + self.stale_seq
+
+    def as_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["rejected"] = self.rejected
+        return d
+
+
+@dataclass
+class Parser:
+    """Byte stream -> frames.  Never raises on input: every bad frame is counted."""
+
+    accept_direction: str | None = None  # "fw" or "host": reject messages of the other direction
+    counters: Counters = field(default_factory=Counters)
+    window: SeqWindow = field(default_factory=SeqWindow)
+    _buf: bytearray = field(default_factory=bytearray)
+    _overflow: bool = False
+
+    def feed(self, data: bytes) -> list[Frame]:
+        out = []
+        for b in data:
+            if b == 0:
+                if self._buf or self._overflow:
+                    f = self._frame()
+                    if f is not None:
+                        out.append(f)
+                self._buf.clear()
+                self._overflow = False
+            elif len(self._buf) < WIRE_LEN:
+                self._buf.append(b)
+            else:
+                self._overflow = True
+        return out
+
+    def _frame(self) -> Frame | None:
+        c = self.counters
+        if self._overflow or len(self._buf) != WIRE_LEN:
+            c.bad_length += 1
+            return None
+        enc, tr = bytes(self._buf[:COBS_LEN]), bytes(self._buf[COBS_LEN:])
+        crc = _untrailer(tr)
+        if crc is None:
+            c.bad_trailer += 1
+            return None
+        if crc != crc16_x25(enc):
+            c.bad_crc += 1
+            return None
+        body = cobs_decode(enc)
+        if body is None or len(body) != BODY_LEN:
+            c.bad_cobs += 1
+            return None
+        msg = BY_ID.get(body[0])
+        if msg is None or (self.accept_direction and msg.direction != self.accept_direction):
+            c.unknown_id += 1
+            return None
+        if any(body[2 + msg.size :]):
+            c.bad_padding += 1
+            return None
+        if not self.window.accept(body[1]):
+            c.stale_seq += 1
+            return None
+        c.ok += 1
+        return Frame(msg.name, body[1], decode_fields(msg, body[2:]))
+
+
+# --------------------------------------------------------------------------
+# CAN mapping
+# --------------------------------------------------------------------------
+def to_can(name: str, seq: int, **values) -> tuple[int, bytes]:
+    """(arbitration id, data) of a message on classic CAN: id = CAN_BASE_ID + message id."""
+    data = bytes((seq & 0xFF,)) + payload(name, values)
+    assert len(data) <= 1 + PAYLOAD_MAX
+    return CAN_BASE_ID + BY_NAME[name].id, data
+
+
+@dataclass
+class CanDecoder:
+    """CAN frames -> messages with the same id, length and sequence checks as :class:`Parser`."""
+
+    accept_direction: str | None = None
+    counters: Counters = field(default_factory=Counters)
+    window: SeqWindow = field(default_factory=SeqWindow)
+
+    def decode(self, arbitration_id: int, data: bytes) -> Frame | None:
+        c = self.counters
+        msg = BY_ID.get(arbitration_id - CAN_BASE_ID)
+        if msg is None or (self.accept_direction and msg.direction != self.accept_direction):
+            c.unknown_id += 1
+            return None
+        if len(data) != 1 + msg.size:
+            c.bad_length += 1
+            return None
+        if not self.window.accept(data[0]):
+            c.stale_seq += 1
+            return None
+        c.ok += 1
+        return Frame(msg.name, data[0], decode_fields(msg, data[1:]))
