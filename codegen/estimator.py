@@ -11,9 +11,9 @@ The estimator turns raw sensors into the controller's state each period:
   accelerometer's ``psi_acc = acc_x / acc_lsb_per_g`` (sin psi ~ psi) with time
   constant ``filter_tau``.
 
-Each conversion is ``y = round(x * M / 2^S)`` with an int32 ``M`` chosen so that
-``|x| M < 2^31`` for the largest ``|x|`` the firmware lets through (it clamps
-first): the estimator cannot overflow either.
+Each conversion is ``y = round(x * M / 2^S)`` with int16 ``x`` and ``M``: the
+product of two int16 always fits int32, so the estimator cannot overflow; the
+tick counters are int16, clamped to what maps onto the envelope.
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from .quantise import FixedPoint, QuantisationError
 
 PSI_EXTRA = 8  # psi is integrated with 8 more fractional bits than its output format
-INT31 = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -40,18 +39,22 @@ class Scale:
 
 
 def _scale(name: str, gain: float, x_max: int, what: str) -> Scale:
+    """The finest int16 multiplier of ``gain`` (relative error below 2^-14)."""
     if gain == 0 or not math.isfinite(gain):
         raise QuantisationError(f"estimator {name}: factor {gain!r} must be finite and non-zero")
+    if x_max > 32767:
+        raise QuantisationError(f"estimator {name}: inputs up to {x_max} do not fit int16; narrow the [envelope] or lower encoder_cpr")
     best = None
     for s in range(0, 31):
         m = int(math.floor(abs(gain) * 2**s + 0.5))
-        if m == 0:
-            continue
-        if m * x_max > INT31 or m > INT31:
+        if m > 32767:
             break
-        best = (m if gain > 0 else -m, s)
-    if best is None:
-        raise QuantisationError(f"estimator {name}: no int32 multiplier holds {gain:g} for inputs up to {x_max}")
+        if m >= 1:
+            best = (m if gain > 0 else -m, s)
+    if best is None or abs(best[0]) < 2**13 and best[1] < 30 and abs(gain) * 2**30 >= 2**13:
+        raise QuantisationError(f"estimator {name}: factor {gain:g} has no precise int16 multiplier")
+    if abs(best[0]) < 64:
+        raise QuantisationError(f"estimator {name}: factor {gain:g} is too large for int16 fixed point")
     return Scale(name, gain, best[0], best[1], x_max, what)
 
 
@@ -72,18 +75,15 @@ def estimator_scales(doc: dict, fp: FixedPoint) -> dict:
         _scale("phi", 2 * math.pi * plant["R"] / (plant["W"] * cpr) * 2 ** f["phi"], dif_lim, "ticks_r - ticks_l -> phi"),
         _scale("dtheta", math.pi / cpr / T * 2 ** f["dtheta"], step_lim, "per-period ticks_l + ticks_r -> dtheta"),
         _scale("dphi", 2 * math.pi * plant["R"] / (plant["W"] * cpr) / T * 2 ** f["dphi"], dstep_lim, "per-period ticks_r - ticks_l -> dphi"),
-        _scale("dpsi", 2 ** f["dpsi"] / sens["gyro_lsb_per_rad_s"], 32768, "gyro_y -> dpsi"),
+        _scale("dpsi", 2 ** f["dpsi"] / sens["gyro_lsb_per_rad_s"], 32767, "gyro_y -> dpsi"),
         _scale("psi_step", T * 2 ** (psi_hi - f["dpsi"]), sig["dpsi"].limit_q, "dpsi -> T dpsi in the psi integrator"),
-        _scale("psi_acc", 2**psi_hi / sens["acc_lsb_per_g"], 32768, "acc_x -> psi_acc (sin psi ~ psi)"),
+        _scale("psi_acc", 2**psi_hi / sens["acc_lsb_per_g"], 32767, "acc_x -> psi_acc (sin psi ~ psi)"),
     ]
     rate_b = int(math.floor(T / (sens["rate_tau"] + T) * 2**15 + 0.5))
     cf_c = int(math.floor(T / sens["filter_tau"] * 2**15 + 0.5))
     if not (0 < rate_b < 2**15 and 0 < cf_c < 2**15):
         raise QuantisationError("estimator: rate_tau and filter_tau must be longer than about T/32768")
-    # (diff >> PSI_EXTRA) * cf_c < 2^31 for |diff| <= cf_diff_lim
-    cf_diff_lim = min(2**30, (INT31 // cf_c) << PSI_EXTRA)
     return {
-        "cf_diff_lim": cf_diff_lim,
         "scales": scales,
         "sum_lim": sum_lim,
         "dif_lim": dif_lim,

@@ -32,10 +32,14 @@ from .laws import Law
 
 INT16_MAX = 32767
 INT32_MAX = 2**31 - 1
-SW_FRAC = 15  # switching function output: Q15 in [-1, 1]
+SW_FRAC = 14  # finest switching-function output format: Q14, so +-1.0 fits int16
+SW_MIN_FRAC = 12  # coarsest allowed
+KAPPA_MIN_FRAC = 2  # kappa in at least Q2 of duty
+TANH_ERROR = 7e-4  # |LUT tanh - tanh| (interpolation 4e-4; 1 - tanh(4) beyond the table)
+CONT_ERROR = 2.0**-15  # 1 - 1/(1 + |sigma|) with |sigma| in Q8
 TANH_LUT_SEGMENTS = 64  # tanh(t) on t in [0, 4): 16 segments per unit, linear interpolation
 TANH_LUT_RANGE = 4.0
-GAIN_PRECISION_LSB = 0.5  # proven bound on the constants' rounding error, duty LSB, at the envelope corner
+GAIN_PRECISION_LSB = 0.7  # proven bound on the constants' rounding error, duty LSB, at the envelope corner
 SIGMA_PRECISION_LSB = 0.3  # same for s/Delta, in duty LSB after multiplication by kappa (sw has slope <= 1)
 
 
@@ -50,6 +54,7 @@ class QSignal:
     name: str
     bound: float
     frac: int
+    clamped: bool = True  # False: the full int16 range is proven safe, the step takes it as is
 
     @property
     def limit_q(self) -> int:
@@ -97,8 +102,18 @@ class QLaw:
     lin: QDot  # -K x (+ ff r): duty units in Q(acc_frac)
     sigma: QDot | None  # s / Delta in Q(sigma.acc_frac)
     kappa: float  # switching amplitude, duty units
-    kappa_q: int  # int16, Q(acc_frac - 15): kappa_q * sw_q15 is in Q(acc_frac)
+    kappa_q: int  # int16 in Q(acc_frac - sw_frac): kappa_q * sw is in Q(acc_frac)
     Delta: float
+    sw_frac: int  # the switching function's output format, Q(sw_frac), 1.0 = 2^sw_frac
+
+    def error_bound(self, acc_frac: int) -> float:
+        """Proven bound, in duty LSB, of |fixed-point sum - exact law| before the final rounding."""
+        err = self.lin.error_bound
+        if self.sigma is not None:
+            kq = self.kappa_q / 2.0 ** (acc_frac - self.sw_frac)
+            sw_err = {"tanh": TANH_ERROR, "cont": CONT_ERROR}.get(self.switching, 0.0) + 2.0**-self.sw_frac
+            err += abs(kq - self.kappa) + abs(kq) * (self.sigma.error_bound + sw_err)
+        return err
 
 
 @dataclass(frozen=True)
@@ -114,6 +129,7 @@ class FixedPoint:
     duty_per_volt: float  # pwm_top / supply_voltage
     duty_limit: int
     sigma_out_frac: int  # telemetry: sigma = s/Delta as int16 in Q(sigma_out_frac)
+    error_bound: float  # proven |fixed-point - exact| of each wheel's duty before rounding, LSB (< 1)
     tanh_lut: tuple[int, ...]  # Q15 values of tanh at the LUT knots (empty unless used)
 
 
@@ -141,6 +157,9 @@ def signals_for(envelope: dict) -> dict[str, QSignal]:
         sig[a] = QSignal(a, float(envelope[key]), f)
         sig[b] = QSignal(b, float(envelope[key]), f)
     sig["ddphi_r"] = QSignal("ddphi_r", float(envelope["ddphi"]), _frac_for(envelope["ddphi"], "ddphi"))
+    # the tracking errors, formed in int32 and clamped to the sum of the two bounds
+    sig["z0"] = QSignal("z0", 2 * sig["phi"].bound, sig["phi"].frac)
+    sig["z1"] = QSignal("z1", 2 * sig["dphi"].bound, sig["dphi"].frac)
     return sig
 
 
@@ -158,13 +177,6 @@ def _law_terms(law: Law, scale: float) -> tuple[list[tuple[str, float]], list[tu
 
 
 def _signal_of(name: str, signals: dict[str, QSignal]) -> QSignal:
-    # z0 = phi - phi_r has phi's format and twice its bound; z1 likewise
-    if name == "z0":
-        s = signals["phi"]
-        return QSignal("z0", 2 * s.bound, s.frac)
-    if name == "z1":
-        s = signals["dphi"]
-        return QSignal("z1", 2 * s.bound, s.frac)
     return signals[name]
 
 
@@ -203,7 +215,7 @@ def _largest_frac(pairs, signals, extra_bound: float, what: str, budget: float, 
                 ok = False
         # interval bound of the sum, with the constants as rounded (+1 for the rounding of extras)
         bound = sum(abs(_rounded(g, a - _signal_of(n, signals).frac)) * _signal_of(n, signals).bound for n, g in pairs)
-        if (bound + extra_bound) * 2.0**a + 1 > INT32_MAX:
+        if (bound + extra_bound + 0.5) * 2.0**a + 1 > INT32_MAX:  # + half: the rounding add
             ok = False
         if ok:
             best = a
@@ -221,9 +233,46 @@ def _largest_frac(pairs, signals, extra_bound: float, what: str, budget: float, 
     return best
 
 
+def _drop_needless_clamps(signals: dict[str, QSignal], qlaws: dict[str, QLaw], a: int) -> dict[str, QSignal]:
+    """Unclamp every input whose whole int16 range keeps every accumulator inside int32.
+
+    Such an input needs no clamp for the overflow proof, and without one the law
+    is exact beyond the envelope too (the duty clamp then saturates the output).
+    """
+    def worst(sigs, dot: QDot, extra: float) -> float:
+        total = 0.0
+        for t in dot.terms:
+            s = sigs[t.signal]
+            rng = s.bound if s.clamped else 32768 / 2.0**s.frac
+            total += abs(t.q) * rng * 2.0**s.frac
+        return total + extra
+
+    def fits(sigs: dict[str, QSignal]) -> bool:
+        lin = sum(worst(sigs, q.lin, abs(q.kappa_q) * 2.0**q.sw_frac) for q in qlaws.values())
+        if lin + 2.0 ** (a - 1) + 1 > INT32_MAX:
+            return False
+        return all(worst(sigs, q.sigma, 0.0) + 2.0 ** (q.sigma.acc_frac - 1) + 1 <= INT32_MAX for q in qlaws.values() if q.sigma)
+
+    out = dict(signals)
+    for name in BALANCE_SIGNALS + ("ddphi_r",):  # phi, phi_r, dphi, dphi_r form int16 differences: clamped
+        trial = dict(out)
+        trial[name] = QSignal(name, out[name].bound, out[name].frac, clamped=False)
+        if fits(trial):
+            out = trial
+    return out
+
+
+def _byte_aligned(a_max: int, precise_enough) -> int:
+    """Prefer an accumulator format that is a whole number of bytes (cheap shifts on AVR)."""
+    for cand in (24, 16, 8):
+        if cand <= a_max and precise_enough(cand):
+            return cand
+    return a_max
+
+
 def _tanh_lut() -> tuple[int, ...]:
     step = TANH_LUT_RANGE / TANH_LUT_SEGMENTS
-    return tuple(min(INT16_MAX, int(math.floor(math.tanh(i * step) * 2**SW_FRAC + 0.5))) for i in range(TANH_LUT_SEGMENTS + 1))
+    return tuple(min(INT16_MAX, int(math.floor(math.tanh(i * step) * 2**15 + 0.5))) for i in range(TANH_LUT_SEGMENTS + 1))
 
 
 def quantise(doc: dict, balance: str, steering: str | None = "steering") -> FixedPoint:
@@ -260,28 +309,51 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
     kappas = {k: (law.kappa * scale if not law.is_linear else 0.0) for k, law in laws.items()}
     # one accumulator format for both laws: duty_l = acc1 - acc2 must also fit int32
     all_lin = [p for lin, _ in pieces.values() for p in lin]
-    a = _largest_frac(all_lin, signals, sum(kappas.values()), "wheel-duty accumulator", GAIN_PRECISION_LSB, "duty LSB")
-    for k, kap in kappas.items():
-        if kap * 2.0 ** (a - SW_FRAC) >= INT16_MAX + 0.5:
-            a = min(a, int(math.floor(math.log2(INT16_MAX / kap))) + SW_FRAC)
+    a_max = _largest_frac(all_lin, signals, sum(kappas.values()), "wheel-duty accumulator", GAIN_PRECISION_LSB, "duty LSB")
+    a = _byte_aligned(a_max, lambda c: _dot(all_lin, signals, c).error_bound <= GAIN_PRECISION_LSB)
     qlaws = {}
-    sigma_bounds = []
     for k, law in laws.items():
         lin, sig = pieces[k]
-        qsig = None
+        kap = kappas[k]
+        qsig, sw_frac, kappa_q = None, SW_FRAC, 0
         if sig:
             a_s = _largest_frac(
-                sig, signals, 0.0, f"{k} sliding variable s/Delta", SIGMA_PRECISION_LSB / max(kappas[k], 1e-9), "units of s/Delta"
+                sig, signals, 0.0, f"{k} sliding variable s/Delta", SIGMA_PRECISION_LSB / max(kap, 1e-9), "units of s/Delta"
             )
-            if a_s < SW_FRAC:
-                raise QuantisationError(f"{k} sliding variable s/Delta needs Q{a_s} < Q15: Delta = {law.Delta:g} is too small for the envelope")
+            if a_s < SW_MIN_FRAC:
+                raise QuantisationError(
+                    f"{k} sliding variable s/Delta needs Q{a_s} < Q{SW_MIN_FRAC}: Delta = {law.Delta:g} is too small for the envelope"
+                )
+            # switching output in Q(sw_frac), sw_frac <= a - KAPPA_MIN_FRAC; prefer a_s - sw_frac a whole
+            # number of bytes (a byte move instead of a shift loop on AVR), giving up sigma bits if needed
+            cap = min(SW_FRAC, a - KAPPA_MIN_FRAC)
+            budget = SIGMA_PRECISION_LSB / max(kap, 1e-9)
+            choice = None
+            for a_try in range(a_s, max(SW_MIN_FRAC, a_s - 7) - 1, -1):
+                f = next((f for f in range(cap, SW_MIN_FRAC - 1, -1) if (a_try - f) % 8 == 0), None)
+                if f is not None and _dot(sig, signals, a_try).error_bound <= budget:
+                    choice = (a_try, f)
+                    break
+            a_s, sw_frac = choice if choice else (a_s, cap)
             qsig = _dot(sig, signals, a_s)
-            sigma_bounds.append(qsig.bound)
-        kap = kappas[k]
-        kappa_q = int(math.floor(kap * 2.0 ** (a - SW_FRAC) + 0.5))
-        qlaws[k] = QLaw(law.subsystem, law.switching if not law.is_linear else "none", _dot(lin, signals, a), qsig, kap, kappa_q, law.Delta)
+            if sw_frac < SW_MIN_FRAC:
+                raise QuantisationError(f"{k}: accumulator Q{a} leaves no room for kappa = {kap:g} duty in Q{a - sw_frac}")
+            kappa_q = _quantum(kap, a - sw_frac)
+            if abs(kappa_q) > INT16_MAX:
+                raise QuantisationError(f"{k}: kappa = {kap:g} duty does not fit int16 in Q{a - sw_frac}")
+        qlaws[k] = QLaw(
+            law.subsystem, law.switching if not law.is_linear else "none", _dot(lin, signals, a), qsig, kap, kappa_q, law.Delta, sw_frac
+        )
+    total = sum(q.error_bound(a) for q in qlaws.values())  # duty = u1 -+ u2: the errors add
+    if total >= 1.0:
+        raise QuantisationError(
+            f"the fixed-point step may differ from the exact law by {total:.3g} duty LSB before rounding "
+            "(must stay below 1); narrow the [envelope] or widen the boundary layer"
+        )
+    signals = _drop_needless_clamps(signals, qlaws, a)
     uses_tanh = any(q.switching == "tanh" for q in qlaws.values())
-    sigma_out = _frac_for(max(sigma_bounds), "sigma") if sigma_bounds else 15
+    bal_sigma = qlaws["balance"].sigma
+    sigma_out = max(0, bal_sigma.acc_frac - 16) if bal_sigma else 0
     return FixedPoint(
         balance_name=balance,
         steering_name=steering,
@@ -292,5 +364,6 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
         duty_per_volt=duty_per_volt,
         duty_limit=int(act["duty_limit"]),
         sigma_out_frac=sigma_out,
+        error_bound=total,
         tanh_lut=_tanh_lut() if uses_tanh else (),
     )

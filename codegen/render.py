@@ -19,9 +19,10 @@ from . import __version__
 from .estimator import estimator_scales
 from .fsutil import write_atomic
 from .gains import canonical_bytes, sha256_of
-from .quantise import SW_FRAC, TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw, quantise
+from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw, quantise
 
 TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
 TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
 CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c")
 
@@ -100,7 +101,10 @@ def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: d
         "lin_error": _f(law.lin.error_bound, 3),
         "has_sigma": law.sigma is not None,
         "kappa_q": str(law.kappa_q),
-        "kappa_qfmt": f"Q{fp.acc_frac - SW_FRAC}",
+        "kappa_qfmt": f"Q{fp.acc_frac - law.sw_frac}",
+        "sw_frac": str(law.sw_frac),
+        "sw_one": str(2**law.sw_frac),
+        "sw_from_q15": str(15 - law.sw_frac),
         "kappa_real": _f(law.kappa),
         "kappa_volts": _f(law.kappa / scale),
         "kappa_cfloat": _cfloat(law.kappa),
@@ -108,15 +112,24 @@ def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: d
     }
     used = [t.signal for t in law.lin.terms] + ([t.signal for t in law.sigma.terms] if law.sigma else [])
     z_parts = {"z0": ("phi", "phi_r"), "z1": ("dphi", "dphi_r")}
-    ctx["z"] = [{"name": z, "a": z_parts[z][0], "b": z_parts[z][1]} for z in ("z0", "z1") if z in used]
-    raw = set(used) - set(z_parts)
-    for z in ctx["z"]:
-        raw |= {z["a"], z["b"]}
+    ctx["z"] = [
+        {"name": z, "NAME": z.upper(), "a": z_parts[z][0], "b": z_parts[z][1], "bound_cfloat": _cfloat(fp.signals[z].bound)}
+        for z in ("z0", "z1")
+        if z in used
+    ]
+    # z = phi - phi_r is an int16 difference of clamped inputs: the format holds twice the bound
+    used += [p for z in ctx["z"] for p in (z["a"], z["b"])]
     order = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi", "phi_r", "dphi_r", "ddphi_r")
     ctx["inputs"] = [
-        {"name": n, "NAME": n.upper(), "src": ("r->" if n.endswith("_r") else "x->") + n, "bound_cfloat": _cfloat(fp.signals[n].bound)}
+        {
+            "name": n,
+            "NAME": n.upper(),
+            "src": ("r->" if n.endswith("_r") else "x->") + n,
+            "bound_cfloat": _cfloat(fp.signals[n].bound),
+            "clamped": fp.signals[n].clamped or n in Z_PARTS,
+        }
         for n in order
-        if n in raw
+        if n in used
     ]
     if law.sigma is not None:
         ctx.update(
@@ -126,6 +139,7 @@ def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: d
                 "sigma_bound": _f(law.sigma.bound),
                 "sigma_error": _f(law.sigma.error_bound, 3),
                 "sigma_shift_out": str(law.sigma.acc_frac - fp.sigma_out_frac),
+                "sw_shift": str(law.sigma.acc_frac - law.sw_frac),
                 "delta_cfloat": _cfloat(law.Delta),
             }
         )
@@ -153,6 +167,7 @@ def build_context(doc: dict, fp: FixedPoint) -> dict:
                 "bound_cfloat": _cfloat(s.bound),
                 "unit": UNITS[name],
                 "lsb": _f(2.0 ** -s.frac, 4),
+                "clamp_doc": "clamped on entry" if s.clamped else "full int16 range proven safe: not clamped",
             }
         )
     bal = doc["controllers"][fp.balance_name]
@@ -174,6 +189,7 @@ def build_context(doc: dict, fp: FixedPoint) -> dict:
         "half_duty_per_volt": _f(fp.duty_per_volt / 2),
         "acc_frac": str(fp.acc_frac),
         "sigma_out_frac": str(fp.sigma_out_frac),
+        "error_bound": _f(fp.error_bound, 3),
         "sigma_out_scale": _cfloat(2.0**fp.sigma_out_frac),
         "signals": signals,
         "balance": _law_context("bal", fp.balance, fp, fp.balance_name, bal),
@@ -205,7 +221,6 @@ def build_context(doc: dict, fp: FixedPoint) -> dict:
             "psi_extra": str(est["psi_extra"]),
             "rate_b": str(est["rate_b"]),
             "cf_c": str(est["cf_c"]),
-            "cf_diff_lim": str(est["cf_diff_lim"]),
             "cpr": str(doc["sensors"]["encoder_cpr"]),
             "rate_tau": _f(doc["sensors"]["rate_tau"]),
             "filter_tau": _f(doc["sensors"]["filter_tau"]),

@@ -29,8 +29,14 @@ uint16_t hal_cycles_since(uint16_t start);
 /* Longest interrupt handler seen since the last call, in CPU cycles (host: 0). */
 uint16_t hal_isr_cycles_max(void);
 
-/* Which link this build/run uses: TWSBR_LINK_SERIAL or TWSBR_LINK_CAN. */
+/* Which link this build/run uses: TWSBR_LINK_SERIAL or TWSBR_LINK_CAN.  A target
+ * whose link is fixed at build time defines TWSBR_LINK_KIND, and the other link's
+ * code drops out of the image. */
+#if defined(TWSBR_LINK_KIND)
+#define hal_link_kind() ((uint8_t)(TWSBR_LINK_KIND))
+#else
 uint8_t hal_link_kind(void);
+#endif
 
 /* Serial link: next received byte or -1; blocking write of n bytes. */
 int16_t hal_link_read(void);

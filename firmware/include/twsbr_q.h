@@ -12,8 +12,15 @@
 
 #include <stdint.h>
 
+/* The kernels are tiny and on the hot path: force inlining (-Os would call them). */
+#if defined(__GNUC__)
+#define TWSBR_INLINE static inline __attribute__((always_inline))
+#else
+#define TWSBR_INLINE static inline
+#endif
+
 /* Clamp an int16 input to +-lim (lim >= 0).  Saturating: never wraps. */
-static inline int16_t twsbr_clamp_i16(int16_t v, int16_t lim)
+TWSBR_INLINE int16_t twsbr_clamp_i16(int16_t v, int16_t lim)
 {
     if (v > lim) {
         return lim;
@@ -24,20 +31,20 @@ static inline int16_t twsbr_clamp_i16(int16_t v, int16_t lim)
     return v;
 }
 
-/* Q(a) -> Q(a - n) with round half away from zero, 0 < n < 31.  Exact for every
- * v > INT32_MIN (the addition is done in uint32); callers' interval bounds keep
- * |v| < 2^31 - 1. */
-static inline int32_t twsbr_rshift_round_q31(int32_t v, uint8_t n)
+/* Q(a) -> Q(a - n) rounding to nearest, ties towards +infinity, 0 < n < 31:
+ * floor((v + 2^(n-1)) / 2^n) computed on v + 2^31 >= 0 as an unsigned value, so
+ * no signed shift is involved (implementation-defined in C99) and no branch
+ * either.  Exact for v <= 2^31 - 1 - 2^(n-1); the callers' interval bounds
+ * guarantee it. */
+TWSBR_INLINE int32_t twsbr_rshift_round_q31(int32_t v, uint8_t n)
 {
-    const uint32_t half = (uint32_t)1 << (n - 1u);
-    if (v >= 0) {
-        return (int32_t)(((uint32_t)v + half) >> n);
-    }
-    return -(int32_t)(((uint32_t)(-v) + half) >> n);
+    const uint32_t bias = (uint32_t)1 << 31; /* a multiple of 2^n */
+    const uint32_t u = ((uint32_t)v + bias + ((uint32_t)1 << (n - 1u))) >> n;
+    return (int32_t)(u - (bias >> n));
 }
 
 /* Saturating narrow of an int32 to +-lim (lim <= 32767): the wheel duty clamp. */
-static inline int16_t twsbr_sat_i32_i16(int32_t v, int16_t lim)
+TWSBR_INLINE int16_t twsbr_sat_i32_i16(int32_t v, int16_t lim)
 {
     if (v > (int32_t)lim) {
         return lim;
@@ -48,36 +55,111 @@ static inline int16_t twsbr_sat_i32_i16(int32_t v, int16_t lim)
     return (int16_t)v;
 }
 
-/* Signed 16 x 16 -> 32 product.  Exact: |a * b| <= 2^30 always fits. */
-static inline int32_t twsbr_mul_q(int16_t a, int16_t b)
+/* Signed 16 x 16 -> 32 multiply-accumulate: acc + a * b.  The product is exact
+ * (|a * b| <= 2^30); the caller's interval bound keeps the sum inside int32.
+ * On AVR with a hardware multiplier it is the MUL/MULS/MULSU sequence of
+ * Atmel's AVR201 (19 cycles) instead of a call to libgcc's __mulhisi3; the
+ * result is bit-identical to the C expression used on every other target. */
+TWSBR_INLINE int32_t twsbr_mac_q(int32_t acc, int16_t a, int16_t b)
 {
-    return (int32_t)a * (int32_t)b;
+#if defined(__AVR_HAVE_MUL__)
+    __asm__("muls %B[a], %B[b]\n\t" /* ah * bh, signed, at bytes 2..3 */
+            "add %C[acc], r0\n\t"
+            "adc %D[acc], r1\n\t"
+            "mul %A[a], %A[b]\n\t" /* al * bl, unsigned, at bytes 0..1 */
+            "add %A[acc], r0\n\t"
+            "adc %B[acc], r1\n\t"
+            "adc %C[acc], %[z]\n\t"
+            "adc %D[acc], %[z]\n\t"
+            "mulsu %B[a], %A[b]\n\t" /* ah * bl at bytes 1..2, sign into byte 3 */
+            "sbc %D[acc], %[z]\n\t"
+            "add %B[acc], r0\n\t"
+            "adc %C[acc], r1\n\t"
+            "adc %D[acc], %[z]\n\t"
+            "mulsu %B[b], %A[a]\n\t" /* bh * al likewise */
+            "sbc %D[acc], %[z]\n\t"
+            "add %B[acc], r0\n\t"
+            "adc %C[acc], r1\n\t"
+            "adc %D[acc], %[z]\n\t"
+            "clr r1"
+            : [acc] "+r"(acc)
+            : [a] "a"(a), [b] "a"(b), [z] "r"((uint8_t)0));
+    return acc;
+#else
+    return acc + (int32_t)a * (int32_t)b;
+#endif
 }
 
-/* Q15 "one": the switching functions return int32 in [-TWSBR_Q15_ONE, TWSBR_Q15_ONE]. */
+/* Signed 16 x 16 -> 32 product a * b, exact (AVR201's muls16x16_32 on AVR). */
+TWSBR_INLINE int32_t twsbr_mul_q(int16_t a, int16_t b)
+{
+#if defined(__AVR_HAVE_MUL__)
+    int32_t p;
+    __asm__("muls %B[a], %B[b]\n\t"
+            "movw %C[p], r0\n\t"
+            "mul %A[a], %A[b]\n\t"
+            "movw %A[p], r0\n\t"
+            "mulsu %B[a], %A[b]\n\t"
+            "sbc %D[p], %[z]\n\t"
+            "add %B[p], r0\n\t"
+            "adc %C[p], r1\n\t"
+            "adc %D[p], %[z]\n\t"
+            "mulsu %B[b], %A[a]\n\t"
+            "sbc %D[p], %[z]\n\t"
+            "add %B[p], r0\n\t"
+            "adc %C[p], r1\n\t"
+            "adc %D[p], %[z]\n\t"
+            "clr r1"
+            : [p] "=&r"(p)
+            : [a] "a"(a), [b] "a"(b), [z] "r"((uint8_t)0));
+    return p;
+#else
+    return (int32_t)a * (int32_t)b;
+#endif
+}
+
+/* Round Q(f + n) to Qn duty and saturate to +-lim (lim <= 32767), raising `bit`
+ * in *flags when it clamps: the wheel output.  Same bounds as twsbr_rshift_round_q31. */
+TWSBR_INLINE int16_t twsbr_duty_q(int32_t acc, uint8_t n, int16_t lim, uint8_t *flags, uint8_t bit)
+{
+    const int32_t d = twsbr_rshift_round_q31(acc, n);
+    if (d > lim) {
+        *flags |= bit;
+        return lim;
+    }
+    if (d < -lim) {
+        *flags |= bit;
+        return (int16_t)-lim;
+    }
+    return (int16_t)d;
+}
+
+/* The switching functions return int16 in [-one, one], one = 2^f <= 2^14: the value in Qf. */
+
+/* sgn(s) in Qf: exactly -one, 0 or +one. */
+TWSBR_INLINE int16_t twsbr_sgn_q(int32_t s, int16_t one)
+{
+    return (s > 0) ? one : ((s < 0) ? (int16_t)-one : 0);
+}
+
+/* sat(sigma) in Qf for sigma = s/Delta in Q(f + n): rounding shift by n, then a
+ * saturating clamp to [-one, one]. */
+TWSBR_INLINE int16_t twsbr_sat_q(int32_t sigma, uint8_t n, int16_t one)
+{
+    const int32_t r = (n > 0u) ? twsbr_rshift_round_q31(sigma, n) : sigma;
+    if (r > one) {
+        return one;
+    }
+    if (r < -one) {
+        return (int16_t)-one;
+    }
+    return (int16_t)r;
+}
+
 #define TWSBR_Q15_ONE ((int32_t)32768)
 
-/* sgn(s) in Q15: exactly -1, 0 or +1. */
-static inline int32_t twsbr_sgn_q15(int32_t s)
-{
-    return (s > 0) ? TWSBR_Q15_ONE : ((s < 0) ? -TWSBR_Q15_ONE : 0);
-}
-
-/* sat(sigma) in Q15 for sigma = s/Delta in Q(n), n >= 15: saturating clamp to [-1, 1]. */
-static inline int32_t twsbr_sat_q15(int32_t sigma, uint8_t n)
-{
-    int32_t r = (n > 15u) ? twsbr_rshift_round_q31(sigma, (uint8_t)(n - 15u)) : sigma;
-    if (r > TWSBR_Q15_ONE) {
-        return TWSBR_Q15_ONE;
-    }
-    if (r < -TWSBR_Q15_ONE) {
-        return -TWSBR_Q15_ONE;
-    }
-    return r;
-}
-
 /* |sigma| in Q(n) -> Q(m), m <= n, saturated at cap.  Used by tanh and cont. */
-static inline uint32_t twsbr_abs_to_q(int32_t sigma, uint8_t n, uint8_t m, uint32_t cap)
+TWSBR_INLINE uint32_t twsbr_abs_to_q(int32_t sigma, uint8_t n, uint8_t m, uint32_t cap)
 {
     uint32_t a = (sigma >= 0) ? (uint32_t)sigma : (uint32_t)(-sigma);
     if (n > m) {
@@ -90,7 +172,7 @@ static inline uint32_t twsbr_abs_to_q(int32_t sigma, uint8_t n, uint8_t m, uint3
 /* s/(|s| + Delta) = sigma/(|sigma| + 1) in Q15, sigma in Q(n), n >= 8.
  * Computed as 1 - 1/(1 + |sigma|) with |sigma| in Q8 capped at 2^24 (sigma < 65536):
  * one 32-bit division, error below 2^-15 + 2^-24. */
-static inline int32_t twsbr_cont_q15(int32_t sigma, uint8_t n)
+TWSBR_INLINE int32_t twsbr_cont_q15(int32_t sigma, uint8_t n)
 {
     const uint32_t t = twsbr_abs_to_q(sigma, n, 8u, (uint32_t)1 << 24);
     const uint32_t d = t + 256u;

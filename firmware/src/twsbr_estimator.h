@@ -8,8 +8,8 @@
 
 typedef struct {
     int16_t prev_l, prev_r; /* last encoder counters */
-    int32_t sum, dif;       /* accumulated ticks_l + ticks_r, ticks_r - ticks_l (clamped) */
-    int32_t dtheta, dphi;   /* low-passed rates, Q of the state */
+    int16_t sum, dif;       /* accumulated ticks_l + ticks_r, ticks_r - ticks_l (clamped) */
+    int16_t dtheta, dphi;   /* low-passed rates, Q of the state */
     int32_t psi_hi;         /* pitch integrator, Q(TWSBR_EST_PSI_HI_FRAC) */
     uint8_t started;
 } twsbr_est_t;

@@ -210,7 +210,7 @@ static void on_tick(void)
         m.id = TWSBR_MSG_HEARTBEAT_FW;
         m.u.heartbeat_fw.status = status_bits();
         m.u.heartbeat_fw.faults = rt.faults;
-        m.u.heartbeat_fw.rx_bad = twsbr_link_rejected(&rt.rx.count);
+        m.u.heartbeat_fw.rx_bad = rt.rx.count.rejected;
         send(&m);
     }
 }
@@ -225,7 +225,7 @@ void twsbr_rt_init(void)
 
 void twsbr_rt_poll(void)
 {
-    twsbr_msg_t m;
+    twsbr_msg_t m = {0, 0, {{0, 0, 0}}};
     uint8_t busy = 0;
     if (hal_link_kind() == TWSBR_LINK_CAN) {
         uint16_t id;
