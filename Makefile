@@ -5,7 +5,9 @@ TWSBR  := $(VENV)/bin/twsbr
 ROBOT  ?= robots/paper.toml
 BUILD  ?= build
 
-.PHONY: setup run synth audit test clean
+GEN    := firmware/generated
+
+.PHONY: setup run synth audit firmware check-generated bench test clean
 
 setup: $(VENV)/.twsbr-installed
 $(VENV)/.twsbr-installed: pyproject.toml tools/bootstrap.sh
@@ -19,6 +21,17 @@ synth: setup
 
 audit: setup
 	$(TWSBR) audit --robot $(ROBOT)
+
+firmware: setup                 ## synth + render into firmware/generated/ + build host, AVR, Cortex-M3
+	$(TWSBR) synth --robot $(ROBOT) -o $(BUILD)/gains.json
+	$(TWSBR) render --gains $(BUILD)/gains.json -o $(GEN) --copy-gains
+	$(TWSBR) build --gen $(GEN) -o $(BUILD)/fw --target host,avr,arm,sim
+
+check-generated: setup          ## fail when firmware/generated/ is stale
+	$(TWSBR) check-generated --robot $(ROBOT) --gen $(GEN)
+
+bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr
+	$(PY) bench/bench_step.py
 
 test: setup                     ## the test suite
 	$(PY) -m pytest -q

@@ -7,8 +7,10 @@ Cortex-M3 (arm-none-eabi-gcc), always with ``-std=c99 -Wall -Wextra -Werror
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import TwsbrError
@@ -16,8 +18,20 @@ from .errors import TwsbrError
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE = ROOT / "firmware"
 GENERATED = FIRMWARE / "generated"
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wshadow", "-Wconversion", "-Wno-sign-conversion"]
-SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-g"]
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wshadow"]
+HOST_EXTRA = ["-Wconversion", "-Wno-sign-conversion"]
+SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+AVR_MCU = "atmega328p"
+AVR_F_CPU = 16_000_000
+AVR_FLAGS = [f"-mmcu={AVR_MCU}", f"-DF_CPU={AVR_F_CPU}UL", "-Os", "-ffunction-sections", "-fdata-sections"]
+# the runtime (not the controller: it is cycle-critical) gets the size optimisations
+AVR_SIZE_FLAGS = ["-mcall-prologues", "-flto"]
+ARM_FLAGS = ["-mcpu=cortex-m3", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
+SIMAVR_FLAGS = ["-I/usr/include/simavr", "-I/usr/include/simavr/parts"]
+SIMAVR_LIBS = ["-lsimavr", "-lsimavrparts", "-lelf"]
+LINKS = {"serial": 0, "can": 1}
+
+RUNTIME_SOURCES = ("src/twsbr_runtime.c", "src/twsbr_estimator.c")
 
 
 class BuildError(TwsbrError):
@@ -34,8 +48,14 @@ def tool(name: str) -> str:
     """
     path = shutil.which(name)
     if path is None:
-        pkg = {"avr-gcc": "gcc-avr", "avr-objcopy": "binutils-avr", "avr-size": "binutils-avr",
-               "arm-none-eabi-gcc": "gcc-arm-none-eabi", "avrdude": "avrdude"}.get(name, name)
+        pkg = {
+            "avr-gcc": "gcc-avr",
+            "avr-objcopy": "binutils-avr",
+            "avr-size": "binutils-avr",
+            "arm-none-eabi-gcc": "gcc-arm-none-eabi",
+            "arm-none-eabi-size": "binutils-arm-none-eabi",
+            "avrdude": "avrdude",
+        }.get(name, name)
         raise BuildError(f"{name} not found: install the Debian package {pkg} (tools/bootstrap.sh does)")
     return path
 
@@ -43,22 +63,125 @@ def tool(name: str) -> str:
 def run(cmd: list[str], what: str) -> str:
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise BuildError(f"{what} failed ({' '.join(cmd[:1])} exit {proc.returncode}):\n{proc.stdout}{proc.stderr}")
+        raise BuildError(f"{what} failed ({Path(cmd[0]).name} exit {proc.returncode}):\n{proc.stdout}{proc.stderr}")
     return proc.stdout
 
 
-def includes(gen_dir: Path) -> list[str]:
-    return [f"-I{gen_dir}", f"-I{FIRMWARE / 'include'}"]
+def _includes(gen_dir: Path) -> list[str]:
+    return [f"-I{gen_dir}", f"-I{FIRMWARE / 'include'}", f"-I{FIRMWARE / 'src'}"]
 
 
-def controller_sources(gen_dir: Path) -> list[str]:
-    return [str(gen_dir / "twsbr_ctrl_q.c"), str(gen_dir / "twsbr_ctrl_f.c")]
+def _check_generated(gen_dir: Path) -> None:
+    for f in ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_proto.h", "twsbr_proto.c"):
+        if not (gen_dir / f).is_file():
+            raise BuildError(f"{gen_dir / f} is missing: run `twsbr render` (or `make firmware`) first")
 
 
-def build_host_program(gen_dir: Path, sources: list[Path | str], out: Path, sanitize: bool = False, opt: str = "-O2") -> Path:
-    """Link ``sources`` with the generated controller into a host executable."""
+@dataclass(frozen=True)
+class Image:
+    """A built firmware image and its size."""
+
+    target: str
+    elf: Path
+    hex: Path | None
+    flash: int  # bytes of flash (text + data)
+    ram: int  # bytes of static RAM (data + bss)
+
+
+def _size(size_tool: str, elf: Path) -> tuple[int, int]:
+    out = run([tool(size_tool), "-A", str(elf)], "size report")
+    sec = {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", out, re.M)}
+    text, data, bss = sec.get(".text", 0), sec.get(".data", 0), sec.get(".bss", 0)
+    return text + data, data + bss
+
+
+def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool = False, runtime: bool = False) -> Path:
+    """Link ``sources`` with the generated controller (and the runtime) into a host executable."""
+    gen_dir = Path(gen_dir)
+    _check_generated(gen_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [tool("gcc"), *STRICT, opt, *(SANITIZE if sanitize else []), *includes(gen_dir),
-           *controller_sources(gen_dir), *map(str, sources), "-lm", "-o", str(out)]
+    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_ctrl_f.c", gen_dir / "twsbr_proto.c"]
+    if runtime:
+        srcs += [FIRMWARE / s for s in RUNTIME_SOURCES]
+    cmd = [tool("gcc"), *STRICT, *HOST_EXTRA, "-O2", *(SANITIZE if sanitize else []), *_includes(gen_dir)]
+    cmd += [str(s) for s in srcs] + [str(s) for s in sources] + ["-lm", "-o", str(out)]
     run(cmd, f"host build of {out.name}")
     return out
+
+
+def build_host_firmware(gen_dir: Path, out_dir: Path, sanitize: bool = False) -> Path:
+    """The host HIL firmware: runtime + controller + hal/host (link chosen at run time)."""
+    name = "twsbr_fw_host_san" if sanitize else "twsbr_fw_host"
+    return build_host_program(gen_dir, [FIRMWARE / "hal/host/hal_host.c"], Path(out_dir) / name, sanitize, runtime=True)
+
+
+def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial") -> Image:
+    """The ATmega328P firmware: .elf, .hex and its flash/RAM use (avr-size)."""
+    gen_dir, out_dir = Path(gen_dir), Path(out_dir)
+    _check_generated(gen_dir)
+    if link not in LINKS:
+        raise BuildError(f"link {link!r}: expected one of {', '.join(LINKS)}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cc = tool("avr-gcc")
+    base = [cc, *STRICT, *AVR_FLAGS, f"-DTWSBR_LINK_KIND={LINKS[link]}", *_includes(gen_dir)]
+    objs = []
+    ctrl = out_dir / "twsbr_ctrl_q.o"
+    run(base + ["-c", str(gen_dir / "twsbr_ctrl_q.c"), "-o", str(ctrl)], "avr-gcc of the controller")
+    objs.append(ctrl)
+    rest = [gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES), FIRMWARE / "src/main.c", FIRMWARE / "hal/avr/hal_avr.c"]
+    if link == "can":
+        rest.append(FIRMWARE / "hal/avr/hal_mcp2515.c")
+    for src in rest:
+        o = out_dir / (src.stem + ".o")
+        run(base + AVR_SIZE_FLAGS + ["-c", str(src), "-o", str(o)], f"avr-gcc of {src.name}")
+        objs.append(o)
+    stem = "twsbr_fw_avr" if link == "serial" else "twsbr_fw_avr_can"
+    elf = out_dir / f"{stem}.elf"
+    run(base + AVR_SIZE_FLAGS + ["-Wl,--gc-sections", *map(str, objs), "-o", str(elf)], "avr-gcc link")
+    hexf = out_dir / f"{stem}.hex"
+    run([tool("avr-objcopy"), "-O", "ihex", "-R", ".eeprom", str(elf), str(hexf)], "avr-objcopy")
+    flash, ram = _size("avr-size", elf)
+    return Image("avr" if link == "serial" else "avr-can", elf, hexf, flash, ram)
+
+
+def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:
+    """The Cortex-M3 (LM3S6965) firmware, the second target."""
+    gen_dir, out_dir = Path(gen_dir), Path(out_dir)
+    _check_generated(gen_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    hal = FIRMWARE / "hal/cortexm"
+    elf = out_dir / "twsbr_fw_cm3.elf"
+    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES),
+            FIRMWARE / "src/main.c", hal / "hal_lm3s.c", hal / "startup_lm3s.c"]
+    cmd = [tool("arm-none-eabi-gcc"), *STRICT, *ARM_FLAGS, "-DTWSBR_LINK_KIND=0", *_includes(gen_dir), *map(str, srcs),
+           "-nostartfiles", f"-T{hal / 'lm3s6965.ld'}", "-Wl,--gc-sections", "--specs=nano.specs", "--specs=nosys.specs",
+           "-o", str(elf)]
+    run(cmd, "arm-none-eabi-gcc build")
+    flash, ram = _size("arm-none-eabi-size", elf)
+    return Image("cortex-m3", elf, None, flash, ram)
+
+
+def build_avr_program(gen_dir: Path, sources: list, out: Path, with_float: bool = True) -> Path:
+    """An AVR test or bench program linked with the generated controller (no runtime)."""
+    gen_dir = Path(gen_dir)
+    _check_generated(gen_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    srcs = [gen_dir / "twsbr_ctrl_q.c"] + ([gen_dir / "twsbr_ctrl_f.c"] if with_float else [])
+    cmd = [tool("avr-gcc"), *STRICT, *AVR_FLAGS, "-Wl,--gc-sections", *_includes(gen_dir), *map(str, srcs),
+           *map(str, sources), "-lm", "-o", str(out)]
+    run(cmd, f"avr-gcc of {out.name}")
+    return out
+
+
+def build_sim_tools(out_dir: Path) -> tuple[Path, Path]:
+    """Our libsimavr harness: the shared library (ctypes) and the command-line runner."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sim = FIRMWARE / "sim"
+    lib = out_dir / "libtwsbr_sim.so"
+    exe = out_dir / "twsbr_sim"
+    gcc = tool("gcc")
+    flags = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", *SIMAVR_FLAGS]
+    run([gcc, *flags, "-shared", "-fPIC", str(sim / "twsbr_sim.c"), *SIMAVR_LIBS, "-o", str(lib)], "simavr harness library")
+    run([gcc, *flags, str(sim / "twsbr_sim.c"), str(sim / "twsbr_sim_main.c"), *SIMAVR_LIBS, "-o", str(exe)], "simavr runner")
+    return lib, exe

@@ -79,6 +79,8 @@ def cmd_render(args) -> int:
     from .render import render
 
     doc = load_gains(args.gains)
+    args.controller = args.controller or doc["firmware"]["balance"]
+    args.steering = args.steering or doc["firmware"]["steering"]
     for name in [args.controller] + ([args.steering] if args.steering != "none" else []):
         entry = doc["controllers"].get(name)
         if entry is None:
@@ -105,6 +107,50 @@ def cmd_diff(args) -> int:
     new, new_name = read_source(args.new)
     print(f"--- {old_name}\n+++ {new_name}")
     print("\n".join(diff(old, new)))
+    return 0
+
+
+def cmd_build(args) -> int:
+    from . import build
+    from .fsutil import write_atomic
+
+    out = Path(args.output)
+    report = {}
+    for target in args.target.split(","):
+        if target == "host":
+            path = build.build_host_firmware(args.gen, out)
+            print(f"host       {path}")
+        elif target == "avr":
+            img = build.build_avr_firmware(args.gen, out, "serial")
+            report["avr"] = {"flash": img.flash, "ram": img.ram, "elf": img.elf.name, "hex": img.hex.name}
+            print(f"avr        {img.hex}  flash {img.flash} B of 32768, RAM {img.ram} B of 2048 (static)")
+        elif target == "avr-can":
+            img = build.build_avr_firmware(args.gen, out, "can")
+            report["avr-can"] = {"flash": img.flash, "ram": img.ram, "elf": img.elf.name, "hex": img.hex.name}
+            print(f"avr-can    {img.hex}  flash {img.flash} B, RAM {img.ram} B (static)")
+        elif target == "arm":
+            img = build.build_arm_firmware(args.gen, out)
+            report["cortex-m3"] = {"flash": img.flash, "ram": img.ram, "elf": img.elf.name}
+            print(f"cortex-m3  {img.elf}  flash {img.flash} B, RAM {img.ram} B (static)")
+        elif target == "sim":
+            lib, exe = build.build_sim_tools(out)
+            print(f"simavr     {lib} {exe}")
+        else:
+            raise TwsbrError(f"unknown target {target!r}; expected host, avr, avr-can, arm or sim")
+    if report:
+        write_atomic(out / "size.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
+    return 0
+
+
+def cmd_check_generated(args) -> int:
+    from .generated import check_generated
+
+    problems = check_generated(args.robot, Path(args.gen))
+    if problems:
+        print("firmware/generated is stale:\n  " + "\n  ".join(problems), file=sys.stderr)
+        print("regenerate with `make firmware` and commit the result", file=sys.stderr)
+        return 1
+    print(f"{args.gen} is up to date with {args.robot or DEFAULT_ROBOT}")
     return 0
 
 
@@ -140,8 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="render fixed-point and float C for a controller pair from gains.json")
     p.add_argument("--gains", type=Path, default=DEFAULT_GAINS, help="gains file (default build/gains.json)")
-    p.add_argument("--controller", default="lmi_smc", help="balance controller (default lmi_smc)")
-    p.add_argument("--steering", default="steering", help="steering controller, or 'none' (default steering)")
+    p.add_argument("--controller", help="balance controller (default: the robot file's [firmware] balance)")
+    p.add_argument("--steering", help="steering controller, or 'none' (default: [firmware] steering)")
     p.add_argument("-o", "--output", type=Path, default=Path("firmware/generated"), help="output directory")
     p.add_argument("--copy-gains", action="store_true", help="also copy gains.json next to the sources (the committed input record)")
     p.add_argument("--force", action="store_true", help="render controllers that fail at T")
@@ -151,6 +197,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("old", help="gains.json path, or a git revision (REV or REV:path; default path firmware/generated/gains.json)")
     p.add_argument("new", help="as OLD")
     p.set_defaults(func=cmd_diff)
+
+    p = sub.add_parser("build", help="compile the generated C for host, AVR and Cortex-M3; size report")
+    p.add_argument("--gen", type=Path, default=Path("firmware/generated"), help="generated sources (default firmware/generated)")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/fw"), help="output directory (default build/fw)")
+    p.add_argument("--target", default="host,avr,arm", help="comma list of host, avr, avr-can, arm, sim (default host,avr,arm)")
+    p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("check-generated", help="fail if firmware/generated is stale against the robot file and templates")
+    _robot_arg(p)
+    p.add_argument("--gen", type=Path, default=Path("firmware/generated"))
+    p.set_defaults(func=cmd_check_generated)
 
     p = sub.add_parser("run", help="the main job on a robot: synth, audit")
     _robot_arg(p)

@@ -123,6 +123,7 @@ def gains_document(syn: Synthesis) -> dict:
             "duty_limit": r.actuator.duty_limit,
         },
         "envelope": dict(r.envelope),
+        "firmware": dict(r.firmware),
         "safety": dict(r.safety),
         "sensors": dict(r.sensors),
         "model": {

@@ -131,10 +131,14 @@ def voltage_to_duty(v, supply_voltage: float, pwm_top: int, duty_limit: int):
     return (np.sign(d) * q).astype(np.int64)
 
 
-def step(balance: Law, steering: Law | None, x6, ref, limit: float) -> tuple[float, float, float]:
-    """One controller step on the full state: ``(v_l, v_r, s)`` with ``s`` the balance sliding variable."""
-    xb = x6[:4]
-    u1 = balance_u1(balance, xb)
-    u2 = steering_u2(steering, x6[4], x6[5], ref) if steering is not None else 0.0
-    v_l, v_r = wheel_voltages(u1, u2, limit)
-    return v_l, v_r, sliding_variable(balance, xb)
+def duties(balance: Law, steering: Law | None, x6, ref, actuator: dict):
+    """The whole step as the firmware computes it: signed PWM duties ``(duty_l, duty_r)``.
+
+    ``x6`` = [theta, psi, dtheta, dpsi, phi, dphi] and ``ref`` = [phi_r, dphi_r,
+    ddphi_r] in SI units (scalars or arrays); ``actuator`` is gains.json's block.
+    """
+    u1 = balance_u1(balance, x6[:4])
+    u2 = steering_u2(steering, x6[4], x6[5], ref) if steering is not None else 0.0 * u1
+    v_l, v_r = wheel_voltages(u1, u2, actuator["limit"])
+    args = (actuator["supply_voltage"], actuator["pwm_top"], actuator["duty_limit"])
+    return voltage_to_duty(v_l, *args), voltage_to_duty(v_r, *args)

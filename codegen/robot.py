@@ -203,6 +203,10 @@ TABLES: dict[str, dict[str, _Field]] = {
         "dphi": _Field("bound on |dphi| and |dphi_r|, rad/s", 10.0, "positive"),
         "ddphi": _Field("bound on |ddphi_r|, rad/s^2", 10.0, "positive"),
     },
+    "firmware": {
+        "balance": _Field("balance controller that `make firmware` renders", "lmi_smc", "text"),
+        "steering": _Field("steering controller that `make firmware` renders, or 'none'", "steering", "text"),
+    },
     "safety": {
         "tip_over": _Field("|psi| beyond which the motors are cut and the robot disarms, rad", 0.7, "positive"),
         "arm_max_pitch": _Field("largest |psi| at which arming is accepted, rad", 0.3, "positive"),
@@ -325,6 +329,7 @@ class Robot:
     matrices: str
     design: dict[str, dict[str, Any]]
     envelope: dict[str, float]
+    firmware: dict[str, str]
     safety: dict[str, Any]
     sensors: dict[str, Any]
     verify: dict[str, Any]
@@ -419,6 +424,7 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         matrices=tables["model"]["matrices"],
         design={name: tables[name] for name in design_tables},
         envelope=tables["envelope"],
+        firmware=tables["firmware"],
         safety=tables["safety"],
         sensors=tables["sensors"],
         verify=tables["verify"],

@@ -44,3 +44,11 @@ def paper_gains(paper_synthesis):
 @pytest.fixture(scope="session")
 def hoverboard_gains(hoverboard_synthesis):
     return json.loads(canonical_bytes(gains_document(hoverboard_synthesis)))
+
+
+@pytest.fixture(scope="session")
+def sim_tools(tmp_path_factory):
+    """Our libsimavr harness (library, runner), built once."""
+    from codegen.build import build_sim_tools
+
+    return build_sim_tools(tmp_path_factory.mktemp("sim"))

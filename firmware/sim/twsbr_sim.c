@@ -1,6 +1,7 @@
 /* twsbr_sim.c - see twsbr_sim.h. */
 #include "twsbr_sim.h"
 
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -21,6 +22,15 @@ struct twsbr_sim {
     int out_len;
     int xon;
 };
+
+/* simavr's loader and core log to stdout; keep stdout for the UART only */
+static void quiet_log(avr_t *avr, const int level, const char *format, va_list ap)
+{
+    (void)avr;
+    if (level <= LOG_ERROR) {
+        vfprintf(stderr, format, ap);
+    }
+}
 
 static void no_sleep(avr_t *avr, avr_cycle_count_t how_long)
 {
@@ -69,6 +79,7 @@ twsbr_sim_t *twsbr_sim_open(const char *elf, uint32_t freq)
     uint32_t flags = 0;
     twsbr_sim_t *s;
     memset(&fw, 0, sizeof fw);
+    avr_global_logger_set(quiet_log);
     if (elf_read_firmware(elf, &fw) != 0) {
         fprintf(stderr, "twsbr_sim: cannot read %s\n", elf);
         return NULL;

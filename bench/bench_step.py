@@ -1,0 +1,72 @@
+"""Benchmark (not a test): cycles of one controller step on the ATmega328P in simavr.
+
+For every controller pair that works at T it renders the C, builds
+bench/avr_step_bench.c for the ATmega328P, runs it in our libsimavr harness
+(cycle-accurate; Timer1 at clk/1 read around the call) and reports the fixed-point
+and float cycles, their ratio, and the whole firmware's flash and RAM (avr-size).
+Writes bench/out/step_cycles.json and prints a table.
+
+    python bench/bench_step.py [--gains build/gains.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from codegen.build import build_avr_firmware, build_avr_program, build_sim_tools  # noqa: E402
+from codegen.fsutil import write_atomic  # noqa: E402
+from codegen.gains import load_gains  # noqa: E402
+from codegen.render import render  # noqa: E402
+
+
+def measure(doc, balance, steering, work: Path, runner: Path) -> dict:
+    gen = work / f"gen_{balance}_{steering}"
+    render(doc, gen, balance, steering)
+    elf = build_avr_program(gen, [ROOT / "bench/avr_step_bench.c"], work / f"bench_{balance}_{steering}.elf")
+    out = subprocess.run([str(runner), str(elf), "1"], capture_output=True, text=True, check=True).stdout
+    res = {}
+    for variant, lo, hi in re.findall(r"(fixed|float) min (\d+) max (\d+)", out):
+        res[variant] = {"min": int(lo), "max": int(hi)}
+    img = build_avr_firmware(gen, work / f"fw_{balance}_{steering}")
+    res["ratio"] = res["float"]["min"] / res["fixed"]["max"]
+    res["firmware_flash"] = img.flash
+    res["firmware_ram"] = img.ram
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gains", type=Path, default=ROOT / "firmware/generated/gains.json")
+    ap.add_argument("-o", "--output", type=Path, default=ROOT / "bench/out/step_cycles.json")
+    args = ap.parse_args()
+    doc = load_gains(args.gains)
+    ok = [n for n, c in doc["controllers"].items() if c["stable_at_T"]]
+    balance = [n for n in ok if doc["controllers"][n]["subsystem"] == "balance"]
+    steering = [n for n in ok if doc["controllers"][n]["subsystem"] == "steering"]
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        _, runner = build_sim_tools(work / "sim")
+        print(f"{'balance':11s} {'steering':11s} {'fixed':>11s} {'float':>11s} {'ratio':>6s} {'flash':>6s} {'RAM':>4s}")
+        for b in balance:
+            for s in steering:
+                r = measure(doc, b, s, work, runner)
+                results[f"{b}+{s}"] = r
+                print(f"{b:11s} {s:11s} {r['fixed']['min']:5d}-{r['fixed']['max']:<5d} {r['float']['min']:5d}-{r['float']['max']:<5d} "
+                      f"{r['ratio']:6.1f} {r['firmware_flash']:6d} {r['firmware_ram']:4d}")
+    write_atomic(args.output, json.dumps({"robot": doc["robot"]["name"], "cpu": "ATmega328P @ 16 MHz (simavr)", "results": results}, indent=2, sort_keys=True) + "\n")
+    print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""Is firmware/generated/ up to date?  (``make check-generated``)
+
+The committed directory holds the rendered C and the gains.json it came from.
+Stale means either of:
+
+* the robot file (or the synthesis code) now gives different gains than the
+  committed gains.json: compared number by number with a relative tolerance,
+  since another machine's BLAS may move the last digits of an LMI solution;
+* rendering the committed gains.json with the current templates does not give
+  the committed files byte for byte.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from .gains import gains_document, parse_gains
+from .pipeline import synthesize
+from .render import render_files, render_protocol_files
+from .robot import load_robot
+
+RTOL = 1e-6
+ATOL = 1e-9
+
+
+def _compare(a, b, path: str, out: list[str]) -> None:
+    if len(out) > 20:
+        return
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if k not in a or k not in b:
+                out.append(f"{path}.{k}: {'added' if k not in a else 'removed'}")
+            else:
+                _compare(a[k], b[k], f"{path}.{k}", out)
+    elif isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            out.append(f"{path}: length {len(a)} -> {len(b)}")
+        else:
+            for i, (x, y) in enumerate(zip(a, b)):
+                _compare(x, y, f"{path}[{i}]", out)
+    elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        if not math.isclose(a, b, rel_tol=RTOL, abs_tol=ATOL):
+            out.append(f"{path}: {a} -> {b}")
+    elif a != b:
+        out.append(f"{path}: {a!r} -> {b!r}")
+
+
+def check_generated(robot_path, gen_dir: Path) -> list[str]:
+    """Problems that make ``gen_dir`` stale (empty list: up to date)."""
+    gen_dir = Path(gen_dir)
+    committed = gen_dir / "gains.json"
+    if not committed.is_file():
+        return [f"{committed} is missing"]
+    doc = parse_gains(committed.read_text(encoding="utf-8"), str(committed))
+    problems: list[str] = []
+    fresh = gains_document(synthesize(load_robot(robot_path)))
+    import json
+
+    from .gains import canonical_bytes
+
+    _compare(doc, json.loads(canonical_bytes(fresh)), "gains", problems)
+    files = {**render_files(doc, doc["firmware"]["balance"],
+                            None if doc["firmware"]["steering"] == "none" else doc["firmware"]["steering"]),
+             **render_protocol_files()}
+    for name, text in files.items():
+        path = gen_dir / name
+        if not path.is_file():
+            problems.append(f"{path} is missing")
+        elif path.read_text(encoding="utf-8") != text:
+            problems.append(f"{path} differs from what the templates render from {committed.name}")
+    return problems

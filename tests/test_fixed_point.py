@@ -1,0 +1,272 @@
+"""The generated C against the double-precision law (codegen/laws.py), in duty LSB.
+
+Every pair is rendered, compiled for the host with ASan + UBSan (any report
+aborts the program, which fails the test) and run on 10^5 seeded random states
+in the envelope, the edge vectors (0, +-1 LSB, every envelope corner) and
+states far beyond the envelope.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.build import build_avr_firmware, build_arm_firmware, build_avr_program, build_host_program
+from codegen.gains import canonical_bytes, gains_document, law_of
+from codegen.laws import duties, sliding_variable
+from codegen.pipeline import synthesize
+from codegen.quantise import QuantisationError, quantise
+from codegen.render import render, render_files
+from codegen.robot import parse_robot, replace_design
+
+ROOT = Path(__file__).resolve().parent.parent
+EVAL = ROOT / "tests/c/ctrl_eval.c"
+INPUTS = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi", "phi_r", "dphi_r", "ddphi_r")
+N_RANDOM = 100_000
+
+
+def _build(doc, balance, steering, tmp_path, sanitize=True):
+    gen = tmp_path / f"gen_{balance}_{steering}"
+    render(doc, gen, balance, steering)
+    exe = build_host_program(gen, [EVAL], tmp_path / f"eval_{balance}_{steering}", sanitize=sanitize)
+    return quantise(doc, balance, steering), exe
+
+
+def _run(exe, Q: np.ndarray, variant: str = "q", X: np.ndarray | None = None) -> np.ndarray:
+    data = (Q.astype("<i2") if variant == "q" else X.astype("<f4")).tobytes()
+    proc = subprocess.run([str(exe)] + (["f"] if variant == "f" else []), input=data, capture_output=True)
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr.decode()[-2000:]
+    return np.frombuffer(proc.stdout, dtype="<i2").reshape(-1, 4)
+
+
+def _quantise_inputs(fp, X: np.ndarray) -> np.ndarray:
+    cols = []
+    for i, n in enumerate(INPUTS):
+        s = fp.signals[n]
+        cols.append(np.clip(np.floor(X[:, i] * 2.0**s.frac + 0.5), -32768, 32767))
+    return np.stack(cols, axis=1).astype(np.int16)
+
+
+def _as_seen_by_the_law(fp, Q: np.ndarray) -> np.ndarray:
+    """Real inputs the fixed-point law acts on: dequantised, clamped where the C clamps."""
+    cols = []
+    for i, n in enumerate(INPUTS):
+        s = fp.signals[n]
+        q = Q[:, i].astype(float)
+        if s.clamped or n in ("phi", "phi_r", "dphi", "dphi_r"):
+            q = np.clip(q, -s.limit_q, s.limit_q)
+        cols.append(q / 2.0**s.frac)
+    return np.stack(cols, axis=1)
+
+
+def _reference(doc, balance, steering, X: np.ndarray):
+    bal = law_of(doc, balance)
+    st = law_of(doc, steering) if steering else None
+    dl, dr = duties(bal, st, X[:, :6].T, X[:, 6:].T, doc["actuator"])
+    return dl, dr
+
+
+def _sign_ambiguous(doc, fp, law_name, X, tag):
+    """States where a discontinuous sgn law may legitimately disagree: |sigma| within its error bound."""
+    law = law_of(doc, law_name)
+    q = fp.balance if tag == "balance" else fp.steering
+    if law.switching != "sgn":
+        return np.zeros(len(X), dtype=bool)
+    if tag == "balance":
+        s = sliding_variable(law, X[:, :4].T)
+    else:
+        s = sliding_variable(law, (X[:, 4] - X[:, 6], X[:, 5] - X[:, 7]))
+    return np.abs(s / law.Delta) <= q.sigma.error_bound + 2.0**-q.sigma.acc_frac
+
+
+def _random_states(fp, rng, n):
+    return np.stack([rng.uniform(-fp.signals[k].bound, fp.signals[k].bound, n) for k in INPUTS], axis=1)
+
+
+def _edge_states(fp):
+    rows = [np.zeros(9)]
+    for i, n in enumerate(INPUTS):
+        lsb = 2.0 ** -fp.signals[n].frac
+        for v in (lsb, -lsb):
+            r = np.zeros(9)
+            r[i] = v
+            rows.append(r)
+    bounds = np.array([fp.signals[n].limit_q / 2.0 ** fp.signals[n].frac for n in INPUTS])
+    rows += [np.array(c) * bounds for c in itertools.product((-1.0, 1.0), repeat=9)]
+    return np.array(rows)
+
+
+def _check_pair(doc, balance, steering, tmp_path, n_random=N_RANDOM):
+    fp, exe = _build(doc, balance, steering, tmp_path)
+    rng = np.random.default_rng(20261214)
+    X = np.vstack([_random_states(fp, rng, n_random), _edge_states(fp)])
+    Q = _quantise_inputs(fp, X)
+    out = _run(exe, Q)
+    Xs = _as_seen_by_the_law(fp, Q)
+    dl, dr = _reference(doc, balance, steering, Xs)
+    skip = _sign_ambiguous(doc, fp, balance, Xs, "balance")
+    if steering:
+        skip |= _sign_ambiguous(doc, fp, steering, Xs, "steering")
+    err = np.maximum(np.abs(out[:, 0] - dl), np.abs(out[:, 1] - dr))
+    assert err[~skip].max() <= 1, f"{balance}+{steering}: {int(err[~skip].max())} LSB at state {Xs[~skip][np.argmax(err[~skip])]}"
+    assert skip.mean() < 0.01
+    return fp, exe, err
+
+
+@pytest.mark.parametrize("balance", ["lmi_smc", "lmi_smc_d", "pp", "pp_d", "dlqr", "lmi_hinf", "lmi_hinf_d"])
+def test_every_balance_law_within_one_lsb(paper_gains, balance, tmp_path):
+    _check_pair(paper_gains, balance, "steering", tmp_path)
+
+
+@pytest.mark.parametrize("steering", ["steering_d", None])
+def test_steering_variants_within_one_lsb(paper_gains, steering, tmp_path):
+    _check_pair(paper_gains, "lmi_smc", steering, tmp_path, n_random=20_000)
+
+
+@pytest.mark.parametrize("switching", ["sgn", "tanh", "cont"])
+def test_every_switching_function_within_one_lsb(paper_robot, switching, tmp_path):
+    robot = replace_design(paper_robot, "lmi_smc", switching=switching)
+    robot = replace_design(robot, "steering", switching=switching)
+    doc = json.loads(canonical_bytes(gains_document(synthesize(robot, ["lmi_smc", "steering"]))))
+    _check_pair(doc, "lmi_smc", "steering", tmp_path, n_random=30_000)
+
+
+def test_second_robot_within_one_lsb(hoverboard_gains, tmp_path):
+    _check_pair(hoverboard_gains, "lmi_smc_d", "steering_d", tmp_path, n_random=30_000)
+
+
+def test_float_variant_within_one_lsb(paper_gains, tmp_path):
+    fp, exe = _build(paper_gains, "lmi_smc", "steering", tmp_path)
+    X = _random_states(fp, np.random.default_rng(7), 20_000)
+    out = _run(exe, None, "f", X)
+    dl, dr = _reference(paper_gains, "lmi_smc", "steering", X)
+    assert max(np.abs(out[:, 0] - dl).max(), np.abs(out[:, 1] - dr).max()) <= 1
+
+
+def test_beyond_the_envelope_saturates_never_wraps(paper_gains, tmp_path):
+    """Full int16 inputs: equal to the law at the clamped inputs, outputs within the duty clamp."""
+    fp, exe = _build(paper_gains, "lmi_smc", "steering", tmp_path)
+    rng = np.random.default_rng(3)
+    Q = rng.integers(-32768, 32768, size=(50_000, 9)).astype(np.int16)
+    Q[:100] = 32767
+    Q[100:200] = -32768
+    out = _run(exe, Q)
+    Xs = _as_seen_by_the_law(fp, Q)
+    dl, dr = _reference(paper_gains, "lmi_smc", "steering", Xs)
+    lim = paper_gains["actuator"]["duty_limit"]
+    assert np.abs(out[:, :2]).max() <= lim
+    assert max(np.abs(out[:, 0] - dl).max(), np.abs(out[:, 1] - dr).max()) <= 1
+    sat = (np.abs(dl) == lim) | (np.abs(dr) == lim)
+    assert sat.mean() > 0.5  # most of these states saturate
+    flagged = out[:, 3] != 0
+    assert flagged.mean() > 0.5 and np.all(np.abs(out[flagged, :2]).max(axis=1) == lim)  # and the flags say so
+
+
+def test_sigma_telemetry(paper_gains, tmp_path):
+    fp, exe = _build(paper_gains, "lmi_smc", "steering", tmp_path, sanitize=False)
+    X = _random_states(fp, np.random.default_rng(5), 5_000) * 0.01
+    Q = _quantise_inputs(fp, X)
+    out = _run(exe, Q)
+    law = law_of(paper_gains, "lmi_smc")
+    s = sliding_variable(law, _as_seen_by_the_law(fp, Q)[:, :4].T) / law.Delta
+    expected = np.clip(s * 2.0**fp.sigma_out_frac, -32767, 32767)
+    assert np.abs(out[:, 2] - expected).max() <= 1.0 + (fp.balance.sigma.error_bound * 2.0**fp.sigma_out_frac)
+
+
+def test_regeneration_is_byte_identical_and_committed_files_are_current(paper_gains):
+    a = render_files(paper_gains, "lmi_smc", "steering")
+    b = render_files(json.loads(canonical_bytes(paper_gains)), "lmi_smc", "steering")
+    assert a == b
+    for name, text in a.items():
+        assert "DO NOT EDIT" in text.splitlines()[1] and "Inputs sha256: " in text
+    from codegen.generated import check_generated
+
+    assert check_generated(ROOT / "robots/paper.toml", ROOT / "firmware/generated") == []
+
+
+def test_stale_generated_files_are_detected(tmp_path):
+    gen = tmp_path / "gen"
+    gen.mkdir()
+    for f in (ROOT / "firmware/generated").iterdir():
+        (gen / f.name).write_bytes(f.read_bytes())
+    from codegen.generated import check_generated
+
+    text = (gen / "twsbr_params.h").read_text().replace("#define TWSBR_ACC_FRAC", "#define TWSBR_ACC_FRAC_X")
+    (gen / "twsbr_params.h").write_text(text)
+    problems = check_generated(ROOT / "robots/paper.toml", gen)
+    assert any("twsbr_params.h differs" in p for p in problems)
+    robot = tmp_path / "r.toml"
+    robot.write_text((ROOT / "robots/paper.toml").read_text().replace("alpha = 2.0", "alpha = 2.5"))
+    problems = check_generated(robot, ROOT / "firmware/generated")
+    assert any(p.startswith("gains.controllers.lmi_smc") for p in problems)
+
+
+def test_gain_diff_reads_in_the_generated_header(paper_gains):
+    text = render_files(paper_gains, "lmi_smc", "steering")["twsbr_params.h"]
+    line = next(l for l in text.splitlines() if l.startswith("#define TWSBR_BAL_K_PSI"))
+    assert "V of u1 per rad" in line and "duty per rad" in line and "; Q" in line
+
+
+def test_unrepresentable_gain_is_a_clear_error(paper_gains):
+    with pytest.raises(QuantisationError, match="cannot be represented precisely enough.*Narrow the \\[envelope\\]"):
+        quantise(paper_gains, "lqr", "steering")
+
+
+def test_tiny_boundary_layer_is_rejected(paper_robot):
+    robot = replace_design(paper_robot, "lmi_smc", Delta=1e-7)
+    doc = json.loads(canonical_bytes(gains_document(synthesize(robot, ["lmi_smc", "steering"]))))
+    with pytest.raises(QuantisationError, match="s/Delta"):
+        quantise(doc, "lmi_smc", "steering")
+
+
+def test_avr_and_cortex_m_builds_are_warning_free(tmp_path):
+    img = build_avr_firmware(ROOT / "firmware/generated", tmp_path / "avr")
+    assert img.hex.read_text().startswith(":") and 0 < img.flash < 32768 and img.ram < 2048
+    arm = build_arm_firmware(ROOT / "firmware/generated", tmp_path / "arm")
+    assert arm.flash > 0
+
+
+def test_avr_arithmetic_is_bit_identical_to_host(tmp_path, sim_tools):
+    """The AVR201 multiply-accumulate and every kernel give the host's exact integers."""
+    gen = ROOT / "firmware/generated"
+    avr = build_avr_program(gen, [ROOT / "tests/c/ctrl_eval_avr.c"], tmp_path / "eval.elf", with_float=False)
+    host = build_host_program(gen, [EVAL], tmp_path / "eval_host")
+    Q = np.random.default_rng(11).integers(-32768, 32768, size=(3000, 9)).astype("<i2")
+    a = subprocess.run([str(sim_tools[1]), str(avr), "30"], input=Q.tobytes(), capture_output=True, check=True)
+    b = subprocess.run([str(host)], input=Q.tobytes(), capture_output=True, check=True)
+    assert len(a.stdout) == len(b.stdout) == 3000 * 8
+    assert a.stdout == b.stdout
+
+
+def test_render_refuses_a_controller_that_fails_at_T(tmp_path, capsys):
+    from codegen.cli import main
+
+    g = tmp_path / "g.json"
+    assert main(["synth", "-o", str(g)]) == 0
+    capsys.readouterr()
+    assert main(["render", "--gains", str(g), "--controller", "lqr", "-o", str(tmp_path / "gen")]) == 2
+    assert "lqr fails at T" in capsys.readouterr().err
+    assert not (tmp_path / "gen").exists()
+
+
+def test_robot_switching_choice_reaches_the_c(paper_robot):
+    robot = replace_design(paper_robot, "lmi_smc", switching="tanh")
+    doc = json.loads(canonical_bytes(gains_document(synthesize(robot, ["lmi_smc", "steering"]))))
+    c = render_files(doc, "lmi_smc", "steering")["twsbr_ctrl_q.c"]
+    assert "twsbr_tanh_q15(sigma_bal" in c and "twsbr_tanh_lut" in c
+
+
+def test_quantise_rejects_wrong_subsystem(paper_gains):
+    with pytest.raises(QuantisationError, match="expected a balance controller"):
+        quantise(paper_gains, "steering", "steering")
+
+
+def test_parse_robot_for_envelope_errors():
+    text = (ROOT / "robots/paper.toml").read_text().replace("psi = 0.8", "psi = 0.5")
+    with pytest.raises(Exception, match="tip_over"):
+        parse_robot(text)
