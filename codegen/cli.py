@@ -154,6 +154,35 @@ def cmd_check_generated(args) -> int:
     return 0
 
 
+def cmd_hil(args) -> int:
+    from hil.scenario import load_scenario
+    from hil.session import hil_session
+
+    from .gains import load_gains
+
+    doc = load_gains(args.gains)
+    sc = load_scenario(args.scenario)
+    controller = args.controller or doc["firmware"]["balance"]
+    steering = args.steering or doc["firmware"]["steering"]
+    ses = hil_session(
+        doc, sc, controller, None if steering == "none" else steering, Path(args.output), target=args.target,
+        transport=args.transport, realtime=args.realtime, force=args.force, endpoint=args.endpoint, port=args.port,
+    )
+    m = ses.metrics
+    print(f"{sc.name}: {controller} on {args.target} over {args.transport} ({m['timing']}, {sc.mode} mode)")
+    print(f"  IATE {m['IATE']:.4g}  IAPE {m['IAPE']:.4g}  IASA {m['IASA']:.4g}  CWPEI {m['CWPEI_percent']:.2f} %")
+    settle = m["settling_time_psi"]
+    print(f"  |psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "  |psi| never settled")
+    print(f"  peak {m['peak_voltage']:.2f} V, chattering (total variation v_l) {m['chattering']['total_variation_v_l']:.1f} V")
+    if "versus_python_double" in m:
+        print(f"  max |psi_hil - psi_python| = {m['versus_python_double']['max_abs_psi_diff']:.2e} rad")
+    if "realtime" in m:
+        rt = m["realtime"]
+        print(f"  deadline misses {rt['deadline_misses']}, latency median {rt['latency_ms']['median']} ms, max {rt['latency_ms']['max']} ms")
+    print(f"  {m['realtime_factor']:.0f}x real time; wrote {', '.join(p.name for p in ses.paths)} in {args.output}")
+    return 0
+
+
 def cmd_run(args) -> int:
     """The main job on one robot: synth and audit (later stages are added by their issues)."""
     args.controller = None
@@ -208,6 +237,20 @@ def build_parser() -> argparse.ArgumentParser:
     _robot_arg(p)
     p.add_argument("--gen", type=Path, default=Path("firmware/generated"))
     p.set_defaults(func=cmd_check_generated)
+
+    p = sub.add_parser("hil", help="run a scenario through the firmware on a target against the nonlinear plant")
+    p.add_argument("--scenario", type=Path, required=True, help="scenario TOML (scenarios/)")
+    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS)
+    p.add_argument("--controller", help="balance controller (default: gains' [firmware] balance)")
+    p.add_argument("--steering", help="steering controller or 'none' (default: [firmware] steering)")
+    p.add_argument("--target", default="host", choices=("host", "simavr", "board"))
+    p.add_argument("--transport", default="serial", choices=("serial", "can"))
+    p.add_argument("--endpoint", default="pty", choices=("pty", "tcp"), help="host target: pty or socket:// (default pty)")
+    p.add_argument("--port", help="board target: serial port, e.g. /dev/ttyACM0")
+    p.add_argument("--realtime", action="store_true", help="real-time mode instead of lockstep")
+    p.add_argument("--force", action="store_true", help="run controllers that fail at T")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/hil"), help="output directory")
+    p.set_defaults(func=cmd_hil)
 
     p = sub.add_parser("run", help="the main job on a robot: synth, audit")
     _robot_arg(p)

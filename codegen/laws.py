@@ -131,14 +131,19 @@ def voltage_to_duty(v, supply_voltage: float, pwm_top: int, duty_limit: int):
     return (np.sign(d) * q).astype(np.int64)
 
 
-def duties(balance: Law, steering: Law | None, x6, ref, actuator: dict):
+def duties(balance: Law, steering: Law | None, x6, ref, actuator: dict, whole: bool = True):
     """The whole step as the firmware computes it: signed PWM duties ``(duty_l, duty_r)``.
 
     ``x6`` = [theta, psi, dtheta, dpsi, phi, dphi] and ``ref`` = [phi_r, dphi_r,
     ddphi_r] in SI units (scalars or arrays); ``actuator`` is gains.json's block.
+    ``whole``: rounded to whole PWM steps; otherwise the exact duty in steps,
+    clamped to the duty limit (the firmware outputs it in Q(duty_frac)).
     """
     u1 = balance_u1(balance, x6[:4])
     u2 = steering_u2(steering, x6[4], x6[5], ref) if steering is not None else 0.0 * u1
     v_l, v_r = wheel_voltages(u1, u2, actuator["limit"])
     args = (actuator["supply_voltage"], actuator["pwm_top"], actuator["duty_limit"])
-    return voltage_to_duty(v_l, *args), voltage_to_duty(v_r, *args)
+    if whole:
+        return voltage_to_duty(v_l, *args), voltage_to_duty(v_r, *args)
+    per_volt, lim = actuator["pwm_top"] / actuator["supply_voltage"], actuator["duty_limit"]
+    return np.clip(v_l * per_volt, -lim, lim), np.clip(v_r * per_volt, -lim, lim)

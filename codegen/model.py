@@ -71,52 +71,50 @@ def constants(p: Plant) -> Constants:
     return Constants(a, b, E, F, G, H, I, J, K)
 
 
-def derivative(p: Plant, x, v_l: float, v_r: float, f_u1: float = 0.0, d_phi: float = 0.0):
-    """Nonlinear state derivative, Eqs. 14-16 with the forces of Eqs. 23-25.
+def make_derivative(p: Plant):
+    """The nonlinear state derivative of Eqs. 14-16 with the forces of Eqs. 23-25,
+    as a function ``f(x, v_l, v_r, f_u1=0, d_phi=0)`` with the plant's constants
+    precomputed (it runs four times per RK4 step).
 
-    Parameters
-    ----------
-    p : Plant
-    x : sequence of 6 floats
-        ``[theta, psi, dtheta, dpsi, phi, dphi]``.
-    v_l, v_r : float
-        Wheel voltages, V.
-    f_u1 : float
-        Matched balance disturbance in volts of ``u1`` (the ``f(x, t)`` of
-        section 3.1.2), split equally between the wheels.
-    d_phi : float
-        Yaw disturbance as an angular acceleration, rad/s^2 (the matched part of
-        the ``d`` of Eq. 58).
-
-    Returns
-    -------
-    tuple of 6 floats
+    ``x`` = [theta, psi, dtheta, dpsi, phi, dphi]; ``v_l, v_r`` wheel voltages, V;
+    ``f_u1`` the matched balance disturbance in volts of ``u1`` (the ``f(x, t)`` of
+    section 3.1.2), split equally between the wheels; ``d_phi`` a yaw disturbance
+    as an angular acceleration, rad/s^2 (the matched part of the ``d`` of Eq. 58).
+    Returns the 6 derivatives as a tuple.
     """
-    _, psi, dth, dpsi, _, dphi = x
-    s, c = math.sin(psi), math.cos(psi)
     n2Jm = p.n**2 * p.Jm
-    L = p.H / 2.0
-    Jw = p.m * p.R**2 / 2.0
-    Jpsi = p.M * L**2 / 3.0
-    Jphi = p.M * (p.W**2 + p.D**2) / 12.0
+    L, R, M, g = p.H / 2.0, p.R, p.M, p.g
+    Jw = p.m * R**2 / 2.0
+    Jpsi = M * L**2 / 3.0
+    Jphi = M * (p.W**2 + p.D**2) / 12.0
     a = p.n * p.Kt / p.Rm
     b = p.n * p.Kt * p.Kb / p.Rm + p.fm
-    u1 = v_l + v_r + f_u1
-    e11 = (2 * p.m + p.M) * p.R**2 + 2 * Jw + 2 * n2Jm
-    e12 = p.M * L * p.R * c - 2 * n2Jm
-    e22 = p.M * L**2 + Jpsi + 2 * n2Jm
-    f_theta = a * u1 - 2 * (b + p.fw) * dth + 2 * b * dpsi
-    f_psi = -a * u1 + 2 * b * dth - 2 * b * dpsi
-    r1 = f_theta + p.M * L * p.R * dpsi**2 * s
-    r2 = f_psi + p.M * p.g * L * s + p.M * L**2 * dphi**2 * s * c
-    det = e11 * e22 - e12 * e12
-    ddth = (e22 * r1 - e12 * r2) / det
-    ddpsi = (e11 * r2 - e12 * r1) / det
-    k = p.W / (2 * p.R)
-    i_phi = 0.5 * p.m * p.W**2 + Jphi + k * k * 2 * (Jw + n2Jm) + p.M * L**2 * s * s
-    f_phi = k * a * (v_r - v_l) - 2 * k * k * (b + p.fw) * dphi
-    ddphi = (f_phi - 2 * p.M * L**2 * dpsi * dphi * s * c) / i_phi + d_phi
-    return (dth, dpsi, ddth, ddpsi, dphi, ddphi)
+    bw = b + p.fw
+    e11 = (2 * p.m + M) * R**2 + 2 * Jw + 2 * n2Jm
+    e22 = M * L**2 + Jpsi + 2 * n2Jm
+    mlr, mgl, ml2 = M * L * R, M * g * L, M * L**2
+    k = p.W / (2 * R)
+    i0 = 0.5 * p.m * p.W**2 + Jphi + 2 * k * k * (Jw + n2Jm)
+    ka, kkb = k * a, 2 * k * k * bw
+    sin, cos = math.sin, math.cos
+
+    def f(x, v_l, v_r, f_u1=0.0, d_phi=0.0):
+        _, psi, dth, dpsi, _, dphi = x
+        s, c = sin(psi), cos(psi)
+        u1 = v_l + v_r + f_u1
+        e12 = mlr * c - 2 * n2Jm
+        r1 = a * u1 - 2 * bw * dth + 2 * b * dpsi + mlr * dpsi * dpsi * s
+        r2 = -a * u1 + 2 * b * dth - 2 * b * dpsi + mgl * s + ml2 * dphi * dphi * s * c
+        det = e11 * e22 - e12 * e12
+        ddphi = (ka * (v_r - v_l) - kkb * dphi - 2 * ml2 * dpsi * dphi * s * c) / (i0 + ml2 * s * s) + d_phi
+        return (dth, dpsi, (e22 * r1 - e12 * r2) / det, (e11 * r2 - e12 * r1) / det, dphi, ddphi)
+
+    return f
+
+
+def derivative(p: Plant, x, v_l: float, v_r: float, f_u1: float = 0.0, d_phi: float = 0.0):
+    """One evaluation of :func:`make_derivative` (see there)."""
+    return make_derivative(p)(x, v_l, v_r, f_u1, d_phi)
 
 
 @dataclass(frozen=True)

@@ -35,11 +35,14 @@ INT32_MAX = 2**31 - 1
 SW_FRAC = 14  # finest switching-function output format: Q14, so +-1.0 fits int16
 SW_MIN_FRAC = 12  # coarsest allowed
 KAPPA_MIN_FRAC = 2  # kappa in at least Q2 of duty
+DUTY_FRAC_MAX = 7  # the step outputs duty in Q7 (1/128 of a PWM step) when the range allows
+DUTY_FRAC_MIN = 3
 TANH_ERROR = 7e-4  # |LUT tanh - tanh| (interpolation 4e-4; 1 - tanh(4) beyond the table)
 CONT_ERROR = 2.0**-15  # 1 - 1/(1 + |sigma|) with |sigma| in Q8
 TANH_LUT_SEGMENTS = 64  # tanh(t) on t in [0, 4): 16 segments per unit, linear interpolation
 TANH_LUT_RANGE = 4.0
 GAIN_PRECISION_LSB = 0.7  # proven bound on the constants' rounding error, duty LSB, at the envelope corner
+ALIGNED_PRECISION_LSB = 0.05  # a byte-aligned (faster) accumulator only if it costs at most this
 SIGMA_PRECISION_LSB = 0.3  # same for s/Delta, in duty LSB after multiplication by kappa (sw has slope <= 1)
 
 
@@ -128,6 +131,7 @@ class FixedPoint:
     steering: QLaw | None
     duty_per_volt: float  # pwm_top / supply_voltage
     duty_limit: int
+    duty_frac: int  # the step's output: signed PWM duty in Q(duty_frac), for the PWM noise shaper
     sigma_out_frac: int  # telemetry: sigma = s/Delta as int16 in Q(sigma_out_frac)
     error_bound: float  # proven |fixed-point - exact| of each wheel's duty before rounding, LSB (< 1)
     tanh_lut: tuple[int, ...]  # Q15 values of tanh at the LUT knots (empty unless used)
@@ -310,7 +314,7 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
     # one accumulator format for both laws: duty_l = acc1 - acc2 must also fit int32
     all_lin = [p for lin, _ in pieces.values() for p in lin]
     a_max = _largest_frac(all_lin, signals, sum(kappas.values()), "wheel-duty accumulator", GAIN_PRECISION_LSB, "duty LSB")
-    a = _byte_aligned(a_max, lambda c: _dot(all_lin, signals, c).error_bound <= GAIN_PRECISION_LSB)
+    a = _byte_aligned(a_max, lambda c: _dot(all_lin, signals, c).error_bound <= ALIGNED_PRECISION_LSB)
     qlaws = {}
     for k, law in laws.items():
         lin, sig = pieces[k]
@@ -351,6 +355,10 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
             "(must stay below 1); narrow the [envelope] or widen the boundary layer"
         )
     signals = _drop_needless_clamps(signals, qlaws, a)
+    # output duty in Q(duty_frac): finest that holds the limit, preferring a - duty_frac a whole
+    # number of bytes (the final shift is then byte moves on AVR), at least 1/8 of a PWM step
+    f_max = min(DUTY_FRAC_MAX, _frac_for(act["duty_limit"] + 0.5, "duty limit"), a)
+    duty_frac = next((f for f in range(f_max, DUTY_FRAC_MIN - 1, -1) if (a - f) % 8 == 0), f_max)
     uses_tanh = any(q.switching == "tanh" for q in qlaws.values())
     bal_sigma = qlaws["balance"].sigma
     sigma_out = max(0, bal_sigma.acc_frac - 16) if bal_sigma else 0
@@ -363,6 +371,7 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
         steering=qlaws.get("steering"),
         duty_per_volt=duty_per_volt,
         duty_limit=int(act["duty_limit"]),
+        duty_frac=duty_frac,
         sigma_out_frac=sigma_out,
         error_bound=total,
         tanh_lut=_tanh_lut() if uses_tanh else (),

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from typing import Callable
 
-from codegen.model import derivative
+from functools import lru_cache
+
+from codegen.model import make_derivative
 from codegen.robot import Plant
 
 Disturbance = Callable[[float], tuple[float, float]]
@@ -19,6 +21,11 @@ Disturbance = Callable[[float], tuple[float, float]]
 def no_disturbance(t: float) -> tuple[float, float]:
     """``(f_u1, d_phi)`` identically zero."""
     return 0.0, 0.0
+
+
+@lru_cache(maxsize=64)
+def _derivative_of(plant: Plant):
+    return make_derivative(plant)
 
 
 def rk4_period(
@@ -64,15 +71,16 @@ def rk4_period(
         raise ValueError(f"substeps = {substeps}: expected an integer >= 1")
     if len(x) != 6:
         raise ValueError(f"state has {len(x)} entries: expected 6 (theta psi dtheta dpsi phi dphi)")
+    f = _derivative_of(plant)
     h = T / substeps
     for i in range(substeps):
         ts = t + i * h
         d0 = disturbance(ts)
         dm = disturbance(ts + h / 2)
         d1 = disturbance(ts + h)
-        k1 = derivative(plant, x, v_l, v_r, *d0)
-        k2 = derivative(plant, [a + h / 2 * b for a, b in zip(x, k1)], v_l, v_r, *dm)
-        k3 = derivative(plant, [a + h / 2 * b for a, b in zip(x, k2)], v_l, v_r, *dm)
-        k4 = derivative(plant, [a + h * b for a, b in zip(x, k3)], v_l, v_r, *d1)
+        k1 = f(x, v_l, v_r, *d0)
+        k2 = f([a + h / 2 * b for a, b in zip(x, k1)], v_l, v_r, *dm)
+        k3 = f([a + h / 2 * b for a, b in zip(x, k2)], v_l, v_r, *dm)
+        k4 = f([a + h * b for a, b in zip(x, k3)], v_l, v_r, *d1)
         x = tuple(a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
     return x

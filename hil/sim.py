@@ -107,6 +107,7 @@ def simulate(
         cmd_l, cmd_r = 0.5 * (u1 - u2), 0.5 * (u1 + u2)
         v_l = max(-limit, min(limit, cmd_l))
         v_r = max(-limit, min(limit, cmd_r))
+
         p = plant if plant_change is None or t < plant_change[0] else plant_change[1]
         x = rk4_period(p, x, v_l, v_r, t, T, substeps, disturbance)
         xs[k + 1] = x

@@ -65,10 +65,15 @@ def _as_seen_by_the_law(fp, Q: np.ndarray) -> np.ndarray:
 
 
 def _reference(doc, balance, steering, X: np.ndarray):
+    """Exact duties of the double-precision law, in PWM steps (not rounded)."""
     bal = law_of(doc, balance)
     st = law_of(doc, steering) if steering else None
-    dl, dr = duties(bal, st, X[:, :6].T, X[:, 6:].T, doc["actuator"])
-    return dl, dr
+    return duties(bal, st, X[:, :6].T, X[:, 6:].T, doc["actuator"], whole=False)
+
+
+def _steps(fp, out: np.ndarray) -> np.ndarray:
+    """The C's duty outputs, Q(duty_frac), in PWM steps."""
+    return out[:, :2] / 2.0**fp.duty_frac
 
 
 def _sign_ambiguous(doc, fp, law_name, X, tag):
@@ -112,8 +117,14 @@ def _check_pair(doc, balance, steering, tmp_path, n_random=N_RANDOM):
     skip = _sign_ambiguous(doc, fp, balance, Xs, "balance")
     if steering:
         skip |= _sign_ambiguous(doc, fp, steering, Xs, "steering")
-    err = np.maximum(np.abs(out[:, 0] - dl), np.abs(out[:, 1] - dr))
-    assert err[~skip].max() <= 1, f"{balance}+{steering}: {int(err[~skip].max())} LSB at state {Xs[~skip][np.argmax(err[~skip])]}"
+    c = _steps(fp, out)
+    err = np.maximum(np.abs(c[:, 0] - dl), np.abs(c[:, 1] - dr))
+    worst = float(err[~skip].max())
+    # the proven bound of the generator, plus the rounding of the output to Q(duty_frac)
+    assert worst <= fp.error_bound + 2.0 ** -(fp.duty_frac + 1) + 1e-9, f"{balance}+{steering}: {worst:.3f} steps at {Xs[~skip][np.argmax(err[~skip])]}"
+    # and therefore whole PWM steps agree to 1 LSB
+    whole_c = np.floor(c + 0.5)
+    assert np.max(np.abs(whole_c[~skip] - np.floor(np.column_stack([dl, dr])[~skip] + 0.5))) <= 1
     assert skip.mean() < 0.01
     return fp, exe, err
 
@@ -143,9 +154,9 @@ def test_second_robot_within_one_lsb(hoverboard_gains, tmp_path):
 def test_float_variant_within_one_lsb(paper_gains, tmp_path):
     fp, exe = _build(paper_gains, "lmi_smc", "steering", tmp_path)
     X = _random_states(fp, np.random.default_rng(7), 20_000)
-    out = _run(exe, None, "f", X)
+    c = _steps(fp, _run(exe, None, "f", X))
     dl, dr = _reference(paper_gains, "lmi_smc", "steering", X)
-    assert max(np.abs(out[:, 0] - dl).max(), np.abs(out[:, 1] - dr).max()) <= 1
+    assert max(np.abs(c[:, 0] - dl).max(), np.abs(c[:, 1] - dr).max()) <= 0.05
 
 
 def test_beyond_the_envelope_saturates_never_wraps(paper_gains, tmp_path):
@@ -156,15 +167,16 @@ def test_beyond_the_envelope_saturates_never_wraps(paper_gains, tmp_path):
     Q[:100] = 32767
     Q[100:200] = -32768
     out = _run(exe, Q)
+    c = _steps(fp, out)
     Xs = _as_seen_by_the_law(fp, Q)
     dl, dr = _reference(paper_gains, "lmi_smc", "steering", Xs)
     lim = paper_gains["actuator"]["duty_limit"]
-    assert np.abs(out[:, :2]).max() <= lim
-    assert max(np.abs(out[:, 0] - dl).max(), np.abs(out[:, 1] - dr).max()) <= 1
+    assert np.abs(c).max() <= lim
+    assert max(np.abs(c[:, 0] - dl).max(), np.abs(c[:, 1] - dr).max()) <= 1
     sat = (np.abs(dl) == lim) | (np.abs(dr) == lim)
     assert sat.mean() > 0.5  # most of these states saturate
     flagged = out[:, 3] != 0
-    assert flagged.mean() > 0.5 and np.all(np.abs(out[flagged, :2]).max(axis=1) == lim)  # and the flags say so
+    assert flagged.mean() > 0.5 and np.all(np.abs(c[flagged]).max(axis=1) == lim)  # and the flags say so
 
 
 def test_sigma_telemetry(paper_gains, tmp_path):

@@ -19,14 +19,15 @@
  *   steering steering (steering, continuous-time, switching sat); works at T: yes
  *            u2 = -K . z + ff . r - kappa sw(c . z / Delta),  z = [phi - phi_r, dphi - dphi_r]
  *   wheels   v_l = (u1 - u2)/2, v_r = (u1 + u2)/2, as signed PWM duty
- *            duty = round(v * 255 / 24 V), clamped to +-255 (24 V)
+ *            duty = v * 255 / 24 V, in Q4 (1 PWM step = 16), clamped
+ *            to +-255 steps (24 V); the runtime's PWM noise shaper turns it into whole steps
  *
  * Scaling (twsbr_params.h has every format):
  *   inputs   int16 in the Q-formats TWSBR_Q_<signal>; each is clamped to its
  *            [envelope] bound TWSBR_LIM_<signal> on entry.
- *   sums     int32 in Q16 of duty units; gains are int16 pre-aligned to
- *            Q16 - Q(signal), so each product is in Q16 already.
- *   output   duty rounded half away from zero, saturated to +-TWSBR_DUTY_LIMIT.
+ *   sums     int32 in Q20 of duty units; gains are int16 pre-aligned to
+ *            Q20 - Q(signal), so each product is in Q20 already.
+ *   output   duty in Q4, rounded to nearest, saturated to +-TWSBR_DUTY_LIMIT_Q.
  *
  * Overflow: no product (int16 x int16) can overflow.  Every sum is bounded by
  * interval arithmetic over the envelope, with the constants as rounded, below
@@ -36,7 +37,7 @@
  *
  * Accuracy against the double-precision law (codegen/laws.py) at the same
  * quantised inputs: the constants' rounding costs at most the bounds printed in
- * twsbr_params.h, far below 1 duty LSB; the duty differs by at most 1 LSB.
+ * twsbr_params.h (0.185 PWM steps at most); the rounding to Q4 adds 1/16.
  */
 
 /* State in fixed point: value = field / 2^TWSBR_Q_<field> */
@@ -69,8 +70,8 @@ typedef struct {
 #define TWSBR_OUT_SAT_R 0x02u /* duty_r was clamped */
 
 typedef struct {
-    int16_t duty_l; /* signed PWM duty, left wheel, +-TWSBR_DUTY_LIMIT */
-    int16_t duty_r; /* signed PWM duty, right wheel */
+    int16_t duty_l; /* signed PWM duty, left wheel, Q(TWSBR_DUTY_FRAC), +-TWSBR_DUTY_LIMIT_Q */
+    int16_t duty_r; /* signed PWM duty, right wheel, likewise */
     int16_t sigma;  /* balance s/Delta in Q(TWSBR_SIGMA_OUT_FRAC), saturated; 0 for linear laws */
     uint8_t flags;  /* TWSBR_OUT_SAT_* */
 } twsbr_out_t;

@@ -19,19 +19,19 @@ static float twsbr_clampf(float v, float lim)
     return (v > lim) ? lim : ((v < -lim) ? -lim : v);
 }
 
-/* duty = round half away from zero, saturated; flag set when clamped */
+/* duty (PWM steps) -> Q(TWSBR_DUTY_FRAC), rounded half away from zero, saturated; flag set when clamped */
 static int16_t twsbr_duty_f(float d, uint8_t *flags, uint8_t bit)
 {
-    const float lim = (float)TWSBR_DUTY_LIMIT;
-    if (d >= lim + 0.5f) {
+    const float q = d * 16.0f, lim = (float)TWSBR_DUTY_LIMIT_Q;
+    if (q >= lim + 0.5f) {
         *flags |= bit;
-        return TWSBR_DUTY_LIMIT;
+        return TWSBR_DUTY_LIMIT_Q;
     }
-    if (d <= -(lim + 0.5f)) {
+    if (q <= -(lim + 0.5f)) {
         *flags |= bit;
-        return (int16_t)-TWSBR_DUTY_LIMIT;
+        return (int16_t)-TWSBR_DUTY_LIMIT_Q;
     }
-    return (int16_t)((d >= 0.0f) ? (d + 0.5f) : (d - 0.5f));
+    return (int16_t)((q >= 0.0f) ? (q + 0.5f) : (q - 0.5f));
 }
 
 void twsbr_ctrl_step_f(const twsbr_state_f_t *x, const twsbr_ref_f_t *r, twsbr_out_t *out)

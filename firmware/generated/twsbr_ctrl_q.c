@@ -27,7 +27,7 @@ void twsbr_ctrl_step_q(const twsbr_state_q_t *x, const twsbr_ref_q_t *r, twsbr_o
     const int16_t z0 = (int16_t)(phi - phi_r); /* both clamped: fits, the Q holds twice the bound */
     const int16_t z1 = (int16_t)(dphi - dphi_r); /* both clamped: fits, the Q holds twice the bound */
 
-    /* lmi_smc: BAL accumulator in Q16 duty, |.| <= 320.534 + 5.3125 */
+    /* lmi_smc: BAL accumulator in Q20 duty, |.| <= 320.534 + 5.3125 */
     int32_t u_bal = twsbr_mul_q(TWSBR_BAL_K_PSI, psi);
     u_bal = twsbr_mac_q(u_bal, TWSBR_BAL_K_DTHETA, dtheta);
     u_bal = twsbr_mac_q(u_bal, TWSBR_BAL_K_DPSI, dpsi);
@@ -39,7 +39,7 @@ void twsbr_ctrl_step_q(const twsbr_state_q_t *x, const twsbr_ref_q_t *r, twsbr_o
     u_bal = twsbr_mac_q(u_bal, (int16_t)-TWSBR_BAL_KAPPA, twsbr_sat_q(sigma_bal, TWSBR_BAL_SW_SHIFT, TWSBR_BAL_SW_ONE));
     out->sigma = twsbr_sat_i32_i16(twsbr_rshift_round_q31(sigma_bal, 16u), INT16_MAX);
 
-    /* steering: ST accumulator in Q16 duty, |.| <= 782.39 + 55.9874 */
+    /* steering: ST accumulator in Q20 duty, |.| <= 782.39 + 55.9874 */
     int32_t u_st = twsbr_mul_q(TWSBR_ST_K_Z0, z0);
     u_st = twsbr_mac_q(u_st, TWSBR_ST_K_Z1, z1);
     u_st = twsbr_mac_q(u_st, TWSBR_ST_K_DPHI_R, dphi_r);
@@ -50,6 +50,6 @@ void twsbr_ctrl_step_q(const twsbr_state_q_t *x, const twsbr_ref_q_t *r, twsbr_o
     u_st = twsbr_mac_q(u_st, (int16_t)-TWSBR_ST_KAPPA, twsbr_sat_q(sigma_st, TWSBR_ST_SW_SHIFT, TWSBR_ST_SW_ONE));
 
     out->flags = 0;
-    out->duty_l = twsbr_duty_q(u_bal - u_st, TWSBR_ACC_FRAC, TWSBR_DUTY_LIMIT, &out->flags, TWSBR_OUT_SAT_L);
-    out->duty_r = twsbr_duty_q(u_bal + u_st, TWSBR_ACC_FRAC, TWSBR_DUTY_LIMIT, &out->flags, TWSBR_OUT_SAT_R);
+    out->duty_l = twsbr_duty_q(u_bal - u_st, 16u, TWSBR_DUTY_LIMIT_Q, &out->flags, TWSBR_OUT_SAT_L);
+    out->duty_r = twsbr_duty_q(u_bal + u_st, 16u, TWSBR_DUTY_LIMIT_Q, &out->flags, TWSBR_OUT_SAT_R);
 }

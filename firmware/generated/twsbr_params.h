@@ -15,6 +15,8 @@
 #define TWSBR_T_US 10000L /* sample period T = 0.01 s */
 #define TWSBR_PWM_TOP 255 /* duty 100 % = 24 V */
 #define TWSBR_DUTY_LIMIT ((int16_t)255) /* |duty| clamp = 24 V limit */
+#define TWSBR_DUTY_FRAC 4u /* the step outputs duty in Q4: 1 PWM step = 16 */
+#define TWSBR_DUTY_LIMIT_Q ((int16_t)4080) /* TWSBR_DUTY_LIMIT in Q4 */
 
 /* Input signals: int16, value = q / 2^Q; +-LIM is the [envelope] bound */
 #define TWSBR_Q_THETA 9 /* theta: Q9, 1 LSB = 0.001953 rad */
@@ -40,18 +42,18 @@
 #define TWSBR_Q_Z1 10 /* z1: Q10, 1 LSB = 0.0009766 rad/s */
 #define TWSBR_LIM_Z1 ((int16_t)20480) /* |z1| <= 20 rad/s; clamped on entry */
 
-/* Accumulators: int32 in Q16, in PWM duty units of one wheel
+/* Accumulators: int32 in Q20, in PWM duty units of one wheel
  * (1 V of u1 or u2 = 5.3125 duty): duty_l = u1 - u2, duty_r = u1 + u2. */
-#define TWSBR_ACC_FRAC 16
+#define TWSBR_ACC_FRAC 20
 #define TWSBR_SIGMA_OUT_FRAC 6 /* telemetry sigma = s/Delta in Q6 */
-/* proven bound on |fixed-point - exact law| of each wheel duty before rounding: 0.832 LSB (< 1) */
+/* proven bound on |fixed-point - exact law| of each wheel duty before rounding: 0.185 LSB (< 1) */
 
 /* BAL: lmi_smc (lmi_smc, continuous-time), switching sat
  * linear part: acc = sum K_i * x_i, |acc| <= 320.534 duty on the envelope,
- * constants' rounding error <= 0.37 duty */
-#define TWSBR_BAL_K_PSI ((int16_t)259) /* 129.374 duty per rad = 24.3528 V of u1 per rad; Q1 */
-#define TWSBR_BAL_K_DTHETA ((int16_t)152) /* 1.19107 duty per rad/s = 0.224202 V of u1 per rad/s; Q7 */
-#define TWSBR_BAL_K_DPSI ((int16_t)466) /* 14.557 duty per rad/s = 2.74015 V of u1 per rad/s; Q5 */
+ * constants' rounding error <= 0.0138 duty */
+#define TWSBR_BAL_K_PSI ((int16_t)4140) /* 129.374 duty per rad = 24.3528 V of u1 per rad; Q5 */
+#define TWSBR_BAL_K_DTHETA ((int16_t)2439) /* 1.19107 duty per rad/s = 0.224202 V of u1 per rad/s; Q11 */
+#define TWSBR_BAL_K_DPSI ((int16_t)7453) /* 14.557 duty per rad/s = 2.74015 V of u1 per rad/s; Q9 */
 /* sliding variable: sigma = s / Delta in Q22, Delta = 0.05 V s,
  * |sigma| <= 347.725 on the envelope, rounding error <= 0.00751 */
 #define TWSBR_BAL_SIGMA_FRAC 22
@@ -61,15 +63,15 @@
 #define TWSBR_BAL_C_DPSI ((int16_t)-13545) /* sigma -6.61376 per rad/s; Q11 */
 #define TWSBR_BAL_SW_ONE ((int16_t)16384) /* sw(sigma) in Q14: 1.0 */
 #define TWSBR_BAL_SW_SHIFT 8u /* sigma Q22 -> sw Q14 */
-#define TWSBR_BAL_KAPPA ((int16_t)21) /* 5.3125 duty (1 V), Q2 */
+#define TWSBR_BAL_KAPPA ((int16_t)340) /* 5.3125 duty (1 V), Q6 */
 
 /* ST: steering (steering, continuous-time), switching sat
  * linear part: acc = sum K_i * x_i, |acc| <= 782.39 duty on the envelope,
- * constants' rounding error <= 0.234 duty */
-#define TWSBR_ST_K_Z0 ((int16_t)-1893) /* -29.5829 duty per rad = -5.56854 V of u2 per rad; Q6 */
-#define TWSBR_ST_K_Z1 ((int16_t)-542) /* -8.46668 duty per rad/s = -1.59373 V of u2 per rad/s; Q6 */
-#define TWSBR_ST_K_DPHI_R ((int16_t)65) /* 1.02021 duty per rad/s = 0.192039 V of u2 per rad/s; Q6 */
-#define TWSBR_ST_K_DDPHI_R ((int16_t)36) /* 1.11975 duty per rad/s^2 = 0.210776 V of u2 per rad/s^2; Q5 */
+ * constants' rounding error <= 0.0144 duty */
+#define TWSBR_ST_K_Z0 ((int16_t)-30293) /* -29.5829 duty per rad = -5.56854 V of u2 per rad; Q10 */
+#define TWSBR_ST_K_Z1 ((int16_t)-8670) /* -8.46668 duty per rad/s = -1.59373 V of u2 per rad/s; Q10 */
+#define TWSBR_ST_K_DPHI_R ((int16_t)1045) /* 1.02021 duty per rad/s = 0.192039 V of u2 per rad/s; Q10 */
+#define TWSBR_ST_K_DDPHI_R ((int16_t)573) /* 1.11975 duty per rad/s^2 = 0.210776 V of u2 per rad/s^2; Q9 */
 /* sliding variable: sigma = s / Delta in Q22, Delta = 0.25 V s,
  * |sigma| <= 67.4527 on the envelope, rounding error <= 0.00196 */
 #define TWSBR_ST_SIGMA_FRAC 22
@@ -77,7 +79,7 @@
 #define TWSBR_ST_C_Z1 ((int16_t)3453) /* sigma 0.843105 per rad/s; Q12 */
 #define TWSBR_ST_SW_ONE ((int16_t)16384) /* sw(sigma) in Q14: 1.0 */
 #define TWSBR_ST_SW_SHIFT 8u /* sigma Q22 -> sw Q14 */
-#define TWSBR_ST_KAPPA ((int16_t)224) /* 55.9874 duty (10.5388 V), Q2 */
+#define TWSBR_ST_KAPPA ((int16_t)3583) /* 55.9874 duty (10.5388 V), Q6 */
 
 /* Safety (robot file [safety]) */
 #define TWSBR_TIP_OVER_Q ((int16_t)22938) /* |psi| > 0.7 rad: motors off, disarmed */

@@ -46,7 +46,10 @@ void hal_link_write(const uint8_t *p, uint8_t n);
 uint8_t hal_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc);
 void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc);
 
-/* Motors: signed PWM duty per wheel, |duty| <= TWSBR_PWM_TOP; 0 is off. */
+/* Motors: signed PWM duty per wheel in Q(TWSBR_DUTY_FRAC) PWM steps (the controller's
+ * output), |duty| <= TWSBR_DUTY_LIMIT_Q; 0 is off.  A HAL whose PWM is coarser than
+ * that dithers between neighbouring steps inside the period, so that the average
+ * over the period is the commanded duty. */
 void hal_motors(int16_t duty_l, int16_t duty_r);
 
 /* Raw sensors for standalone running: wrapping encoder counters, MPU-6050 style

@@ -106,9 +106,10 @@ static void step(void)
     twsbr_ctrl_step_q(&rt.x, &rt.r, &out);
     rt.step_cycles = hal_cycles_since(t0);
     if (!rt.armed) {
-        out.duty_l = 0;
-        out.duty_r = 0;
+        out.duty_l = out.duty_r = 0;
     }
+    /* duties in Q(TWSBR_DUTY_FRAC): the HAL dithers the PWM inside the period so that
+     * the motors see the law's value, not the nearest of 256 steps */
     hal_motors(rt.mode == TWSBR_MODE_STANDALONE ? out.duty_l : 0, rt.mode == TWSBR_MODE_STANDALONE ? out.duty_r : 0);
     report(out.duty_l, out.duty_r, out.sigma, out.flags);
 }

@@ -4,7 +4,12 @@
  *   Timer1   CTC at T (prescaler 8, OCR1A = F_CPU/8*T - 1): the period tick; TCNT1
  *            is also the cycle counter (resolution 8 cycles).
  *   Timer0   fast PWM, 7.8 kHz: OC0A = D6 left motor, OC0B = D5 right motor;
- *            direction pins D7 (left), D8 (right), high = forward.
+ *            direction pins D7 (left), D8 (right), high = forward.  The 8-bit
+ *            compare value is dithered every PWM cycle (overflow interrupt, a
+ *            first-order sigma-delta on the duty's Q(TWSBR_DUTY_FRAC) fraction), so
+ *            over one period of 78 PWM cycles the average duty is the commanded
+ *            one to 1/78 of a step: 8-bit PWM at 24 V alone would hold the robot in
+ *            a limit cycle of about 1e-3 rad.
  *   INT0/1   quadrature encoders, channel A on D2 (left) / D3 (right), any edge,
  *            channel B on D4 (left) / A0 (right): x2 decoding.
  *   TWI      MPU-6050 at 0x68, 400 kHz: gyro +-250 deg/s, accelerometer +-2 g.
@@ -32,6 +37,8 @@ static volatile uint8_t isr_max_ticks;
 static volatile uint8_t rx_buf[TWSBR_RX_SIZE];
 static volatile uint8_t rx_head, rx_tail;
 static volatile int16_t enc_l_count, enc_r_count;
+static volatile uint16_t pwm_q[2]; /* |duty| in Q(TWSBR_DUTY_FRAC) */
+static uint8_t pwm_acc[2];          /* sigma-delta accumulators of the fractions */
 
 ISR(TIMER1_COMPA_vect)
 {
@@ -53,6 +60,34 @@ ISR(USART_RX_vect)
         rx_buf[rx_head] = b;
         rx_head = next;
     }
+    dt = (uint16_t)(TCNT1 - t0);
+    if (dt < 256u && (uint8_t)dt > isr_max_ticks) {
+        isr_max_ticks = (uint8_t)dt;
+    }
+}
+
+#define TWSBR_DUTY_ONE (1u << TWSBR_DUTY_FRAC)
+
+static uint8_t dither(uint8_t ch)
+{
+    const uint16_t q = pwm_q[ch];
+    uint8_t whole = (uint8_t)(q >> TWSBR_DUTY_FRAC);
+    pwm_acc[ch] = (uint8_t)(pwm_acc[ch] + (q & (TWSBR_DUTY_ONE - 1u)));
+    if (pwm_acc[ch] >= TWSBR_DUTY_ONE) {
+        pwm_acc[ch] = (uint8_t)(pwm_acc[ch] - TWSBR_DUTY_ONE);
+        if (whole < 0xFFu) {
+            ++whole;
+        }
+    }
+    return whole;
+}
+
+ISR(TIMER0_OVF_vect)
+{
+    const uint16_t t0 = TCNT1;
+    uint16_t dt;
+    OCR0A = dither(0); /* double-buffered: takes effect at the next PWM cycle */
+    OCR0B = dither(1);
     dt = (uint16_t)(TCNT1 - t0);
     if (dt < 256u && (uint8_t)dt > isr_max_ticks) {
         isr_max_ticks = (uint8_t)dt;
@@ -145,6 +180,7 @@ void hal_init(void)
     TCCR0A = (uint8_t)((1 << WGM01) | (1 << WGM00));
     TCCR0B = (uint8_t)(1 << CS01);
     OCR0A = OCR0B = 0;
+    TIMSK0 = (uint8_t)(1 << TOIE0);
     /* Encoders: pull-ups, INT0/INT1 on any edge */
     PORTD |= (uint8_t)((1 << PD2) | (1 << PD3) | (1 << PD4));
     PORTC |= (uint8_t)(1 << PC0);
@@ -222,23 +258,18 @@ void hal_link_write(const uint8_t *p, uint8_t n)
 
 static void motor(uint8_t ch, int16_t duty)
 {
-    const uint8_t mag = (uint8_t)((duty < 0) ? -duty : duty);
+    const uint16_t mag = (uint16_t)((duty < 0) ? -duty : duty);
     const uint8_t com = ch ? (uint8_t)(1 << COM0B1) : (uint8_t)(1 << COM0A1);
-    if (ch) {
-        OCR0B = mag;
-        if (duty < 0) {
-            PORTB &= (uint8_t)~(1 << PB0);
-        } else {
-            PORTB |= (uint8_t)(1 << PB0);
-        }
+    volatile uint8_t *dir_port = ch ? &PORTB : &PORTD;
+    const uint8_t dir_bit = ch ? (uint8_t)(1 << PB0) : (uint8_t)(1 << PD7);
+    if (duty < 0) {
+        *dir_port &= (uint8_t)~dir_bit;
     } else {
-        OCR0A = mag;
-        if (duty < 0) {
-            PORTD &= (uint8_t)~(1 << PD7);
-        } else {
-            PORTD |= (uint8_t)(1 << PD7);
-        }
+        *dir_port |= dir_bit;
     }
+    cli();
+    pwm_q[ch] = mag;
+    sei();
     if (mag) { /* connect the pin only when driving: OCR0x = 0 still gives a 1/256 spike */
         TCCR0A |= com;
     } else {

@@ -161,7 +161,8 @@ void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc)
 static void motor(uint32_t gen, uint32_t dir_port, int16_t duty)
 {
     const uint32_t mag = (uint32_t)(duty < 0 ? -duty : duty);
-    PWM_GEN_CMPA(gen) = PWM_LOAD - 1u - (mag * (PWM_LOAD - 1u)) / (uint32_t)TWSBR_PWM_TOP;
+    /* the 600-count PWM resolves the Q(TWSBR_DUTY_FRAC) duty directly: no dithering needed */
+    PWM_GEN_CMPA(gen) = PWM_LOAD - 1u - (mag * (PWM_LOAD - 1u)) / ((uint32_t)TWSBR_PWM_TOP << TWSBR_DUTY_FRAC);
     GPIO_DATA(dir_port, 0x02u) = (duty < 0) ? 0u : 0x02u;
     if (mag) {
         PWM_ENABLE |= (1u << (2u * gen));

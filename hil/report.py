@@ -1,0 +1,115 @@
+"""Output files of a run: trajectory.csv, telemetry.csv, metrics.json and the paper's panels as PNG."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from codegen.fsutil import write_atomic
+
+TRAJECTORY_COLUMNS = ("t", "theta", "psi", "dtheta", "dpsi", "phi", "dphi", "v_l", "v_r")
+
+
+def trajectory_csv(run) -> str:
+    """Columns t,theta,psi,dtheta,dpsi,phi,dphi,v_l,v_r in SI units; v over [t_k, t_k+1) (last row repeats)."""
+    n = len(run.t)
+    v = np.vstack([run.v, run.v[-1:]]) if len(run.v) else np.zeros((n, 2))
+    data = np.column_stack([run.t, run.x, v[:n]])
+    buf = io.StringIO()
+    buf.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+    np.savetxt(buf, data, delimiter=",", fmt="%.9g")
+    return buf.getvalue()
+
+
+def telemetry_csv(run) -> str:
+    """Per period: the firmware's duties, sliding variable, step cycles, faults, the reference."""
+    buf = io.StringIO()
+    buf.write("t,duty_l,duty_r,s,cycles,faults,phi_r,dphi_r,ddphi_r\n")
+    n = len(run.v)
+    data = np.column_stack([run.t[:n], run.duty, run.s, run.cycles, run.faults, run.ref[:n]])
+    np.savetxt(buf, data, delimiter=",", fmt="%.9g")
+    return buf.getvalue()
+
+
+def _figure_balance(runs: dict, title: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, 2, figsize=(11, 9))
+    panels = [
+        ("(a) average wheel angle theta [rad]", lambda r: (r.t, r.x[:, 0])),
+        ("(b) average wheel rate dtheta [rad/s]", lambda r: (r.t, r.x[:, 2])),
+        ("(c) body pitch psi [rad]", lambda r: (r.t, r.x[:, 1])),
+        ("(d) pitch rate dpsi [rad/s]", lambda r: (r.t, r.x[:, 3])),
+        ("(e) control input u1 = v_l + v_r [V]", lambda r: (r.t[:-1], r.v[:, 0] + r.v[:, 1])),
+        ("(f) sliding surface s [V s]", lambda r: (r.t[:-1], r.s)),
+    ]
+    for a, (label, get) in zip(ax.ravel(), panels):
+        for name, r in runs.items():
+            tt, yy = get(r)
+            a.plot(tt, yy, label=name, lw=1)
+        a.set_title(label, fontsize=9)
+        a.set_xlabel("t [s]", fontsize=8)
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _figure_steering(runs: dict, title: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    first = next(iter(runs.values()))
+    ax[0].plot(first.t, first.ref[:, 0], "k--", label="phi_r = sin t", lw=1)
+    ax[1].plot(first.t, first.ref[:, 1], "k--", label="dphi_r = cos t", lw=1)
+    for name, r in runs.items():
+        ax[0].plot(r.t, r.x[:, 4], label=name, lw=1)
+        ax[1].plot(r.t, r.x[:, 5], label=name, lw=1)
+    ax[0].set_title("(a) yaw phi [rad]", fontsize=9)
+    ax[1].set_title("(b) yaw rate dphi [rad/s]", fontsize=9)
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.set_xlabel("t [s]", fontsize=8)
+        a.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def png_bytes(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def plot_runs(runs: dict, title: str, steering: bool) -> bytes:
+    """The paper's panel layout (Figs. 3-9: six balance panels; Figs. 10-13: yaw tracking) as PNG bytes."""
+    return png_bytes(_figure_steering(runs, title) if steering else _figure_balance(runs, title))
+
+
+def write_run(out_dir: Path, run, metrics: dict, extra: dict | None = None) -> list[Path]:
+    """trajectory.csv, telemetry.csv, metrics.json, balance.png (and steering.png for a tracking run)."""
+    out_dir = Path(out_dir)
+    label = f"{run.balance} ({run.target}, {run.transport})"
+    paths = [
+        write_atomic(out_dir / "trajectory.csv", trajectory_csv(run)),
+        write_atomic(out_dir / "telemetry.csv", telemetry_csv(run)),
+        write_atomic(out_dir / "metrics.json", json.dumps({**metrics, **(extra or {})}, indent=2, sort_keys=True) + "\n"),
+        write_atomic(out_dir / "balance.png", plot_runs({label: run}, f"{run.scenario}: {run.balance}", steering=False)),
+    ]
+    if np.any(run.ref[:, 0] != 0):
+        paths.append(write_atomic(out_dir / "steering.png", plot_runs({label: run}, f"{run.scenario}: {run.steering}", True)))
+    return paths

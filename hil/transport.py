@@ -1,0 +1,150 @@
+"""Links to a firmware: serial (pyserial ``serial_for_url``) or CAN (python-can).
+
+Both speak the messages of :mod:`codegen.protocol`: the serial link as framed
+bytes (:func:`hil.protocol.encode`, :class:`hil.protocol.Parser`), the CAN link as
+classic 8-byte frames (:func:`hil.protocol.to_can`, :class:`hil.protocol.CanDecoder`).
+The link numbers outgoing messages with one sequence counter.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import can
+import serial
+
+from codegen.errors import TwsbrError
+
+from .protocol import CanDecoder, Frame, Parser, encode, to_can
+
+
+class LinkError(TwsbrError):
+    """The firmware did not answer, or the link broke."""
+
+
+class Link:
+    """Common part: sequence numbering and counters."""
+
+    def __init__(self) -> None:
+        self.seq = 0
+        self.tx_frames = 0
+
+    def _next(self) -> int:
+        s = self.seq
+        self.seq = (self.seq + 1) & 0xFF
+        self.tx_frames += 1
+        return s
+
+    def send(self, messages: list[tuple[str, dict]]) -> list[int]:
+        raise NotImplementedError
+
+    def receive(self, count: int, timeout: float) -> list[Frame]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def counters(self):
+        raise NotImplementedError
+
+
+class SerialLink(Link):
+    """Framed serial over a pyserial URL: a device path, a pty, ``socket://host:port``."""
+
+    def __init__(self, url: str, baudrate: int = 1_000_000):
+        super().__init__()
+        try:
+            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0)
+        except (serial.SerialException, ValueError) as exc:
+            raise LinkError(f"cannot open serial link {url!r}: {exc}") from None
+        sock = getattr(self.port, "_socket", None)
+        if sock is not None:  # socket://: a round trip costs 40 ms without TCP_NODELAY
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.parser = Parser(accept_direction="fw")
+        self._pending: list[Frame] = []
+        self.url = url
+
+    def send(self, messages):
+        seqs, data = [], b""
+        for name, fields in messages:
+            s = self._next()
+            seqs.append(s)
+            data += encode(name, s, **fields)
+        self.port.write(data)
+        return seqs
+
+    def write_raw(self, data: bytes) -> None:
+        """Bytes as they are (fuzzing and fault injection)."""
+        self.port.write(data)
+
+    def receive(self, count, timeout):
+        deadline = time.monotonic() + timeout
+        while len(self._pending) < count:
+            chunk = self.port.read(max(1, self.port.in_waiting))
+            if chunk:
+                self._pending += self.parser.feed(chunk)
+            elif time.monotonic() > deadline:
+                break
+            else:
+                time.sleep(0.0001)
+        out, self._pending = self._pending[:count], self._pending[count:]
+        return out
+
+    def close(self):
+        self.port.close()
+
+    @property
+    def counters(self):
+        return self.parser.counters
+
+
+class CanLink(Link):
+    """python-can: by default the slcan line protocol on a pyserial URL (a pty or socket://)."""
+
+    def __init__(self, channel: str, interface: str = "slcan", **kwargs):
+        super().__init__()
+        if interface == "slcan":
+            kwargs.setdefault("sleep_after_open", 0)
+            kwargs.setdefault("bitrate", 1_000_000)
+        try:
+            self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise LinkError(f"cannot open CAN link {interface}:{channel}: {exc}") from None
+        sock = getattr(getattr(self.bus, "serialPortOrig", None), "_socket", None)
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.decoder = CanDecoder(accept_direction="fw")
+        self.url = channel
+
+    def send(self, messages):
+        seqs = []
+        for name, fields in messages:
+            s = self._next()
+            seqs.append(s)
+            arb, data = to_can(name, s, **fields)
+            self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+        return seqs
+
+    def receive(self, count, timeout):
+        out = []
+        deadline = time.monotonic() + timeout
+        while len(out) < count:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            msg = self.bus.recv(timeout=min(left, 0.05))
+            if msg is None:
+                continue
+            f = self.decoder.decode(msg.arbitration_id, bytes(msg.data))
+            if f is not None:
+                out.append(f)
+        return out
+
+    def close(self):
+        self.bus.shutdown()
+
+    @property
+    def counters(self):
+        return self.decoder.counters
