@@ -32,6 +32,7 @@ check-generated: setup          ## fail when firmware/generated/ is stale
 
 bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr
 	$(PY) bench/bench_step.py
+	$(PY) bench/bench_hil.py
 
 test: setup                     ## the test suite
 	$(PY) -m pytest -q

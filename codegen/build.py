@@ -95,7 +95,8 @@ def _size(size_tool: str, elf: Path) -> tuple[int, int]:
     return text + data, data + bss
 
 
-def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool = False, runtime: bool = False) -> Path:
+def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool = False, runtime: bool = False,
+                       defines: tuple[str, ...] = ()) -> Path:
     """Link ``sources`` with the generated controller (and the runtime) into a host executable."""
     gen_dir = Path(gen_dir)
     _check_generated(gen_dir)
@@ -103,7 +104,8 @@ def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool =
     srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_ctrl_f.c", gen_dir / "twsbr_proto.c"]
     if runtime:
         srcs += [FIRMWARE / s for s in RUNTIME_SOURCES]
-    cmd = [tool("gcc"), *STRICT, *HOST_EXTRA, "-O2", *(SANITIZE if sanitize else []), *_includes(gen_dir)]
+    cmd = [tool("gcc"), *STRICT, *HOST_EXTRA, "-O2", *(SANITIZE if sanitize else []), *(f"-D{d}" for d in defines),
+           *_includes(gen_dir)]
     cmd += [str(s) for s in srcs] + [str(s) for s in sources] + ["-lm", "-o", str(out)]
     run(cmd, f"host build of {out.name}")
     return out

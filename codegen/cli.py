@@ -184,15 +184,44 @@ def cmd_hil(args) -> int:
 
 
 def cmd_run(args) -> int:
-    """The main job on one robot: synth and audit (later stages are added by their issues)."""
+    """The main job on one robot: synth, audit, render, build, host HIL of experiment 1, score, plots."""
+    from hil.scenario import load_scenario
+    from hil.session import hil_session
+
+    from . import build
+    from .gains import load_gains
+    from .render import render
+
+    out = Path(args.build)
     args.controller = None
     args.printed_model = False
     args.force = False
-    args.output = Path(args.build) / "gains.json"
+    args.output = out / "gains.json"
+    print("== synth")
     cmd_synth(args)
-    print()
-    args.json = Path(args.build) / "audit.json"
-    return cmd_audit(args)
+    print("\n== audit")
+    args.json = out / "audit.json"
+    cmd_audit(args)
+    doc = load_gains(out / "gains.json")
+    bal, st = doc["firmware"]["balance"], doc["firmware"]["steering"]
+    st = None if st == "none" else st
+    print(f"\n== render {bal} + {st or 'no steering'} -> {out / 'firmware'}")
+    render(doc, out / "firmware", bal, st)
+    print("== build")
+    host = build.build_host_firmware(out / "firmware", out / "fw")
+    avr = build.build_avr_firmware(out / "firmware", out / "fw")
+    arm = build.build_arm_firmware(out / "firmware", out / "fw")
+    print(f"host {host}\navr  {avr.hex}: flash {avr.flash} B, RAM {avr.ram} B\ncortex-m3 {arm.elf}: flash {arm.flash} B, RAM {arm.ram} B")
+    scenario = Path(__file__).resolve().parent.parent / "scenarios" / "exp1.toml"
+    print(f"\n== HIL: {scenario.name} on the host build over a pty")
+    ses = hil_session(doc, load_scenario(scenario), bal, st, out / "hil" / "exp1")
+    m = ses.metrics
+    settle = m["settling_time_psi"]
+    print(f"IATE {m['IATE']:.4g}  IAPE {m['IAPE']:.4g}  IASA {m['IASA']:.4g}  CWPEI {m['CWPEI_percent']:.2f} %")
+    print(f"|psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "|psi| never settled")
+    print(f"peak {m['peak_voltage']:.2f} V; max |psi_hil - psi_python| = {m['versus_python_double']['max_abs_psi_diff']:.2e} rad")
+    print(f"wrote {', '.join(str(p) for p in ses.paths)}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -252,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=Path("build/hil"), help="output directory")
     p.set_defaults(func=cmd_hil)
 
-    p = sub.add_parser("run", help="the main job on a robot: synth, audit")
+    p = sub.add_parser("run", help="the main job: synth, audit, render, build, host HIL of experiment 1, score, plots")
     _robot_arg(p)
     p.add_argument("--build", type=Path, default=Path("build"), help="output directory (default build/)")
     p.set_defaults(func=cmd_run)

@@ -48,33 +48,34 @@ class Frame:
         return self.fields[key]
 
 
-def crc16_x25(data: bytes) -> int:
-    """CRC-16/X-25: reflected polynomial 0x1021, init and xorout 0xFFFF."""
-    crc = CRC_INIT
-    for b in data:
-        crc ^= b
+def _crc_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
         for _ in range(8):
             crc = (crc >> 1) ^ CRC_POLY_REFLECTED if crc & 1 else crc >> 1
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc16_x25(data: bytes) -> int:
+    """CRC-16/X-25: reflected polynomial 0x1021, init and xorout 0xFFFF (table-driven;
+    the firmware computes it bitwise, to keep the table out of its flash)."""
+    crc = CRC_INIT
+    t = _CRC_TABLE
+    for b in data:
+        crc = (crc >> 8) ^ t[(crc ^ b) & 0xFF]
     return crc ^ CRC_XOROUT
 
 
 def cobs_encode(body: bytes) -> bytes:
-    out = bytearray([0])
-    code_at, code = 0, 1
-    for b in body:
-        if b == 0:
-            out[code_at] = code
-            code_at, code = len(out), 1
-            out.append(0)
-        else:
-            out.append(b)
-            code += 1
-            if code == 0xFF:
-                out[code_at] = code
-                code_at, code = len(out), 1
-                out.append(0)
-    out[code_at] = code
-    return bytes(out)
+    """COBS: each zero-free block is prefixed by its length + 1 (bodies here are < 254 bytes)."""
+    if len(body) >= 254:
+        raise ProtocolError(f"COBS body of {len(body)} bytes: this codec handles bodies below 254")
+    return b"".join(bytes((len(block) + 1,)) + block for block in body.split(b"\0"))
 
 
 def cobs_decode(enc: bytes) -> bytes | None:
@@ -107,20 +108,22 @@ def payload(name: str, values: dict) -> bytes:
     msg = BY_NAME.get(name)
     if msg is None:
         raise ProtocolError(f"unknown message {name!r}; expected one of {', '.join(BY_NAME)}")
-    missing = [f for f, _ in msg.fields if f not in values]
-    extra = sorted(set(values) - {f for f, _ in msg.fields})
-    if missing or extra:
-        raise ProtocolError(f"{name}: fields {[f for f, _ in msg.fields]} expected; missing {missing}, unknown {extra}")
     try:
-        return _LAYOUT[name].pack(*(int(values[f]) for f, _ in msg.fields))
+        if len(values) != len(msg.fields):
+            raise KeyError
+        return _LAYOUT[name].pack(*[values[f] for f, _ in msg.fields])
+    except (KeyError, TypeError):
+        missing = [f for f, _ in msg.fields if f not in values]
+        extra = sorted(set(values) - {f for f, _ in msg.fields})
+        raise ProtocolError(f"{name}: fields {[f for f, _ in msg.fields]} expected; missing {missing}, unknown {extra}") from None
     except struct.error as exc:
         raise ProtocolError(f"{name}: a field is out of range for its type ({exc}): {values}") from None
 
 
 def encode(name: str, seq: int, **values) -> bytes:
     """One serial frame: COBS body, CRC trailer, delimiter."""
-    body = bytes((BY_NAME[name].id if name in BY_NAME else 0, seq & 0xFF)) + payload(name, values)
-    body = body.ljust(BODY_LEN, b"\0")
+    data = payload(name, values)
+    body = (bytes((BY_NAME[name].id, seq & 0xFF)) + data).ljust(BODY_LEN, b"\0")
     enc = cobs_encode(body)
     assert len(enc) == COBS_LEN
     return enc + _trailer(crc16_x25(enc)) + b"\0"
@@ -176,18 +179,20 @@ class Parser:
 
     def feed(self, data: bytes) -> list[Frame]:
         out = []
-        for b in data:
-            if b == 0:
-                if self._buf or self._overflow:
-                    f = self._frame()
-                    if f is not None:
-                        out.append(f)
-                self._buf.clear()
-                self._overflow = False
-            elif len(self._buf) < WIRE_LEN:
-                self._buf.append(b)
-            else:
+        parts = bytes(data).split(b"\0")
+        for i, part in enumerate(parts):
+            if len(self._buf) + len(part) > WIRE_LEN:
                 self._overflow = True
+            else:
+                self._buf += part
+            if i == len(parts) - 1:
+                break  # no delimiter after the last part: the frame continues in the next chunk
+            if self._buf or self._overflow:
+                f = self._frame()
+                if f is not None:
+                    out.append(f)
+            self._buf.clear()
+            self._overflow = False
         return out
 
     def _frame(self) -> Frame | None:

@@ -3,9 +3,12 @@
 Lockstep (deterministic): each exchange sends one sample (the state at t_k,
 or the raw sensors in sensor mode) and waits for the firmware's answer; then
 the plant advances by T with the commanded duties held.  Real-time (for a
-board): samples go out every T by the wall clock, the firmware steps on its own
-timer, the plant advances with the latest command; deadline misses and the
-latency from sample to command are recorded.
+board): the firmware steps on its own timer with the latest sample, the plant
+advances T per firmware period; deadline misses and the latency from sample to
+command are recorded: the harness answers each of the
+firmware's commands (sent on its own timer tick) with the next sample at once,
+so the firmware's clock sets the pace and a command computed from an older
+sample counts as a deadline miss.
 
 Commanded duties arrive in Q(duty_frac) PWM steps (the firmware's HAL dithers
 the 8-bit PWM inside each period, so the plant sees that average voltage).
@@ -17,9 +20,11 @@ commanded duty as ``duty / pwm_top * supply_voltage`` volts.
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -28,6 +33,7 @@ import numpy as np
 from codegen.errors import TwsbrError
 from codegen.laws import Law
 from codegen.model import linear_model, make_derivative
+from codegen.protocol import FAULTS
 from codegen.quantise import FixedPoint
 from codegen.robot import PLANT_FIELDS, Plant
 
@@ -38,6 +44,19 @@ from .sim import simulate
 from .transport import Link, LinkError
 
 ANSWER_TIMEOUT = 2.0  # s to wait for the firmware's answer in lockstep
+
+
+@contextmanager
+def _collector_paused():
+    """No garbage-collector pause during the exchanges: one longer than 2 T would trip
+    the firmware's link-loss failsafe (it counts real periods, also in lockstep)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 @dataclass(frozen=True)
@@ -80,10 +99,10 @@ def changed_plant(plant: Plant, sc: Scenario) -> tuple[float, Plant] | None:
 
 @lru_cache(maxsize=32)
 def auto_substeps(plant: Plant, T: float) -> int:
-    """RK4 steps per period so that h |lambda_max| <= 0.25 on the linearised plant (at least 2)."""
+    """RK4 steps per period so that h |lambda_max| <= 0.25 on the linearised plant."""
     m = linear_model(plant, T)
     lam = max(np.max(np.abs(np.linalg.eigvals(m.A1))), np.max(np.abs(np.linalg.eigvals(m.A2))))
-    return max(2, int(math.ceil(T * lam / 0.25)))
+    return max(1, int(math.ceil(T * lam / 0.25)))
 
 
 def _q(fp: FixedPoint, name: str, v: float) -> int:
@@ -91,12 +110,13 @@ def _q(fp: FixedPoint, name: str, v: float) -> int:
 
 
 def _sample(fp: FixedPoint, mode: str, x, sensors: SensorModel | None, xdot) -> list[tuple[str, dict]]:
+    """The sample frames of state x; ``xdot`` is a callable (only sensor mode needs the accelerations)."""
     if mode == "ideal":
         return [
             ("state_a", {"theta": _q(fp, "theta", x[0]), "psi": _q(fp, "psi", x[1]), "dtheta": _q(fp, "dtheta", x[2])}),
             ("state_b", {"dpsi": _q(fp, "dpsi", x[3]), "phi": _q(fp, "phi", x[4]), "dphi": _q(fp, "dphi", x[5])}),
         ]
-    r = sensors.read(x, xdot)
+    r = sensors.read(x, xdot())
     return [
         ("raw_a", {"enc_l": r["enc_l"], "enc_r": r["enc_r"], "gyro_y": r["gyro_y"]}),
         ("raw_b", {"acc_x": r["acc_x"], "acc_z": r["acc_z"]}),
@@ -181,61 +201,65 @@ def run_hil(
     # hello: mode, one sample (the firmware needs a fresh one to arm), arm
     mode = 1 if realtime else 0
     r0 = sc.ref(0.0)
-    link.send([("mode", {"mode": mode}), _reference_msg(fp, r0)] + _sample(fp, sc.mode, x, sensors, xdot_of(x, v, 0.0)))
+    link.send([("mode", {"mode": mode}), _reference_msg(fp, r0)] + _sample(fp, sc.mode, x, sensors, lambda: xdot_of(x, v, 0.0)))
     if not realtime and len(link.receive(2, ANSWER_TIMEOUT)) < 2:
         raise LinkError(f"the firmware on {target} did not answer its first sample")
     link.send([("arm", {"arm": 1})])
     misses = 0
     t_wall = time.perf_counter()
     sent_at: dict[int, float] = {}
-    for k in range(steps):
-        tk = k * T
-        r = sc.ref(tk)
-        R[k] = r
-        msgs = ([_reference_msg(fp, r)] if sc.reference != "zero" else []) + _sample(fp, sc.mode, x, sensors, xdot_of(x, v, tk))
-        if realtime:
-            next_t = t_wall + (k + 1) * T
-            seqs = link.send(msgs)
-            sent_at[seqs[-1]] = time.perf_counter()
-            got = link.receive(64, max(0.0, next_t - time.perf_counter()))
-            cmds = [f for f in got if f.name == "command"]
-            tels = [f for f in got if f.name == "telemetry"]
-            if cmds:
-                cmd = cmds[-1]
-                if cmd["ack"] in sent_at:
-                    lat[k] = time.perf_counter() - sent_at[cmd["ack"]]
+    with _collector_paused():
+        for k in range(steps):
+            tk = k * T
+            r = sc.ref(tk)
+            R[k] = r
+            msgs = ([_reference_msg(fp, r)] if sc.reference != "zero" else []) + _sample(
+                fp, sc.mode, x, sensors, lambda: xdot_of(x, v, tk)
+            )
+            if realtime:
+                # the firmware's timer sets the pace: each command (sent on its tick) is answered
+                # at once with the next sample; a command for an older sample is a deadline miss
+                seqs = link.send(msgs)
+                sent_at[seqs[-1]] = time.perf_counter()
+                cmd = tel = None
+                while cmd is None:
+                    got = link.receive(1, 2 * T + 0.05)
+                    if not got:
+                        raise LinkError(f"step {k}: no command from the firmware for {2 * T + 0.05:.3f} s")
+                    f = got[0]
+                    if f.name == "command":
+                        cmd = f
+                tel = (link.receive(1, T) or [None])[0]
+                if cmd["ack"] == seqs[-1]:
+                    lat[k] = time.perf_counter() - sent_at[seqs[-1]]
+                else:
+                    misses += 1
             else:
-                misses += 1
-                cmd = None
-            tel = tels[-1] if tels else None
-            while time.perf_counter() < next_t:
-                pass
-        else:
-            seqs = link.send(msgs)
-            got = link.receive(2, ANSWER_TIMEOUT)
-            names = [f.name for f in got]
-            if names != ["command", "telemetry"]:
-                raise LinkError(f"step {k}: expected command + telemetry from the firmware, got {names or 'nothing'}")
-            cmd, tel = got
-            if cmd["ack"] != seqs[-1]:
-                raise LinkError(f"step {k}: the firmware answered sample {cmd['ack']}, expected {seqs[-1]}")
-        if cmd is not None:
-            D[k] = (cmd["duty_l"] * duty_unit, cmd["duty_r"] * duty_unit)
-            C[k] = cmd["cycles"]
-        elif k:
-            D[k] = D[k - 1]
-        if tel is not None:
-            S[k] = tel["sigma"] * sigma_scale
-            F[k] = tel["faults"]
-        v = (D[k, 0] * volts_per_step, D[k, 1] * volts_per_step)
-        V[k] = v
-        p = plant if change is None or tk < change[0] else change[1]
-        x = rk4_period(p, x, v[0], v[1], tk, T, substeps, sc.disturbance)
-        X[k + 1] = x
-        bar.update(k + 1)
-        if not all(math.isfinite(c) for c in x) or abs(x[1]) > 100:
-            X[k + 1 :] = np.nan
-            break
+                seqs = link.send(msgs)
+                got = link.receive(2, ANSWER_TIMEOUT)
+                names = [f.name for f in got]
+                if names != ["command", "telemetry"]:
+                    raise LinkError(f"step {k}: expected command + telemetry from the firmware, got {names or 'nothing'}")
+                cmd, tel = got
+                if cmd["ack"] != seqs[-1]:
+                    raise LinkError(f"step {k}: the firmware answered sample {cmd['ack']}, expected {seqs[-1]}")
+            if cmd is not None:
+                D[k] = (cmd["duty_l"] * duty_unit, cmd["duty_r"] * duty_unit)
+                C[k] = cmd["cycles"]
+            elif k:
+                D[k] = D[k - 1]
+            if tel is not None:
+                S[k] = tel["sigma"] * sigma_scale
+                F[k] = tel["faults"]
+            v = (D[k, 0] * volts_per_step, D[k, 1] * volts_per_step)
+            V[k] = v
+            p = plant if change is None or tk < change[0] else change[1]
+            x = rk4_period(p, x, v[0], v[1], tk, T, substeps, sc.disturbance)
+            X[k + 1] = x
+            bar.update(k + 1)
+            if not all(math.isfinite(c) for c in x) or abs(x[1]) > 100:
+                X[k + 1 :] = np.nan
+                break
     R[steps] = sc.ref(steps * T)
     bar.done()
     wall = time.perf_counter() - t_wall

@@ -19,6 +19,9 @@ from codegen.errors import TwsbrError
 from .protocol import CanDecoder, Frame, Parser, encode, to_can
 
 
+SPIN_S = 300e-6  # busy-wait this long for an answer before blocking in read()
+
+
 class LinkError(TwsbrError):
     """The firmware did not answer, or the link broke."""
 
@@ -56,7 +59,9 @@ class SerialLink(Link):
     def __init__(self, url: str, baudrate: int = 1_000_000):
         super().__init__()
         try:
-            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0)
+            # reads block until a byte arrives (or 20 ms): no polling, and the timeout is never
+            # changed afterwards (pyserial reconfigures the port on every change)
+            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.02)
         except (serial.SerialException, ValueError) as exc:
             raise LinkError(f"cannot open serial link {url!r}: {exc}") from None
         sock = getattr(self.port, "_socket", None)
@@ -81,14 +86,16 @@ class SerialLink(Link):
 
     def receive(self, count, timeout):
         deadline = time.monotonic() + timeout
+        spin_until = time.perf_counter() + SPIN_S
         while len(self._pending) < count:
-            chunk = self.port.read(max(1, self.port.in_waiting))
+            if time.monotonic() > deadline:
+                break
+            waiting = self.port.in_waiting
+            if not waiting and time.perf_counter() < spin_until:
+                continue  # an answer in lockstep takes tens of microseconds: spin, do not sleep
+            chunk = self.port.read(max(1, waiting))
             if chunk:
                 self._pending += self.parser.feed(chunk)
-            elif time.monotonic() > deadline:
-                break
-            else:
-                time.sleep(0.0001)
         out, self._pending = self._pending[:count], self._pending[count:]
         return out
 

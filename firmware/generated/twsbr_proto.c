@@ -9,6 +9,8 @@
 #ifndef TWSBR_PROTO_SIDE
 #define TWSBR_PROTO_SIDE 0 /* 0: firmware (accepts host messages), 1: harness side */
 #endif
+/* TWSBR_PROTO_ALL: encode and decode every message (test tools); otherwise only
+ * what this side sends and receives is compiled in */
 
 static void twsbr_bump(uint16_t *c)
 {
@@ -84,56 +86,56 @@ static uint8_t twsbr_payload_size(uint8_t id, uint8_t side)
 static void twsbr_unpack(uint8_t id, const uint8_t *p, twsbr_msg_t *m)
 {
     switch (id) {
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_STATE_A:
         m->u.state_a.theta = (int16_t)twsbr_rd16(p);
         m->u.state_a.psi = (int16_t)twsbr_rd16(p + 2);
         m->u.state_a.dtheta = (int16_t)twsbr_rd16(p + 4);
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_STATE_B:
         m->u.state_b.dpsi = (int16_t)twsbr_rd16(p);
         m->u.state_b.phi = (int16_t)twsbr_rd16(p + 2);
         m->u.state_b.dphi = (int16_t)twsbr_rd16(p + 4);
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_RAW_A:
         m->u.raw_a.enc_l = (int16_t)twsbr_rd16(p);
         m->u.raw_a.enc_r = (int16_t)twsbr_rd16(p + 2);
         m->u.raw_a.gyro_y = (int16_t)twsbr_rd16(p + 4);
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_RAW_B:
         m->u.raw_b.acc_x = (int16_t)twsbr_rd16(p);
         m->u.raw_b.acc_z = (int16_t)twsbr_rd16(p + 2);
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_REFERENCE:
         m->u.reference.phi_r = (int16_t)twsbr_rd16(p);
         m->u.reference.dphi_r = (int16_t)twsbr_rd16(p + 2);
         m->u.reference.ddphi_r = (int16_t)twsbr_rd16(p + 4);
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_ARM:
         m->u.arm.arm = p[0];
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_MODE:
         m->u.mode.mode = p[0];
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 0
+#if TWSBR_PROTO_SIDE == 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_HEARTBEAT_HOST:
         m->u.heartbeat_host.status = p[0];
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 1
+#if TWSBR_PROTO_SIDE == 1 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_COMMAND:
         m->u.command.ack = p[0];
         m->u.command.duty_l = (int16_t)twsbr_rd16(p + 1);
@@ -141,7 +143,7 @@ static void twsbr_unpack(uint8_t id, const uint8_t *p, twsbr_msg_t *m)
         m->u.command.cycles = twsbr_rd16(p + 5);
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 1
+#if TWSBR_PROTO_SIDE == 1 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_TELEMETRY:
         m->u.telemetry.ack = p[0];
         m->u.telemetry.sigma = (int16_t)twsbr_rd16(p + 1);
@@ -150,7 +152,7 @@ static void twsbr_unpack(uint8_t id, const uint8_t *p, twsbr_msg_t *m)
         m->u.telemetry.isr_cycles = twsbr_rd16(p + 5);
         break;
 #endif
-#if TWSBR_PROTO_SIDE == 1
+#if TWSBR_PROTO_SIDE == 1 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_HEARTBEAT_FW:
         m->u.heartbeat_fw.status = p[0];
         m->u.heartbeat_fw.faults = p[1];
@@ -166,56 +168,56 @@ static void twsbr_unpack(uint8_t id, const uint8_t *p, twsbr_msg_t *m)
 static uint8_t twsbr_pack(const twsbr_msg_t *m, uint8_t *p)
 {
     switch (m->id) {
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_STATE_A:
         twsbr_wr16(p, (uint16_t)m->u.state_a.theta);
         twsbr_wr16(p + 2, (uint16_t)m->u.state_a.psi);
         twsbr_wr16(p + 4, (uint16_t)m->u.state_a.dtheta);
         return 6u;
 #endif
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_STATE_B:
         twsbr_wr16(p, (uint16_t)m->u.state_b.dpsi);
         twsbr_wr16(p + 2, (uint16_t)m->u.state_b.phi);
         twsbr_wr16(p + 4, (uint16_t)m->u.state_b.dphi);
         return 6u;
 #endif
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_RAW_A:
         twsbr_wr16(p, (uint16_t)m->u.raw_a.enc_l);
         twsbr_wr16(p + 2, (uint16_t)m->u.raw_a.enc_r);
         twsbr_wr16(p + 4, (uint16_t)m->u.raw_a.gyro_y);
         return 6u;
 #endif
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_RAW_B:
         twsbr_wr16(p, (uint16_t)m->u.raw_b.acc_x);
         twsbr_wr16(p + 2, (uint16_t)m->u.raw_b.acc_z);
         return 4u;
 #endif
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_REFERENCE:
         twsbr_wr16(p, (uint16_t)m->u.reference.phi_r);
         twsbr_wr16(p + 2, (uint16_t)m->u.reference.dphi_r);
         twsbr_wr16(p + 4, (uint16_t)m->u.reference.ddphi_r);
         return 6u;
 #endif
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_ARM:
         p[0] = m->u.arm.arm;
         return 1u;
 #endif
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_MODE:
         p[0] = m->u.mode.mode;
         return 1u;
 #endif
-#if TWSBR_PROTO_SIDE != 0
+#if TWSBR_PROTO_SIDE != 0 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_HEARTBEAT_HOST:
         p[0] = m->u.heartbeat_host.status;
         return 1u;
 #endif
-#if TWSBR_PROTO_SIDE != 1
+#if TWSBR_PROTO_SIDE != 1 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_COMMAND:
         p[0] = m->u.command.ack;
         twsbr_wr16(p + 1, (uint16_t)m->u.command.duty_l);
@@ -223,7 +225,7 @@ static uint8_t twsbr_pack(const twsbr_msg_t *m, uint8_t *p)
         twsbr_wr16(p + 5, m->u.command.cycles);
         return 7u;
 #endif
-#if TWSBR_PROTO_SIDE != 1
+#if TWSBR_PROTO_SIDE != 1 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_TELEMETRY:
         p[0] = m->u.telemetry.ack;
         twsbr_wr16(p + 1, (uint16_t)m->u.telemetry.sigma);
@@ -232,7 +234,7 @@ static uint8_t twsbr_pack(const twsbr_msg_t *m, uint8_t *p)
         twsbr_wr16(p + 5, m->u.telemetry.isr_cycles);
         return 7u;
 #endif
-#if TWSBR_PROTO_SIDE != 1
+#if TWSBR_PROTO_SIDE != 1 || defined(TWSBR_PROTO_ALL)
     case TWSBR_MSG_HEARTBEAT_FW:
         p[0] = m->u.heartbeat_fw.status;
         p[1] = m->u.heartbeat_fw.faults;

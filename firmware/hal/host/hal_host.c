@@ -36,6 +36,8 @@ static uint8_t rx_buf[4096];
 static size_t rx_len, rx_pos;
 static char line[64];
 static size_t line_len;
+static uint8_t tx_buf[1024]; /* output is gathered and written once per poll: one syscall per answer */
+static size_t tx_len;
 
 static void die(const char *what)
 {
@@ -131,8 +133,33 @@ void hal_init(void)
     clock_gettime(CLOCK_MONOTONIC, &next_tick);
 }
 
+static void write_all(const uint8_t *p, size_t n)
+{
+    size_t done = 0;
+    while (done < n) {
+        const ssize_t w = write(link_fd, p + done, n - done);
+        if (w > 0) {
+            done += (size_t)w;
+        } else if (w < 0 && errno != EAGAIN && errno != EINTR) {
+            exit(0);
+        } else {
+            struct pollfd q = {link_fd, POLLOUT, 0};
+            poll(&q, 1, 10);
+        }
+    }
+}
+
+static void flush_tx(void)
+{
+    if (tx_len) {
+        write_all(tx_buf, tx_len);
+        tx_len = 0;
+    }
+}
+
 uint8_t hal_tick(void)
 {
+    flush_tx(); /* the runtime asks once per poll, after handling the input */
     if (now_ns() < ts_ns(&next_tick)) {
         return 0;
     }
@@ -170,7 +197,14 @@ static void fill(int timeout_ms)
 
 void hal_idle(void)
 {
-    const int64_t wait = ts_ns(&next_tick) - now_ns();
+    /* spin briefly before sleeping: in lockstep the next sample follows within tens of
+     * microseconds, and a wake-up from poll() costs more than the exchange itself */
+    const int64_t spin_until = now_ns() + 200000;
+    int64_t wait;
+    while (rx_pos >= rx_len && now_ns() < spin_until && now_ns() < ts_ns(&next_tick)) {
+        fill(0);
+    }
+    wait = ts_ns(&next_tick) - now_ns();
     fill(wait > 0 ? (int)(wait / 1000000 + 1) : 0);
 }
 
@@ -207,18 +241,11 @@ int16_t hal_link_read(void)
 
 void hal_link_write(const uint8_t *p, uint8_t n)
 {
-    size_t done = 0;
-    while (done < n) {
-        const ssize_t w = write(link_fd, p + done, n - done);
-        if (w > 0) {
-            done += (size_t)w;
-        } else if (w < 0 && errno != EAGAIN && errno != EINTR) {
-            exit(0);
-        } else {
-            struct pollfd q = {link_fd, POLLOUT, 0};
-            poll(&q, 1, 10);
-        }
+    if (tx_len + n > sizeof tx_buf) {
+        flush_tx();
     }
+    memcpy(tx_buf + tx_len, p, n);
+    tx_len += n;
 }
 
 static int hexval(char c)

@@ -1,0 +1,198 @@
+"""The host-built firmware in closed loop with the nonlinear plant, over a real pty
+(serial framing) and python-can's slcan interface, and its safety behaviour."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.gains import load_gains
+from codegen.protocol import FAULTS, STATUS
+from codegen.quantise import quantise
+from hil.metrics import per, score
+from hil.scenario import ScenarioError, load_scenario, parse_scenario
+from hil.session import hil_session
+from hil.targets import HostTarget
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = ROOT / "scenarios"
+GEN = ROOT / "firmware/generated"
+
+
+@pytest.fixture(scope="module")
+def doc():
+    return load_gains(GEN / "gains.json")
+
+
+@pytest.fixture(scope="module")
+def exp1_serial(doc, tmp_path_factory):
+    return hil_session(doc, load_scenario(SCEN / "exp1.toml"), "lmi_smc", "steering", tmp_path_factory.mktemp("exp1"))
+
+
+def test_exp1_over_a_pty_balances_within_5_s(exp1_serial, doc):
+    run = exp1_serial.run
+    psi = np.abs(run.x[:, 1])
+    late = np.nonzero(psi >= 1e-3)[0]
+    assert late.size and run.t[late[-1]] < 5.0, f"|psi| >= 1e-3 rad at t = {run.t[late[-1]]:.2f} s"
+    assert np.max(np.abs(run.v)) <= doc["actuator"]["limit"]
+    assert run.link["rejected"] == 0 and run.link["ok"] == 2 * len(run.v) + 2
+
+
+def test_hil_matches_the_python_double_precision_loop(exp1_serial):
+    ref = exp1_serial.reference
+    assert ref is not None
+    assert np.max(np.abs(exp1_serial.run.x[:, 1] - ref.x[:, 1])) <= 1e-3
+    assert exp1_serial.run.t[-1] >= 10.0 - 1e-9
+
+
+def test_outputs_are_written(exp1_serial):
+    paths = {p.name: p for p in exp1_serial.paths}
+    assert set(paths) >= {"trajectory.csv", "telemetry.csv", "metrics.json", "balance.png"}
+    header = paths["trajectory.csv"].read_text().splitlines()[0]
+    assert header == "t,theta,psi,dtheta,dpsi,phi,dphi,v_l,v_r"
+    data = np.loadtxt(paths["trajectory.csv"], delimiter=",", skiprows=1)
+    np.testing.assert_allclose(data[:, 2], exp1_serial.run.x[:, 1], rtol=1e-8, atol=1e-12)
+    m = json.loads(paths["metrics.json"].read_text())
+    assert {"IATE", "IAPE", "IASA", "CWPEI_percent", "peak_voltage", "chattering", "settling_time_psi"} <= set(m)
+    assert paths["balance.png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_can_over_slcan_gives_the_same_run(exp1_serial, doc, tmp_path):
+    """python-can's slcan interface over a pty: the same firmware, the same trajectory."""
+    ses = hil_session(doc, load_scenario(SCEN / "exp1.toml"), "lmi_smc", "steering", tmp_path, transport="can", compare=False)
+    np.testing.assert_array_equal(ses.run.x, exp1_serial.run.x)
+    assert ses.run.link["rejected"] == 0
+
+
+def test_socket_url_endpoint(doc, tmp_path):
+    sc = parse_scenario('[scenario]\nname = "short"\nduration = 1.0\nx0 = [0, 0.05, 0, 0, 0, 0]\n')
+    ses = hil_session(doc, sc, "lmi_smc", "steering", None, endpoint="tcp", compare=False)
+    assert np.max(np.abs(ses.run.x[-1, :2])) < 0.05
+
+
+def test_steering_tracks_in_hil(doc, tmp_path):
+    ses = hil_session(doc, load_scenario(SCEN / "steering.toml"), "lmi_smc", "steering", tmp_path)
+    run = ses.run
+    err = np.abs(run.x[:, 4] - run.ref[:, 0])
+    assert err[len(err) // 2 :].max() < 0.5  # bounded under the 50 sin t yaw disturbance
+    assert np.max(np.abs(run.x[:, 1])) < 0.01  # and it keeps its balance
+    assert (Path(tmp_path) / "steering.png").is_file()
+
+
+def test_sensor_mode_runs_the_firmware_estimator(doc, tmp_path):
+    sc = load_scenario(SCEN / "exp1.toml")
+    sc = parse_scenario(
+        (SCEN / "exp1.toml").read_text().replace('reference = "zero"', 'reference = "zero"\nmode = "sensor"')
+        + "\n[noise]\ngyro = 2.0\nacc = 8.0\nseed = 4\n"
+    )
+    ses = hil_session(doc, sc, "lmi_smc", "steering", tmp_path, compare=False)
+    x = ses.run.x
+    assert np.all(np.isfinite(x)) and np.max(np.abs(x[-100:, 1])) < 5e-3  # balanced on estimated states
+
+
+def test_realtime_mode_reports_deadlines_and_latency(doc):
+    sc = parse_scenario('[scenario]\nname = "rt"\nduration = 1.0\nx0 = [0, 0.05, 0, 0, 0, 0]\n')
+    ses = hil_session(doc, sc, "lmi_smc", "steering", None, realtime=True, compare=False)
+    rt = ses.metrics["realtime"]
+    periods = len(ses.run.v)
+    assert rt["deadline_misses"] < 0.2 * periods and rt["latency_ms"]["median"] < 1.5e3 * doc["T"]
+    assert np.max(ses.run.faults & FAULTS["link_loss"]) == 0 and abs(ses.metrics["realtime_factor"] - 1) < 0.1
+    assert sum(rt["latency_histogram_ms"]) + rt["deadline_misses"] >= 0.8 * periods
+
+
+class _Firmware:
+    """The host firmware with a raw link, for the safety tests."""
+
+    def __init__(self, doc, tmp_path):
+        self.fp = quantise(doc, "lmi_smc", "steering")
+        self.target = HostTarget(GEN, tmp_path)
+        self.link = self.target.start()
+
+    def sample(self, psi=0.0):
+        q = self.fp.signals
+        self.link.send([("state_a", {"theta": 0, "psi": q["psi"].to_q(psi), "dtheta": 0}),
+                        ("state_b", {"dpsi": 0, "phi": 0, "dphi": 0})])
+        return self.link.receive(2, 1.0)
+
+    def close(self):
+        self.link.close()
+        self.target.stop()
+
+
+def test_link_loss_cuts_the_motors_within_two_periods_and_stays_disarmed(doc, tmp_path):
+    fw = _Firmware(doc, tmp_path)
+    try:
+        fw.sample(0.05)
+        fw.link.send([("arm", {"arm": 1})])
+        for _ in range(5):
+            cmd, tel = fw.sample(0.05)
+            assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0
+        t_last = time.monotonic()
+        got = fw.link.receive(2, 0.5)  # no more samples: wait for the failsafe
+        t_cut = time.monotonic()
+        assert [f.name for f in got] == ["command", "telemetry"]
+        assert got[0]["duty_l"] == 0 and got[0]["duty_r"] == 0
+        assert got[1]["faults"] & FAULTS["link_loss"] and not got[1]["status"] & STATUS["armed"]
+        assert t_cut - t_last <= 2 * doc["T"] + 0.01  # two periods (+ scheduler jitter)
+        for _ in range(5):  # samples again: still disarmed, zero duties
+            cmd, tel = fw.sample(0.05)
+            assert cmd["duty_l"] == 0 and not tel["status"] & STATUS["armed"]
+        fw.link.send([("arm", {"arm": 1})])
+        cmd, tel = fw.sample(0.05)
+        assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0 and tel["faults"] == 0
+    finally:
+        fw.close()
+
+
+def test_tip_over_cuts_the_motors_and_arming_is_refused_beyond_the_limit(doc, tmp_path):
+    fw = _Firmware(doc, tmp_path)
+    try:
+        tip = doc["safety"]["tip_over"]
+        fw.sample(0.0)
+        fw.link.send([("arm", {"arm": 1})])
+        cmd, tel = fw.sample(tip * 0.9)
+        assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0
+        cmd, tel = fw.sample(tip * 1.05)
+        assert cmd["duty_l"] == 0 and cmd["duty_r"] == 0 and tel["faults"] & FAULTS["tip_over"]
+        cmd, tel = fw.sample(0.0)
+        assert cmd["duty_l"] == 0 and not tel["status"] & STATUS["armed"]  # latched
+        fw.sample(doc["safety"]["arm_max_pitch"] * 1.2)
+        fw.link.send([("arm", {"arm": 1})])
+        cmd, tel = fw.sample(doc["safety"]["arm_max_pitch"] * 1.2)
+        assert not tel["status"] & STATUS["armed"] and tel["faults"] & FAULTS["arm_refused"]
+    finally:
+        fw.close()
+
+
+def test_metrics_definitions():
+    """IATE, IAPE, IASA, CWPEI and Per on a run with known integrals."""
+    from types import SimpleNamespace
+
+    t = np.linspace(0, 2, 2001)
+    x = np.zeros((len(t), 6))
+    x[:, 1] = 0.1  # |psi| = 0.1 constant
+    x[:, 4] = 0.5  # yaw error 0.5 with a zero reference
+    run = SimpleNamespace(t=t, x=x, ref=np.zeros((len(t), 3)), v=np.zeros((len(t) - 1, 2)), T=0.001,
+                          faults=np.zeros(len(t) - 1, dtype=int), latency=None, cycles=np.zeros(len(t) - 1, dtype=int))
+    m = score(run, n_pitch=0.1, n_yaw=1.0, limit=24.0)
+    assert m["IATE"] == pytest.approx(0.2)
+    assert m["IAPE"] == pytest.approx(0.1 * 2**2 / 2)
+    assert m["IASA"] == pytest.approx(1.0)
+    expected = 0.3 * 0.2 / (0.1 * 2) + 0.5 * 0.2 / (0.1 * 4) + 0.2 * 1.0 / (1.0 * 2)
+    assert m["CWPEI_percent"] == pytest.approx(100 * expected)
+    assert per([18.82, 19.97, 19.88, 19.41]) == pytest.approx(0.0576, abs=1e-4)
+
+
+def test_bad_scenarios():
+    with pytest.raises(ScenarioError, match="x0 .*expected 6 numbers"):
+        parse_scenario('[scenario]\nname = "a"\nduration = 1\nx0 = [0, 1]\n')
+    with pytest.raises(ScenarioError, match="unknown key 'durration'"):
+        parse_scenario('[scenario]\nname = "a"\ndurration = 1\nx0 = [0,0,0,0,0,0]\n')
+    with pytest.raises(ScenarioError, match="reference = 'cosine'"):
+        parse_scenario('[scenario]\nname = "a"\nduration = 1\nx0 = [0,0,0,0,0,0]\nreference = "cosine"\n')
+    with pytest.raises(ScenarioError, match="missing key 'duration'"):
+        parse_scenario('[scenario]\nname = "a"\nx0 = [0,0,0,0,0,0]\n')
