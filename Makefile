@@ -7,7 +7,9 @@ BUILD  ?= build
 
 GEN    := firmware/generated
 
-.PHONY: setup run synth audit firmware check-generated bench test clean
+PORT   ?= /dev/ttyACM0
+
+.PHONY: setup run synth audit firmware check-generated pil target-report flash bench test clean
 
 setup: $(VENV)/.twsbr-installed
 $(VENV)/.twsbr-installed: pyproject.toml tools/bootstrap.sh
@@ -29,6 +31,16 @@ firmware: setup                 ## synth + render into firmware/generated/ + bui
 
 check-generated: setup          ## fail when firmware/generated/ is stale
 	$(TWSBR) check-generated --robot $(ROBOT) --gen $(GEN)
+
+pil: setup                      ## experiment 1 on the AVR binary in simavr
+	$(TWSBR) pil --scenario scenarios/exp1.toml --gains $(GEN)/gains.json -o $(BUILD)/pil
+
+target-report: setup            ## cycles per step and ISR, flash and RAM, fixed vs float (simavr)
+	$(TWSBR) target-report --gains $(GEN)/gains.json -o $(BUILD)/target-report.json
+
+flash: setup                    ## build the .hex and flash it: make flash PORT=/dev/ttyACM0
+	$(TWSBR) build --gen $(GEN) -o $(BUILD)/fw --target avr
+	$(TWSBR) flash --hex $(BUILD)/fw/twsbr_fw_avr.hex --port $(PORT)
 
 bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr
 	$(PY) bench/bench_step.py

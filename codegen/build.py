@@ -117,18 +117,23 @@ def build_host_firmware(gen_dir: Path, out_dir: Path, sanitize: bool = False) ->
     return build_host_program(gen_dir, [FIRMWARE / "hal/host/hal_host.c"], Path(out_dir) / name, sanitize, runtime=True)
 
 
-def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial") -> Image:
-    """The ATmega328P firmware: .elf, .hex and its flash/RAM use (avr-size)."""
+def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_float: bool = False) -> Image:
+    """The ATmega328P firmware: .elf, .hex and its flash/RAM use (avr-size).
+
+    ``use_float`` builds the float law instead of the fixed-point one (timing comparisons only).
+    """
     gen_dir, out_dir = Path(gen_dir), Path(out_dir)
     _check_generated(gen_dir)
     if link not in LINKS:
         raise BuildError(f"link {link!r}: expected one of {', '.join(LINKS)}")
     out_dir.mkdir(parents=True, exist_ok=True)
     cc = tool("avr-gcc")
-    base = [cc, *STRICT, *AVR_FLAGS, f"-DTWSBR_LINK_KIND={LINKS[link]}", *_includes(gen_dir)]
+    base = [cc, *STRICT, *AVR_FLAGS, f"-DTWSBR_LINK_KIND={LINKS[link]}", *(["-DTWSBR_CTRL_FLOAT"] if use_float else []),
+            *_includes(gen_dir)]
     objs = []
-    ctrl = out_dir / "twsbr_ctrl_q.o"
-    run(base + ["-c", str(gen_dir / "twsbr_ctrl_q.c"), "-o", str(ctrl)], "avr-gcc of the controller")
+    law = "twsbr_ctrl_f" if use_float else "twsbr_ctrl_q"
+    ctrl = out_dir / f"{law}.o"
+    run(base + ["-c", str(gen_dir / f"{law}.c"), "-o", str(ctrl)], "avr-gcc of the controller")
     objs.append(ctrl)
     rest = [gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES), FIRMWARE / "src/main.c", FIRMWARE / "hal/avr/hal_avr.c"]
     if link == "can":
@@ -137,13 +142,13 @@ def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial") -> Im
         o = out_dir / (src.stem + ".o")
         run(base + AVR_SIZE_FLAGS + ["-c", str(src), "-o", str(o)], f"avr-gcc of {src.name}")
         objs.append(o)
-    stem = "twsbr_fw_avr" if link == "serial" else "twsbr_fw_avr_can"
+    stem = "twsbr_fw_avr" + ("_can" if link == "can" else "") + ("_float" if use_float else "")
     elf = out_dir / f"{stem}.elf"
-    run(base + AVR_SIZE_FLAGS + ["-Wl,--gc-sections", *map(str, objs), "-o", str(elf)], "avr-gcc link")
+    run(base + AVR_SIZE_FLAGS + ["-Wl,--gc-sections", *map(str, objs), "-lm", "-o", str(elf)], "avr-gcc link")
     hexf = out_dir / f"{stem}.hex"
     run([tool("avr-objcopy"), "-O", "ihex", "-R", ".eeprom", str(elf), str(hexf)], "avr-objcopy")
     flash, ram = _size("avr-size", elf)
-    return Image("avr" if link == "serial" else "avr-can", elf, hexf, flash, ram)
+    return Image(stem.removeprefix("twsbr_fw_").replace("_", "-"), elf, hexf, flash, ram)
 
 
 def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:

@@ -183,6 +183,40 @@ def cmd_hil(args) -> int:
     return 0
 
 
+def cmd_pil(args) -> int:
+    args.target = "simavr"
+    args.transport = "serial"
+    args.realtime = False
+    args.endpoint = "pty"
+    args.port = None
+    return cmd_hil(args)
+
+
+def cmd_target_report(args) -> int:
+    from hil.scenario import load_scenario
+    from hil.target_report import format_report, measure, write_report
+
+    from .gains import load_gains
+
+    doc = load_gains(args.gains)
+    controller = args.controller or doc["firmware"]["balance"]
+    steering = args.steering or doc["firmware"]["steering"]
+    report = measure(doc, load_scenario(args.scenario), controller, None if steering == "none" else steering, Path(args.work))
+    print(format_report(report))
+    path = write_report(report, Path(args.output))
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_flash(args) -> int:
+    from hil.board import flash
+
+    out = flash(Path(args.hex), args.port)
+    print(out.strip().splitlines()[-3] if out.strip() else "flashed")
+    print(f"flashed {args.hex} through {args.port}")
+    return 0
+
+
 def cmd_run(args) -> int:
     """The main job on one robot: synth, audit, render, build, host HIL of experiment 1, score, plots."""
     from hil.scenario import load_scenario
@@ -280,6 +314,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="run controllers that fail at T")
     p.add_argument("-o", "--output", type=Path, default=Path("build/hil"), help="output directory")
     p.set_defaults(func=cmd_hil)
+
+    p = sub.add_parser("pil", help="processor in the loop: hil --target simavr (the AVR binary in simavr)")
+    p.add_argument("--scenario", type=Path, required=True)
+    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS)
+    p.add_argument("--controller")
+    p.add_argument("--steering")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/pil"))
+    p.set_defaults(func=cmd_pil)
+
+    p = sub.add_parser("target-report", help="cycles per step and ISR, share of the period, flash and RAM (fixed vs float, simavr)")
+    p.add_argument("--gains", type=Path, default=Path("firmware/generated/gains.json"))
+    p.add_argument("--scenario", type=Path, default=Path(__file__).resolve().parent.parent / "scenarios" / "exp1.toml")
+    p.add_argument("--controller")
+    p.add_argument("--steering")
+    p.add_argument("--work", type=Path, default=Path("build/target-report"))
+    p.add_argument("-o", "--output", type=Path, default=Path("build/target-report.json"))
+    p.set_defaults(func=cmd_target_report)
+
+    p = sub.add_parser("flash", help="flash the AVR .hex to a board with avrdude (-c arduino -p m328p)")
+    p.add_argument("--hex", type=Path, default=Path("build/fw/twsbr_fw_avr.hex"))
+    p.add_argument("--port", default=None, help="serial port (default /dev/ttyACM0)")
+    p.set_defaults(func=cmd_flash)
 
     p = sub.add_parser("run", help="the main job: synth, audit, render, build, host HIL of experiment 1, score, plots")
     _robot_arg(p)

@@ -27,9 +27,9 @@ def trajectory_csv(run) -> str:
 def telemetry_csv(run) -> str:
     """Per period: the firmware's duties, sliding variable, step cycles, faults, the reference."""
     buf = io.StringIO()
-    buf.write("t,duty_l,duty_r,s,cycles,faults,phi_r,dphi_r,ddphi_r\n")
+    buf.write("t,duty_l,duty_r,s,cycles,isr_cycles,faults,phi_r,dphi_r,ddphi_r\n")
     n = len(run.v)
-    data = np.column_stack([run.t[:n], run.duty, run.s, run.cycles, run.faults, run.ref[:n]])
+    data = np.column_stack([run.t[:n], run.duty, run.s, run.cycles, run.isr_cycles, run.faults, run.ref[:n]])
     np.savetxt(buf, data, delimiter=",", fmt="%.9g")
     return buf.getvalue()
 

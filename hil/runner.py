@@ -78,6 +78,7 @@ class Run:
     ref: np.ndarray  # (N+1, 3)
     cycles: np.ndarray  # (N,) step duration reported by the firmware (CPU cycles; host: ns)
     faults: np.ndarray  # (N,) telemetry fault bits
+    isr_cycles: np.ndarray  # (N,) longest ISR in the period (CPU cycles; host: 0)
     latency: np.ndarray | None  # (N,) s from sample to command (real-time mode), NaN when missed
     deadline_misses: int
     link: dict  # receive counters of the harness side
@@ -189,6 +190,7 @@ def run_hil(
     R = np.zeros((steps + 1, 3))
     C = np.zeros(steps, dtype=np.int64)
     F = np.zeros(steps, dtype=np.int64)
+    I = np.zeros(steps, dtype=np.int64)
     lat = np.full(steps, np.nan) if realtime else None
     x = tuple(float(v) for v in sc.x0)
     X[0] = x
@@ -208,6 +210,8 @@ def run_hil(
     misses = 0
     t_wall = time.perf_counter()
     sent_at: dict[int, float] = {}
+    end_period = getattr(link, "end_period", None)  # emulated targets: lockstep in emulated time
+    cycle0 = link.cycle() if end_period else 0
     with _collector_paused():
         for k in range(steps):
             tk = k * T
@@ -241,8 +245,13 @@ def run_hil(
                 if names != ["command", "telemetry"]:
                     raise LinkError(f"step {k}: expected command + telemetry from the firmware, got {names or 'nothing'}")
                 cmd, tel = got
+                if tel["faults"] & FAULTS["link_loss"]:
+                    raise LinkError(f"step {k}: the firmware's link-loss failsafe fired (the harness stalled for more "
+                                    f"than {doc['safety']['link_timeout']} periods of real time); the run is void")
                 if cmd["ack"] != seqs[-1]:
                     raise LinkError(f"step {k}: the firmware answered sample {cmd['ack']}, expected {seqs[-1]}")
+                if end_period is not None:
+                    end_period(k, cycle0)
             if cmd is not None:
                 D[k] = (cmd["duty_l"] * duty_unit, cmd["duty_r"] * duty_unit)
                 C[k] = cmd["cycles"]
@@ -251,6 +260,7 @@ def run_hil(
             if tel is not None:
                 S[k] = tel["sigma"] * sigma_scale
                 F[k] = tel["faults"]
+                I[k] = tel["isr_cycles"]
             v = (D[k, 0] * volts_per_step, D[k, 1] * volts_per_step)
             V[k] = v
             p = plant if change is None or tk < change[0] else change[1]
@@ -264,7 +274,7 @@ def run_hil(
     bar.done()
     wall = time.perf_counter() - t_wall
     return Run(
-        sc.name, fp.balance_name, fp.steering_name, target, transport, realtime, T, t, X, V, D, S, R, C, F, lat, misses,
+        sc.name, fp.balance_name, fp.steering_name, target, transport, realtime, T, t, X, V, D, S, R, C, F, I, lat, misses,
         link.counters.as_dict(), wall,
     )
 
@@ -282,5 +292,5 @@ def run_reference(doc: dict, sc: Scenario, balance: Law, steering: Law | None, n
     duty = traj.v / act["supply_voltage"] * act["pwm_top"]
     return Run(
         sc.name, name, steering_name, "python", "none", False, T, traj.t, traj.x, traj.v, duty, traj.s, traj.ref,
-        np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), None, 0, {}, 0.0,
+        np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), None, 0, {}, 0.0,
     )

@@ -34,13 +34,13 @@ class Session:
     paths: list
 
 
-def make_target(target: str, gen: Path, work: Path, transport: str, **kwargs):
+def make_target(target: str, gen: Path, work: Path, transport: str, T: float, **kwargs):
     if target == "host":
         return HostTarget(gen, work, transport, kwargs.get("endpoint", "pty"), kwargs.get("sanitize", False))
     if target == "simavr":
         from .simavr import SimavrTarget
 
-        return SimavrTarget(gen, work, transport, kwargs.get("bridge", "inprocess"))
+        return SimavrTarget(gen, work, T, transport, kwargs.get("bridge", "inprocess"), kwargs.get("use_float", False))
     if target == "board":
         from .board import BoardTarget
 
@@ -69,6 +69,8 @@ def hil_session(
     TwsbrError
         For a controller that fails at T (unless ``force``), a build or link failure.
     """
+    if target == "board":
+        realtime = True  # a physical board cannot wait for the plant
     for name in [balance] + ([steering] if steering else []):
         entry = doc["controllers"].get(name)
         if entry is None:
@@ -83,7 +85,7 @@ def hil_session(
     gen = work / "firmware"
     render(doc, gen, balance, steering)
     fp = quantise(doc, balance, steering)
-    tgt = make_target(target, gen, work / "build", transport, **target_kwargs)
+    tgt = make_target(target, gen, work / "build", transport, doc["T"], **target_kwargs)
     link = tgt.start()
     try:
         run = run_hil(doc, sc, link, fp, target, transport, realtime=realtime, progress=progress)

@@ -102,9 +102,26 @@ static void step(void)
             disarm(TWSBR_FAULT_TIP_OVER);
         }
     }
+#if defined(TWSBR_CTRL_FLOAT)
+    {   /* the float build (for timing comparisons): same law, same interface, SI units */
+        const twsbr_state_f_t xf = {(float)rt.x.theta / (float)(1L << TWSBR_Q_THETA),
+                                    (float)rt.x.psi / (float)(1L << TWSBR_Q_PSI),
+                                    (float)rt.x.dtheta / (float)(1L << TWSBR_Q_DTHETA),
+                                    (float)rt.x.dpsi / (float)(1L << TWSBR_Q_DPSI),
+                                    (float)rt.x.phi / (float)(1L << TWSBR_Q_PHI),
+                                    (float)rt.x.dphi / (float)(1L << TWSBR_Q_DPHI)};
+        const twsbr_ref_f_t rf = {(float)rt.r.phi_r / (float)(1L << TWSBR_Q_PHI_R),
+                                  (float)rt.r.dphi_r / (float)(1L << TWSBR_Q_DPHI_R),
+                                  (float)rt.r.ddphi_r / (float)(1L << TWSBR_Q_DDPHI_R)};
+        t0 = hal_cycles_now();
+        twsbr_ctrl_step_f(&xf, &rf, &out);
+        rt.step_cycles = hal_cycles_since(t0);
+    }
+#else
     t0 = hal_cycles_now();
     twsbr_ctrl_step_q(&rt.x, &rt.r, &out);
     rt.step_cycles = hal_cycles_since(t0);
+#endif
     if (!rt.armed) {
         out.duty_l = out.duty_r = 0;
     }

@@ -28,6 +28,9 @@
 #if !defined(TWSBR_LINK_KIND)
 #error "build the AVR firmware with -DTWSBR_LINK_KIND=0 (serial) or 1 (CAN via MCP2515)"
 #endif
+#if TWSBR_LINK_KIND == TWSBR_LINK_CAN
+void hal_can_init(void); /* hal_mcp2515.c */
+#endif
 
 #define TWSBR_T1_TOP ((uint16_t)(F_CPU / 8UL / 1000000UL * (uint32_t)TWSBR_T_US - 1UL))
 #define TWSBR_RX_SIZE 32u /* power of two */
@@ -189,6 +192,9 @@ void hal_init(void)
     /* TWI 400 kHz */
     TWSR = 0;
     TWBR = (uint8_t)((F_CPU / 400000UL - 16UL) / 2UL);
+#if TWSBR_LINK_KIND == TWSBR_LINK_CAN
+    hal_can_init();
+#endif
     sei();
 }
 

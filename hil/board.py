@@ -1,0 +1,80 @@
+"""A real board (Arduino Uno class) on a serial port, flashed with the same .hex.
+
+The board runs the firmware in real-time mode: its Timer1 sets the pace, the
+harness answers each command with the next sample.  Lockstep is not offered:
+a physical board cannot wait for the plant.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from codegen.errors import TwsbrError
+
+from .transport import SerialLink
+
+DEFAULT_PORT = "/dev/ttyACM0"
+BAUD = 1_000_000  # the firmware's USART0 rate (U2X, UBRR0 = 1: 0 % error at 16 MHz)
+
+
+class BoardError(TwsbrError):
+    """No board, or the board does not answer."""
+
+
+def check_port(port: str | None) -> str:
+    """The serial port of a board.
+
+    Raises
+    ------
+    BoardError
+        If no port is given and the default does not exist, or the given one does not.
+    """
+    port = port or DEFAULT_PORT
+    if not port.startswith(("socket://", "rfc2217://", "loop://")) and not os.path.exists(port):
+        raise BoardError(
+            f"no board at {port}: connect the Arduino (it appears as /dev/ttyACM0 or /dev/ttyUSB0) "
+            "and pass its port (--port /dev/ttyUSB0, or make ... PORT=/dev/ttyUSB0)"
+        )
+    return port
+
+
+class BoardTarget:
+    """The flashed firmware on a real board over USB serial."""
+
+    name = "board"
+
+    def __init__(self, port: str | None, transport: str = "serial"):
+        if transport != "serial":
+            raise BoardError("the board target speaks the serial framing over USB (a CAN board needs an adapter: use --transport can with the host target's slcan path)")
+        self.port = check_port(port)
+
+    def start(self) -> SerialLink:
+        return SerialLink(self.port, baudrate=BAUD)
+
+    def stop(self) -> None:
+        pass
+
+
+def flash(hex_path: Path, port: str | None, baud: int = 115200) -> str:
+    """Write ``hex_path`` to an ATmega328P with Optiboot through avrdude (-c arduino -p m328p).
+
+    Raises
+    ------
+    BoardError
+        If there is no board at the port, or avrdude fails (its last lines are in the message).
+    """
+    import subprocess
+
+    from codegen.build import tool
+
+    hex_path = Path(hex_path)
+    if not hex_path.is_file():
+        raise BoardError(f"{hex_path} does not exist: run `make firmware` first")
+    port = check_port(port)
+    cmd = [tool("avrdude"), "-c", "arduino", "-p", "m328p", "-P", port, "-b", str(baud), "-D", "-U", f"flash:w:{hex_path}:i"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    if proc.returncode != 0:
+        tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-6:])
+        raise BoardError(f"avrdude could not flash {hex_path.name} through {port}:\n{tail}")
+    return proc.stderr

@@ -1,0 +1,119 @@
+"""Processor in the loop: the AVR binary in simavr against the same harness, the
+flash path against an STK500v1 responder, the CAN build, the timing report."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.build import build_avr_firmware
+from codegen.gains import load_gains
+from hil.board import BoardError, BoardTarget, flash
+from hil.scenario import load_scenario, parse_scenario
+from hil.session import hil_session
+
+sys.path.insert(0, str(Path(__file__).parent))
+from stk500_board import Stk500Board, read_ihex  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+GEN = ROOT / "firmware/generated"
+SCENARIOS = ["exp1", "exp2", "exp3_M", "exp3_H", "steering"]
+TIMING_KEYS = {"step_cycles", "wall_time_s", "realtime_factor", "target", "transport"}
+
+
+@pytest.fixture(scope="module")
+def doc():
+    return load_gains(GEN / "gains.json")
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_simavr_commands_equal_the_host_build(doc, name, tmp_path):
+    """Same C, same integer arithmetic: any difference would be a portability bug."""
+    sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+    avr = hil_session(doc, sc, "lmi_smc", "steering", tmp_path / "avr", target="simavr", compare=False)
+    host = hil_session(doc, sc, "lmi_smc", "steering", tmp_path / "host", target="host", compare=False)
+    np.testing.assert_array_equal(avr.run.duty, host.run.duty)
+    np.testing.assert_array_equal(avr.run.x, host.run.x)
+    np.testing.assert_array_equal(avr.run.s, host.run.s)
+    a = {k: v for k, v in avr.metrics.items() if k not in TIMING_KEYS}
+    h = {k: v for k, v in host.metrics.items() if k not in TIMING_KEYS}
+    assert a == h
+    assert avr.metrics["realtime_factor"] > 1.0, f"simavr ran at {avr.metrics['realtime_factor']:.2f}x real time"
+    c = avr.metrics["step_cycles"]
+    assert 0 < c["min"] <= c["median"] <= c["max"] < doc["T"] * 16e6 * 0.05  # below 5 % of the period
+    assert (Path(tmp_path) / "avr" / "trajectory.csv").is_file()
+
+
+def test_simavr_link_loss_in_emulated_time(doc, tmp_path):
+    """The chip's own Timer1: samples stop, the command goes to zero within two periods."""
+    from codegen.quantise import quantise
+    from hil.simavr import SimavrTarget
+
+    fp = quantise(doc, "lmi_smc", "steering")
+    tgt = SimavrTarget(GEN, tmp_path, doc["T"])
+    link = tgt.start()
+    try:
+        q = fp.signals["psi"].to_q(0.05)
+        sample = [("state_a", {"theta": 0, "psi": q, "dtheta": 0}), ("state_b", {"dpsi": 0, "phi": 0, "dphi": 0})]
+        link.send(sample)
+        assert len(link.receive(2, 0.05)) == 2
+        link.send([("arm", {"arm": 1})])
+        for _ in range(3):
+            link.send(sample)
+            cmd, tel = link.receive(2, 0.05)
+            assert cmd["duty_l"] != 0
+        c0 = link.cycle()
+        cmd, tel = link.receive(2, 0.1)  # no samples: run on until the failsafe speaks
+        assert cmd["duty_l"] == 0 and tel["faults"] & 0x01
+        assert (link.cycle() - c0) / 16e6 <= 2 * doc["T"] + 0.002
+    finally:
+        tgt.stop()
+
+
+def test_flash_writes_the_hex_through_avrdude(tmp_path):
+    img = build_avr_firmware(GEN, tmp_path)
+    board = Stk500Board()
+    try:
+        log = flash(img.hex, board.path)
+    finally:
+        board.close()
+    assert "bytes of flash verified" in log
+    mem = read_ihex(img.hex)
+    assert len(mem) == img.flash
+    assert all(board.flash[a] == v for a, v in mem.items())
+    assert board.flash[max(mem) + 1 :] == b"\xff" * (len(board.flash) - max(mem) - 1)
+
+
+def test_flash_without_a_board_fails_clearly(tmp_path):
+    img = build_avr_firmware(GEN, tmp_path)
+    with pytest.raises(BoardError, match="no board at /dev/ttyNOPE"):
+        flash(img.hex, "/dev/ttyNOPE")
+    proc = subprocess.run([sys.executable, "-m", "codegen.cli", "flash", "--hex", str(img.hex), "--port", "/dev/ttyNOPE"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "no board at /dev/ttyNOPE" in proc.stderr
+    with pytest.raises(BoardError, match="no board"):
+        BoardTarget("/dev/ttyNOPE")
+
+
+def test_can_build_with_the_mcp2515_hal(tmp_path):
+    img = build_avr_firmware(GEN, tmp_path, link="can")
+    serial = build_avr_firmware(GEN, tmp_path / "serial", link="serial")
+    assert img.target == "avr-can" and 0 < img.flash < 32768 and img.hex.read_bytes() != serial.hex.read_bytes()
+    # the CAN image drives the MCP2515 over SPI: it writes SPCR (0x2C) with SPE|MSTR
+    dis = subprocess.run(["avr-objdump", "-d", str(img.elf)], capture_output=True, text=True, check=True).stdout
+    assert "out\t0x2c," in dis
+
+
+def test_target_report(doc, tmp_path):
+    from hil.target_report import format_report, measure
+
+    sc = parse_scenario('[scenario]\nname = "short"\nduration = 1.0\nx0 = [0, 0.1, 0.3, 0.3, 0, 0]\n')
+    r = measure(doc, sc, "lmi_smc", "steering", tmp_path)
+    fx, fl = r["builds"]["fixed"], r["builds"]["float"]
+    assert fx["step_cycles"]["median"] < fl["step_cycles"]["median"]
+    assert fx["flash_bytes"] < fl["flash_bytes"] and fx["step_share_of_period"] < 0.01
+    assert "float / fixed" in format_report(r)
