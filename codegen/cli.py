@@ -25,7 +25,7 @@ def _print_synthesis(syn, out=None) -> None:
     out = out or sys.stdout
     r = syn.robot
     print(f"robot {r.name} ({r.source}), T = {r.T:g} s, design model: {syn.model.source}", file=out)
-    head = f"{'controller':12s} {'family':9s} {'design':10s} {'rho@T':>9s}  {'stable_at_T':11s} check"
+    head = f"{'controller':14s} {'family':9s} {'design':10s} {'rho@T':>9s}  {'stable_at_T':11s} check"
     print(head, file=out)
     print("-" * len(head), file=out)
     for name, d in syn.designs.items():
@@ -39,9 +39,9 @@ def _print_synthesis(syn, out=None) -> None:
                 note = f"|psi| < {r.verify['psi_tol']:g} from {c.sim.settle_time:.2f} s, band |s| {c.sim.band_s:.1e}, peak {c.sim.peak_command:.2f} V"
         if c.reasons:
             note = "; ".join(c.reasons)
-        print(f"{name:12s} {d.family:9s} {kind:10s} {c.spectral_radius:9.4f}  {'yes' if c.stable_at_T else 'NO':11s} {note}", file=out)
+        print(f"{name:14s} {d.family:9s} {kind:10s} {c.spectral_radius:9.4f}  {'yes' if c.stable_at_T else 'NO':11s} {note}", file=out)
     for name, why in syn.failed.items():
-        print(f"{name:12s} {'':9s} {'':10s} {'':>9s}  {'NO':11s} design failed: {why}", file=out)
+        print(f"{name:14s} {'':9s} {'':10s} {'':>9s}  {'NO':11s} design failed: {why}", file=out)
     bad = [n for n, c in syn.checks.items() if not c.stable_at_T] + list(syn.failed)
     if bad:
         print(f"not emittable at T without --force: {', '.join(bad)}", file=out)
@@ -217,6 +217,65 @@ def cmd_flash(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    from hil.experiments import reproduction_plan, run_batch
+    from hil.reproduction import write_report
+
+    robot = load_robot(args.robot)
+    t0 = time.perf_counter()
+    doc, groups = reproduction_plan(robot, args.target, args.controllers.split(",") if args.controllers else None,
+                                    args.duration, switching=not args.no_switching)
+    results = run_batch(groups, args.workers)
+    seconds = time.perf_counter() - t0
+    path = write_report(robot, doc, results, Path(args.output), args.target, seconds)
+    voided = [f"{r.label}/{r.scenario}: {r.error}" for r in results if r.error]
+    print(f"{len(results)} runs on {args.target} in {seconds:.1f} s; wrote {path}")
+    for v in voided:
+        print(f"  void run {v}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    import dataclasses
+    import tomllib
+
+    from hil.experiments import sweep
+    from hil.scenario import load_scenario
+    from hil.sweep_report import summarise, write_sweep
+
+    robot = load_robot(args.robot)
+    try:
+        raw = tomllib.loads(Path(args.ranges).read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise TwsbrError(f"cannot read ranges file {args.ranges}: {exc}") from None
+    ranges = raw.get("ranges")
+    if not isinstance(ranges, dict) or not ranges:
+        raise TwsbrError(f"{args.ranges}: expected a [ranges] table of parameter = [low, high] factors")
+    from .robot import PLANT_FIELDS
+
+    for k, v in ranges.items():
+        if k not in PLANT_FIELDS:
+            raise TwsbrError(f"{args.ranges}: [ranges] {k}: not a plant parameter; expected one of {', '.join(PLANT_FIELDS)}")
+        if not (isinstance(v, list) and len(v) == 2 and 0 < v[0] <= v[1]):
+            raise TwsbrError(f"{args.ranges}: [ranges] {k} = {v!r}: expected [low, high] with 0 < low <= high")
+    sc = load_scenario(args.scenario)
+    if args.duration:
+        sc = dataclasses.replace(sc, duration=args.duration)
+    steering = None if args.steering == "none" else args.steering
+    results, draws, seconds = sweep(robot, args.controller, steering, ranges, args.n, args.seed, sc, args.workers,
+                                    args.target, args.dask)
+    names = sorted(ranges)
+    summary = summarise(results, draws, names, seconds, args.controller, args.target)
+    paths = write_sweep(Path(args.output), summary, results, draws, names)
+    c = summary["cwpei_percent"]
+    print(f"{args.controller}: {summary['runs']} runs on {args.target}, {100 * summary['balanced_share']:.1f} % stayed balanced")
+    if c["median"] is not None:
+        print(f"  CWPEI median {c['median']:.2f} %, 5-95 % [{c['p5']:.2f}, {c['p95']:.2f}] %, worst {c['max']:.2f} % "
+              f"(run {summary['worst_case']['run']})")
+    print(f"  {seconds:.1f} s: {summary['runs_per_second']:.1f} runs/s; wrote {', '.join(p.name for p in paths)} in {args.output}")
+    return 0
+
+
 def cmd_run(args) -> int:
     """The main job on one robot: synth, audit, render, build, host HIL of experiment 1, score, plots."""
     from hil.scenario import load_scenario
@@ -337,6 +396,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hex", type=Path, default=Path("build/fw/twsbr_fw_avr.hex"))
     p.add_argument("--port", default=None, help="serial port (default /dev/ttyACM0)")
     p.set_defaults(func=cmd_flash)
+
+    p = sub.add_parser("reproduce", help="the paper's results section through the firmware: Table 3, Per, figures, errata")
+    _robot_arg(p)
+    p.add_argument("-o", "--output", type=Path, default=Path("docs/reproduction"), help="report directory (default docs/reproduction)")
+    p.add_argument("--target", default="host", choices=("host", "simavr"), help="host firmware (default) or the AVR binary in simavr")
+    p.add_argument("--controllers", help="comma list of balance controllers (default: all of Table 3 and the discrete variants)")
+    p.add_argument("--duration", type=float, help="shorten every run to this many seconds (default: the scenarios' 10 s)")
+    p.add_argument("--no-switching", action="store_true", help="skip the switching-function runs of Fig. 3")
+    p.add_argument("--workers", type=int, help="parallel runs (default: one per free core pair for host, per core for simavr)")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("sweep", help="Monte Carlo over parameter uncertainty for one controller")
+    _robot_arg(p)
+    p.add_argument("--controller", default="lmi_smc", help="balance controller (default lmi_smc)")
+    p.add_argument("--steering", default="steering", help="steering controller (default steering)")
+    p.add_argument("--ranges", type=Path, default=Path(__file__).resolve().parent.parent / "robots" / "paper_uncertainty.toml",
+                   help="TOML of relative ranges per plant parameter (default robots/paper_uncertainty.toml)")
+    p.add_argument("-n", type=int, default=100, help="number of runs (default 100)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the parameter draws (default 1)")
+    p.add_argument("--scenario", type=Path, default=Path(__file__).resolve().parent.parent / "scenarios" / "exp1.toml",
+                   help="scenario each run plays (default scenarios/exp1.toml)")
+    p.add_argument("--duration", type=float, help="run length override, s")
+    p.add_argument("--target", default="host", choices=("host", "simavr", "python"),
+                   help="host firmware (default), the AVR binary in simavr, or the Python double-precision law")
+    p.add_argument("--workers", type=int, help="parallel runs (default: one per free core pair for host, per core otherwise)")
+    p.add_argument("--dask", help="scheduler address of a Dask cluster (optional extra twsbr[dask])")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/sweep"), help="output directory (default build/sweep)")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("run", help="the main job: synth, audit, render, build, host HIL of experiment 1, score, plots")
     _robot_arg(p)

@@ -11,7 +11,7 @@ from .synth import DESIGNS, Design
 from .verify import Check, check
 
 ALL_CONTROLLERS = tuple(DESIGNS)
-STEERING_CONTROLLERS = tuple(n for n, spec in DESIGNS.items() if spec.family == "steering")
+STEERING_CONTROLLERS = tuple(n for n, spec in DESIGNS.items() if spec.subsystem == "steering")
 BALANCE_CONTROLLERS = tuple(n for n in DESIGNS if n not in STEERING_CONTROLLERS)
 # Which balance law holds the robot up while a steering law is checked: the first that passes.
 STEERING_CHECK_BALANCE = ("lmi_smc", "lmi_smc_d", "dlqr")

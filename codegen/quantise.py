@@ -43,7 +43,7 @@ TANH_LUT_SEGMENTS = 64  # tanh(t) on t in [0, 4): 16 segments per unit, linear i
 TANH_LUT_RANGE = 4.0
 GAIN_PRECISION_LSB = 0.7  # proven bound on the constants' rounding error, duty LSB, at the envelope corner
 ALIGNED_PRECISION_LSB = 0.05  # a byte-aligned (faster) accumulator only if it costs at most this
-SIGMA_PRECISION_LSB = 0.3  # same for s/Delta, in duty LSB after multiplication by kappa (sw has slope <= 1)
+SIGMA_PRECISION_LSB = 0.4  # same for s/Delta, in duty LSB after multiplication by kappa (sw has slope <= 1)
 
 
 class QuantisationError(TwsbrError, ValueError):
@@ -108,12 +108,13 @@ class QLaw:
     kappa_q: int  # int16 in Q(acc_frac - sw_frac): kappa_q * sw is in Q(acc_frac)
     Delta: float
     sw_frac: int  # the switching function's output format, Q(sw_frac), 1.0 = 2^sw_frac
+    acc_frac: int  # this law's accumulator, Q(acc_frac) duty units
 
-    def error_bound(self, acc_frac: int) -> float:
+    def error_bound(self) -> float:
         """Proven bound, in duty LSB, of |fixed-point sum - exact law| before the final rounding."""
         err = self.lin.error_bound
         if self.sigma is not None:
-            kq = self.kappa_q / 2.0 ** (acc_frac - self.sw_frac)
+            kq = self.kappa_q / 2.0 ** (self.acc_frac - self.sw_frac)
             sw_err = {"tanh": TANH_ERROR, "cont": CONT_ERROR}.get(self.switching, 0.0) + 2.0**-self.sw_frac
             err += abs(kq - self.kappa) + abs(kq) * (self.sigma.error_bound + sw_err)
         return err
@@ -126,7 +127,6 @@ class FixedPoint:
     balance_name: str
     steering_name: str | None
     signals: dict[str, QSignal]
-    acc_frac: int
     balance: QLaw
     steering: QLaw | None
     duty_per_volt: float  # pwm_top / supply_voltage
@@ -134,6 +134,7 @@ class FixedPoint:
     duty_frac: int  # the step's output: signed PWM duty in Q(duty_frac), for the PWM noise shaper
     sigma_out_frac: int  # telemetry: sigma = s/Delta as int16 in Q(sigma_out_frac)
     error_bound: float  # proven |fixed-point - exact| of each wheel's duty before rounding, LSB (< 1)
+    mix_bound: int  # |round(acc_bal)| + |round(acc_st)| in Q(duty_frac) LSB for any input: <= 32767 mixes in int16
     tanh_lut: tuple[int, ...]  # Q15 values of tanh at the LUT knots (empty unless used)
 
 
@@ -237,25 +238,34 @@ def _largest_frac(pairs, signals, extra_bound: float, what: str, budget: float, 
     return best
 
 
-def _drop_needless_clamps(signals: dict[str, QSignal], qlaws: dict[str, QLaw], a: int) -> dict[str, QSignal]:
+def _worst(sigs: dict[str, QSignal], dot: QDot, extra: float) -> float:
+    """Bound of |dot| in accumulator LSB over every input the C step can see: the
+    envelope for a clamped input, the whole int16 range otherwise."""
+    total = 0.0
+    for t in dot.terms:
+        s = sigs[t.signal]
+        rng = s.bound if s.clamped else 32768 / 2.0**s.frac
+        total += abs(t.q) * rng * 2.0**s.frac
+    return total + extra
+
+
+def _mix_bound(sigs: dict[str, QSignal], qlaws: dict[str, QLaw], duty_frac: int) -> int:
+    """Bound of |round(acc_bal)| + |round(acc_st)| in Q(duty_frac) LSB over every input."""
+    return sum(int(math.ceil(_worst(sigs, q.lin, abs(q.kappa_q) * 2.0**q.sw_frac) / 2.0 ** (q.acc_frac - duty_frac))) + 1
+               for q in qlaws.values())
+
+
+def _drop_needless_clamps(signals: dict[str, QSignal], qlaws: dict[str, QLaw]) -> dict[str, QSignal]:
     """Unclamp every input whose whole int16 range keeps every accumulator inside int32.
 
     Such an input needs no clamp for the overflow proof, and without one the law
     is exact beyond the envelope too (the duty clamp then saturates the output).
     """
-    def worst(sigs, dot: QDot, extra: float) -> float:
-        total = 0.0
-        for t in dot.terms:
-            s = sigs[t.signal]
-            rng = s.bound if s.clamped else 32768 / 2.0**s.frac
-            total += abs(t.q) * rng * 2.0**s.frac
-        return total + extra
-
     def fits(sigs: dict[str, QSignal]) -> bool:
-        lin = sum(worst(sigs, q.lin, abs(q.kappa_q) * 2.0**q.sw_frac) for q in qlaws.values())
-        if lin + 2.0 ** (a - 1) + 1 > INT32_MAX:
-            return False
-        return all(worst(sigs, q.sigma, 0.0) + 2.0 ** (q.sigma.acc_frac - 1) + 1 <= INT32_MAX for q in qlaws.values() if q.sigma)
+        for q in qlaws.values():
+            if _worst(sigs, q.lin, abs(q.kappa_q) * 2.0**q.sw_frac) + 2.0 ** (q.acc_frac - 1) + 1 > INT32_MAX:
+                return False
+        return all(_worst(sigs, q.sigma, 0.0) + 2.0 ** (q.sigma.acc_frac - 1) + 1 <= INT32_MAX for q in qlaws.values() if q.sigma)
 
     out = dict(signals)
     for name in BALANCE_SIGNALS + ("ddphi_r",):  # phi, phi_r, dphi, dphi_r form int16 differences: clamped
@@ -264,14 +274,6 @@ def _drop_needless_clamps(signals: dict[str, QSignal], qlaws: dict[str, QLaw], a
         if fits(trial):
             out = trial
     return out
-
-
-def _byte_aligned(a_max: int, precise_enough) -> int:
-    """Prefer an accumulator format that is a whole number of bytes (cheap shifts on AVR)."""
-    for cand in (24, 16, 8):
-        if cand <= a_max and precise_enough(cand):
-            return cand
-    return a_max
 
 
 def _tanh_lut() -> tuple[int, ...]:
@@ -311,14 +313,25 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
 
     pieces = {k: _law_terms(law, scale) for k, law in laws.items()}
     kappas = {k: (law.kappa * scale if not law.is_linear else 0.0) for k, law in laws.items()}
-    # one accumulator format for both laws: duty_l = acc1 - acc2 must also fit int32
-    all_lin = [p for lin, _ in pieces.values() for p in lin]
-    a_max = _largest_frac(all_lin, signals, sum(kappas.values()), "wheel-duty accumulator", GAIN_PRECISION_LSB, "duty LSB")
-    a = _byte_aligned(a_max, lambda c: _dot(all_lin, signals, c).error_bound <= ALIGNED_PRECISION_LSB)
+    # each law accumulates in its own Q(a_k); the wheel duty is round(acc_bal) -+ round(acc_st)
+    # in Q(duty_frac), so each a_k - duty_frac should be a whole number of bytes (byte moves on AVR)
+    a_max = {k: _largest_frac(pieces[k][0], signals, kappas[k], f"{k} accumulator", GAIN_PRECISION_LSB / len(laws), "duty LSB")
+             for k in laws}
+    f_max = min(DUTY_FRAC_MAX, _frac_for(act["duty_limit"] + 0.5, "duty limit"), *a_max.values())
+
+    def aligned(k: str, f: int) -> int | None:
+        return next((a for a in (f + 24, f + 16, f + 8) if a <= a_max[k]
+                     and _dot(pieces[k][0], signals, a).error_bound <= ALIGNED_PRECISION_LSB / len(laws)), None)
+
+    # the balance law first (its step is the larger), then the steering law
+    duty_frac = max(range(DUTY_FRAC_MIN, f_max + 1),
+                    key=lambda f: tuple(aligned(k, f) is not None for k in laws) + (f,), default=f_max)
+    acc = {k: aligned(k, duty_frac) or a_max[k] for k in laws}
     qlaws = {}
     for k, law in laws.items():
         lin, sig = pieces[k]
         kap = kappas[k]
+        a = acc[k]
         qsig, sw_frac, kappa_q = None, SW_FRAC, 0
         if sig:
             a_s = _largest_frac(
@@ -346,19 +359,17 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
             if abs(kappa_q) > INT16_MAX:
                 raise QuantisationError(f"{k}: kappa = {kap:g} duty does not fit int16 in Q{a - sw_frac}")
         qlaws[k] = QLaw(
-            law.subsystem, law.switching if not law.is_linear else "none", _dot(lin, signals, a), qsig, kap, kappa_q, law.Delta, sw_frac
+            law.subsystem, law.switching if not law.is_linear else "none", _dot(lin, signals, a), qsig, kap, kappa_q,
+            law.Delta, sw_frac, a,
         )
-    total = sum(q.error_bound(a) for q in qlaws.values())  # duty = u1 -+ u2: the errors add
+    # duty = u1 -+ u2: the errors add, and so do the two roundings to Q(duty_frac)
+    total = sum(q.error_bound() for q in qlaws.values()) + len(qlaws) * 2.0 ** -(duty_frac + 1)
     if total >= 1.0:
         raise QuantisationError(
             f"the fixed-point step may differ from the exact law by {total:.3g} duty LSB before rounding "
             "(must stay below 1); narrow the [envelope] or widen the boundary layer"
         )
-    signals = _drop_needless_clamps(signals, qlaws, a)
-    # output duty in Q(duty_frac): finest that holds the limit, preferring a - duty_frac a whole
-    # number of bytes (the final shift is then byte moves on AVR), at least 1/8 of a PWM step
-    f_max = min(DUTY_FRAC_MAX, _frac_for(act["duty_limit"] + 0.5, "duty limit"), a)
-    duty_frac = next((f for f in range(f_max, DUTY_FRAC_MIN - 1, -1) if (a - f) % 8 == 0), f_max)
+    signals = _drop_needless_clamps(signals, qlaws)
     uses_tanh = any(q.switching == "tanh" for q in qlaws.values())
     bal_sigma = qlaws["balance"].sigma
     sigma_out = max(0, bal_sigma.acc_frac - 16) if bal_sigma else 0
@@ -366,7 +377,6 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
         balance_name=balance,
         steering_name=steering,
         signals=signals,
-        acc_frac=a,
         balance=qlaws["balance"],
         steering=qlaws.get("steering"),
         duty_per_volt=duty_per_volt,
@@ -374,5 +384,6 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
         duty_frac=duty_frac,
         sigma_out_frac=sigma_out,
         error_bound=total,
+        mix_bound=_mix_bound(signals, qlaws, duty_frac),
         tanh_lut=_tanh_lut() if uses_tanh else (),
     )

@@ -161,7 +161,7 @@ TABLES: dict[str, dict[str, _Field]] = {
     },
     "steering": {
         "eta": _Field("bound on the matched yaw disturbance, rad/s^2", 50.0, "nonnegative"),
-        "Delta": _Field("boundary layer, V s", 0.25, "positive"),
+        "Delta": _Field("boundary layer, V s", 0.13, "positive"),
         "switching": _Field("switching function", "sat", "choice", SWITCHING_FUNCTIONS),
         "alpha": _Field("decay rate of the tracking error, 1/s", 3.0, "nonnegative"),
         "margin": _Field("strictness margin of the LMI", 1e-3, "positive"),
@@ -169,10 +169,21 @@ TABLES: dict[str, dict[str, _Field]] = {
     "steering_d": {
         "eta": _Field("bound on the matched yaw disturbance, rad/s^2", 50.0, "nonnegative"),
         "q": _Field("linear rate of the discrete reaching law, 1/s", 10.0, "positive"),
-        "Delta": _Field("boundary layer, V s", 0.25, "positive"),
+        "Delta": _Field("boundary layer, V s", 0.13, "positive"),
         "switching": _Field("switching function", "sat", "choice", SWITCHING_FUNCTIONS),
         "alpha": _Field("decay rate of the tracking error, 1/s", 3.0, "nonnegative"),
         "margin": _Field("strictness margin of the LMI", 1e-6, "positive"),
+    },
+    "steering_pp": {
+        "poles": _Field("closed-loop poles of the yaw tracking error, [re, im] pairs", [[-4.0, 0.0], [-6.0, 0.0]], "poles", length=2),
+    },
+    "steering_lqr": {
+        "Q": _Field("diagonal of the tracking-error weight", [100.0, 1.0], "list_nonnegative", length=2),
+        "R": _Field("input weight", 1.0, "positive"),
+    },
+    "steering_hinf": {
+        "q": _Field("performance-output weights on the tracking error", [1.0, 1.0], "list_nonnegative", length=2),
+        "rho": _Field("attenuation level gamma", 1.0, "positive"),
     },
     "pole_placement": {
         "poles": _Field(
@@ -414,7 +425,8 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
             f"{source}: [safety] tip_over = {tables['safety']['tip_over']}: expected below the "
             f"[envelope] psi bound {tables['envelope']['psi']} (the firmware must see the tip-over)"
         )
-    design_tables = ("lmi_smc", "lmi_smc_d", "steering", "steering_d", "pole_placement", "lqr", "dlqr", "lmi_hinf")
+    design_tables = ("lmi_smc", "lmi_smc_d", "steering", "steering_d", "steering_pp", "steering_lqr", "steering_hinf",
+                     "pole_placement", "lqr", "dlqr", "lmi_hinf")
     return Robot(
         name=tables["robot"]["name"],
         description=tables["robot"]["description"],

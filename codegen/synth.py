@@ -380,26 +380,32 @@ def _hinf_blocks_discrete(Ad, bd, Cz, X, L, gamma, lib, T):
     )
 
 
-def _design_hinf(model: LinearModel, p: dict[str, Any], discrete: bool) -> Design:
-    A, b = (model.A1d, model.b1d) if discrete else (model.A1, model.b1)
+def _design_hinf(model: LinearModel, p: dict[str, Any], discrete: bool, subsystem: str = "balance") -> Design:
+    if subsystem == "balance":
+        A, b = (model.A1d, model.b1d) if discrete else (model.A1, model.b1)
+    else:
+        A, b = (model.A2d, model.b2d) if discrete else (model.A2, model.b2)
+    n = A.shape[0]
     Cz = np.diag(p["q"])
     gamma = p["rho"]
     blocks = _hinf_blocks_discrete if discrete else _hinf_blocks_continuous
-    X = cp.Variable((4, 4), symmetric=True)
-    L = cp.Variable((1, 4))
+    X = cp.Variable((n, n), symmetric=True)
+    L = cp.Variable((1, n))
     t, effort = _effort_bound(X, L)
     big = blocks(A, b, Cz, X, L, gamma, cp.bmat, model.T)
     eps = 1e-5 * max(1.0, gamma)
     size = big.shape[0]
     brl = _sym(big) >> eps * np.eye(size) if discrete else _sym(big) << -eps * np.eye(size)
     what = ("discrete " if discrete else "") + f"LMI-H-infinity at gamma = rho = {gamma:g}"
-    _solve(cp.Problem(cp.Minimize(t), [X >> eps * np.eye(4), brl, effort]), what)
+    _solve(cp.Problem(cp.Minimize(t), [X >> eps * np.eye(n), brl, effort]), what)
     Xv, Lv = X.value, L.value
     K = Lv @ np.linalg.inv(Xv)
     value = blocks(A, b, Cz, Xv, Lv, gamma, np.block, model.T)
     worst = -_min_eig(value) if discrete else _max_eig(value)
     cert = LmiCertificate(worst, _min_eig(np.linalg.inv(Xv)), ("discrete" if discrete else "continuous") + " bounded real lemma at gamma = rho")
     params = {"q": list(p["q"]), "rho": gamma, "K": _row(K), "P": np.linalg.inv(Xv).tolist(), "effort_bound": float(t.value)}
+    if subsystem == "steering":
+        return Design("steering_hinf", "lmi_hinf", "steering", discrete, params, _linear_law("steering", K, _feedforward(model)), cert)
     name = "lmi_hinf_d" if discrete else "lmi_hinf"
     return Design(name, "lmi_hinf", "balance", discrete, params, _linear_law("balance", K), cert)
 
@@ -433,6 +439,27 @@ def design_lmi_hinf_d(model: LinearModel, p: dict[str, Any]) -> Design:
     return _design_hinf(model, p, discrete=True)
 
 
+def design_steering_pp(model: LinearModel, p: dict[str, Any]) -> Design:
+    """Yaw tracking baseline: ``u2 = -K z + u_r`` with ``A2 - b2 K`` at the given poles."""
+    poles = np.array(p["poles"])
+    K = control.place(model.A2, model.b2, poles)
+    params = {"poles": [[z.real, z.imag] for z in poles], "K": _row(K)}
+    return Design("steering_pp", "pp", "steering", False, params, _linear_law("steering", K, _feedforward(model)))
+
+
+def design_steering_lqr(model: LinearModel, p: dict[str, Any]) -> Design:
+    """Yaw tracking baseline: continuous LQR on the tracking error, ``u2 = -K z + u_r``."""
+    K, _, _ = control.lqr(model.A2, model.b2, np.diag(p["Q"]), np.array([[p["R"]]]))
+    params = {"Q": list(p["Q"]), "R": p["R"], "K": _row(K)}
+    return Design("steering_lqr", "lqr", "steering", False, params, _linear_law("steering", K, _feedforward(model)))
+
+
+def design_steering_hinf(model: LinearModel, p: dict[str, Any]) -> Design:
+    """Yaw tracking baseline: the LMI-H-infinity of :func:`design_lmi_hinf` on the
+    steering subsystem (matched yaw disturbance, z = diag(q) z), ``u2 = -K z + u_r``."""
+    return _design_hinf(model, p, discrete=False, subsystem="steering")
+
+
 @dataclass(frozen=True)
 class DesignSpec:
     """How to make one named controller: its design function, robot table and family."""
@@ -440,6 +467,7 @@ class DesignSpec:
     function: Any
     table: str
     family: str
+    subsystem: str = "balance"
 
 
 DESIGNS: dict[str, DesignSpec] = {
@@ -451,6 +479,9 @@ DESIGNS: dict[str, DesignSpec] = {
     "dlqr": DesignSpec(design_dlqr, "dlqr", "lqr"),
     "lmi_hinf": DesignSpec(design_lmi_hinf, "lmi_hinf", "lmi_hinf"),
     "lmi_hinf_d": DesignSpec(design_lmi_hinf_d, "lmi_hinf", "lmi_hinf"),
-    "steering": DesignSpec(design_steering, "steering", "steering"),
-    "steering_d": DesignSpec(design_steering_d, "steering_d", "steering"),
+    "steering": DesignSpec(design_steering, "steering", "steering", "steering"),
+    "steering_d": DesignSpec(design_steering_d, "steering_d", "steering", "steering"),
+    "steering_pp": DesignSpec(design_steering_pp, "steering_pp", "pp", "steering"),
+    "steering_lqr": DesignSpec(design_steering_lqr, "steering_lqr", "lqr", "steering"),
+    "steering_hinf": DesignSpec(design_steering_hinf, "steering_hinf", "lmi_hinf", "steering"),
 }

@@ -34,6 +34,17 @@ def telemetry_csv(run) -> str:
     return buf.getvalue()
 
 
+# the paper's balance panels (Figs. 4-9): title, run -> (t, y)
+BALANCE_PANELS = [
+    ("(a) average wheel angle theta [rad]", lambda r: (r.t, r.x[:, 0])),
+    ("(b) average wheel rate dtheta [rad/s]", lambda r: (r.t, r.x[:, 2])),
+    ("(c) body pitch psi [rad]", lambda r: (r.t, r.x[:, 1])),
+    ("(d) pitch rate dpsi [rad/s]", lambda r: (r.t, r.x[:, 3])),
+    ("(e) control input u1 = v_l + v_r [V]", lambda r: (r.t[:-1], r.v[:, 0] + r.v[:, 1])),
+    ("(f) sliding surface s [V s]", lambda r: (r.t[:-1], r.s)),
+]
+
+
 def _figure_balance(runs: dict, title: str):
     import matplotlib
 
@@ -41,15 +52,7 @@ def _figure_balance(runs: dict, title: str):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(3, 2, figsize=(11, 9))
-    panels = [
-        ("(a) average wheel angle theta [rad]", lambda r: (r.t, r.x[:, 0])),
-        ("(b) average wheel rate dtheta [rad/s]", lambda r: (r.t, r.x[:, 2])),
-        ("(c) body pitch psi [rad]", lambda r: (r.t, r.x[:, 1])),
-        ("(d) pitch rate dpsi [rad/s]", lambda r: (r.t, r.x[:, 3])),
-        ("(e) control input u1 = v_l + v_r [V]", lambda r: (r.t[:-1], r.v[:, 0] + r.v[:, 1])),
-        ("(f) sliding surface s [V s]", lambda r: (r.t[:-1], r.s)),
-    ]
-    for a, (label, get) in zip(ax.ravel(), panels):
+    for a, (label, get) in zip(ax.ravel(), BALANCE_PANELS):
         for name, r in runs.items():
             tt, yy = get(r)
             a.plot(tt, yy, label=name, lw=1)

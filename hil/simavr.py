@@ -105,13 +105,13 @@ class SimavrTarget:
     name = "simavr"
 
     def __init__(self, gen_dir: Path, work: Path, T: float, transport: str = "serial", bridge: str = "inprocess",
-                 use_float: bool = False):
+                 use_float: bool = False, image=None):
         if transport != "serial":
             raise SimavrError("the simavr target speaks the serial framing (the MCP2515 CAN HAL has no model in simavr)")
         if bridge != "inprocess":
             raise SimavrError(f"bridge {bridge!r}: only 'inprocess' (ctypes, lockstep in emulated time) is provided")
         work = Path(work)
-        self.image = build_avr_firmware(gen_dir, work, "serial", use_float=use_float)
+        self.image = image if image is not None else build_avr_firmware(gen_dir, work, "serial", use_float=use_float)
         lib_path, _ = build_sim_tools(work / "sim")
         self.lib = _load(lib_path)
         self.T = T

@@ -112,7 +112,7 @@ def read_ihex(path) -> dict[int, int]:
             continue
         raw = bytes.fromhex(line[1:])
         n, addr, kind, data = raw[0], raw[1] << 8 | raw[2], raw[3], raw[4 : 4 + raw[0]]
-        assert sum(raw) & 0xFF == 0, f"bad checksum in {line}"
+        assert len(raw) == n + 5 and sum(raw) & 0xFF == 0, f"bad record length or checksum in {line}"
         if kind == 0:
             for i, b in enumerate(data):
                 mem[base + addr + i] = b

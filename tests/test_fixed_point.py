@@ -208,7 +208,7 @@ def test_stale_generated_files_are_detected(tmp_path):
         (gen / f.name).write_bytes(f.read_bytes())
     from codegen.generated import check_generated
 
-    text = (gen / "twsbr_params.h").read_text().replace("#define TWSBR_ACC_FRAC", "#define TWSBR_ACC_FRAC_X")
+    text = (gen / "twsbr_params.h").read_text().replace("#define TWSBR_BAL_ACC_FRAC", "#define TWSBR_BAL_ACC_FRAC_X")
     (gen / "twsbr_params.h").write_text(text)
     problems = check_generated(ROOT / "robots/paper.toml", gen)
     assert any("twsbr_params.h differs" in p for p in problems)

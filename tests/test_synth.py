@@ -163,7 +163,8 @@ def test_linear_controllers_spectral_radius_at_T(gains):
         law = Law.from_dict(c["law"])
         if not law.is_linear:
             continue
-        rho = max(abs(np.linalg.eigvals(A1d - b1d @ np.array([law.K]))))
+        Ad, bd = (A1d, b1d) if c["subsystem"] == "balance" else (A2d, b2d)
+        rho = max(abs(np.linalg.eigvals(Ad - bd @ np.array([law.K]))))
         assert c["spectral_radius"] == pytest.approx(rho, rel=1e-9)
         assert c["stable_at_T"] == (rho < 1), name
 
@@ -174,6 +175,22 @@ def test_every_family_has_a_variant_that_works_at_T(gains):
     for fam in families:
         ok = [n for n, c in gains["controllers"].items() if c["family"] == fam and c["stable_at_T"]]
         assert ok, f"no {fam} variant works at T"
+
+
+def test_steering_baselines(gains):
+    """PP places the tracking-error poles; LQR solves its Riccati equation; all track with the feedforward."""
+    _, _, A2, b2, *_ = _model(gains)
+    c = gains["controllers"]["steering_pp"]
+    want = np.sort_complex(np.array([complex(*p) for p in c["poles"]]))
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A2 - b2 @ np.array([c["K"]]))), want, atol=1e-8)
+    c = gains["controllers"]["steering_lqr"]
+    S = scipy.linalg.solve_continuous_are(A2, b2, np.diag(c["Q"]), np.array([[c["R"]]]))
+    np.testing.assert_allclose(c["K"], (b2.T @ S / c["R"]).ravel(), rtol=1e-6)
+    c = gains["controllers"]["steering_hinf"]
+    K = np.array([c["K"]])
+    assert _hinf_norm_continuous(A2 - b2 @ K, b2, np.diag(c["q"])) < c["rho"]
+    for name in ("steering_pp", "steering_lqr", "steering_hinf"):
+        assert Law.from_dict(gains["controllers"][name]["law"]).ff == Law.from_dict(gains["controllers"]["steering"]["law"]).ff
 
 
 def test_continuous_lqr_fails_at_10ms_on_the_paper_robot(paper_gains):

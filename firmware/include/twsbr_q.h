@@ -118,11 +118,25 @@ TWSBR_INLINE int32_t twsbr_mul_q(int16_t a, int16_t b)
 #endif
 }
 
-/* Round Q(f + n) to Qn duty and saturate to +-lim (lim <= 32767), raising `bit`
- * in *flags when it clamps: the wheel output.  Same bounds as twsbr_rshift_round_q31. */
-TWSBR_INLINE int16_t twsbr_duty_q(int32_t acc, uint8_t n, int16_t lim, uint8_t *flags, uint8_t bit)
+/* Saturate an int16 to +-lim (lim <= 32767), raising `bit` in *flags when it clamps:
+ * the wheel output when the generator proved the mix fits int16 (16-bit compares). */
+TWSBR_INLINE int16_t twsbr_sat_flag_i16(int16_t d, int16_t lim, uint8_t *flags, uint8_t bit)
 {
-    const int32_t d = twsbr_rshift_round_q31(acc, n);
+    if (d > lim) {
+        *flags |= bit;
+        return lim;
+    }
+    if (d < -lim) {
+        *flags |= bit;
+        return (int16_t)-lim;
+    }
+    return d;
+}
+
+/* Saturate an int32 to +-lim (lim <= 32767), raising `bit` in *flags when it clamps:
+ * the wheel output. */
+TWSBR_INLINE int16_t twsbr_sat_flag_q(int32_t d, int16_t lim, uint8_t *flags, uint8_t bit)
+{
     if (d > lim) {
         *flags |= bit;
         return lim;
