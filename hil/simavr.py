@@ -16,8 +16,7 @@ from pathlib import Path
 from codegen.build import AVR_F_CPU, build_avr_firmware, build_sim_tools
 from codegen.errors import TwsbrError
 
-from .protocol import Parser, encode
-from .transport import Link, LinkError
+from .transport import FramedLink, LinkError
 
 CPU_DONE, CPU_CRASHED = 7, 8  # simavr's cpu_Done, cpu_Crashed
 
@@ -39,7 +38,7 @@ def _load(lib_path: Path) -> ctypes.CDLL:
     return lib
 
 
-class SimLink(Link):
+class SimLink(FramedLink):
     """Framed serial into the emulated USART0 (1 Mbaud, as the firmware sets it)."""
 
     def __init__(self, lib: ctypes.CDLL, handle: int, T: float, freq: int = AVR_F_CPU):
@@ -47,22 +46,11 @@ class SimLink(Link):
         self.lib, self.h = lib, handle
         self.freq = freq
         self.period = int(round(T * freq))
-        self.parser = Parser(accept_direction="fw")
-        self._pending = []
         self._buf = ctypes.create_string_buffer(4096)
         self.url = "simavr://atmega328p"
 
     def cycle(self) -> int:
         return int(self.lib.twsbr_sim_cycle(self.h))
-
-    def send(self, messages):
-        seqs, data = [], b""
-        for name, fields in messages:
-            s = self._next()
-            seqs.append(s)
-            data += encode(name, s, **fields)
-        self.write_raw(data)
-        return seqs
 
     def write_raw(self, data: bytes) -> None:
         done = 0
@@ -84,8 +72,7 @@ class SimLink(Link):
         until = self.cycle() + int(timeout * self.freq)
         while len(self._pending) < count and self.cycle() < until:
             self._run(1, until)
-        out, self._pending = self._pending[:count], self._pending[count:]
-        return out
+        return self._take(count)
 
     def end_period(self, k: int, t0_cycle: int) -> None:
         """Lockstep in emulated time: run on to the end of period k."""
@@ -93,10 +80,6 @@ class SimLink(Link):
 
     def close(self):
         pass
-
-    @property
-    def counters(self):
-        return self.parser.counters
 
 
 class SimavrTarget:

@@ -53,7 +53,38 @@ class Link:
         raise NotImplementedError
 
 
-class SerialLink(Link):
+class FramedLink(Link):
+    """A link that carries the serial framing: subclasses move the bytes (``write_raw``)
+    and feed what arrives to ``self.parser``, queueing the frames in ``self._pending``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.parser = Parser(accept_direction="fw")
+        self._pending: list[Frame] = []
+
+    def write_raw(self, data: bytes) -> None:
+        """Bytes as they are (also for fuzzing and fault injection)."""
+        raise NotImplementedError
+
+    def send(self, messages):
+        seqs, data = [], b""
+        for name, fields in messages:
+            s = self._next()
+            seqs.append(s)
+            data += encode(name, s, **fields)
+        self.write_raw(data)
+        return seqs
+
+    def _take(self, count: int) -> list[Frame]:
+        out, self._pending = self._pending[:count], self._pending[count:]
+        return out
+
+    @property
+    def counters(self):
+        return self.parser.counters
+
+
+class SerialLink(FramedLink):
     """Framed serial over a pyserial URL: a device path, a pty, ``socket://host:port``."""
 
     def __init__(self, url: str, baudrate: int = 1_000_000):
@@ -67,21 +98,9 @@ class SerialLink(Link):
         sock = getattr(self.port, "_socket", None)
         if sock is not None:  # socket://: a round trip costs 40 ms without TCP_NODELAY
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.parser = Parser(accept_direction="fw")
-        self._pending: list[Frame] = []
         self.url = url
 
-    def send(self, messages):
-        seqs, data = [], b""
-        for name, fields in messages:
-            s = self._next()
-            seqs.append(s)
-            data += encode(name, s, **fields)
-        self.port.write(data)
-        return seqs
-
     def write_raw(self, data: bytes) -> None:
-        """Bytes as they are (fuzzing and fault injection)."""
         self.port.write(data)
 
     def receive(self, count, timeout):
@@ -96,15 +115,10 @@ class SerialLink(Link):
             chunk = self.port.read(max(1, waiting))
             if chunk:
                 self._pending += self.parser.feed(chunk)
-        out, self._pending = self._pending[:count], self._pending[count:]
-        return out
+        return self._take(count)
 
     def close(self):
         self.port.close()
-
-    @property
-    def counters(self):
-        return self.parser.counters
 
 
 class CanLink(Link):

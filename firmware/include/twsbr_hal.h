@@ -42,9 +42,27 @@ uint8_t hal_link_kind(void);
 int16_t hal_link_read(void);
 void hal_link_write(const uint8_t *p, uint8_t n);
 
-/* CAN link: 1 and a frame if one was received; send one frame. */
+/* CAN link: 1 and a frame if one was received; send one frame.  A build whose link
+ * is fixed to serial has no CAN controller: these fold away there. */
+#if defined(TWSBR_LINK_KIND) && TWSBR_LINK_KIND == TWSBR_LINK_SERIAL
+static inline uint8_t hal_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc)
+{
+    (void)id;
+    (void)data;
+    (void)dlc;
+    return 0;
+}
+
+static inline void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc)
+{
+    (void)id;
+    (void)data;
+    (void)dlc;
+}
+#else
 uint8_t hal_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc);
 void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc);
+#endif
 
 /* Motors: signed PWM duty per wheel in Q(TWSBR_DUTY_FRAC) PWM steps (the controller's
  * output), |duty| <= TWSBR_DUTY_LIMIT_Q; 0 is off.  A HAL whose PWM is coarser than

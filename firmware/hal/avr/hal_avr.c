@@ -317,22 +317,3 @@ void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x
     *acc_z = (int16_t)(((uint16_t)raw[4] << 8) | raw[5]);
     *gyro_y = (int16_t)(((uint16_t)raw[10] << 8) | raw[11]);
 }
-
-#if TWSBR_LINK_KIND != TWSBR_LINK_CAN
-/* this build's link is the UART (TWSBR_LINK_KIND fixes it, so the runtime never
- * calls these): no CAN controller is fitted */
-uint8_t hal_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc)
-{
-    (void)id;
-    (void)data;
-    (void)dlc;
-    return 0;
-}
-
-void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc)
-{
-    (void)id;
-    (void)data;
-    (void)dlc;
-}
-#endif

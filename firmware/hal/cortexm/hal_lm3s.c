@@ -140,24 +140,6 @@ void hal_link_write(const uint8_t *p, uint8_t n)
     }
 }
 
-#if TWSBR_LINK_KIND != TWSBR_LINK_CAN
-/* this build's link is UART0 (TWSBR_LINK_KIND fixes it): no CAN controller is used */
-uint8_t hal_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc)
-{
-    (void)id;
-    (void)data;
-    (void)dlc;
-    return 0;
-}
-
-void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc)
-{
-    (void)id;
-    (void)data;
-    (void)dlc;
-}
-#endif
-
 static void motor(uint32_t gen, uint32_t dir_port, int16_t duty)
 {
     const uint32_t mag = (uint32_t)(duty < 0 ? -duty : duty);
