@@ -73,14 +73,19 @@ def rk4_period(
         raise ValueError(f"state has {len(x)} entries: expected 6 (theta psi dtheta dpsi phi dphi)")
     f = _derivative_of(plant)
     h = T / substeps
-    for i in range(substeps):
+    h2, h6 = h / 2, h / 6
+    x0, x1, x2, x3, x4, x5 = x
+    for i in range(substeps):  # unrolled over the 6 states: this runs once per HIL exchange
         ts = t + i * h
-        d0 = disturbance(ts)
-        dm = disturbance(ts + h / 2)
-        d1 = disturbance(ts + h)
-        k1 = f(x, v_l, v_r, *d0)
-        k2 = f([a + h / 2 * b for a, b in zip(x, k1)], v_l, v_r, *dm)
-        k3 = f([a + h / 2 * b for a, b in zip(x, k2)], v_l, v_r, *dm)
-        k4 = f([a + h * b for a, b in zip(x, k3)], v_l, v_r, *d1)
-        x = tuple(a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
-    return x
+        dm = disturbance(ts + h2)
+        a0, a1, a2, a3, a4, a5 = f((x0, x1, x2, x3, x4, x5), v_l, v_r, *disturbance(ts))
+        b0, b1, b2, b3, b4, b5 = f((x0 + h2 * a0, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, x5 + h2 * a5), v_l, v_r, *dm)
+        c0, c1, c2, c3, c4, c5 = f((x0 + h2 * b0, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, x5 + h2 * b5), v_l, v_r, *dm)
+        d0, d1, d2, d3, d4, d5 = f((x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5), v_l, v_r, *disturbance(ts + h))
+        x0 += h6 * (a0 + 2 * b0 + 2 * c0 + d0)
+        x1 += h6 * (a1 + 2 * b1 + 2 * c1 + d1)
+        x2 += h6 * (a2 + 2 * b2 + 2 * c2 + d2)
+        x3 += h6 * (a3 + 2 * b3 + 2 * c3 + d3)
+        x4 += h6 * (a4 + 2 * b4 + 2 * c4 + d4)
+        x5 += h6 * (a5 + 2 * b5 + 2 * c5 + d5)
+    return (x0, x1, x2, x3, x4, x5)

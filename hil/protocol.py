@@ -8,6 +8,7 @@ classic CAN frames.  See docs/protocol.md.
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass, field
 
@@ -30,6 +31,9 @@ from codegen.protocol import (
 BY_ID = {m.id: m for m in SCHEMA}
 BY_NAME = {m.name: m for m in SCHEMA}
 _LAYOUT = {m.name: struct.Struct("<" + "".join(STRUCT[t] for _, t in m.fields)) for m in SCHEMA}
+_FIELD_NAMES = {m.name: tuple(f for f, _ in m.fields) for m in SCHEMA}
+# id, seq, payload, zero padding to BODY_LEN: the whole frame body in one pack
+_BODY = {m.name: (struct.Struct(f"<BB{_LAYOUT[m.name].format[1:]}{BODY_LEN - 2 - m.size}x"), _FIELD_NAMES[m.name]) for m in SCHEMA}
 
 
 class ProtocolError(TwsbrError, ValueError):
@@ -48,27 +52,18 @@ class Frame:
         return self.fields[key]
 
 
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ CRC_POLY_REFLECTED if crc & 1 else crc >> 1
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
+_BIT_REVERSED = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
 
 
 def crc16_x25(data: bytes) -> int:
-    """CRC-16/X-25: reflected polynomial 0x1021, init and xorout 0xFFFF (table-driven;
-    the firmware computes it bitwise, to keep the table out of its flash)."""
-    crc = CRC_INIT
-    t = _CRC_TABLE
-    for b in data:
-        crc = (crc >> 8) ^ t[(crc ^ b) & 0xFF]
-    return crc ^ CRC_XOROUT
+    """CRC-16/X-25: reflected polynomial 0x1021, init and xorout 0xFFFF.
+
+    A reflected CRC is the plain one over bit-reversed bytes with the result
+    reversed, so this runs :func:`binascii.crc_hqx` (CRC-CCITT, in C) on the
+    reversed bytes; the firmware computes it bitwise, to keep tables out of flash.
+    """
+    r = binascii.crc_hqx(bytes(data).translate(_BIT_REVERSED), CRC_INIT)
+    return ((_BIT_REVERSED[r & 0xFF] << 8) | _BIT_REVERSED[r >> 8]) ^ CRC_XOROUT
 
 
 def cobs_encode(body: bytes) -> bytes:
@@ -80,6 +75,21 @@ def cobs_encode(body: bytes) -> bytes:
 
 def cobs_decode(enc: bytes) -> bytes | None:
     """Decode COBS; None if the code chain is invalid."""
+    out = bytearray(enc)
+    i, n = 0, len(out)
+    while i < n:
+        code = out[i]
+        if code == 0 or i + code > n:
+            return None
+        if code == 0xFF:
+            return _cobs_decode_long(enc)
+        out[i] = 0  # each code byte after the first stands for a zero of the body
+        i += code
+    return bytes(out[1:])
+
+
+def _cobs_decode_long(enc: bytes) -> bytes | None:
+    """Decode COBS with 254-byte blocks (code 0xFF: no zero follows the block)."""
     out = bytearray()
     i, n = 0, len(enc)
     while i < n:
@@ -122,15 +132,20 @@ def payload(name: str, values: dict) -> bytes:
 
 def encode(name: str, seq: int, **values) -> bytes:
     """One serial frame: COBS body, CRC trailer, delimiter."""
-    data = payload(name, values)
-    body = (bytes((BY_NAME[name].id, seq & 0xFF)) + data).ljust(BODY_LEN, b"\0")
+    try:
+        body_layout, order = _BODY[name]
+        if len(values) != len(order):
+            raise KeyError
+        body = body_layout.pack(BY_NAME[name].id, seq & 0xFF, *[values[f] for f in order])
+    except (KeyError, TypeError, struct.error):
+        payload(name, values)  # raises the ProtocolError that names what is wrong
+        raise
     enc = cobs_encode(body)
-    assert len(enc) == COBS_LEN
     return enc + _trailer(crc16_x25(enc)) + b"\0"
 
 
 def decode_fields(msg: Message, data: bytes) -> dict:
-    return dict(zip((f for f, _ in msg.fields), _LAYOUT[msg.name].unpack(data[: msg.size])))
+    return dict(zip(_FIELD_NAMES[msg.name], _LAYOUT[msg.name].unpack_from(data)))
 
 
 class SeqWindow:
@@ -180,31 +195,35 @@ class Parser:
     def feed(self, data: bytes) -> list[Frame]:
         out = []
         parts = bytes(data).split(b"\0")
-        for i, part in enumerate(parts):
-            if len(self._buf) + len(part) > WIRE_LEN:
-                self._overflow = True
-            else:
-                self._buf += part
-            if i == len(parts) - 1:
-                break  # no delimiter after the last part: the frame continues in the next chunk
+        tail = parts.pop()  # no delimiter after it: the frame continues in the next chunk
+        for part in parts:
             if self._buf or self._overflow:
-                f = self._frame()
-                if f is not None:
-                    out.append(f)
-            self._buf.clear()
-            self._overflow = False
+                frame = None if self._overflow or len(self._buf) + len(part) > WIRE_LEN else bytes(self._buf) + part
+                self._buf.clear()
+                self._overflow = False
+            elif part:
+                frame = part
+            else:
+                continue  # back-to-back delimiters
+            f = self._frame(frame)
+            if f is not None:
+                out.append(f)
+        if len(self._buf) + len(tail) > WIRE_LEN:
+            self._overflow = True
+        else:
+            self._buf += tail
         return out
 
-    def _frame(self) -> Frame | None:
+    def _frame(self, frame: bytes | None) -> Frame | None:
         c = self.counters
-        if self._overflow or len(self._buf) != WIRE_LEN:
+        if frame is None or len(frame) != WIRE_LEN:
             c.bad_length += 1
             return None
-        enc, tr = bytes(self._buf[:COBS_LEN]), bytes(self._buf[COBS_LEN:])
-        crc = _untrailer(tr)
+        crc = _untrailer(frame[COBS_LEN:])
         if crc is None:
             c.bad_trailer += 1
             return None
+        enc = frame[:COBS_LEN]
         if crc != crc16_x25(enc):
             c.bad_crc += 1
             return None

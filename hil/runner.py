@@ -41,6 +41,7 @@ from .plant import rk4_period
 from .scenario import Scenario
 from .sensors import SensorModel
 from .sim import simulate
+from .protocol import Frame
 from .transport import Link, LinkError
 
 ANSWER_TIMEOUT = 2.0  # s to wait for the firmware's answer in lockstep
@@ -106,26 +107,50 @@ def auto_substeps(plant: Plant, T: float) -> int:
     return max(1, int(math.ceil(T * lam / 0.25)))
 
 
-def _q(fp: FixedPoint, name: str, v: float) -> int:
-    return fp.signals[name].to_q(v)
+class _Sampler:
+    """The frames the harness sends, quantised exactly as :meth:`codegen.quantise.QSignal.to_q`
+    (round to nearest, clamp to the envelope) with the scales and limits looked up once."""
 
+    STATE = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi")
+    REFERENCE = ("phi_r", "dphi_r", "ddphi_r")
 
-def _sample(fp: FixedPoint, mode: str, x, sensors: SensorModel | None, xdot) -> list[tuple[str, dict]]:
-    """The sample frames of state x; ``xdot`` is a callable (only sensor mode needs the accelerations)."""
-    if mode == "ideal":
+    def __init__(self, fp: FixedPoint, mode: str, sensors: SensorModel | None):
+        self.mode, self.sensors = mode, sensors
+        self.scale = {n: (float(2 ** fp.signals[n].frac), fp.signals[n].limit_q) for n in self.STATE + self.REFERENCE}
+        self._state = [self.scale[n] for n in self.STATE]
+        self._ref = [self.scale[n] for n in self.REFERENCE]
+
+    @staticmethod
+    def _q(value: float, scale: float, limit: int) -> int:
+        q = math.floor(value * scale + 0.5)
+        return -limit if q < -limit else limit if q > limit else q
+
+    def sample(self, x, xdot) -> list[tuple[str, dict]]:
+        """The sample frames of state x; ``xdot`` is a callable (only sensor mode needs the accelerations)."""
+        if self.mode == "ideal":
+            q = self._q
+            (s0, l0), (s1, l1), (s2, l2), (s3, l3), (s4, l4), (s5, l5) = self._state
+            return [
+                ("state_a", {"theta": q(x[0], s0, l0), "psi": q(x[1], s1, l1), "dtheta": q(x[2], s2, l2)}),
+                ("state_b", {"dpsi": q(x[3], s3, l3), "phi": q(x[4], s4, l4), "dphi": q(x[5], s5, l5)}),
+            ]
+        r = self.sensors.read(x, xdot())
         return [
-            ("state_a", {"theta": _q(fp, "theta", x[0]), "psi": _q(fp, "psi", x[1]), "dtheta": _q(fp, "dtheta", x[2])}),
-            ("state_b", {"dpsi": _q(fp, "dpsi", x[3]), "phi": _q(fp, "phi", x[4]), "dphi": _q(fp, "dphi", x[5])}),
+            ("raw_a", {"enc_l": r["enc_l"], "enc_r": r["enc_r"], "gyro_y": r["gyro_y"]}),
+            ("raw_b", {"acc_x": r["acc_x"], "acc_z": r["acc_z"]}),
         ]
-    r = sensors.read(x, xdot())
-    return [
-        ("raw_a", {"enc_l": r["enc_l"], "enc_r": r["enc_r"], "gyro_y": r["gyro_y"]}),
-        ("raw_b", {"acc_x": r["acc_x"], "acc_z": r["acc_z"]}),
-    ]
+
+    def reference(self, r) -> tuple[str, dict]:
+        q = self._q
+        (s0, l0), (s1, l1), (s2, l2) = self._ref
+        return ("reference", {"phi_r": q(r[0], s0, l0), "dphi_r": q(r[1], s1, l1), "ddphi_r": q(r[2], s2, l2)})
 
 
-def _reference_msg(fp: FixedPoint, r) -> tuple[str, dict]:
-    return ("reference", {"phi_r": _q(fp, "phi_r", r[0]), "dphi_r": _q(fp, "dphi_r", r[1]), "ddphi_r": _q(fp, "ddphi_r", r[2])})
+def _expect(link: Link, name: str, k: int) -> Frame:
+    got = link.receive(1, ANSWER_TIMEOUT)
+    if not got or got[0].name != name:
+        raise LinkError(f"step {k}: expected {name} from the firmware, got {got[0].name if got else 'nothing'}")
+    return got[0]
 
 
 class _Progress:
@@ -182,15 +207,13 @@ def run_hil(
     f_plant = make_derivative(plant)
     sigma_scale = fp.balance.Delta / 2.0**fp.sigma_out_frac if fp.balance.sigma is not None else 0.0
 
-    t = np.arange(steps + 1) * T
-    X = np.empty((steps + 1, 6))
-    V = np.zeros((steps, 2))
-    D = np.zeros((steps, 2))
-    S = np.zeros(steps)
-    R = np.zeros((steps + 1, 3))
-    C = np.zeros(steps, dtype=np.int64)
-    F = np.zeros(steps, dtype=np.int64)
-    I = np.zeros(steps, dtype=np.int64)
+    # rows are kept in Python lists of floats while running (numpy scalars would make the
+    # plant's arithmetic several times slower) and become arrays at the end
+    X: list = [None] * (steps + 1)
+    V: list = [(0.0, 0.0)] * steps
+    D: list = [(0.0, 0.0)] * steps
+    S, C, F, I = [0.0] * steps, [0] * steps, [0] * steps, [0] * steps
+    R: list = [(0.0, 0.0, 0.0)] * (steps + 1)
     lat = np.full(steps, np.nan) if realtime else None
     x = tuple(float(v) for v in sc.x0)
     X[0] = x
@@ -200,10 +223,16 @@ def run_hil(
     def xdot_of(xs, vs, tt):
         return f_plant(xs, vs[0], vs[1], *sc.disturbance(tt))
 
+    sampler = _Sampler(fp, sc.mode, sensors)
+    with_reference = sc.reference != "zero"
+
+    def frames(k: int, x, v) -> list[tuple[str, dict]]:
+        tk = k * T
+        r = R[k] = sc.ref(tk)
+        return ([sampler.reference(r)] if with_reference else []) + sampler.sample(x, lambda: xdot_of(x, v, tk))
+
     # hello: mode, one sample (the firmware needs a fresh one to arm), arm
-    mode = 1 if realtime else 0
-    r0 = sc.ref(0.0)
-    link.send([("mode", {"mode": mode}), _reference_msg(fp, r0)] + _sample(fp, sc.mode, x, sensors, lambda: xdot_of(x, v, 0.0)))
+    link.send([("mode", {"mode": 1 if realtime else 0}), sampler.reference(sc.ref(0.0))] + sampler.sample(x, lambda: xdot_of(x, v, 0.0)))
     if not realtime and len(link.receive(2, ANSWER_TIMEOUT)) < 2:
         raise LinkError(f"the firmware on {target} did not answer its first sample")
     link.send([("arm", {"arm": 1})])
@@ -212,69 +241,86 @@ def run_hil(
     sent_at: dict[int, float] = {}
     end_period = getattr(link, "end_period", None)  # emulated targets: lockstep in emulated time
     cycle0 = link.cycle() if end_period else 0
+    link_timeout = doc["safety"]["link_timeout"]
+
+    def telemetry(k: int, tel: Frame) -> None:
+        S[k] = tel["sigma"] * sigma_scale
+        F[k] = tel["faults"]
+        I[k] = tel["isr_cycles"]
+        if not realtime and tel["faults"] & FAULTS["link_loss"]:
+            raise LinkError(f"step {k}: the firmware's link-loss failsafe fired (the harness stalled for more "
+                            f"than {link_timeout} periods of real time); the run is void")
+
+    def advance(k: int, x, cmd: Frame | None):
+        """Hold the commanded duty over period k and integrate the plant; None once it diverged."""
+        if cmd is not None:
+            D[k] = d = (cmd["duty_l"] * duty_unit, cmd["duty_r"] * duty_unit)
+            C[k] = cmd["cycles"]
+        else:
+            D[k] = d = D[k - 1] if k else (0.0, 0.0)
+        V[k] = v = (d[0] * volts_per_step, d[1] * volts_per_step)
+        tk = k * T
+        p = plant if change is None or tk < change[0] else change[1]
+        X[k + 1] = x = rk4_period(p, x, v[0], v[1], tk, T, substeps, sc.disturbance)
+        bar.update(k + 1)
+        if not all(math.isfinite(c) for c in x) or abs(x[1]) > 100:
+            for j in range(k + 1, steps + 1):
+                X[j] = (math.nan,) * 6
+            return None, v
+        return x, v
+
     with _collector_paused():
-        for k in range(steps):
-            tk = k * T
-            r = sc.ref(tk)
-            R[k] = r
-            msgs = ([_reference_msg(fp, r)] if sc.reference != "zero" else []) + _sample(
-                fp, sc.mode, x, sensors, lambda: xdot_of(x, v, tk)
-            )
-            if realtime:
+        if realtime:
+            for k in range(steps):
                 # the firmware's timer sets the pace: each command (sent on its tick) is answered
                 # at once with the next sample; a command for an older sample is a deadline miss
-                seqs = link.send(msgs)
+                seqs = link.send(frames(k, x, v))
                 sent_at[seqs[-1]] = time.perf_counter()
-                cmd = tel = None
+                cmd = None
                 while cmd is None:
                     got = link.receive(1, 2 * T + 0.05)
                     if not got:
                         raise LinkError(f"step {k}: no command from the firmware for {2 * T + 0.05:.3f} s")
-                    f = got[0]
-                    if f.name == "command":
-                        cmd = f
+                    if got[0].name == "command":
+                        cmd = got[0]
                 tel = (link.receive(1, T) or [None])[0]
                 if cmd["ack"] == seqs[-1]:
                     lat[k] = time.perf_counter() - sent_at[seqs[-1]]
                 else:
                     misses += 1
-            else:
-                seqs = link.send(msgs)
-                got = link.receive(2, ANSWER_TIMEOUT)
-                names = [f.name for f in got]
-                if names != ["command", "telemetry"]:
-                    raise LinkError(f"step {k}: expected command + telemetry from the firmware, got {names or 'nothing'}")
-                cmd, tel = got
-                if tel["faults"] & FAULTS["link_loss"]:
-                    raise LinkError(f"step {k}: the firmware's link-loss failsafe fired (the harness stalled for more "
-                                    f"than {doc['safety']['link_timeout']} periods of real time); the run is void")
-                if cmd["ack"] != seqs[-1]:
-                    raise LinkError(f"step {k}: the firmware answered sample {cmd['ack']}, expected {seqs[-1]}")
+                if tel is not None:
+                    telemetry(k, tel)
+                x, v = advance(k, x, cmd)
+                if x is None:
+                    break
+        elif steps:
+            # pipelined lockstep: the sample of step k goes out first, and the telemetry of
+            # step k-1 is taken in while the firmware computes the command of step k
+            seq = link.send(frames(0, x, v))[-1]
+            for k in range(steps):
+                if k:
+                    telemetry(k - 1, _expect(link, "telemetry", k - 1))
+                cmd = _expect(link, "command", k)
+                if cmd["ack"] != seq:
+                    # a link-loss report repeats the last ack: its telemetry says why
+                    telemetry(k, _expect(link, "telemetry", k))
+                    raise LinkError(f"step {k}: the firmware answered sample {cmd['ack']}, expected {seq}")
                 if end_period is not None:
                     end_period(k, cycle0)
-            if cmd is not None:
-                D[k] = (cmd["duty_l"] * duty_unit, cmd["duty_r"] * duty_unit)
-                C[k] = cmd["cycles"]
-            elif k:
-                D[k] = D[k - 1]
-            if tel is not None:
-                S[k] = tel["sigma"] * sigma_scale
-                F[k] = tel["faults"]
-                I[k] = tel["isr_cycles"]
-            v = (D[k, 0] * volts_per_step, D[k, 1] * volts_per_step)
-            V[k] = v
-            p = plant if change is None or tk < change[0] else change[1]
-            x = rk4_period(p, x, v[0], v[1], tk, T, substeps, sc.disturbance)
-            X[k + 1] = x
-            bar.update(k + 1)
-            if not all(math.isfinite(c) for c in x) or abs(x[1]) > 100:
-                X[k + 1 :] = np.nan
-                break
+                x, v = advance(k, x, cmd)
+                if x is None:
+                    break
+                if k + 1 < steps:
+                    seq = link.send(frames(k + 1, x, v))[-1]
+            telemetry(k, _expect(link, "telemetry", k))
     R[steps] = sc.ref(steps * T)
     bar.done()
     wall = time.perf_counter() - t_wall
     return Run(
-        sc.name, fp.balance_name, fp.steering_name, target, transport, realtime, T, t, X, V, D, S, R, C, F, I, lat, misses,
+        sc.name, fp.balance_name, fp.steering_name, target, transport, realtime, T, np.arange(steps + 1) * T,
+        np.array(X, dtype=float).reshape(steps + 1, 6), np.array(V, dtype=float).reshape(steps, 2),
+        np.array(D, dtype=float).reshape(steps, 2), np.array(S, dtype=float), np.array(R, dtype=float).reshape(steps + 1, 3),
+        np.array(C, dtype=np.int64), np.array(F, dtype=np.int64), np.array(I, dtype=np.int64), lat, misses,
         link.counters.as_dict(), wall,
     )
 

@@ -8,6 +8,8 @@ The link numbers outgoing messages with one sequence counter.
 
 from __future__ import annotations
 
+import os
+import select
 import socket
 import time
 
@@ -61,6 +63,7 @@ class FramedLink(Link):
         super().__init__()
         self.parser = Parser(accept_direction="fw")
         self._pending: list[Frame] = []
+        self._raw = b""  # bytes received but not parsed yet: see _absorb
 
     def write_raw(self, data: bytes) -> None:
         """Bytes as they are (also for fuzzing and fault injection)."""
@@ -74,6 +77,17 @@ class FramedLink(Link):
             data += encode(name, s, **fields)
         self.write_raw(data)
         return seqs
+
+    def _absorb(self, chunk: bytes, count: int) -> None:
+        """Parse received bytes only until ``count`` frames are pending; the rest waits in
+        ``_raw`` for the next receive (in lockstep the command is needed at once, the
+        telemetry behind it is parsed while the firmware works on the next sample)."""
+        data = self._raw + chunk if self._raw else chunk
+        while len(self._pending) < count and data:
+            end = data.find(0) + 1 or len(data)
+            self._pending += self.parser.feed(data[:end])
+            data = data[end:]
+        self._raw = data
 
     def _take(self, count: int) -> list[Frame]:
         out, self._pending = self._pending[:count], self._pending[count:]
@@ -99,11 +113,27 @@ class SerialLink(FramedLink):
         if sock is not None:  # socket://: a round trip costs 40 ms without TCP_NODELAY
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.url = url
+        # a posix port (device, pty) or socket:// is driven on its non-blocking descriptor in the hot loop
+        self._fd = sock.fileno() if sock is not None else self.port.fd if isinstance(getattr(self.port, "fd", None), int) else None
+        self._is_socket = sock is not None  # a socket reads b"" only once the peer closed; a tty whenever it is empty
 
     def write_raw(self, data: bytes) -> None:
-        self.port.write(data)
+        if self._fd is None:
+            self.port.write(data)
+            return
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(self._fd, view) :]
+            except BlockingIOError:
+                select.select([], [self._fd], [], 0.02)
+            except OSError as exc:  # EIO, EPIPE: the other end closed
+                raise LinkError(f"serial link {self.url}: {exc}") from None
 
     def receive(self, count, timeout):
+        self._absorb(b"", count)
+        if self._fd is not None:
+            return self._receive_fd(count, timeout)
         deadline = time.monotonic() + timeout
         spin_until = time.perf_counter() + SPIN_S
         while len(self._pending) < count:
@@ -114,7 +144,35 @@ class SerialLink(FramedLink):
                 continue  # an answer in lockstep takes tens of microseconds: spin, do not sleep
             chunk = self.port.read(max(1, waiting))
             if chunk:
-                self._pending += self.parser.feed(chunk)
+                self._absorb(chunk, count)
+        return self._take(count)
+
+    def _receive_fd(self, count, timeout):
+        # the same spin-then-block as above, straight on the descriptor pyserial opened
+        # non-blocking: a lockstep step is a few tens of microseconds, and pyserial's
+        # in_waiting + read cost about as much again
+        fd, now = self._fd, time.perf_counter
+        spin_until = now() + SPIN_S
+        deadline = now() + timeout
+        while len(self._pending) < count:
+            try:
+                chunk = os.read(fd, 4096)  # a tty reads b"" when empty (pyserial sets VMIN = 0)
+                if not chunk and self._is_socket:
+                    raise LinkError(f"serial link {self.url}: the other end closed the connection")
+            except BlockingIOError:
+                chunk = b""
+            except OSError as exc:  # EIO or ECONNRESET: the other end closed
+                raise LinkError(f"serial link {self.url}: {exc}") from None
+            if not chunk:
+                t = now()
+                if t >= deadline:
+                    break
+                if t >= spin_until:
+                    select.select([fd], [], [], min(0.02, deadline - t))
+                else:
+                    os.sched_yield()  # lets the firmware run at once if it was woken on this CPU
+                continue
+            self._absorb(chunk, count)
         return self._take(count)
 
     def close(self):

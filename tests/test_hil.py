@@ -196,3 +196,25 @@ def test_bad_scenarios():
         parse_scenario('[scenario]\nname = "a"\nduration = 1\nx0 = [0,0,0,0,0,0]\nreference = "cosine"\n')
     with pytest.raises(ScenarioError, match="missing key 'duration'"):
         parse_scenario('[scenario]\nname = "a"\nx0 = [0,0,0,0,0,0]\n')
+
+
+def test_harness_quantises_samples_as_the_fixed_point_design(doc):
+    """What the harness sends is QSignal.to_q of each state and reference value, also
+    beyond the envelope (clamped) and at the rounding ties."""
+    from hil.runner import _Sampler
+
+    fp = quantise(doc, "lmi_smc", "steering")
+    sampler = _Sampler(fp, "ideal", None)
+    rng = np.random.default_rng(3)
+    bounds = np.array([fp.signals[n].bound for n in _Sampler.STATE])
+    rbounds = np.array([fp.signals[n].bound for n in _Sampler.REFERENCE])
+    ties = [(k + 0.5) / 2 ** fp.signals["psi"].frac for k in (-3, -1, 0, 2)]
+    for i in range(2000):
+        x = tuple(rng.uniform(-1.5, 1.5, 6) * bounds)
+        if i < len(ties):
+            x = (x[0], ties[i]) + x[2:]
+        r = tuple(rng.uniform(-1.5, 1.5, 3) * rbounds)
+        (_, a), (_, b) = sampler.sample(x, None)
+        sent = {**a, **b, **sampler.reference(r)[1]}
+        want = {n: fp.signals[n].to_q(v) for n, v in zip(_Sampler.STATE + _Sampler.REFERENCE, x + r)}
+        assert sent == want

@@ -97,6 +97,29 @@ def test_codec_round_trip_and_layout():
     assert crc16_x25(b"123456789") == 0x906E  # the CRC-16/X-25 check value
 
 
+def _crc16_x25_bitwise(data: bytes) -> int:
+    """The definition: reflected polynomial 0x1021 (0x8408), init and xorout 0xFFFF, bit by bit."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+    return crc ^ 0xFFFF
+
+
+def test_crc_and_cobs_agree_with_their_definitions():
+    rng = np.random.default_rng(7)
+    for n in list(range(0, 40)) + [300] * 5:
+        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        assert crc16_x25(data) == _crc16_x25_bitwise(data)
+        body = bytes(b if rng.random() < 0.7 else 0 for b in data[:253])
+        assert cobs_decode(cobs_encode(body)) == body
+    # a 254-byte zero-free run is one 0xFF block, not followed by a zero
+    assert cobs_decode(b"\xff" + bytes(range(1, 255)) + b"\x02\x07") == bytes(range(1, 255)) + b"\x07"
+    for bad in (b"\x00\x01", b"\x05\x01\x02", b"\x02", b"\xff\x01"):  # a zero code, codes beyond the end
+        assert cobs_decode(bad) is None
+
+
 def test_encode_rejects_bad_fields():
     with pytest.raises(ProtocolError, match="unknown message 'warp'"):
         encode("warp", 0)

@@ -16,6 +16,7 @@
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <poll.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -203,6 +204,7 @@ void hal_idle(void)
     int64_t wait;
     while (rx_pos >= rx_len && now_ns() < spin_until && now_ns() < ts_ns(&next_tick)) {
         fill(0);
+        sched_yield(); /* the pty moves bytes in a kernel worker: let it run on this CPU */
     }
     wait = ts_ns(&next_tick) - now_ns();
     fill(wait > 0 ? (int)(wait / 1000000 + 1) : 0);
