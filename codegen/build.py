@@ -23,7 +23,8 @@ HOST_EXTRA = ["-Wconversion", "-Wno-sign-conversion"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
 AVR_MCU = "atmega328p"
 AVR_F_CPU = 16_000_000
-AVR_FLAGS = [f"-mmcu={AVR_MCU}", f"-DF_CPU={AVR_F_CPU}UL", "-Os", "-ffunction-sections", "-fdata-sections"]
+# -mrelax: the linker turns call/jmp into rcall/rjmp where in reach (2 bytes and 1 cycle less each)
+AVR_FLAGS = [f"-mmcu={AVR_MCU}", f"-DF_CPU={AVR_F_CPU}UL", "-Os", "-mrelax", "-ffunction-sections", "-fdata-sections"]
 # the runtime (not the controller: it is cycle-critical) gets the size optimisations
 AVR_SIZE_FLAGS = ["-mcall-prologues", "-flto"]
 ARM_FLAGS = ["-mcpu=cortex-m3", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
