@@ -116,9 +116,9 @@ class _Sampler:
 
     def __init__(self, fp: FixedPoint, mode: str, sensors: SensorModel | None):
         self.mode, self.sensors = mode, sensors
-        self.scale = {n: (float(2 ** fp.signals[n].frac), fp.signals[n].limit_q) for n in self.STATE + self.REFERENCE}
-        self._state = [self.scale[n] for n in self.STATE]
-        self._ref = [self.scale[n] for n in self.REFERENCE]
+        scale = {n: (float(2 ** fp.signals[n].frac), fp.signals[n].limit_q) for n in self.STATE + self.REFERENCE}
+        self._state = [scale[n] for n in self.STATE]
+        self._ref = [scale[n] for n in self.REFERENCE]
 
     @staticmethod
     def _q(value: float, scale: float, limit: int) -> int:
