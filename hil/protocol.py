@@ -18,7 +18,6 @@ from codegen.protocol import (
     CAN_BASE_ID,
     COBS_LEN,
     CRC_INIT,
-    CRC_POLY_REFLECTED,
     CRC_XOROUT,
     PAYLOAD_MAX,
     SCHEMA,

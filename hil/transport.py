@@ -21,7 +21,8 @@ from codegen.errors import TwsbrError
 from .protocol import CanDecoder, Frame, Parser, encode, to_can
 
 
-SPIN_S = 300e-6  # busy-wait this long for an answer before blocking in read()
+SPIN_S = 300e-6  # busy-wait this long for an answer before blocking
+_yield_cpu = getattr(os, "sched_yield", lambda: None)  # Unix; elsewhere the spin just spins
 
 
 class LinkError(TwsbrError):
@@ -132,48 +133,44 @@ class SerialLink(FramedLink):
 
     def receive(self, count, timeout):
         self._absorb(b"", count)
-        if self._fd is not None:
-            return self._receive_fd(count, timeout)
-        deadline = time.monotonic() + timeout
-        spin_until = time.perf_counter() + SPIN_S
-        while len(self._pending) < count:
-            if time.monotonic() > deadline:
-                break
-            waiting = self.port.in_waiting
-            if not waiting and time.perf_counter() < spin_until:
-                continue  # an answer in lockstep takes tens of microseconds: spin, do not sleep
-            chunk = self.port.read(max(1, waiting))
-            if chunk:
-                self._absorb(chunk, count)
-        return self._take(count)
-
-    def _receive_fd(self, count, timeout):
-        # the same spin-then-block as above, straight on the descriptor pyserial opened
-        # non-blocking: a lockstep step is a few tens of microseconds, and pyserial's
-        # in_waiting + read cost about as much again
-        fd, now = self._fd, time.perf_counter
+        now = time.perf_counter
         spin_until = now() + SPIN_S
         deadline = now() + timeout
         while len(self._pending) < count:
-            try:
-                chunk = os.read(fd, 4096)  # a tty reads b"" when empty (pyserial sets VMIN = 0)
-                if not chunk and self._is_socket:
-                    raise LinkError(f"serial link {self.url}: the other end closed the connection")
-            except BlockingIOError:
-                chunk = b""
-            except OSError as exc:  # EIO or ECONNRESET: the other end closed
-                raise LinkError(f"serial link {self.url}: {exc}") from None
+            chunk = self._read_now()
             if not chunk:
                 t = now()
                 if t >= deadline:
                     break
-                if t >= spin_until:
-                    select.select([fd], [], [], min(0.02, deadline - t))
-                else:
-                    os.sched_yield()  # lets the firmware run at once if it was woken on this CPU
-                continue
-            self._absorb(chunk, count)
+                if t < spin_until:  # an answer in lockstep takes tens of microseconds: spin, do not sleep
+                    _yield_cpu()  # but let the firmware or the pty's kernel worker run if they wait for this CPU
+                    continue
+                chunk = self._read_wait(min(0.02, deadline - t))
+            if chunk:
+                self._absorb(chunk, count)
         return self._take(count)
+
+    def _read_now(self) -> bytes:
+        """What has arrived, without waiting (b"" if nothing)."""
+        if self._fd is None:
+            waiting = self.port.in_waiting
+            return self.port.read(waiting) if waiting else b""
+        try:
+            chunk = os.read(self._fd, 4096)  # a tty reads b"" when empty (pyserial sets VMIN = 0)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:  # EIO or ECONNRESET: the other end closed
+            raise LinkError(f"serial link {self.url}: {exc}") from None
+        if not chunk and self._is_socket:
+            raise LinkError(f"serial link {self.url}: the other end closed the connection")
+        return chunk
+
+    def _read_wait(self, timeout: float) -> bytes:
+        """Block until something arrives or ``timeout`` s pass."""
+        if self._fd is None:
+            return self.port.read(1)  # blocks up to the port's 20 ms timeout
+        select.select([self._fd], [], [], timeout)
+        return self._read_now()
 
     def close(self):
         self.port.close()

@@ -218,3 +218,20 @@ def test_harness_quantises_samples_as_the_fixed_point_design(doc):
         sent = {**a, **b, **sampler.reference(r)[1]}
         want = {n: fp.signals[n].to_q(v) for n, v in zip(_Sampler.STATE + _Sampler.REFERENCE, x + r)}
         assert sent == want
+
+
+def test_serial_link_on_a_port_without_a_descriptor():
+    """pyserial URLs without a file descriptor (here loop://) take the in_waiting/read path;
+    a receive parses only as far as the frames asked for."""
+    from hil.protocol import BY_NAME, encode
+    from hil.transport import SerialLink
+
+    link = SerialLink("loop://")
+    assert link._fd is None
+    fields = {f: 0 for f, _ in BY_NAME["command"].fields}
+    link.write_raw(b"\x00garbage\x00" + b"".join(encode("command", s, **{**fields, "ack": s}) for s in (1, 2, 3)))
+    first = link.receive(1, 0.5)
+    assert [f["ack"] for f in first] == [1] and link.counters.ok == 1
+    assert [f["ack"] for f in link.receive(2, 0.5)] == [2, 3]
+    assert link.receive(1, 0.05) == [] and link.counters.bad_length == 1
+    link.close()

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from codegen.build import build_host_program
-from codegen.protocol import CAN_BASE_ID, SCHEMA, WIRE_LEN
+from codegen.protocol import CAN_BASE_ID, CRC_INIT, CRC_POLY_REFLECTED, CRC_XOROUT, SCHEMA, WIRE_LEN
 from hil.protocol import BY_NAME, CanDecoder, Parser, ProtocolError, cobs_decode, cobs_encode, crc16_x25, encode, to_can
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -98,13 +98,13 @@ def test_codec_round_trip_and_layout():
 
 
 def _crc16_x25_bitwise(data: bytes) -> int:
-    """The definition: reflected polynomial 0x1021 (0x8408), init and xorout 0xFFFF, bit by bit."""
-    crc = 0xFFFF
+    """The definition: reflected polynomial 0x1021, init and xorout 0xFFFF, bit by bit."""
+    crc = CRC_INIT
     for b in data:
         crc ^= b
         for _ in range(8):
-            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
-    return crc ^ 0xFFFF
+            crc = (crc >> 1) ^ CRC_POLY_REFLECTED if crc & 1 else crc >> 1
+    return crc ^ CRC_XOROUT
 
 
 def test_crc_and_cobs_agree_with_their_definitions():
