@@ -38,10 +38,10 @@ from codegen.quantise import FixedPoint
 from codegen.robot import PLANT_FIELDS, Plant
 
 from .plant import rk4_period
+from .protocol import Frame
 from .scenario import Scenario
 from .sensors import SensorModel
 from .sim import simulate
-from .protocol import Frame
 from .transport import Link, LinkError
 
 ANSWER_TIMEOUT = 2.0  # s to wait for the firmware's answer in lockstep
@@ -251,13 +251,10 @@ def run_hil(
             raise LinkError(f"step {k}: the firmware's link-loss failsafe fired (the harness stalled for more "
                             f"than {link_timeout} periods of real time); the run is void")
 
-    def advance(k: int, x, cmd: Frame | None):
+    def advance(k: int, x, cmd: Frame):
         """Hold the commanded duty over period k and integrate the plant; None once it diverged."""
-        if cmd is not None:
-            D[k] = d = (cmd["duty_l"] * duty_unit, cmd["duty_r"] * duty_unit)
-            C[k] = cmd["cycles"]
-        else:
-            D[k] = d = D[k - 1] if k else (0.0, 0.0)
+        D[k] = d = (cmd["duty_l"] * duty_unit, cmd["duty_r"] * duty_unit)
+        C[k] = cmd["cycles"]
         V[k] = v = (d[0] * volts_per_step, d[1] * volts_per_step)
         tk = k * T
         p = plant if change is None or tk < change[0] else change[1]
