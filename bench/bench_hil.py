@@ -18,18 +18,18 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from twsbr.codegen.build import build_host_firmware
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import load_gains
+from twsbr.fsutil import write_atomic
+from twsbr.hil.controllers import LinkController
+from twsbr.hil.session import firmware_run
+from twsbr.hil.targets import HostTarget
+from twsbr.hil.transport import LinkError
+from twsbr.plant.scenario import load_scenario
 
-from codegen.build import build_host_firmware  # noqa: E402
-from codegen.fsutil import write_atomic  # noqa: E402
-from codegen.gains import load_gains  # noqa: E402
-from codegen.quantise import quantise  # noqa: E402
-from codegen.render import render  # noqa: E402
-from hil.runner import run_hil  # noqa: E402
-from hil.scenario import load_scenario  # noqa: E402
-from hil.targets import HostTarget  # noqa: E402
-from hil.transport import LinkError  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 RUNS = 7
 LOW_STEAL = 0.05  # a run counts as uncontended when the hypervisor took under 5 % of the CPU time
@@ -47,9 +47,9 @@ def cpu_ticks() -> tuple[int, int] | None:
 def main() -> int:
     doc = load_gains(ROOT / "firmware/generated/gains.json")
     sc = load_scenario(ROOT / "scenarios/exp1.toml")
-    fp = quantise(doc, "lmi_smc", "steering")
+    fp = quantise(doc, doc.pair("lmi_smc", "steering"))
     work = Path(tempfile.mkdtemp(prefix="twsbr_bench_hil_"))
-    render(doc, work / "firmware", "lmi_smc", "steering")
+    render(doc, fp, work / "firmware")
     exe = build_host_firmware(work / "firmware", work / "build")
     out = {}
     for transport, endpoint in (("serial", "pty"), ("serial", "tcp"), ("can", "pty")):
@@ -59,7 +59,7 @@ def main() -> int:
             link = target.start()
             before = cpu_ticks()
             try:
-                run = run_hil(doc, sc, link, fp, "host", transport)
+                run = firmware_run(doc, sc, LinkController(link, doc, fp, "host", transport, with_reference=False))
             except LinkError as exc:  # the host stalled past the firmware's link timeout: a void run
                 void.append(str(exc))
                 continue

@@ -19,18 +19,18 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from twsbr.codegen.build import build_avr_firmware, build_avr_program, build_sim_tools
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import load_gains
+from twsbr.fsutil import write_atomic
 
-from codegen.build import build_avr_firmware, build_avr_program, build_sim_tools  # noqa: E402
-from codegen.fsutil import write_atomic  # noqa: E402
-from codegen.gains import load_gains  # noqa: E402
-from codegen.render import render  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def measure(doc, balance, steering, work: Path, runner: Path) -> dict:
     gen = work / f"gen_{balance}_{steering}"
-    render(doc, gen, balance, steering)
+    render(doc, quantise(doc, doc.pair(balance, steering)), gen)
     elf = build_avr_program(gen, [ROOT / "bench/avr_step_bench.c"], work / f"bench_{balance}_{steering}.elf")
     out = subprocess.run([str(runner), str(elf), "1"], capture_output=True, text=True, check=True).stdout
     res = {}
@@ -49,9 +49,9 @@ def main() -> int:
     ap.add_argument("-o", "--output", type=Path, default=ROOT / "bench/out/step_cycles.json")
     args = ap.parse_args()
     doc = load_gains(args.gains)
-    ok = [n for n, c in doc["controllers"].items() if c["stable_at_T"]]
-    balance = [n for n in ok if doc["controllers"][n]["subsystem"] == "balance"]
-    steering = [n for n in ok if doc["controllers"][n]["subsystem"] == "steering"]
+    ok = [c for c in doc.controllers.values() if c.stable_at_T]
+    balance = [c.name for c in ok if c.subsystem == "balance"]
+    steering = [c.name for c in ok if c.subsystem == "steering"]
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -63,7 +63,7 @@ def main() -> int:
                 results[f"{b}+{s}"] = r
                 print(f"{b:11s} {s:11s} {r['fixed']['min']:5d}-{r['fixed']['max']:<5d} {r['float']['min']:5d}-{r['float']['max']:<5d} "
                       f"{r['ratio']:6.1f} {r['firmware_flash']:6d} {r['firmware_ram']:4d}")
-    write_atomic(args.output, json.dumps({"robot": doc["robot"]["name"], "cpu": "ATmega328P @ 16 MHz (simavr)", "results": results}, indent=2, sort_keys=True) + "\n")
+    write_atomic(args.output, json.dumps({"robot": doc.robot.name, "cpu": "ATmega328P @ 16 MHz (simavr)", "results": results}, indent=2, sort_keys=True) + "\n")
     print(f"wrote {args.output}")
     return 0
 

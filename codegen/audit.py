@@ -12,9 +12,10 @@ from decimal import ROUND_HALF_UP, Decimal
 
 import numpy as np
 
+from twsbr.plant.model import LinearModel, constants, linear_model
+from twsbr.plant.robot import Robot
+
 from . import paper
-from .model import LinearModel, constants, linear_model
-from .robot import Robot
 from .synth import design_lmi_hinf, design_lmi_smc, design_lqr, design_pp
 
 

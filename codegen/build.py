@@ -13,11 +13,10 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import TwsbrError
+from twsbr import resources
+from twsbr.errors import TwsbrError
 
-ROOT = Path(__file__).resolve().parent.parent
-FIRMWARE = ROOT / "firmware"
-GENERATED = FIRMWARE / "generated"
+FIRMWARE = resources.firmware()
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wshadow"]
 HOST_EXTRA = ["-Wconversion", "-Wno-sign-conversion"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
@@ -32,7 +31,12 @@ SIMAVR_FLAGS = ["-I/usr/include/simavr", "-I/usr/include/simavr/parts"]
 SIMAVR_LIBS = ["-lsimavr", "-lsimavrparts", "-lelf"]
 LINKS = {"serial": 0, "can": 1}
 
-RUNTIME_SOURCES = ("src/twsbr_runtime.c", "src/twsbr_estimator.c")
+RUNTIME_SOURCES = ("src/twsbr_runtime.c", "src/twsbr_estimator.c", "src/twsbr_link.c")
+# which law the runtime's twsbr_ctrl_step() is: the generated source and its adapter
+CTRL_VARIANTS = {
+    "fixed": ("twsbr_ctrl_q.c", "src/twsbr_variant_fixed.c"),
+    "float": ("twsbr_ctrl_f.c", "src/twsbr_variant_float.c"),
+}
 
 
 class BuildError(TwsbrError):
@@ -115,7 +119,8 @@ def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool =
 def build_host_firmware(gen_dir: Path, out_dir: Path, sanitize: bool = False) -> Path:
     """The host HIL firmware: runtime + controller + hal/host (link chosen at run time)."""
     name = "twsbr_fw_host_san" if sanitize else "twsbr_fw_host"
-    return build_host_program(gen_dir, [FIRMWARE / "hal/host/hal_host.c"], Path(out_dir) / name, sanitize, runtime=True)
+    sources = [FIRMWARE / "hal/host/hal_host.c", FIRMWARE / "src/main.c", FIRMWARE / CTRL_VARIANTS["fixed"][1]]
+    return build_host_program(gen_dir, sources, Path(out_dir) / name, sanitize, runtime=True)
 
 
 def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_float: bool = False) -> Image:
@@ -129,14 +134,14 @@ def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_f
         raise BuildError(f"link {link!r}: expected one of {', '.join(LINKS)}")
     out_dir.mkdir(parents=True, exist_ok=True)
     cc = tool("avr-gcc")
-    base = [cc, *STRICT, *AVR_FLAGS, f"-DTWSBR_LINK_KIND={LINKS[link]}", *(["-DTWSBR_CTRL_FLOAT"] if use_float else []),
-            *_includes(gen_dir)]
+    base = [cc, *STRICT, *AVR_FLAGS, f"-DTWSBR_LINK_KIND={LINKS[link]}", *_includes(gen_dir)]
     objs = []
-    law = "twsbr_ctrl_f" if use_float else "twsbr_ctrl_q"
-    ctrl = out_dir / f"{law}.o"
-    run(base + ["-c", str(gen_dir / f"{law}.c"), "-o", str(ctrl)], "avr-gcc of the controller")
+    law, adapter = CTRL_VARIANTS["float" if use_float else "fixed"]
+    ctrl = out_dir / (Path(law).stem + ".o")
+    run(base + ["-c", str(gen_dir / law), "-o", str(ctrl)], "avr-gcc of the controller")
     objs.append(ctrl)
-    rest = [gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES), FIRMWARE / "src/main.c", FIRMWARE / "hal/avr/hal_avr.c"]
+    rest = [gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES), FIRMWARE / adapter, FIRMWARE / "src/main.c",
+            FIRMWARE / "hal/avr/hal_avr.c"]
     if link == "can":
         rest.append(FIRMWARE / "hal/avr/hal_mcp2515.c")
     for src in rest:
@@ -160,7 +165,7 @@ def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:
     hal = FIRMWARE / "hal/cortexm"
     elf = out_dir / "twsbr_fw_cm3.elf"
     srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES),
-            FIRMWARE / "src/main.c", hal / "hal_lm3s.c", hal / "startup_lm3s.c"]
+            FIRMWARE / CTRL_VARIANTS["fixed"][1], FIRMWARE / "src/main.c", hal / "hal_lm3s.c", hal / "startup_lm3s.c"]
     cmd = [tool("arm-none-eabi-gcc"), *STRICT, *ARM_FLAGS, "-DTWSBR_LINK_KIND=0", *_includes(gen_dir), *map(str, srcs),
            "-nostartfiles", f"-T{hal / 'lm3s6965.ld'}", "-Wl,--gc-sections", "--specs=nano.specs", "--specs=nosys.specs",
            "-o", str(elf)]

@@ -21,7 +21,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .quantise import FixedPoint, QuantisationError
+from twsbr.contract import Gains
+from twsbr.errors import QuantisationError
+from twsbr.qformat import STATE
+
+from .quantise import FixedPoint
 
 PSI_EXTRA = 8  # psi is integrated with 8 more fractional bits than its output format
 
@@ -58,29 +62,29 @@ def _scale(name: str, gain: float, x_max: int, what: str) -> Scale:
     return Scale(name, gain, best[0], best[1], x_max, what)
 
 
-def estimator_scales(doc: dict, fp: FixedPoint) -> dict:
+def estimator_scales(gains: Gains, fp: FixedPoint) -> dict:
     """Every constant of the estimator, for the params header (all integers)."""
-    sens, plant, T = doc["sensors"], doc["plant"], doc["T"]
+    sens, plant, T = gains.sensors, gains.plant, gains.T
     sig = fp.signals
-    cpr = sens["encoder_cpr"]
-    f = {n: sig[n].frac for n in ("theta", "psi", "dtheta", "dpsi", "phi", "dphi")}
+    cpr = sens.encoder_cpr
+    f = {n: sig[n].frac for n in STATE}
     # counters are clamped to what maps onto the envelope (+1 tick so the clamp of the output decides)
     sum_lim = int(math.ceil(sig["theta"].bound * cpr / math.pi)) + 1
-    dif_lim = int(math.ceil(sig["phi"].bound * plant["W"] * cpr / (2 * math.pi * plant["R"]))) + 1
+    dif_lim = int(math.ceil(sig["phi"].bound * plant.W * cpr / (2 * math.pi * plant.R))) + 1
     step_lim = int(math.ceil(sig["dtheta"].bound * T * cpr / math.pi)) + 1
-    dstep_lim = int(math.ceil(sig["dphi"].bound * T * plant["W"] * cpr / (2 * math.pi * plant["R"]))) + 1
+    dstep_lim = int(math.ceil(sig["dphi"].bound * T * plant.W * cpr / (2 * math.pi * plant.R))) + 1
     psi_hi = f["psi"] + PSI_EXTRA
     scales = [
         _scale("theta", math.pi / cpr * 2 ** f["theta"], sum_lim, "ticks_l + ticks_r -> theta"),
-        _scale("phi", 2 * math.pi * plant["R"] / (plant["W"] * cpr) * 2 ** f["phi"], dif_lim, "ticks_r - ticks_l -> phi"),
+        _scale("phi", 2 * math.pi * plant.R / (plant.W * cpr) * 2 ** f["phi"], dif_lim, "ticks_r - ticks_l -> phi"),
         _scale("dtheta", math.pi / cpr / T * 2 ** f["dtheta"], step_lim, "per-period ticks_l + ticks_r -> dtheta"),
-        _scale("dphi", 2 * math.pi * plant["R"] / (plant["W"] * cpr) / T * 2 ** f["dphi"], dstep_lim, "per-period ticks_r - ticks_l -> dphi"),
-        _scale("dpsi", 2 ** f["dpsi"] / sens["gyro_lsb_per_rad_s"], 32767, "gyro_y -> dpsi"),
+        _scale("dphi", 2 * math.pi * plant.R / (plant.W * cpr) / T * 2 ** f["dphi"], dstep_lim, "per-period ticks_r - ticks_l -> dphi"),
+        _scale("dpsi", 2 ** f["dpsi"] / sens.gyro_lsb_per_rad_s, 32767, "gyro_y -> dpsi"),
         _scale("psi_step", T * 2 ** (psi_hi - f["dpsi"]), sig["dpsi"].limit_q, "dpsi -> T dpsi in the psi integrator"),
-        _scale("psi_acc", 2**psi_hi / sens["acc_lsb_per_g"], 32767, "acc_x -> psi_acc (sin psi ~ psi)"),
+        _scale("psi_acc", 2**psi_hi / sens.acc_lsb_per_g, 32767, "acc_x -> psi_acc (sin psi ~ psi)"),
     ]
-    rate_b = int(math.floor(T / (sens["rate_tau"] + T) * 2**15 + 0.5))
-    cf_c = int(math.floor(T / sens["filter_tau"] * 2**15 + 0.5))
+    rate_b = int(math.floor(T / (sens.rate_tau + T) * 2**15 + 0.5))
+    cf_c = int(math.floor(T / sens.filter_tau * 2**15 + 0.5))
     if not (0 < rate_b < 2**15 and 0 < cf_c < 2**15):
         raise QuantisationError("estimator: rate_tau and filter_tau must be longer than about T/32768")
     return {

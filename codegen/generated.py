@@ -15,10 +15,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from .gains import gains_document, parse_gains
+from twsbr.contract import load_gains
+from twsbr.plant.robot import load_robot
+
+from .gains import gains_of
 from .pipeline import synthesize
+from .quantise import quantise
 from .render import render_files, render_protocol_files
-from .robot import load_robot
 
 RTOL = 1e-6
 ATOL = 1e-9
@@ -52,17 +55,11 @@ def check_generated(robot_path, gen_dir: Path) -> list[str]:
     committed = gen_dir / "gains.json"
     if not committed.is_file():
         return [f"{committed} is missing"]
-    doc = parse_gains(committed.read_text(encoding="utf-8"), str(committed))
+    gains = load_gains(committed)
     problems: list[str] = []
-    fresh = gains_document(synthesize(load_robot(robot_path)))
-    import json
-
-    from .gains import canonical_bytes
-
-    _compare(doc, json.loads(canonical_bytes(fresh)), "gains", problems)
-    files = {**render_files(doc, doc["firmware"]["balance"],
-                            None if doc["firmware"]["steering"] == "none" else doc["firmware"]["steering"]),
-             **render_protocol_files()}
+    fresh = gains_of(synthesize(load_robot(robot_path)))
+    _compare(gains.document(), fresh.document(), "gains", problems)
+    files = {**render_files(gains, quantise(gains, gains.pair(force=True))), **render_protocol_files()}
     for name, text in files.items():
         path = gen_dir / name
         if not path.is_file():

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import A1_PRINTED, A2_PRINTED, B1_PRINTED, B2_PRINTED
+from twsbr.plant.model import A1_PRINTED, A2_PRINTED, B1_PRINTED, B2_PRINTED
 
 EQ38_A1 = A1_PRINTED
 EQ38_B1 = B1_PRINTED
@@ -68,7 +68,6 @@ TABLE3 = {
 }
 # Eq. 71 as printed in section 4.3 (fractions).
 PER = {"lmi_smc": 0.0576, "pp": 0.5566, "lqr": 0.2430, "lmi_hinf": 0.5692}
-CWPEI_WEIGHTS = (0.3, 0.5, 0.2)
 
 # Experiment 3 as printed: payload M 0.2 -> 0.3 kg (wheel mass "remains at 0.065 kg"),
 # height H 0.14 -> 0.20 m.  Table 1 has M = 0.703 kg, m = 0.051 kg, H = 0.112 m.

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .errors import SynthesisError, VerificationError
-from .model import LinearModel, linear_model
-from .robot import Robot
+from twsbr.errors import SynthesisError, VerificationError
+from twsbr.plant.model import LinearModel, linear_model
+from twsbr.plant.robot import Robot
+
 from .synth import DESIGNS, Design
-from .verify import Check, check
+from .verify import Verdict, check
 
 ALL_CONTROLLERS = tuple(DESIGNS)
 STEERING_CONTROLLERS = tuple(n for n, spec in DESIGNS.items() if spec.subsystem == "steering")
@@ -22,7 +23,7 @@ class Synthesis:
     robot: Robot
     model: LinearModel
     designs: dict[str, Design]
-    checks: dict[str, Check]
+    checks: dict[str, Verdict]
     failed: dict[str, str]  # controllers whose design step itself failed, and why
     steering_check_balance: str | None  # name of the balance law used for steering checks
 
@@ -58,7 +59,7 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthes
     if any(n in STEERING_CONTROLLERS for n in names):
         wanted += [n for n in STEERING_CHECK_BALANCE if n not in wanted]
     designs: dict[str, Design] = {}
-    checks: dict[str, Check] = {}
+    checks: dict[str, Verdict] = {}
     failed: dict[str, str] = {}
 
     def design(name: str) -> bool:
@@ -71,7 +72,7 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthes
         cert = d.certificate
         if cert is not None and not cert.holds:
             failed[name] = (
-                f"the solver's solution violates {cert.what}: largest eigenvalue {cert.lmi_max_eig:.3g}, "
+                f"the solver's solution violates {cert.inequality}: largest eigenvalue {cert.max_eig:.3g}, "
                 f"smallest eigenvalue of P {cert.P_min_eig:.3g}"
             )
             return False

@@ -80,13 +80,6 @@ FAULTS = {"link_loss": 0x01, "tip_over": 0x02, "saturated": 0x04, "overrun": 0x0
 MODES = {"lockstep": 0, "realtime": 1, "standalone": 2}
 
 
-def by_name(name: str) -> Message:
-    for m in SCHEMA:
-        if m.name == name:
-            return m
-    raise KeyError(f"no message {name!r} in the protocol schema")
-
-
 def _check_schema() -> None:
     ids = [m.id for m in SCHEMA]
     assert len(set(ids)) == len(ids), "duplicate message id"

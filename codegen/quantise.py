@@ -27,10 +27,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .errors import TwsbrError
-from .laws import Law
+from twsbr.contract import Gains, Law, Pair
+from twsbr.errors import QuantisationError
+from twsbr.qformat import BALANCE_STATE, INT16_MAX, QSignal, frac_for, signals_for
 
-INT16_MAX = 32767
 INT32_MAX = 2**31 - 1
 SW_FRAC = 14  # finest switching-function output format: Q14, so +-1.0 fits int16
 SW_MIN_FRAC = 12  # coarsest allowed
@@ -44,32 +44,6 @@ TANH_LUT_RANGE = 4.0
 GAIN_PRECISION_LSB = 0.7  # proven bound on the constants' rounding error, duty LSB, at the envelope corner
 ALIGNED_PRECISION_LSB = 0.05  # a byte-aligned (faster) accumulator only if it costs at most this
 SIGMA_PRECISION_LSB = 0.4  # same for s/Delta, in duty LSB after multiplication by kappa (sw has slope <= 1)
-
-
-class QuantisationError(TwsbrError, ValueError):
-    """A gain or signal cannot be represented in the fixed-point design."""
-
-
-@dataclass(frozen=True)
-class QSignal:
-    """One int16 input: ``value = q / 2^frac``, clamped to ``+-limit_q`` on entry."""
-
-    name: str
-    bound: float
-    frac: int
-    clamped: bool = True  # False: the full int16 range is proven safe, the step takes it as is
-
-    @property
-    def limit_q(self) -> int:
-        return min(INT16_MAX, int(math.floor(self.bound * 2**self.frac)))
-
-    def to_q(self, value: float) -> int:
-        """Round to nearest, clamp to the envelope (what the harness sends)."""
-        q = int(math.floor(value * 2**self.frac + 0.5))
-        return max(-self.limit_q, min(self.limit_q, q))
-
-    def from_q(self, q: int) -> float:
-        return q / 2**self.frac
 
 
 @dataclass(frozen=True)
@@ -138,40 +112,10 @@ class FixedPoint:
     tanh_lut: tuple[int, ...]  # Q15 values of tanh at the LUT knots (empty unless used)
 
 
-BALANCE_SIGNALS = ("theta", "psi", "dtheta", "dpsi")
-STEERING_SIGNALS = ("phi", "dphi", "phi_r", "dphi_r", "ddphi_r")
-
-
-def _frac_for(bound: float, name: str) -> int:
-    """Finest Q-format (<= 15 fractional bits) whose int16 range holds ``bound``."""
-    if not (bound > 0 and math.isfinite(bound)):
-        raise QuantisationError(f"envelope bound of {name} = {bound!r}: expected a finite value > 0")
-    f = min(15, int(math.floor(math.log2(INT16_MAX / bound))))
-    if f < -16:
-        raise QuantisationError(f"envelope bound of {name} = {bound:g} is beyond int16 with any scaling")
-    return f
-
-
-def signals_for(envelope: dict) -> dict[str, QSignal]:
-    """Q-formats of every input.  The steering error ``z = phi - phi_r`` is an int16
-    difference, so ``phi``/``phi_r`` (and the rates) share a format that holds twice
-    the bound."""
-    sig = {n: QSignal(n, float(envelope[n]), _frac_for(envelope[n], n)) for n in BALANCE_SIGNALS}
-    for a, b, key in (("phi", "phi_r", "phi"), ("dphi", "dphi_r", "dphi")):
-        f = _frac_for(2 * envelope[key], key)
-        sig[a] = QSignal(a, float(envelope[key]), f)
-        sig[b] = QSignal(b, float(envelope[key]), f)
-    sig["ddphi_r"] = QSignal("ddphi_r", float(envelope["ddphi"]), _frac_for(envelope["ddphi"], "ddphi"))
-    # the tracking errors, formed in int32 and clamped to the sum of the two bounds
-    sig["z0"] = QSignal("z0", 2 * sig["phi"].bound, sig["phi"].frac)
-    sig["z1"] = QSignal("z1", 2 * sig["dphi"].bound, sig["dphi"].frac)
-    return sig
-
-
 def _law_terms(law: Law, scale: float) -> tuple[list[tuple[str, float]], list[tuple[str, float]]]:
     """(signal, gain) pairs of the linear part and of sigma = s/Delta, in accumulator units."""
     if law.subsystem == "balance":
-        names = BALANCE_SIGNALS
+        names = BALANCE_STATE
         lin = [(n, -k * scale) for n, k in zip(names, law.K)]
     else:
         names = ("z0", "z1")
@@ -179,10 +123,6 @@ def _law_terms(law: Law, scale: float) -> tuple[list[tuple[str, float]], list[tu
         lin += [(n, f * scale) for n, f in zip(("phi_r", "dphi_r", "ddphi_r"), law.ff)]
     sig = [(n, c / law.Delta) for n, c in zip(names, law.c)] if not law.is_linear else []
     return lin, sig
-
-
-def _signal_of(name: str, signals: dict[str, QSignal]) -> QSignal:
-    return signals[name]
 
 
 def _quantum(gain: float, shift: int) -> int:
@@ -199,7 +139,7 @@ def _dot(pairs, signals, acc_frac) -> QDot:
     terms = []
     bound = err = 0.0
     for name, gain in pairs:
-        sig = _signal_of(name, signals)
+        sig = signals[name]
         shift = acc_frac - sig.frac
         q = _quantum(gain, shift)
         if q != 0:
@@ -215,11 +155,11 @@ def _largest_frac(pairs, signals, extra_bound: float, what: str, budget: float, 
     for a in range(40, -1, -1):
         ok = True
         for name, gain in pairs:
-            shift = a - _signal_of(name, signals).frac
+            shift = a - signals[name].frac
             if abs(gain) * 2.0**shift >= INT16_MAX + 0.5:
                 ok = False
         # interval bound of the sum, with the constants as rounded (+1 for the rounding of extras)
-        bound = sum(abs(_rounded(g, a - _signal_of(n, signals).frac)) * _signal_of(n, signals).bound for n, g in pairs)
+        bound = sum(abs(_rounded(g, a - signals[n].frac)) * signals[n].bound for n, g in pairs)
         if (bound + extra_bound + 0.5) * 2.0**a + 1 > INT32_MAX:  # + half: the rounding add
             ok = False
         if ok:
@@ -227,7 +167,7 @@ def _largest_frac(pairs, signals, extra_bound: float, what: str, budget: float, 
             break
     if best is None:
         raise QuantisationError(f"{what}: no accumulator format holds the constants in int16 and the sum in int32")
-    err = sum(abs(_rounded(g, best - _signal_of(n, signals).frac) - g) * _signal_of(n, signals).bound for n, g in pairs)
+    err = sum(abs(_rounded(g, best - signals[n].frac) - g) * signals[n].bound for n, g in pairs)
     if err > budget:
         worst = max(pairs, key=lambda p: abs(p[1]))
         raise QuantisationError(
@@ -268,7 +208,7 @@ def _drop_needless_clamps(signals: dict[str, QSignal], qlaws: dict[str, QLaw]) -
         return all(_worst(sigs, q.sigma, 0.0) + 2.0 ** (q.sigma.acc_frac - 1) + 1 <= INT32_MAX for q in qlaws.values() if q.sigma)
 
     out = dict(signals)
-    for name in BALANCE_SIGNALS + ("ddphi_r",):  # phi, phi_r, dphi, dphi_r form int16 differences: clamped
+    for name in BALANCE_STATE + ("ddphi_r",):  # phi, phi_r, dphi, dphi_r form int16 differences: clamped
         trial = dict(out)
         trial[name] = QSignal(name, out[name].bound, out[name].frac, clamped=False)
         if fits(trial):
@@ -281,15 +221,14 @@ def _tanh_lut() -> tuple[int, ...]:
     return tuple(min(INT16_MAX, int(math.floor(math.tanh(i * step) * 2**15 + 0.5))) for i in range(TANH_LUT_SEGMENTS + 1))
 
 
-def quantise(doc: dict, balance: str, steering: str | None = "steering") -> FixedPoint:
+def quantise(gains: Gains, pair: Pair) -> FixedPoint:
     """Fixed-point design of a balance controller and (optionally) a steering controller.
 
     Parameters
     ----------
-    doc : dict
-        A gains.json document.
-    balance, steering : str
-        Controller names in ``doc["controllers"]``; ``steering=None`` renders ``u2 = 0``.
+    gains : Gains
+    pair : Pair
+        The controllers, :meth:`Gains.pair`; without a steering law the step renders ``u2 = 0``.
 
     Raises
     ------
@@ -297,19 +236,13 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
         If a gain cannot be represented in int16 with the required precision, or an
         accumulator bound exceeds int32 for every format.
     """
-    from .gains import law_of
-
-    act = doc["actuator"]
-    duty_per_volt = act["pwm_top"] / act["supply_voltage"]
+    act = gains.actuator
+    duty_per_volt = act.pwm_top / act.supply_voltage
     scale = duty_per_volt / 2.0  # volts of u -> duty units of each wheel
-    signals = signals_for(doc["envelope"])
-    laws = {"balance": law_of(doc, balance)}
-    if laws["balance"].subsystem != "balance":
-        raise QuantisationError(f"{balance!r} is a {laws['balance'].subsystem} controller; expected a balance controller")
-    if steering is not None:
-        laws["steering"] = law_of(doc, steering)
-        if laws["steering"].subsystem != "steering":
-            raise QuantisationError(f"{steering!r} is a balance controller; expected a steering controller")
+    signals = signals_for(gains.envelope)
+    laws = {"balance": pair.balance.law}
+    if pair.steering is not None:
+        laws["steering"] = pair.steering.law
 
     pieces = {k: _law_terms(law, scale) for k, law in laws.items()}
     kappas = {k: (law.kappa * scale if not law.is_linear else 0.0) for k, law in laws.items()}
@@ -317,7 +250,7 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
     # in Q(duty_frac), so each a_k - duty_frac should be a whole number of bytes (byte moves on AVR)
     a_max = {k: _largest_frac(pieces[k][0], signals, kappas[k], f"{k} accumulator", GAIN_PRECISION_LSB / len(laws), "duty LSB")
              for k in laws}
-    f_max = min(DUTY_FRAC_MAX, _frac_for(act["duty_limit"] + 0.5, "duty limit"), *a_max.values())
+    f_max = min(DUTY_FRAC_MAX, frac_for(act.duty_limit + 0.5, "duty limit"), *a_max.values())
 
     def aligned(k: str, f: int) -> int | None:
         return next((a for a in (f + 24, f + 16, f + 8) if a <= a_max[k]
@@ -374,13 +307,13 @@ def quantise(doc: dict, balance: str, steering: str | None = "steering") -> Fixe
     bal_sigma = qlaws["balance"].sigma
     sigma_out = max(0, bal_sigma.acc_frac - 16) if bal_sigma else 0
     return FixedPoint(
-        balance_name=balance,
-        steering_name=steering,
+        balance_name=pair.balance.name,
+        steering_name=pair.steering.name if pair.steering else None,
         signals=signals,
         balance=qlaws["balance"],
         steering=qlaws.get("steering"),
         duty_per_volt=duty_per_volt,
-        duty_limit=int(act["duty_limit"]),
+        duty_limit=act.duty_limit,
         duty_frac=duty_frac,
         sigma_out_frac=sigma_out,
         error_bound=total,

@@ -11,17 +11,18 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import jinja2
 
-from . import __version__
-from .estimator import estimator_scales
-from .fsutil import write_atomic
-from .gains import canonical_bytes, sha256_of
-from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw, quantise
+from twsbr import __version__, resources
+from twsbr.contract import Controller, Gains
+from twsbr.fsutil import write_atomic
+from twsbr.qformat import INPUTS
 
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+from .estimator import estimator_scales
+from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
 TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
 CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c")
@@ -43,7 +44,7 @@ UNITS = {
 
 def environment() -> jinja2.Environment:
     return jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+        loader=jinja2.FileSystemLoader(str(resources.templates())),
         undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True,
         trim_blocks=True,
@@ -87,14 +88,14 @@ def _terms(prefix: str, dot: QDot, per_volt: float | None, u_name: str) -> list[
     return out
 
 
-def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: dict) -> dict:
+def _law_context(tag: str, law: QLaw, fp: FixedPoint, entry: Controller) -> dict:
     scale = fp.duty_per_volt / 2.0
     ctx = {
         "tag": tag,
         "TAG": tag.upper(),
-        "name": design_name,
-        "family": entry["family"],
-        "discrete": "discrete-time" if entry["discrete"] else "continuous-time",
+        "name": entry.name,
+        "family": entry.family,
+        "discrete": "discrete-time" if entry.discrete else "continuous-time",
         "switching": law.switching,
         "lin_terms": _terms(f"TWSBR_{tag.upper()}_K", law.lin, scale, "u1" if tag == "bal" else "u2"),
         "lin_bound": _f(law.lin.bound),
@@ -121,7 +122,6 @@ def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: d
     ]
     # z = phi - phi_r is an int16 difference of clamped inputs: the format holds twice the bound
     used += [p for z in ctx["z"] for p in (z["a"], z["b"])]
-    order = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi", "phi_r", "dphi_r", "ddphi_r")
     ctx["inputs"] = [
         {
             "name": n,
@@ -130,7 +130,7 @@ def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: d
             "bound_cfloat": _cfloat(fp.signals[n].bound),
             "clamped": fp.signals[n].clamped or n in Z_PARTS,
         }
-        for n in order
+        for n in INPUTS
         if n in used
     ]
     if law.sigma is not None:
@@ -148,15 +148,15 @@ def _law_context(tag: str, law: QLaw, fp: FixedPoint, design_name: str, entry: d
     return ctx
 
 
-def selection_bytes(doc: dict, balance: str, steering: str | None) -> bytes:
+def selection_bytes(gains: Gains, balance: str, steering: str | None) -> bytes:
     """The canonical inputs of a render: gains.json bytes plus the controller selection."""
-    sel = json.dumps({"balance": balance, "steering": steering, "gains_sha256": sha256_of(doc)}, sort_keys=True)
-    return canonical_bytes(doc) + sel.encode()
+    sel = json.dumps({"balance": balance, "steering": steering, "gains_sha256": gains.sha256}, sort_keys=True)
+    return gains.canonical_bytes() + sel.encode()
 
 
-def build_context(doc: dict, fp: FixedPoint) -> dict:
+def build_context(gains: Gains, fp: FixedPoint) -> dict:
     """Everything the templates need, as strings."""
-    inputs_sha = hashlib.sha256(selection_bytes(doc, fp.balance_name, fp.steering_name)).hexdigest()
+    inputs_sha = hashlib.sha256(selection_bytes(gains, fp.balance_name, fp.steering_name)).hexdigest()
     signals = []
     for name, s in fp.signals.items():
         signals.append(
@@ -172,20 +172,20 @@ def build_context(doc: dict, fp: FixedPoint) -> dict:
                 "clamp_doc": "clamped on entry" if s.clamped else "full int16 range proven safe: not clamped",
             }
         )
-    bal = doc["controllers"][fp.balance_name]
-    est = estimator_scales(doc, fp)
+    bal = gains.controller(fp.balance_name)
+    est = estimator_scales(gains, fp)
     psi = fp.signals["psi"]
     ctx = {
         "version": __version__,
         "inputs_sha256": inputs_sha,
-        "gains_sha256": sha256_of(doc),
-        "robot": doc["robot"]["name"],
-        "robot_file": doc["robot"]["file"],
-        "T_us": str(int(round(doc["T"] * 1e6))),
-        "T": _f(doc["T"]),
-        "pwm_top": str(doc["actuator"]["pwm_top"]),
-        "supply": _f(doc["actuator"]["supply_voltage"]),
-        "limit": _f(doc["actuator"]["limit"]),
+        "gains_sha256": gains.sha256,
+        "robot": gains.robot.name,
+        "robot_file": gains.robot.file,
+        "T_us": str(int(round(gains.T * 1e6))),
+        "T": _f(gains.T),
+        "pwm_top": str(gains.actuator.pwm_top),
+        "supply": _f(gains.actuator.supply_voltage),
+        "limit": _f(gains.actuator.limit),
         "duty_limit": str(fp.duty_limit),
         "duty_frac": str(fp.duty_frac),
         "duty_one": str(2**fp.duty_frac),
@@ -197,7 +197,7 @@ def build_context(doc: dict, fp: FixedPoint) -> dict:
         "error_bound": _f(fp.error_bound, 3),
         "sigma_out_scale": _cfloat(2.0**fp.sigma_out_frac),
         "signals": signals,
-        "balance": _law_context("bal", fp.balance, fp, fp.balance_name, bal),
+        "balance": _law_context("bal", fp.balance, fp, bal),
         "has_steering": fp.steering is not None,
         "mix_i16": fp.mix_bound <= 32767,
         "mix_bound": str(fp.mix_bound),
@@ -207,13 +207,13 @@ def build_context(doc: dict, fp: FixedPoint) -> dict:
         "tanh_t_frac": str(TANH_T_FRAC),
         "tanh_seg_shift": str(TANH_T_FRAC - int(math.log2(TANH_LUT_SEGMENTS / TANH_LUT_RANGE))),
         "tanh_t_cap": str(int(TANH_LUT_RANGE * 2**TANH_T_FRAC) - 1),
-        "stable_at_T": "yes" if bal["stable_at_T"] else "NO (rendered with --force)",
+        "stable_at_T": "yes" if bal.stable_at_T else "NO (rendered with --force)",
         "safety": {
-            "tip_over_q": str(psi.to_q(doc["safety"]["tip_over"])),
-            "tip_over": _f(doc["safety"]["tip_over"]),
-            "arm_max_q": str(psi.to_q(doc["safety"]["arm_max_pitch"])),
-            "arm_max": _f(doc["safety"]["arm_max_pitch"]),
-            "link_timeout": str(doc["safety"]["link_timeout"]),
+            "tip_over_q": str(psi.to_q(gains.safety.tip_over)),
+            "tip_over": _f(gains.safety.tip_over),
+            "arm_max_q": str(psi.to_q(gains.safety.arm_max_pitch)),
+            "arm_max": _f(gains.safety.arm_max_pitch),
+            "link_timeout": str(gains.safety.link_timeout),
         },
         "est": {
             "scales": [
@@ -228,22 +228,21 @@ def build_context(doc: dict, fp: FixedPoint) -> dict:
             "psi_extra": str(est["psi_extra"]),
             "rate_b": str(est["rate_b"]),
             "cf_c": str(est["cf_c"]),
-            "cpr": str(doc["sensors"]["encoder_cpr"]),
-            "rate_tau": _f(doc["sensors"]["rate_tau"]),
-            "filter_tau": _f(doc["sensors"]["filter_tau"]),
+            "cpr": str(gains.sensors.encoder_cpr),
+            "rate_tau": _f(gains.sensors.rate_tau),
+            "filter_tau": _f(gains.sensors.filter_tau),
         },
     }
     if fp.steering is not None:
-        st = doc["controllers"][fp.steering_name]
-        ctx["steering"] = _law_context("st", fp.steering, fp, fp.steering_name, st)
-        ctx["steering_stable"] = "yes" if st["stable_at_T"] else "NO (rendered with --force)"
+        st = gains.controller(fp.steering_name)
+        ctx["steering"] = _law_context("st", fp.steering, fp, st)
+        ctx["steering_stable"] = "yes" if st.stable_at_T else "NO (rendered with --force)"
     return ctx
 
 
-def render_files(doc: dict, balance: str, steering: str | None = "steering") -> dict[str, str]:
+def render_files(gains: Gains, fp: FixedPoint) -> dict[str, str]:
     """Render every controller output to text (nothing written)."""
-    fp = quantise(doc, balance, steering)
-    ctx = build_context(doc, fp)
+    ctx = build_context(gains, fp)
     env = environment()
     return {out: env.get_template(out + ".j2").render(**ctx, output=out) for out in CONTROLLER_OUTPUTS}
 
@@ -305,8 +304,19 @@ def render_protocol_files() -> dict[str, str]:
     return {out: env.get_template(out + ".j2").render(**ctx, output=out) for out in PROTOCOL_OUTPUTS}
 
 
-def render(doc: dict, outdir: str | Path, balance: str, steering: str | None = "steering") -> list[Path]:
-    """Render and write atomically into ``outdir``; returns the written paths."""
+@dataclass(frozen=True)
+class Sources:
+    """Rendered C sources: the directory, its files, and the SHA-256 their headers name."""
+
+    dir: Path
+    paths: tuple[Path, ...]
+    inputs_sha256: str
+
+
+def render(gains: Gains, fp: FixedPoint, outdir: str | Path) -> Sources:
+    """Render the controller pair and the protocol codec and write them atomically into ``outdir``."""
     outdir = Path(outdir)
-    files = {**render_files(doc, balance, steering), **render_protocol_files()}
-    return [write_atomic(outdir / name, text) for name, text in files.items()]
+    files = {**render_files(gains, fp), **render_protocol_files()}
+    paths = tuple(write_atomic(outdir / name, text) for name, text in files.items())
+    inputs = hashlib.sha256(selection_bytes(gains, fp.balance_name, fp.steering_name)).hexdigest()
+    return Sources(outdir, paths, inputs)

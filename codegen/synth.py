@@ -2,9 +2,9 @@
 
 Each ``design_*`` function takes the linear model and one design table of the
 robot file and returns a frozen :class:`Design`: the paper's quantities
-(``params``), the implementable :class:`~codegen.laws.Law` and, for LMI designs,
-an :class:`LmiCertificate` recomputed in numpy from the solution (never the
-solver's own claim).  The mathematics of every design, including the principled
+(``params``), the implementable :class:`~twsbr.contract.Law` and, for LMI designs,
+an :class:`~twsbr.contract.LmiCertificate` recomputed in numpy from the solution
+(never the solver's own claim).  The mathematics of every design, including the principled
 replacement of the paper's ``B2^-1`` and ``(P B2)^-1`` (B2 has rank 1), is in
 docs/synthesis.md.
 """
@@ -20,24 +20,11 @@ import control
 import cvxpy as cp
 import numpy as np
 
-from .errors import SynthesisError
-from .laws import Law
-from .model import LinearModel
+from twsbr.contract import Law, LmiCertificate
+from twsbr.errors import SynthesisError
+from twsbr.plant.model import LinearModel
 
 SOLVER = "CLARABEL"
-
-
-@dataclass(frozen=True)
-class LmiCertificate:
-    """Largest eigenvalue of each LMI (must be < 0) and the smallest of P (> 0)."""
-
-    lmi_max_eig: float
-    P_min_eig: float
-    what: str  # the inequality, in words
-
-    @property
-    def holds(self) -> bool:
-        return self.lmi_max_eig < 0 and self.P_min_eig > 0
 
 
 @dataclass(frozen=True)

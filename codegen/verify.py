@@ -27,11 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.sim import Trajectory, sine_reference, simulate
+from twsbr.contract import Law, SimSummary
+from twsbr.plant.loop import LawController, Run, run_loop
+from twsbr.plant.model import LinearModel
+from twsbr.plant.robot import Robot
+from twsbr.plant.scenario import Scenario
 
-from .laws import Law
-from .model import LinearModel
-from .robot import Robot
 from .synth import Design
 
 SETTLE_HOLD = 1.0  # s the balance law must stay inside psi_tol after settling
@@ -40,37 +41,15 @@ PHI_TOL = 0.02  # rad, tracking error allowed over the second half of the steeri
 
 
 @dataclass(frozen=True)
-class SimReport:
-    duration: float
-    settle_time: float | None  # first t after which |psi| < psi_tol for the rest of the run
-    band_s: float  # max |s| over the last second (quasi-sliding band)
-    ultimate_bound: tuple[float, ...]  # max |x_i| over the last second, 6 states
-    peak_command: float  # max |commanded wheel voltage| before the clamp, V
-    time_saturated: float  # s during which a command exceeded the limit
-    tracking_error: float | None  # steering: max |phi - phi_r| over the second half
-    diverged: bool
+class Verdict:
+    """A design's check at T (module docstring)."""
 
-    def as_dict(self) -> dict:
-        return {
-            "duration": self.duration,
-            "settle_time": self.settle_time,
-            "band_s": self.band_s,
-            "ultimate_bound": list(self.ultimate_bound),
-            "peak_command": self.peak_command,
-            "time_saturated": self.time_saturated,
-            "tracking_error": self.tracking_error,
-            "diverged": self.diverged,
-        }
-
-
-@dataclass(frozen=True)
-class Check:
     criterion: str
     eigenvalues: tuple[complex, ...]  # continuous closed loop of the law's linear part
     eigenvalues_T: tuple[complex, ...]  # sampled-data closed loop at T
     spectral_radius: float
     equivalent_spectral_radius: float | None  # SMC: equivalent-control loop at T
-    sim: SimReport | None
+    sim: SimSummary | None
     stable_at_T: bool
     reasons: tuple[str, ...]  # why it failed; empty when it passed
 
@@ -99,20 +78,20 @@ def _spectral(A, b, Ad, bd, K):
     return tuple(complex(v) for v in ev), tuple(complex(v) for v in evT), float(np.max(np.abs(evT)))
 
 
-def _window(traj: Trajectory, seconds: float) -> slice:
+def _window(traj: Run, seconds: float) -> slice:
     n = len(traj.t)
     k = max(0, n - int(round(seconds / (traj.t[1] - traj.t[0]))) - 1)
     return slice(k, n)
 
 
-def report(traj: Trajectory, limit: float, psi_tol: float, tracking: bool) -> SimReport:
+def report(traj: Run, limit: float, psi_tol: float, tracking: bool) -> SimSummary:
     """Summarise a closed-loop run (see the module docstring)."""
     T = float(traj.t[1] - traj.t[0])
     diverged = bool(np.any(~np.isfinite(traj.x)))
     last = _window(traj, SETTLE_HOLD)
     if diverged:
         nan6 = (float("inf"),) * 6
-        return SimReport(float(traj.t[-1]), None, float("inf"), nan6, float("inf"), float("inf"), None, True)
+        return SimSummary(float(traj.t[-1]), None, float("inf"), nan6, float("inf"), float("inf"), None, True)
     outside = np.nonzero(np.abs(traj.x[:, 1]) >= psi_tol)[0]
     if len(outside) == 0:
         settle = 0.0
@@ -126,7 +105,7 @@ def report(traj: Trajectory, limit: float, psi_tol: float, tracking: bool) -> Si
     if tracking:
         half = len(traj.t) // 2
         err = float(np.max(np.abs(traj.x[half:, 4] - traj.ref[half:, 0])))
-    return SimReport(
+    return SimSummary(
         duration=float(traj.t[-1]),
         settle_time=settle,
         band_s=float(np.max(np.abs(s_last))) if len(s_last) else 0.0,
@@ -138,38 +117,22 @@ def report(traj: Trajectory, limit: float, psi_tol: float, tracking: bool) -> Si
     )
 
 
-def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Trajectory:
+def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Run:
     """The sampled nonlinear run of the balance check, from ``[verify] x0``."""
     v = robot.verify
-    x0 = tuple(v["x0"]) + (0.0, 0.0)  # [theta, psi, dtheta, dpsi] + phi = dphi = 0
-    return simulate(
-        robot.plant,
-        law,
-        None,
-        x0,
-        (duration if duration is not None else v["duration"] + SETTLE_HOLD),
-        robot.T,
-        v["substeps"],
-        robot.actuator.limit,
-    )
+    sc = Scenario("verify-balance", "the balance check of synth", duration if duration is not None else v["duration"] + SETTLE_HOLD,
+                  tuple(v["x0"]) + (0.0, 0.0), "zero", "ideal", v["substeps"])  # phi = dphi = 0
+    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator), robot.T, v["substeps"])
 
 
-def steering_run(robot: Robot, balance: Law, steering: Law) -> Trajectory:
+def steering_run(robot: Robot, balance: Law, steering: Law) -> Run:
     """Tracking of ``[sin t, cos t]`` from rest on the nonlinear plant."""
-    return simulate(
-        robot.plant,
-        balance,
-        steering,
-        (0.0,) * 6,
-        STEER_DURATION,
-        robot.T,
-        robot.verify["substeps"],
-        robot.actuator.limit,
-        reference=sine_reference,
-    )
+    sc = Scenario("verify-steering", "the steering check of synth", STEER_DURATION, (0.0,) * 6, "sine", "ideal",
+                  robot.verify["substeps"])
+    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator), robot.T, robot.verify["substeps"])
 
 
-def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering: Law | None = None) -> Check:
+def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering: Law | None = None) -> Verdict:
     """Check one design at the robot's sample period (module docstring).
 
     Parameters
@@ -196,7 +159,7 @@ def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering
         if rho >= 1:
             reasons.append(f"sampled-data spectral radius {rho:.4f} >= 1 at T = {model.T:g} s")
         criterion = "spectral radius of Ad - bd K < 1"
-        return Check(criterion, ev, evT, rho, None, None, not reasons, tuple(reasons))
+        return Verdict(criterion, ev, evT, rho, None, None, not reasons, tuple(reasons))
 
     rho_eq = float(np.max(np.abs(np.linalg.eigvals(Ad - bd @ np.array(law.K)[None, :]))))
     if law.switching != "sgn" and rho >= 1:
@@ -229,4 +192,4 @@ def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering
             ("" if law.switching == "sgn" else "local spectral radius < 1 and ")
             + f"nonlinear sampled tracking of sin t with error < {PHI_TOL} rad over the last {STEER_DURATION / 2:g} s"
         )
-    return Check(criterion, ev, evT, rho, rho_eq, rep, not reasons, tuple(reasons))
+    return Verdict(criterion, ev, evT, rho, rho_eq, rep, not reasons, tuple(reasons))

@@ -1,3 +1,2 @@
-"""Hardware-in-the-loop harness: nonlinear plant, protocol, targets, runner, metrics."""
-
-import codegen  # noqa: F401  (first: it limits the BLAS threads before numpy is loaded)
+"""Hardware in the loop: the firmware on a target (host build, simavr, a board) behind a
+link, as the controller of the one closed loop; scores, reports, batches of runs."""

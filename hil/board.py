@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from codegen.errors import TwsbrError
+from twsbr.errors import TwsbrError
 
 from .transport import SerialLink
 
@@ -66,7 +66,7 @@ def flash(hex_path: Path, port: str | None, baud: int = 115200) -> str:
     """
     import subprocess
 
-    from codegen.build import tool
+    from twsbr.codegen.build import tool
 
     hex_path = Path(hex_path)
     if not hex_path.is_file():

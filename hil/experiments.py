@@ -9,7 +9,6 @@ process pool (or, for a sweep, to a Dask cluster with the same function).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 import tempfile
@@ -20,26 +19,25 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.build import build_avr_firmware, build_host_firmware
-from codegen.gains import canonical_bytes, gains_document
-from codegen.pipeline import synthesize
-from codegen.quantise import QuantisationError, quantise
-from codegen.render import render
-from codegen.robot import Robot, replace_design
+from twsbr import resources
+from twsbr.codegen.build import build_avr_firmware, build_host_firmware
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import SWITCHING_FUNCTIONS, Gains
+from twsbr.errors import QuantisationError, TwsbrError
+from twsbr.plant.robot import Robot, replace_design
+from twsbr.plant.scenario import Scenario, load_scenario
 
+from .controllers import LinkController
 from .metrics import score
-from .runner import run_hil
-from .scenario import Scenario, load_scenario
+from .session import firmware_run, reference_run
 from .simavr import SimavrTarget
 from .targets import HostTarget
-
-SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 CONDITIONS = ("exp1", "exp2", "exp3_H", "exp3_M")  # Table 3's rows: 1, 2, 3-H, 3-M
 BALANCE = ("pp", "pp_d", "lqr", "dlqr", "lmi_smc", "lmi_smc_d", "lmi_hinf", "lmi_hinf_d")
 # the steering law scored with each balance family (Table 3's IASA column)
 STEERING_OF = {"pp": "steering_pp", "pp_d": "steering_pp", "lqr": "steering_lqr", "dlqr": "steering_lqr",
                "lmi_smc": "steering", "lmi_smc_d": "steering_d", "lmi_hinf": "steering_hinf", "lmi_hinf_d": "steering_hinf"}
-SWITCHING = ("sgn", "sat", "tanh", "cont")
 
 
 @dataclass(frozen=True)
@@ -47,7 +45,7 @@ class Group:
     """One firmware build and the scenarios it runs."""
 
     label: str  # e.g. "lmi_smc" or "switching/tanh"
-    doc: dict
+    gains: Gains
     balance: str
     steering: str | None
     scenarios: tuple[Scenario, ...]
@@ -76,25 +74,20 @@ def _void(group: Group, sc: Scenario, why: str) -> Result:
                   np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)), why)
 
 
+def _pair(group: Group):
+    return group.gains.pair(group.balance, group.steering or "none", force=True)
+
+
 def _run_python(group: Group, via: str | None = None) -> list[Result]:
     """The double-precision law in Python instead of the firmware (quick sweeps, and
     forced controllers whose gains no fixed-point firmware can carry)."""
-    from codegen.gains import law_of
-
-    from .runner import run_reference
-
-    bal = law_of(group.doc, group.balance)
-    st = law_of(group.doc, group.steering) if group.steering else None
-    out = []
-    for sc in group.scenarios:
-        run = run_reference(group.doc, sc, bal, st, group.balance, group.steering)
-        out.append(_result(group, sc, run, via))
-    return out
+    pair = _pair(group)
+    return [_result(group, sc, reference_run(group.gains, sc, pair), via) for sc in group.scenarios]
 
 
 def _result(group: Group, sc: Scenario, run, via: str | None = None) -> Result:
-    m = score(run, sc.n_pitch, sc.n_yaw, group.doc["actuator"]["limit"])
-    m["fell"] = bool(np.nanmax(np.abs(run.x[:, 1])) > group.doc["safety"]["tip_over"]) or m["diverged"]
+    m = score(run, sc.n_pitch, sc.n_yaw, group.gains.actuator.limit)
+    m["fell"] = bool(np.nanmax(np.abs(run.x[:, 1])) > group.gains.safety.tip_over) or m["diverged"]
     m["realtime_factor"] = sc.duration / run.wall_time if run.wall_time else None
     return Result(group.label, sc.name, group.balance, group.steering, m, run.t, run.x, run.v, run.s, run.ref, via=via)
 
@@ -103,19 +96,19 @@ def run_group(group: Group) -> list[Result]:
     """Render and build the pair once, run every scenario (picklable: runs in a worker)."""
     if group.target == "python":
         return _run_python(group)
+    gains, pair = group.gains, _pair(group)
     with tempfile.TemporaryDirectory(prefix="twsbr_batch_") as tmp:
         work = Path(tmp)
-        gen = work / "firmware"
         try:
-            fp = quantise(group.doc, group.balance, group.steering)
+            fp = quantise(gains, pair)
         except QuantisationError as exc:  # no firmware can be made
             if group.force:  # shown anyway, as the paper's law in double precision, and marked so
                 return _run_python(group, via=f"python double-precision law, no fixed-point firmware: {exc}")
             return [_void(group, sc, f"no firmware: {exc}") for sc in group.scenarios]
-        render(group.doc, gen, group.balance, group.steering)
+        gen = render(gains, fp, work / "firmware").dir
         if group.target == "simavr":
             image = build_avr_firmware(gen, work / "avr")
-            make = lambda: SimavrTarget(gen, work / "avr", group.doc["T"], image=image)  # noqa: E731
+            make = lambda: SimavrTarget(gen, work / "avr", gains.T, image=image)  # noqa: E731
         else:
             exe = build_host_firmware(gen, work / "host")
             make = lambda: HostTarget(gen, work / "host", exe=exe)  # noqa: E731
@@ -124,8 +117,8 @@ def run_group(group: Group) -> list[Result]:
             tgt = make()
             link = tgt.start()
             try:
-                run = run_hil(group.doc, sc, link, fp, group.target, "serial", progress=False)
-                err = None
+                ctrl = LinkController(link, gains, fp, group.target, "serial", with_reference=sc.reference != "zero")
+                run, err = firmware_run(gains, sc, ctrl), None
             except Exception as exc:  # a diverging forced controller can void a run: report, do not abort the batch
                 run, err = None, f"{type(exc).__name__}: {exc}"
             finally:
@@ -164,41 +157,43 @@ def run_batch(groups: list[Group], workers: int | None = None, progress: bool | 
     return results
 
 
-def _doc(robot: Robot, names=None) -> dict:
-    return json.loads(canonical_bytes(gains_document(synthesize(robot, names))))
+def _gains(robot: Robot, names=None) -> Gains:
+    from twsbr.codegen.gains import gains_of
+    from twsbr.codegen.pipeline import synthesize
+
+    return gains_of(synthesize(robot, names))
 
 
 def _scenario(name: str, duration: float | None) -> Scenario:
-    sc = load_scenario(SCENARIOS / f"{name}.toml")
+    sc = load_scenario(resources.scenario(name))
     return dataclasses.replace(sc, duration=duration) if duration else sc
 
 
 def reproduction_plan(robot: Robot, target: str = "host", controllers=None, duration: float | None = None,
-                      switching: bool = True) -> tuple[dict, list[Group]]:
+                      switching: bool = True) -> tuple[Gains, list[Group]]:
     """The groups of the paper's results section: every balance law on experiments 1, 2, 3-H
     and 3-M, each family's steering law on the tracking run, and the switching functions of Fig. 3."""
-    doc = _doc(robot)
+    gains = _gains(robot)
     controllers = tuple(controllers or BALANCE)
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
-    groups = [Group(b, doc, b, "steering", conds, target, force=True) for b in controllers]
+    groups = [Group(b, gains, b, "steering", conds, target, force=True) for b in controllers]
     steer = sorted({STEERING_OF[b] for b in controllers})
     track = (_scenario("steering", duration),)
-    groups += [Group(f"steering/{s}", doc, "lmi_smc", s, track, target, force=True) for s in steer]
+    groups += [Group(f"steering/{s}", gains, "lmi_smc", s, track, target, force=True) for s in steer]
     if switching:
-        for sw in SWITCHING:
-            if sw == doc["controllers"]["lmi_smc"]["switching"]:
+        for sw in SWITCHING_FUNCTIONS:
+            if sw == gains.controller("lmi_smc").law.switching:
                 continue  # already among the balance runs
             r = replace_design(robot, "lmi_smc", switching=sw)
-            groups.append(Group(f"switching/{sw}", _doc(r, ["lmi_smc", "steering"]), "lmi_smc", "steering",
+            groups.append(Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering",
                                 (conds[0],), target, force=True))
-    return doc, groups
+    return gains, groups
 
 
-def sweep_plan(robot: Robot, controller: str, steering: str | None, ranges: dict, n: int, seed: int,
-               scenario: Scenario, target: str = "host", per_group: int = 25) -> tuple[dict, list[Group], np.ndarray]:
+def sweep_plan(gains: Gains, controller: str, steering: str | None, ranges: dict, n: int, seed: int,
+               scenario: Scenario, target: str = "host", per_group: int = 25) -> tuple[list[Group], np.ndarray]:
     """N scenarios with plant parameters drawn uniformly from ``ranges`` (relative factors),
     the controller designed for the nominal robot (gains unchanged)."""
-    doc = _doc(robot)
     rng = np.random.default_rng(seed)
     names = sorted(ranges)
     draws = np.column_stack([rng.uniform(*ranges[k], n) for k in names]) if names else np.ones((n, 0))
@@ -206,22 +201,20 @@ def sweep_plan(robot: Robot, controller: str, steering: str | None, ranges: dict
     for i, row in enumerate(draws):
         scs.append(dataclasses.replace(scenario, name=f"{scenario.name}#{i}", change_at=0.0,
                                        change_scale={k: float(v) for k, v in zip(names, row)}, change_set={}))
-    groups = [Group(f"sweep/{i // per_group}", doc, controller, steering, tuple(scs[i : i + per_group]), target)
+    groups = [Group(f"sweep/{i // per_group}", gains, controller, steering, tuple(scs[i : i + per_group]), target)
               for i in range(0, n, per_group)]
-    return doc, groups, draws
+    return groups, draws
 
 
-def sweep(robot: Robot, controller: str, steering: str | None, ranges: dict, n: int, seed: int, scenario: Scenario,
+def sweep(gains: Gains, controller: str, steering: str | None, ranges: dict, n: int, seed: int, scenario: Scenario,
           workers: int | None = None, target: str = "host", dask_address: str | None = None, progress: bool | None = None):
     """Run a sweep locally (process pool) or on a Dask cluster; returns (results, draws, seconds)."""
-    doc, groups, draws = sweep_plan(robot, controller, steering, ranges, n, seed, scenario, target)
+    groups, draws = sweep_plan(gains, controller, steering, ranges, n, seed, scenario, target)
     t0 = time.perf_counter()
     if dask_address:
         try:
             from dask.distributed import Client
         except ImportError:
-            from codegen.errors import TwsbrError
-
             raise TwsbrError("--dask needs the optional extra: pip install 'twsbr[dask]'") from None
         client = Client(dask_address)
         results = [r for rs in client.gather(client.map(run_group, groups)) for r in rs]

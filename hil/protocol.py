@@ -12,8 +12,8 @@ import binascii
 import struct
 from dataclasses import dataclass, field
 
-from codegen.errors import TwsbrError
-from codegen.protocol import (
+from twsbr.errors import TwsbrError
+from twsbr.codegen.protocol import (
     BODY_LEN,
     CAN_BASE_ID,
     COBS_LEN,

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.fsutil import write_atomic
+from twsbr.fsutil import write_atomic
+from twsbr.qformat import STATE
 
-TRAJECTORY_COLUMNS = ("t", "theta", "psi", "dtheta", "dpsi", "phi", "dphi", "v_l", "v_r")
+TRAJECTORY_COLUMNS = ("t",) + STATE + ("v_l", "v_r")
 
 
 def trajectory_csv(run) -> str:

@@ -14,17 +14,17 @@ from types import SimpleNamespace
 import jinja2
 import numpy as np
 
-from codegen import paper
-from codegen.audit import audit
-from codegen.fsutil import write_atomic
-from codegen.robot import Robot
+from twsbr import resources
+from twsbr.codegen import paper
+from twsbr.codegen.audit import audit
+from twsbr.contract import Gains
+from twsbr.fsutil import write_atomic
+from twsbr.plant.robot import Robot
+from twsbr.plant.scenario import load_scenario
 
-from .experiments import BALANCE, CONDITIONS, SCENARIOS, STEERING_OF, Result
-from .scenario import load_scenario
+from .experiments import BALANCE, CONDITIONS, STEERING_OF, Result
 from .metrics import WEIGHTS, per
 from .report import BALANCE_PANELS, png_bytes
-
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates" / "reproduction"
 PAPER_ROW = {"exp1": "1", "exp2": "2", "exp3_H": "3H", "exp3_M": "3M"}
 FAMILY_FIGS = {"pp": (6, "pp", "pp_d"), "lqr": (7, "lqr", "dlqr"), "lmi_smc": (8, "lmi_smc", "lmi_smc_d"),
                "lmi_hinf": (9, "lmi_hinf", "lmi_hinf_d")}
@@ -180,15 +180,15 @@ def _f(v, digits=3):
     return f"{v:.{digits}g}" if abs(v) < 1e4 else f"{v:.3e}"
 
 
-def _assumption_facts(robot: Robot, doc: dict) -> dict:
+def _assumption_facts(robot: Robot, gains: Gains) -> dict:
     """The numbers the assumptions section quotes, from the robot, its gains and the scenario files."""
-    steer = load_scenario(SCENARIOS / "steering.toml")
-    exp3 = {c: load_scenario(SCENARIOS / f"exp3_{c}.toml").change_scale[c] for c in ("M", "H")}
-    b2_ours = abs(doc["model"]["B2"][1][1])
+    steer = load_scenario(resources.scenario("steering"))
+    exp3 = {c: load_scenario(resources.scenario(f"exp3_{c}")).change_scale[c] for c in ("M", "H")}
+    b2_ours = abs(gains.model.B2[1][1])
     b2_printed = abs(float(paper.EQ39_B2[1][1]))
     yaw = steer.yaw_disturbance.amplitude
-    unstable = ", ".join(f"`{n}` (spectral radius {_f(c['spectral_radius'], 2)})"
-                         for n, c in sorted(doc["controllers"].items()) if not c["stable_at_T"])
+    unstable = ", ".join(f"`{n}` (spectral radius {_f(c.spectral_radius, 2)})"
+                         for n, c in sorted(gains.controllers.items()) if not c.stable_at_T)
     return {
         "eq39_ratio": _f(b2_printed / b2_ours, 3),
         "yaw_amp": _f(yaw),
@@ -204,19 +204,19 @@ def _assumption_facts(robot: Robot, doc: dict) -> dict:
     }
 
 
-def write_report(robot: Robot, doc: dict, results: list[Result], out: Path, target: str, seconds: float) -> Path:
+def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, target: str, seconds: float) -> Path:
     """docs/reproduction/README.md, results.json and the figures."""
     out = Path(out)
     rows = table3(results)
     pers = per_table(rows)
     figs = figures(results, out)
-    limit = doc["actuator"]["limit"]
+    limit = gains.actuator.limit
     peaks = [{"controller": r["controller"], "condition": r["condition"], "peak": _f(r.get("peak_voltage"), 4),
               "over": "void" if r["error"] else ("fell" if r["fell"] else ("at the limit" if r.get("peak_voltage", 0) >= limit - 1e-9 else "no")),
               "fell": r["fell"]}
              for r in rows if r["condition"] in ("exp1", "exp2")]
     errata = [row.as_dict() for row in audit(robot) if not row.agrees]
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(resources.templates() / "reproduction")), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
     ctx = {
         "robot": robot.name,
@@ -225,7 +225,7 @@ def write_report(robot: Robot, doc: dict, results: list[Result], out: Path, targ
         "seconds": f"{seconds:.0f}",
         "limit": _f(limit),
         "weights": " / ".join(str(w) for w in WEIGHTS),
-        "facts": _assumption_facts(robot, doc),
+        "facts": _assumption_facts(robot, gains),
         "rows": [
             {"controller": r["controller"], "condition": r["condition"], "fell": r["fell"],
              "IATE": _f(r.get("IATE")), "IAPE": _f(r.get("IAPE")), "IASA": _f(r.get("IASA")),

@@ -1,26 +1,32 @@
-"""One HIL session end to end: render the controller pair, build it for the
-target, start it, run the scenario, score it, write the outputs.
+"""One HIL session end to end: render the controller pair, build it for the target,
+start it, run the scenario in the closed loop, score it, write the outputs.
 
-The C that runs is rendered into ``OUT/firmware/`` (kept with the results), from
-the same templates and gains as the flashed firmware.
+The C that runs is rendered into ``OUT/firmware/`` (kept with the results), from the
+same templates and gains as the flashed firmware.
 """
 
 from __future__ import annotations
 
+import gc
+import sys
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from codegen.errors import TwsbrError
-from codegen.gains import law_of
-from codegen.quantise import quantise
-from codegen.render import render
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import Gains, Pair
+from twsbr.errors import TwsbrError
+from twsbr.plant.loop import LawController, Run, auto_substeps, run_loop
+from twsbr.plant.scenario import Scenario
+from twsbr.plant.sensors import SensorModel
 
+from .controllers import LinkController
 from .metrics import score
 from .report import write_run
-from .runner import Run, run_hil, run_reference
-from .scenario import Scenario
 from .targets import HostTarget
 
 TARGETS = ("host", "simavr", "board")
@@ -48,16 +54,83 @@ def make_target(target: str, gen: Path, work: Path, transport: str, T: float, **
     raise TwsbrError(f"unknown target {target!r}; expected one of {', '.join(TARGETS)}")
 
 
+def period(gains: Gains, sc: Scenario) -> float:
+    """The scenario's sample period, which must be the one the firmware was built for.
+
+    Raises
+    ------
+    TwsbrError
+        If the scenario sets another T.
+    """
+    T = sc.T or gains.T
+    if abs(T - gains.T) > 1e-12:
+        raise TwsbrError(f"scenario {sc.name}: T = {T} but the firmware was built for T = {gains.T}")
+    return T
+
+
+def substeps_of(gains: Gains, sc: Scenario) -> int:
+    return sc.substeps or auto_substeps(gains.plant, period(gains, sc))
+
+
+def sensors_of(gains: Gains, sc: Scenario) -> SensorModel | None:
+    return SensorModel(gains.plant, gains.sensors, sc.noise_gyro, sc.noise_acc, sc.noise_seed) if sc.mode == "sensor" else None
+
+
+def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
+    """The scenario with the double-precision law in Python (no firmware, ideal state)."""
+    ctrl = LawController(pair.balance.law, pair.steering.law if pair.steering else None, gains.actuator, pair.names)
+    return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc))
+
+
+def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None) -> Run:
+    """The scenario with a firmware behind ``controller`` (a link or in-process)."""
+    return run_loop(gains.plant, sc, controller, period(gains, sc), substeps_of(gains, sc), sensors_of(gains, sc), on_step)
+
+
+@contextmanager
+def collector_paused(enabled: bool = True):
+    """No garbage-collector pause in real time: one longer than the link timeout would
+    trip the firmware's failsafe (it counts its own timer's periods there)."""
+    was = gc.isenabled()
+    if enabled:
+        gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+class Progress:
+    """A progress bar on stderr for long runs (only when stderr is a terminal)."""
+
+    def __init__(self, total: int, label: str, enabled: bool | None = None):
+        self.total, self.label = total, label
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.last = -1
+
+    def update(self, k: int) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * k / max(1, self.total))
+        if pct != self.last:
+            self.last = pct
+            sys.stderr.write(f"\r{self.label} [{'#' * (pct // 4):<25s}] {pct:3d}%")
+            sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
 def hil_session(
-    doc: dict,
+    gains: Gains,
     sc: Scenario,
-    balance: str,
-    steering: str | None,
+    pair: Pair,
     out_dir: Path | None,
     target: str = "host",
     transport: str = "serial",
     realtime: bool = False,
-    force: bool = False,
     compare: bool = True,
     progress: bool | None = None,
     **target_kwargs,
@@ -67,37 +140,31 @@ def hil_session(
     Raises
     ------
     TwsbrError
-        For a controller that fails at T (unless ``force``), a build or link failure.
+        For a build or link failure, or a scenario whose T is not the firmware's.
     """
     if target == "board":
         realtime = True  # a physical board cannot wait for the plant
-    for name in [balance] + ([steering] if steering else []):
-        entry = doc["controllers"].get(name)
-        if entry is None:
-            raise TwsbrError(f"no controller {name!r} in gains.json; it has {', '.join(doc['controllers'])}")
-        if not entry["stable_at_T"] and not force:
-            raise TwsbrError(f"{name} fails at T = {doc['T']:g} s ({'; '.join(entry['check']['reasons'])}); --force runs it anyway")
-    work = Path(out_dir) if out_dir is not None else None
-    if work is None:
-        import tempfile
-
-        work = Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
-    gen = work / "firmware"
-    render(doc, gen, balance, steering)
-    fp = quantise(doc, balance, steering)
-    tgt = make_target(target, gen, work / "build", transport, doc["T"], **target_kwargs)
+    T = period(gains, sc)
+    work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
+    fp = quantise(gains, pair)
+    sources = render(gains, fp, work / "firmware")
+    tgt = make_target(target, sources.dir, work / "build", transport, T, **target_kwargs)
     link = tgt.start()
+    bar = Progress(int(round(sc.duration / T)), f"{sc.name} {pair.balance.name}", progress if sc.duration >= 5 else False)
     try:
-        run = run_hil(doc, sc, link, fp, target, transport, realtime=realtime, progress=progress)
+        ctrl = LinkController(link, gains, fp, target, transport, realtime, with_reference=sc.reference != "zero")
+        with collector_paused(realtime):
+            run = firmware_run(gains, sc, ctrl, bar.update)
     finally:
+        bar.done()
         link.close()
         tgt.stop()
-    metrics = score(run, sc.n_pitch, sc.n_yaw, doc["actuator"]["limit"])
+    metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit)
     ref = None
     extra = {
         "scenario": sc.name,
-        "controller": balance,
-        "steering": steering,
+        "controller": pair.balance.name,
+        "steering": pair.steering.name if pair.steering else None,
         "target": target,
         "transport": transport,
         "mode": sc.mode,
@@ -107,7 +174,7 @@ def hil_session(
         "link_counters": run.link,
     }
     if compare and sc.mode == "ideal" and not realtime:
-        ref = run_reference(doc, sc, law_of(doc, balance), law_of(doc, steering) if steering else None, balance, steering)
+        ref = reference_run(gains, sc, pair)
         ok = np.all(np.isfinite(run.x), axis=1) & np.all(np.isfinite(ref.x), axis=1)
         extra["versus_python_double"] = {
             "max_abs_psi_diff": float(np.max(np.abs(run.x[ok, 1] - ref.x[ok, 1]))),

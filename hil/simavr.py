@@ -13,8 +13,8 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-from codegen.build import AVR_F_CPU, build_avr_firmware, build_sim_tools
-from codegen.errors import TwsbrError
+from twsbr.codegen.build import AVR_F_CPU, build_avr_firmware, build_sim_tools
+from twsbr.errors import TwsbrError
 
 from .transport import FramedLink, LinkError
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.fsutil import write_atomic
+from twsbr.fsutil import write_atomic
 
 from .report import png_bytes
 

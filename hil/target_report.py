@@ -13,28 +13,31 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.build import AVR_F_CPU
-from codegen.fsutil import write_atomic
-from codegen.quantise import quantise
-from codegen.render import render
+from twsbr.codegen.build import AVR_F_CPU
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import Gains, Pair
+from twsbr.fsutil import write_atomic
+from twsbr.plant.scenario import Scenario
 
-from .runner import run_hil
-from .scenario import Scenario
+from .controllers import LinkController
+from .session import firmware_run
 from .simavr import SimavrTarget
 
 
-def measure(doc: dict, sc: Scenario, balance: str, steering: str | None, work: Path) -> dict:
-    gen = work / "firmware"
-    render(doc, gen, balance, steering)
-    fp = quantise(doc, balance, steering)
-    period_cycles = doc["T"] * AVR_F_CPU
+def measure(gains: Gains, sc: Scenario, pair: Pair, work: Path) -> dict:
+    fp = quantise(gains, pair)
+    gen = render(gains, fp, work / "firmware").dir
+    period_cycles = gains.T * AVR_F_CPU
+    balance, steering = pair.names
     out = {"balance": balance, "steering": steering, "scenario": sc.name, "cpu": "ATmega328P @ 16 MHz (simavr)",
            "period_cycles": int(period_cycles), "builds": {}}
     for variant, use_float in (("fixed", False), ("float", True)):
-        tgt = SimavrTarget(gen, work / variant, doc["T"], use_float=use_float)
+        tgt = SimavrTarget(gen, work / variant, gains.T, use_float=use_float)
         link = tgt.start()
         try:
-            run = run_hil(doc, sc, link, fp, "simavr", "serial", progress=False)
+            ctrl = LinkController(link, gains, fp, "simavr", "serial", with_reference=sc.reference != "zero")
+            run = firmware_run(gains, sc, ctrl)
         finally:
             tgt.stop()
         c = run.cycles[run.cycles > 0]

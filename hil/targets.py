@@ -12,8 +12,8 @@ import subprocess
 import time
 from pathlib import Path
 
-from codegen.build import build_host_firmware
-from codegen.errors import TwsbrError
+from twsbr.codegen.build import build_host_firmware
+from twsbr.errors import TwsbrError
 
 from .transport import CanLink, Link, LinkError, SerialLink
 

@@ -16,7 +16,7 @@ import time
 import can
 import serial
 
-from codegen.errors import TwsbrError
+from twsbr.errors import TwsbrError
 
 from .protocol import CanDecoder, Frame, Parser, encode, to_can
 

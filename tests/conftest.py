@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 
-from codegen.gains import canonical_bytes, gains_document
-from codegen.pipeline import synthesize
-from codegen.robot import load_robot
+from twsbr.codegen.gains import gains_of
+from twsbr.codegen.pipeline import synthesize
+from twsbr.plant.robot import load_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = ROOT / "robots"
@@ -38,17 +37,17 @@ def hoverboard_synthesis(hoverboard_robot):
 @pytest.fixture(scope="session")
 def paper_gains(paper_synthesis):
     """gains.json of the paper robot, as a reader of the file sees it."""
-    return json.loads(canonical_bytes(gains_document(paper_synthesis)))
+    return gains_of(paper_synthesis)
 
 
 @pytest.fixture(scope="session")
 def hoverboard_gains(hoverboard_synthesis):
-    return json.loads(canonical_bytes(gains_document(hoverboard_synthesis)))
+    return gains_of(hoverboard_synthesis)
 
 
 @pytest.fixture(scope="session")
 def sim_tools(tmp_path_factory):
     """Our libsimavr harness (library, runner), built once."""
-    from codegen.build import build_sim_tools
+    from twsbr.codegen.build import build_sim_tools
 
     return build_sim_tools(tmp_path_factory.mktemp("sim"))

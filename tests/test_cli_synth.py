@@ -8,11 +8,13 @@ import sys
 
 import pytest
 
-from codegen.audit import audit
-from codegen.cli import main
-from codegen.errors import GainsFileError
-from codegen.gains import SCHEMA, canonical_bytes, load_gains, parse_gains
-from codegen.robot import DEFAULT_ROBOT, parse_robot
+from twsbr.codegen.audit import audit
+from twsbr.cli import main
+from twsbr.errors import GainsFileError
+from twsbr.contract import SCHEMA, canonical_bytes, load_gains, parse_gains
+from twsbr.plant.robot import default_robot, parse_robot
+
+DEFAULT_ROBOT = default_robot()
 
 REQUIRED = {
     "lmi_smc": ("P", "K", "delta_f", "eps0", "Delta", "switching"),
@@ -27,7 +29,7 @@ REQUIRED = {
 def test_synth_writes_the_documented_contract(tmp_path, capsys):
     out = tmp_path / "gains.json"
     assert main(["synth", "-o", str(out)]) == 0
-    doc = load_gains(out)
+    doc = json.loads(out.read_text())
     assert doc["schema"] == SCHEMA and doc["T"] == 0.01
     assert doc["convention"]["u1"].startswith("v_l + v_r") and doc["convention"]["u2"].startswith("v_r - v_l")
     for key in ("A1", "B1", "A2", "B2", "A1d", "B1d", "A2d", "B2d"):
@@ -36,7 +38,9 @@ def test_synth_writes_the_documented_contract(tmp_path, capsys):
         entry = doc["controllers"][name]
         for k in keys + ("eigenvalues", "spectral_radius", "stable_at_T"):
             assert k in entry, (name, k)
-    assert doc["controllers"]["lmi_smc_d"]["discrete"] is True
+    gains = load_gains(out)
+    assert gains.controllers["lmi_smc_d"].discrete is True
+    assert gains.canonical_bytes() == out.read_bytes()  # read and written back: the same bytes
     # canonical: sorted keys, stable bytes
     raw = out.read_bytes()
     assert canonical_bytes(json.loads(raw)) == raw
@@ -58,14 +62,14 @@ def test_synth_refuses_a_controller_that_fails_at_T(tmp_path, capsys):
     assert "lqr: sampled-data spectral radius" in err and "--force" in err and "dlqr" in err
     assert not out.exists()  # nothing half-written
     assert main(["synth", "--controller", "lqr", "--force", "-o", str(out)]) == 0
-    assert load_gains(out)["controllers"]["lqr"]["stable_at_T"] is False
+    assert load_gains(out).controllers["lqr"].stable_at_T is False
 
 
 def test_bad_robot_file_from_the_command_line(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(DEFAULT_ROBOT.read_text().replace("M = 0.703", "M = -0.703"))
     proc = subprocess.run(
-        [sys.executable, "-m", "codegen.cli", "synth", "--robot", str(bad), "-o", str(tmp_path / "g.json")],
+        [sys.executable, "-m", "twsbr.cli", "synth", "--robot", str(bad), "-o", str(tmp_path / "g.json")],
         capture_output=True,
         text=True,
     )
@@ -84,7 +88,7 @@ def test_gains_reader_rejects_bad_files():
         parse_gains("{")
     with pytest.raises(GainsFileError, match="schema None"):
         parse_gains("{}")
-    with pytest.raises(GainsFileError, match="missing key 'controllers'"):
+    with pytest.raises(GainsFileError, match="missing key 'generator'"):
         parse_gains(json.dumps({"schema": SCHEMA, "T": 0.01, "convention": {}, "plant": {}, "actuator": {}, "envelope": {}, "safety": {}, "sensors": {}, "model": {}}))
 
 

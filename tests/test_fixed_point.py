@@ -9,32 +9,39 @@ states far beyond the envelope.
 from __future__ import annotations
 
 import itertools
-import json
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from codegen.build import build_avr_firmware, build_arm_firmware, build_avr_program, build_host_program
-from codegen.gains import canonical_bytes, gains_document, law_of
-from codegen.laws import duties, sliding_variable
-from codegen.pipeline import synthesize
-from codegen.quantise import QuantisationError, quantise
-from codegen.render import render, render_files
-from codegen.robot import parse_robot, replace_design
+from twsbr.codegen.build import build_avr_firmware, build_arm_firmware, build_avr_program, build_host_program
+from twsbr.codegen.gains import gains_of
+from twsbr.codegen.pipeline import synthesize
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render, render_files
+from twsbr.contract import parse_gains
+from twsbr.errors import QuantisationError, SelectionError
+from twsbr.plant.laws import duties, sliding_variable
+from twsbr.plant.robot import parse_robot, replace_design
+from twsbr.qformat import INPUTS
 
 ROOT = Path(__file__).resolve().parent.parent
 EVAL = ROOT / "tests/c/ctrl_eval.c"
-INPUTS = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi", "phi_r", "dphi_r", "ddphi_r")
+
 N_RANDOM = 100_000
+
+
+def _fp(doc, balance, steering):
+    return quantise(doc, doc.pair(balance, steering or "none", force=True))
 
 
 def _build(doc, balance, steering, tmp_path, sanitize=True):
     gen = tmp_path / f"gen_{balance}_{steering}"
-    render(doc, gen, balance, steering)
+    fp = _fp(doc, balance, steering)
+    render(doc, fp, gen)
     exe = build_host_program(gen, [EVAL], tmp_path / f"eval_{balance}_{steering}", sanitize=sanitize)
-    return quantise(doc, balance, steering), exe
+    return fp, exe
 
 
 def _run(exe, Q: np.ndarray, variant: str = "q", X: np.ndarray | None = None) -> np.ndarray:
@@ -66,9 +73,9 @@ def _as_seen_by_the_law(fp, Q: np.ndarray) -> np.ndarray:
 
 def _reference(doc, balance, steering, X: np.ndarray):
     """Exact duties of the double-precision law, in PWM steps (not rounded)."""
-    bal = law_of(doc, balance)
-    st = law_of(doc, steering) if steering else None
-    return duties(bal, st, X[:, :6].T, X[:, 6:].T, doc["actuator"], whole=False)
+    bal = doc.controller(balance).law
+    st = doc.controller(steering).law if steering else None
+    return duties(bal, st, X[:, :6].T, X[:, 6:].T, doc.actuator, whole=False)
 
 
 def _steps(fp, out: np.ndarray) -> np.ndarray:
@@ -78,7 +85,7 @@ def _steps(fp, out: np.ndarray) -> np.ndarray:
 
 def _sign_ambiguous(doc, fp, law_name, X, tag):
     """States where a discontinuous sgn law may legitimately disagree: |sigma| within its error bound."""
-    law = law_of(doc, law_name)
+    law = doc.controller(law_name).law
     q = fp.balance if tag == "balance" else fp.steering
     if law.switching != "sgn":
         return np.zeros(len(X), dtype=bool)
@@ -143,7 +150,7 @@ def test_steering_variants_within_one_lsb(paper_gains, steering, tmp_path):
 def test_every_switching_function_within_one_lsb(paper_robot, switching, tmp_path):
     robot = replace_design(paper_robot, "lmi_smc", switching=switching)
     robot = replace_design(robot, "steering", switching=switching)
-    doc = json.loads(canonical_bytes(gains_document(synthesize(robot, ["lmi_smc", "steering"]))))
+    doc = gains_of(synthesize(robot, ["lmi_smc", "steering"]))
     _check_pair(doc, "lmi_smc", "steering", tmp_path, n_random=30_000)
 
 
@@ -170,7 +177,7 @@ def test_beyond_the_envelope_saturates_never_wraps(paper_gains, tmp_path):
     c = _steps(fp, out)
     Xs = _as_seen_by_the_law(fp, Q)
     dl, dr = _reference(paper_gains, "lmi_smc", "steering", Xs)
-    lim = paper_gains["actuator"]["duty_limit"]
+    lim = paper_gains.actuator.duty_limit
     assert np.abs(c).max() <= lim
     assert max(np.abs(c[:, 0] - dl).max(), np.abs(c[:, 1] - dr).max()) <= 1
     sat = (np.abs(dl) == lim) | (np.abs(dr) == lim)
@@ -184,19 +191,20 @@ def test_sigma_telemetry(paper_gains, tmp_path):
     X = _random_states(fp, np.random.default_rng(5), 5_000) * 0.01
     Q = _quantise_inputs(fp, X)
     out = _run(exe, Q)
-    law = law_of(paper_gains, "lmi_smc")
+    law = paper_gains.controller("lmi_smc").law
     s = sliding_variable(law, _as_seen_by_the_law(fp, Q)[:, :4].T) / law.Delta
     expected = np.clip(s * 2.0**fp.sigma_out_frac, -32767, 32767)
     assert np.abs(out[:, 2] - expected).max() <= 1.0 + (fp.balance.sigma.error_bound * 2.0**fp.sigma_out_frac)
 
 
 def test_regeneration_is_byte_identical_and_committed_files_are_current(paper_gains):
-    a = render_files(paper_gains, "lmi_smc", "steering")
-    b = render_files(json.loads(canonical_bytes(paper_gains)), "lmi_smc", "steering")
+    a = render_files(paper_gains, _fp(paper_gains, "lmi_smc", "steering"))
+    reread = parse_gains(paper_gains.canonical_bytes().decode())
+    b = render_files(reread, _fp(reread, "lmi_smc", "steering"))
     assert a == b
     for name, text in a.items():
         assert "DO NOT EDIT" in text.splitlines()[1] and "Inputs sha256: " in text
-    from codegen.generated import check_generated
+    from twsbr.codegen.generated import check_generated
 
     assert check_generated(ROOT / "robots/paper.toml", ROOT / "firmware/generated") == []
 
@@ -206,7 +214,7 @@ def test_stale_generated_files_are_detected(tmp_path):
     gen.mkdir()
     for f in (ROOT / "firmware/generated").iterdir():
         (gen / f.name).write_bytes(f.read_bytes())
-    from codegen.generated import check_generated
+    from twsbr.codegen.generated import check_generated
 
     text = (gen / "twsbr_params.h").read_text().replace("#define TWSBR_BAL_ACC_FRAC", "#define TWSBR_BAL_ACC_FRAC_X")
     (gen / "twsbr_params.h").write_text(text)
@@ -219,21 +227,21 @@ def test_stale_generated_files_are_detected(tmp_path):
 
 
 def test_gain_diff_reads_in_the_generated_header(paper_gains):
-    text = render_files(paper_gains, "lmi_smc", "steering")["twsbr_params.h"]
+    text = render_files(paper_gains, _fp(paper_gains, "lmi_smc", "steering"))["twsbr_params.h"]
     line = next(l for l in text.splitlines() if l.startswith("#define TWSBR_BAL_K_PSI"))
     assert "V of u1 per rad" in line and "duty per rad" in line and "; Q" in line
 
 
 def test_unrepresentable_gain_is_a_clear_error(paper_gains):
     with pytest.raises(QuantisationError, match="cannot be represented precisely enough.*Narrow the \\[envelope\\]"):
-        quantise(paper_gains, "lqr", "steering")
+        _fp(paper_gains, "lqr", "steering")
 
 
 def test_tiny_boundary_layer_is_rejected(paper_robot):
     robot = replace_design(paper_robot, "lmi_smc", Delta=1e-7)
-    doc = json.loads(canonical_bytes(gains_document(synthesize(robot, ["lmi_smc", "steering"]))))
+    doc = gains_of(synthesize(robot, ["lmi_smc", "steering"]))
     with pytest.raises(QuantisationError, match="s/Delta"):
-        quantise(doc, "lmi_smc", "steering")
+        _fp(doc, "lmi_smc", "steering")
 
 
 def test_avr_and_cortex_m_builds_are_warning_free(tmp_path):
@@ -256,7 +264,7 @@ def test_avr_arithmetic_is_bit_identical_to_host(tmp_path, sim_tools):
 
 
 def test_render_refuses_a_controller_that_fails_at_T(tmp_path, capsys):
-    from codegen.cli import main
+    from twsbr.cli import main
 
     g = tmp_path / "g.json"
     assert main(["synth", "-o", str(g)]) == 0
@@ -268,14 +276,14 @@ def test_render_refuses_a_controller_that_fails_at_T(tmp_path, capsys):
 
 def test_robot_switching_choice_reaches_the_c(paper_robot):
     robot = replace_design(paper_robot, "lmi_smc", switching="tanh")
-    doc = json.loads(canonical_bytes(gains_document(synthesize(robot, ["lmi_smc", "steering"]))))
-    c = render_files(doc, "lmi_smc", "steering")["twsbr_ctrl_q.c"]
+    doc = gains_of(synthesize(robot, ["lmi_smc", "steering"]))
+    c = render_files(doc, _fp(doc, "lmi_smc", "steering"))["twsbr_ctrl_q.c"]
     assert "twsbr_tanh_q15(sigma_bal" in c and "twsbr_tanh_lut" in c
 
 
-def test_quantise_rejects_wrong_subsystem(paper_gains):
-    with pytest.raises(QuantisationError, match="expected a balance controller"):
-        quantise(paper_gains, "steering", "steering")
+def test_pair_rejects_wrong_subsystem(paper_gains):
+    with pytest.raises(SelectionError, match="expected a balance controller"):
+        paper_gains.pair("steering", "steering")
 
 
 def test_parse_robot_for_envelope_errors():

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.gains import load_gains
-from codegen.protocol import FAULTS, STATUS
-from codegen.quantise import quantise
-from hil.metrics import per, score
-from hil.scenario import ScenarioError, load_scenario, parse_scenario
-from hil.session import hil_session
-from hil.targets import HostTarget
+from twsbr.codegen.protocol import FAULTS, STATUS
+from twsbr.codegen.quantise import quantise
+from twsbr.contract import load_gains
+from twsbr.hil.metrics import per, score
+from twsbr.plant.scenario import ScenarioError, load_scenario, parse_scenario
+from twsbr.hil.session import hil_session
+from twsbr.hil.targets import HostTarget
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "scenarios"
@@ -29,8 +29,13 @@ def doc():
 
 
 @pytest.fixture(scope="module")
-def exp1_serial(doc, tmp_path_factory):
-    return hil_session(doc, load_scenario(SCEN / "exp1.toml"), "lmi_smc", "steering", tmp_path_factory.mktemp("exp1"))
+def pair(doc):
+    return doc.pair("lmi_smc", "steering")
+
+
+@pytest.fixture(scope="module")
+def exp1_serial(doc, pair, tmp_path_factory):
+    return hil_session(doc, load_scenario(SCEN / "exp1.toml"), pair, tmp_path_factory.mktemp("exp1"))
 
 
 def test_exp1_over_a_pty_balances_within_5_s(exp1_serial, doc):
@@ -38,7 +43,7 @@ def test_exp1_over_a_pty_balances_within_5_s(exp1_serial, doc):
     psi = np.abs(run.x[:, 1])
     late = np.nonzero(psi >= 1e-3)[0]
     assert late.size and run.t[late[-1]] < 5.0, f"|psi| >= 1e-3 rad at t = {run.t[late[-1]]:.2f} s"
-    assert np.max(np.abs(run.v)) <= doc["actuator"]["limit"]
+    assert np.max(np.abs(run.v)) <= doc.actuator.limit
     assert run.link["rejected"] == 0 and run.link["ok"] == 2 * len(run.v) + 2
 
 
@@ -61,21 +66,21 @@ def test_outputs_are_written(exp1_serial):
     assert paths["balance.png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_can_over_slcan_gives_the_same_run(exp1_serial, doc, tmp_path):
+def test_can_over_slcan_gives_the_same_run(exp1_serial, doc, pair, tmp_path):
     """python-can's slcan interface over a pty: the same firmware, the same trajectory."""
-    ses = hil_session(doc, load_scenario(SCEN / "exp1.toml"), "lmi_smc", "steering", tmp_path, transport="can", compare=False)
+    ses = hil_session(doc, load_scenario(SCEN / "exp1.toml"), pair, tmp_path, transport="can", compare=False)
     np.testing.assert_array_equal(ses.run.x, exp1_serial.run.x)
     assert ses.run.link["rejected"] == 0
 
 
-def test_socket_url_endpoint(doc, tmp_path):
+def test_socket_url_endpoint(doc, pair, tmp_path):
     sc = parse_scenario('[scenario]\nname = "short"\nduration = 1.0\nx0 = [0, 0.05, 0, 0, 0, 0]\n')
-    ses = hil_session(doc, sc, "lmi_smc", "steering", None, endpoint="tcp", compare=False)
+    ses = hil_session(doc, sc, pair, None, endpoint="tcp", compare=False)
     assert np.max(np.abs(ses.run.x[-1, :2])) < 0.05
 
 
-def test_steering_tracks_in_hil(doc, tmp_path):
-    ses = hil_session(doc, load_scenario(SCEN / "steering.toml"), "lmi_smc", "steering", tmp_path)
+def test_steering_tracks_in_hil(doc, pair, tmp_path):
+    ses = hil_session(doc, load_scenario(SCEN / "steering.toml"), pair, tmp_path)
     run = ses.run
     err = np.abs(run.x[:, 4] - run.ref[:, 0])
     assert err[len(err) // 2 :].max() < 0.5  # bounded under the 50 sin t yaw disturbance
@@ -83,23 +88,23 @@ def test_steering_tracks_in_hil(doc, tmp_path):
     assert (Path(tmp_path) / "steering.png").is_file()
 
 
-def test_sensor_mode_runs_the_firmware_estimator(doc, tmp_path):
+def test_sensor_mode_runs_the_firmware_estimator(doc, pair, tmp_path):
     sc = load_scenario(SCEN / "exp1.toml")
     sc = parse_scenario(
         (SCEN / "exp1.toml").read_text().replace('reference = "zero"', 'reference = "zero"\nmode = "sensor"')
         + "\n[noise]\ngyro = 2.0\nacc = 8.0\nseed = 4\n"
     )
-    ses = hil_session(doc, sc, "lmi_smc", "steering", tmp_path, compare=False)
+    ses = hil_session(doc, sc, pair, tmp_path, compare=False)
     x = ses.run.x
     assert np.all(np.isfinite(x)) and np.max(np.abs(x[-100:, 1])) < 5e-3  # balanced on estimated states
 
 
-def test_realtime_mode_reports_deadlines_and_latency(doc):
+def test_realtime_mode_reports_deadlines_and_latency(doc, pair):
     sc = parse_scenario('[scenario]\nname = "rt"\nduration = 1.0\nx0 = [0, 0.05, 0, 0, 0, 0]\n')
-    ses = hil_session(doc, sc, "lmi_smc", "steering", None, realtime=True, compare=False)
+    ses = hil_session(doc, sc, pair, None, realtime=True, compare=False)
     rt = ses.metrics["realtime"]
     periods = len(ses.run.v)
-    assert rt["deadline_misses"] < 0.2 * periods and rt["latency_ms"]["median"] < 1.5e3 * doc["T"]
+    assert rt["deadline_misses"] < 0.2 * periods and rt["latency_ms"]["median"] < 1.5e3 * doc.T
     assert np.max(ses.run.faults & FAULTS["link_loss"]) == 0 and abs(ses.metrics["realtime_factor"] - 1) < 0.1
     assert sum(rt["latency_histogram_ms"]) + rt["deadline_misses"] >= 0.8 * periods
 
@@ -108,7 +113,7 @@ class _Firmware:
     """The host firmware with a raw link, for the safety tests."""
 
     def __init__(self, doc, tmp_path):
-        self.fp = quantise(doc, "lmi_smc", "steering")
+        self.fp = quantise(doc, doc.pair("lmi_smc", "steering"))
         self.target = HostTarget(GEN, tmp_path)
         self.link = self.target.start()
 
@@ -137,7 +142,7 @@ def test_link_loss_cuts_the_motors_within_two_periods_and_stays_disarmed(doc, tm
         assert [f.name for f in got] == ["command", "telemetry"]
         assert got[0]["duty_l"] == 0 and got[0]["duty_r"] == 0
         assert got[1]["faults"] & FAULTS["link_loss"] and not got[1]["status"] & STATUS["armed"]
-        assert t_cut - t_last <= 2 * doc["T"] + 0.01  # two periods (+ scheduler jitter)
+        assert t_cut - t_last <= 2 * doc.T + 0.01  # two periods (+ scheduler jitter)
         for _ in range(5):  # samples again: still disarmed, zero duties
             cmd, tel = fw.sample(0.05)
             assert cmd["duty_l"] == 0 and not tel["status"] & STATUS["armed"]
@@ -151,7 +156,7 @@ def test_link_loss_cuts_the_motors_within_two_periods_and_stays_disarmed(doc, tm
 def test_tip_over_cuts_the_motors_and_arming_is_refused_beyond_the_limit(doc, tmp_path):
     fw = _Firmware(doc, tmp_path)
     try:
-        tip = doc["safety"]["tip_over"]
+        tip = doc.safety.tip_over
         fw.sample(0.0)
         fw.link.send([("arm", {"arm": 1})])
         cmd, tel = fw.sample(tip * 0.9)
@@ -160,9 +165,9 @@ def test_tip_over_cuts_the_motors_and_arming_is_refused_beyond_the_limit(doc, tm
         assert cmd["duty_l"] == 0 and cmd["duty_r"] == 0 and tel["faults"] & FAULTS["tip_over"]
         cmd, tel = fw.sample(0.0)
         assert cmd["duty_l"] == 0 and not tel["status"] & STATUS["armed"]  # latched
-        fw.sample(doc["safety"]["arm_max_pitch"] * 1.2)
+        fw.sample(doc.safety.arm_max_pitch * 1.2)
         fw.link.send([("arm", {"arm": 1})])
-        cmd, tel = fw.sample(doc["safety"]["arm_max_pitch"] * 1.2)
+        cmd, tel = fw.sample(doc.safety.arm_max_pitch * 1.2)
         assert not tel["status"] & STATUS["armed"] and tel["faults"] & FAULTS["arm_refused"]
     finally:
         fw.close()
@@ -201,30 +206,32 @@ def test_bad_scenarios():
 def test_harness_quantises_samples_as_the_fixed_point_design(doc):
     """What the harness sends is QSignal.to_q of each state and reference value, also
     beyond the envelope (clamped) and at the rounding ties."""
-    from hil.runner import _Sampler
+    from twsbr.hil.controllers import Sampler
+    from twsbr.plant.loop import Observation
+    from twsbr.qformat import REFERENCE, STATE
 
-    fp = quantise(doc, "lmi_smc", "steering")
-    sampler = _Sampler(fp, "ideal", None)
+    fp = quantise(doc, doc.pair("lmi_smc", "steering"))
+    sampler = Sampler(fp)
     rng = np.random.default_rng(3)
-    bounds = np.array([fp.signals[n].bound for n in _Sampler.STATE])
-    rbounds = np.array([fp.signals[n].bound for n in _Sampler.REFERENCE])
+    bounds = np.array([fp.signals[n].bound for n in STATE])
+    rbounds = np.array([fp.signals[n].bound for n in REFERENCE])
     ties = [(k + 0.5) / 2 ** fp.signals["psi"].frac for k in (-3, -1, 0, 2)]
     for i in range(2000):
         x = tuple(rng.uniform(-1.5, 1.5, 6) * bounds)
         if i < len(ties):
             x = (x[0], ties[i]) + x[2:]
         r = tuple(rng.uniform(-1.5, 1.5, 3) * rbounds)
-        (_, a), (_, b) = sampler.sample(x, None)
+        (_, a), (_, b) = sampler.sample(Observation(0, 0.0, x, r, None))
         sent = {**a, **b, **sampler.reference(r)[1]}
-        want = {n: fp.signals[n].to_q(v) for n, v in zip(_Sampler.STATE + _Sampler.REFERENCE, x + r)}
+        want = {n: fp.signals[n].to_q(v) for n, v in zip(STATE + REFERENCE, x + r)}
         assert sent == want
 
 
 def test_serial_link_on_a_port_without_a_descriptor():
     """pyserial URLs without a file descriptor (here loop://) take the in_waiting/read path;
     a receive parses only as far as the frames asked for."""
-    from hil.protocol import BY_NAME, encode
-    from hil.transport import SerialLink
+    from twsbr.hil.protocol import BY_NAME, encode
+    from twsbr.hil.transport import SerialLink
 
     link = SerialLink("loop://")
     assert link._fd is None

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from codegen import paper
-from codegen.audit import printed_digits_match
-from codegen.model import constants, derivative, linear_model, zoh
-from hil.plant import rk4_period
+from twsbr.codegen import paper
+from twsbr.codegen.audit import printed_digits_match
+from twsbr.plant.loop import rk4_period
+from twsbr.plant.model import constants, derivative, linear_model, make_derivative, zoh
 
 
 def _jacobian(plant, x0, u0, h=1e-6):
@@ -111,7 +111,7 @@ def test_rk4_plant_matches_zoh_model_for_small_motion(paper_robot):
     m = linear_model(r.plant, r.T)
     x0 = np.array([0.0, 1e-4, 1e-4, -1e-4, 0.0, 1e-4])
     v = (0.01, 0.02)
-    x1 = np.array(rk4_period(r.plant, tuple(x0), v[0], v[1], 0.0, r.T, 20))
+    x1 = np.array(rk4_period(make_derivative(r.plant), tuple(x0), v[0], v[1], 0.0, r.T, 20))
     lin_b = m.A1d @ x0[:4] + m.B1d @ np.array(v)
     lin_s = m.A2d @ x0[4:] + m.B2d @ np.array(v)
     np.testing.assert_allclose(x1[:4], lin_b, rtol=1e-3, atol=1e-9)
@@ -120,6 +120,6 @@ def test_rk4_plant_matches_zoh_model_for_small_motion(paper_robot):
 
 def test_rk4_rejects_bad_arguments(paper_robot):
     with pytest.raises(ValueError, match="substeps = 0"):
-        rk4_period(paper_robot.plant, (0.0,) * 6, 0, 0, 0, 0.01, 0)
+        rk4_period(make_derivative(paper_robot.plant), (0.0,) * 6, 0, 0, 0, 0.01, 0)
     with pytest.raises(ValueError, match="expected 6"):
-        rk4_period(paper_robot.plant, (0.0,) * 4, 0, 0, 0, 0.01, 1)
+        rk4_period(make_derivative(paper_robot.plant), (0.0,) * 4, 0, 0, 0, 0.01, 1)

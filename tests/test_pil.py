@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.build import build_avr_firmware
-from codegen.gains import load_gains
-from hil.board import BoardError, BoardTarget, flash
-from hil.scenario import load_scenario, parse_scenario
-from hil.session import hil_session
+from twsbr.codegen.build import build_avr_firmware
+from twsbr.contract import load_gains
+from twsbr.hil.board import BoardError, BoardTarget, flash
+from twsbr.plant.scenario import load_scenario, parse_scenario
+from twsbr.hil.session import hil_session
 
 sys.path.insert(0, str(Path(__file__).parent))
 from stk500_board import Stk500Board, read_ihex  # noqa: E402
@@ -34,8 +34,9 @@ def doc():
 def test_simavr_commands_equal_the_host_build(doc, name, tmp_path):
     """Same C, same integer arithmetic: any difference would be a portability bug."""
     sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
-    avr = hil_session(doc, sc, "lmi_smc", "steering", tmp_path / "avr", target="simavr", compare=False)
-    host = hil_session(doc, sc, "lmi_smc", "steering", tmp_path / "host", target="host", compare=False)
+    pair = doc.pair("lmi_smc", "steering")
+    avr = hil_session(doc, sc, pair, tmp_path / "avr", target="simavr", compare=False)
+    host = hil_session(doc, sc, pair, tmp_path / "host", target="host", compare=False)
     np.testing.assert_array_equal(avr.run.duty, host.run.duty)
     np.testing.assert_array_equal(avr.run.x, host.run.x)
     np.testing.assert_array_equal(avr.run.s, host.run.s)
@@ -44,17 +45,17 @@ def test_simavr_commands_equal_the_host_build(doc, name, tmp_path):
     assert a == h
     assert avr.metrics["realtime_factor"] > 1.0, f"simavr ran at {avr.metrics['realtime_factor']:.2f}x real time"
     c = avr.metrics["step_cycles"]
-    assert 0 < c["min"] <= c["median"] <= c["max"] < doc["T"] * 16e6 * 0.05  # below 5 % of the period
+    assert 0 < c["min"] <= c["median"] <= c["max"] < doc.T * 16e6 * 0.05  # below 5 % of the period
     assert (Path(tmp_path) / "avr" / "trajectory.csv").is_file()
 
 
 def test_simavr_link_loss_in_emulated_time(doc, tmp_path):
     """The chip's own Timer1: samples stop, the command goes to zero within two periods."""
-    from codegen.quantise import quantise
-    from hil.simavr import SimavrTarget
+    from twsbr.codegen.quantise import quantise
+    from twsbr.hil.simavr import SimavrTarget
 
-    fp = quantise(doc, "lmi_smc", "steering")
-    tgt = SimavrTarget(GEN, tmp_path, doc["T"])
+    fp = quantise(doc, doc.pair("lmi_smc", "steering"))
+    tgt = SimavrTarget(GEN, tmp_path, doc.T)
     link = tgt.start()
     try:
         q = fp.signals["psi"].to_q(0.05)
@@ -69,7 +70,7 @@ def test_simavr_link_loss_in_emulated_time(doc, tmp_path):
         c0 = link.cycle()
         cmd, tel = link.receive(2, 0.1)  # no samples: run on until the failsafe speaks
         assert cmd["duty_l"] == 0 and tel["faults"] & 0x01
-        assert (link.cycle() - c0) / 16e6 <= 2 * doc["T"] + 0.002
+        assert (link.cycle() - c0) / 16e6 <= 2 * doc.T + 0.002
     finally:
         tgt.stop()
 
@@ -92,7 +93,7 @@ def test_flash_without_a_board_fails_clearly(tmp_path):
     img = build_avr_firmware(GEN, tmp_path)
     with pytest.raises(BoardError, match="no board at /dev/ttyNOPE"):
         flash(img.hex, "/dev/ttyNOPE")
-    proc = subprocess.run([sys.executable, "-m", "codegen.cli", "flash", "--hex", str(img.hex), "--port", "/dev/ttyNOPE"],
+    proc = subprocess.run([sys.executable, "-m", "twsbr.cli", "flash", "--hex", str(img.hex), "--port", "/dev/ttyNOPE"],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2 and "no board at /dev/ttyNOPE" in proc.stderr
     with pytest.raises(BoardError, match="no board"):
@@ -109,10 +110,10 @@ def test_can_build_with_the_mcp2515_hal(tmp_path):
 
 
 def test_target_report(doc, tmp_path):
-    from hil.target_report import format_report, measure
+    from twsbr.hil.target_report import format_report, measure
 
     sc = parse_scenario('[scenario]\nname = "short"\nduration = 1.0\nx0 = [0, 0.1, 0.3, 0.3, 0, 0]\n')
-    r = measure(doc, sc, "lmi_smc", "steering", tmp_path)
+    r = measure(doc, sc, doc.pair("lmi_smc", "steering"), tmp_path)
     fx, fl = r["builds"]["fixed"], r["builds"]["float"]
     assert fx["step_cycles"]["median"] < fl["step_cycles"]["median"]
     assert fx["flash_bytes"] < fl["flash_bytes"] and fx["step_share_of_period"] < 0.01

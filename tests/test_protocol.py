@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.build import build_host_program
-from codegen.protocol import CAN_BASE_ID, CRC_INIT, CRC_POLY_REFLECTED, CRC_XOROUT, SCHEMA, WIRE_LEN
-from hil.protocol import BY_NAME, CanDecoder, Parser, ProtocolError, cobs_decode, cobs_encode, crc16_x25, encode, to_can
+from twsbr.codegen.build import build_host_program
+from twsbr.codegen.protocol import CAN_BASE_ID, CRC_INIT, CRC_POLY_REFLECTED, CRC_XOROUT, SCHEMA, WIRE_LEN
+from twsbr.hil.protocol import BY_NAME, CanDecoder, Parser, ProtocolError, cobs_decode, cobs_encode, crc16_x25, encode, to_can
 
 ROOT = Path(__file__).resolve().parent.parent
 HOST_MSGS = [m for m in SCHEMA if m.direction == "host"]

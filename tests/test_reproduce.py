@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.cli import main
-from codegen.robot import DEFAULT_ROBOT, parse_robot
-from hil.experiments import reproduction_plan, run_batch, sweep
-from hil.reproduction import cwpei, table3, write_report
-from hil.scenario import load_scenario
+from twsbr.cli import main
+from twsbr.codegen.gains import gains_of
+from twsbr.codegen.pipeline import synthesize
+from twsbr.plant.robot import default_robot, parse_robot
+from twsbr.hil.experiments import reproduction_plan, run_batch, sweep
+from twsbr.hil.reproduction import cwpei, table3, write_report
+from twsbr.plant.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -26,7 +28,7 @@ def _reduced(robot, out: Path):
 
 @pytest.fixture(scope="module")
 def nominal(tmp_path_factory):
-    robot = parse_robot(DEFAULT_ROBOT.read_text())
+    robot = parse_robot(default_robot().read_text())
     return robot, *_reduced(robot, tmp_path_factory.mktemp("repro"))
 
 
@@ -57,7 +59,7 @@ def test_report_is_written_from_the_runs(nominal):
 
 def test_changing_a_parameter_changes_the_table(nominal, tmp_path):
     robot, _, results, readme = nominal
-    heavier = parse_robot(DEFAULT_ROBOT.read_text().replace("M = 0.703", "M = 0.9"))
+    heavier = parse_robot(default_robot().read_text().replace("M = 0.703", "M = 0.9"))
     _, results2, readme2 = _reduced(heavier, tmp_path)
     a = _row(readme.read_text(), "lmi_smc", "exp1")
     b = _row(readme2.read_text(), "lmi_smc", "exp1")
@@ -72,11 +74,12 @@ def test_reproduce_command(tmp_path, capsys):
 
 
 def test_sweep_is_seeded_and_scored(tmp_path):
-    robot = parse_robot(DEFAULT_ROBOT.read_text())
+    robot = parse_robot(default_robot().read_text())
     sc = load_scenario(ROOT / "scenarios/exp1.toml")
     ranges = {"M": [0.8, 1.2], "H": [0.9, 1.1]}
-    r1, d1, _ = sweep(robot, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
-    r2, d2, _ = sweep(robot, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
+    gains = gains_of(synthesize(robot))
+    r1, d1, _ = sweep(gains, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
+    r2, d2, _ = sweep(gains, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
     np.testing.assert_array_equal(d1, d2)
     assert [r.metrics["CWPEI_percent"] for r in r1] == [r.metrics["CWPEI_percent"] for r in r2]
     assert len({round(r.metrics["CWPEI_percent"], 9) for r in r1}) == 6  # different plants, different scores

@@ -6,10 +6,11 @@ import re
 
 import pytest
 
-from codegen.errors import RobotFileError
-from codegen.robot import DEFAULT_ROBOT, PLANT_FIELDS, load_robot, parse_robot
+from twsbr.errors import RobotFileError
+from twsbr.contract import PLANT as PLANT_FIELDS
+from twsbr.plant.robot import default_robot, load_robot, parse_robot
 
-PAPER_TEXT = DEFAULT_ROBOT.read_text()
+PAPER_TEXT = default_robot().read_text()
 
 
 def _with(line_old: str, line_new: str) -> str:

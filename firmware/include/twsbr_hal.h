@@ -14,7 +14,9 @@
 #define TWSBR_LINK_SERIAL 0u
 #define TWSBR_LINK_CAN 1u
 
-void hal_init(void);
+/* Set the hardware up; a HAL that is configured on the command line (hal/host) reads
+ * main's arguments, the others ignore them. */
+void hal_init(int argc, char **argv);
 
 /* 1 exactly once per sample period T (TWSBR_T_US), driven by a hardware timer. */
 uint8_t hal_tick(void);

@@ -5,7 +5,7 @@
  * Every kernel states its scaling and what happens on overflow.  No kernel
  * shifts a negative value (implementation-defined for >>, undefined for << in
  * C99); rounding is explicit and symmetric (half away from zero), matching the
- * Python reference of codegen/laws.py.
+ * Python reference of plant/laws.py.
  */
 #ifndef TWSBR_Q_H
 #define TWSBR_Q_H

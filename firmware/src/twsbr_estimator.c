@@ -2,7 +2,7 @@
  * twsbr_estimator.c - encoders + gyro + accelerometer -> [theta psi dtheta dpsi phi dphi].
  *
  * Every conversion is y = round(x * M / 2^S) with int16 x and M (the product
- * always fits int32, codegen/estimator.py chooses M and S); the tick counters
+ * always fits int32, codegen/estimator.py (twsbr.codegen.estimator) chooses M and S); the tick counters
  * are int16 and clamped, the outputs clamped to the controller's envelope.
  * Speed does not matter here (a few hundred cycles), flash does: the helpers
  * are shared functions, not inlined.

@@ -16,232 +16,190 @@
  */
 #include "twsbr_runtime.h"
 
-#include "twsbr_ctrl.h"
-#include "twsbr_estimator.h"
+#include <string.h>
+
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
-#include "twsbr_proto.h"
 
-typedef struct {
-    twsbr_parser_t rx;
-    twsbr_est_t est;
-    twsbr_state_q_t x;
-    twsbr_ref_q_t r;
-    int16_t pend[3]; /* first half of a sample (state_a or raw_a) */
-    uint8_t pend_id, pend_seq, have_pend;
-    uint8_t mode, armed, faults, fresh;
-    uint8_t tx_seq, ack;
-    uint8_t stale; /* periods since the last sample */
-    uint16_t step_cycles;
-} twsbr_rt_t;
+/* The controller variant linked in (src/twsbr_variant_*.c): the fixed-point law, or the
+ * float one for timing comparisons, behind one entry point. */
+void twsbr_ctrl_step(const twsbr_state_q_t *x, const twsbr_ref_q_t *r, twsbr_out_t *out);
 
-static twsbr_rt_t rt;
-
-static void send(twsbr_msg_t *m)
+static void send(twsbr_rt_t *rt, twsbr_msg_t *m)
 {
-    m->seq = rt.tx_seq++;
-    if (hal_link_kind() == TWSBR_LINK_CAN) {
-        uint16_t id;
-        uint8_t data[8];
-        const uint8_t dlc = twsbr_can_pack(m, &id, data);
-        if (dlc != 0u) {
-            hal_can_write(id, data, dlc);
-        }
-    } else {
-        uint8_t frame[TWSBR_FRAME_LEN];
-        const uint8_t n = twsbr_encode(m, frame);
-        if (n != 0u) {
-            hal_link_write(frame, n);
-        }
-    }
+    m->seq = rt->tx_seq++;
+    twsbr_link_send(m);
 }
 
-static uint8_t status_bits(void)
+static uint8_t status_bits(const twsbr_rt_t *rt)
 {
-    uint8_t s = rt.armed ? TWSBR_STATUS_ARMED : 0u;
-    if (rt.mode == TWSBR_MODE_REALTIME) {
+    uint8_t s = rt->armed ? TWSBR_STATUS_ARMED : 0u;
+    if (rt->mode == TWSBR_MODE_REALTIME) {
         s |= TWSBR_STATUS_MODE_REALTIME;
-    } else if (rt.mode == TWSBR_MODE_STANDALONE) {
+    } else if (rt->mode == TWSBR_MODE_STANDALONE) {
         s |= TWSBR_STATUS_MODE_STANDALONE;
     }
-    return (uint8_t)(s | (rt.fresh ? TWSBR_STATUS_STATE_FRESH : 0u));
+    return (uint8_t)(s | (rt->fresh ? TWSBR_STATUS_STATE_FRESH : 0u));
 }
 
-static void disarm(uint8_t fault)
+static void disarm(twsbr_rt_t *rt, uint8_t fault)
 {
-    rt.armed = 0;
-    rt.faults |= fault;
+    rt->armed = 0;
+    rt->faults |= fault;
     hal_motors(0, 0);
 }
 
-static void report(int16_t duty_l, int16_t duty_r, int16_t sigma, uint8_t flags)
+static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma, uint8_t flags)
 {
     twsbr_msg_t m;
     m.id = TWSBR_MSG_COMMAND;
-    m.u.command.ack = rt.ack;
+    m.u.command.ack = rt->ack;
     m.u.command.duty_l = duty_l;
     m.u.command.duty_r = duty_r;
-    m.u.command.cycles = rt.step_cycles;
-    send(&m);
+    m.u.command.cycles = rt->step_cycles;
+    send(rt, &m);
     m.id = TWSBR_MSG_TELEMETRY;
-    m.u.telemetry.ack = rt.ack;
+    m.u.telemetry.ack = rt->ack;
     m.u.telemetry.sigma = sigma;
-    m.u.telemetry.status = status_bits();
-    m.u.telemetry.faults = (uint8_t)(rt.faults | ((flags != 0u) ? TWSBR_FAULT_SATURATED : 0u));
+    m.u.telemetry.status = status_bits(rt);
+    m.u.telemetry.faults = (uint8_t)(rt->faults | ((flags != 0u) ? TWSBR_FAULT_SATURATED : 0u));
     m.u.telemetry.isr_cycles = hal_isr_cycles_max();
-    send(&m);
+    send(rt, &m);
 }
 
-/* One controller step on rt.x: safety, the generated law, outputs. */
-static void step(void)
+/* One controller step on rt->x: safety, the generated law, outputs. */
+static void step(twsbr_rt_t *rt)
 {
     twsbr_out_t out;
     uint16_t t0;
-    if (rt.x.psi > TWSBR_TIP_OVER_Q || rt.x.psi < (int16_t)-TWSBR_TIP_OVER_Q) {
-        if (rt.armed) {
-            disarm(TWSBR_FAULT_TIP_OVER);
+    if (rt->x.psi > TWSBR_TIP_OVER_Q || rt->x.psi < (int16_t)-TWSBR_TIP_OVER_Q) {
+        if (rt->armed) {
+            disarm(rt, TWSBR_FAULT_TIP_OVER);
         }
     }
-#if defined(TWSBR_CTRL_FLOAT)
-    {   /* the float build (for timing comparisons): same law, same interface, SI units */
-        const twsbr_state_f_t xf = {(float)rt.x.theta / (float)(1L << TWSBR_Q_THETA),
-                                    (float)rt.x.psi / (float)(1L << TWSBR_Q_PSI),
-                                    (float)rt.x.dtheta / (float)(1L << TWSBR_Q_DTHETA),
-                                    (float)rt.x.dpsi / (float)(1L << TWSBR_Q_DPSI),
-                                    (float)rt.x.phi / (float)(1L << TWSBR_Q_PHI),
-                                    (float)rt.x.dphi / (float)(1L << TWSBR_Q_DPHI)};
-        const twsbr_ref_f_t rf = {(float)rt.r.phi_r / (float)(1L << TWSBR_Q_PHI_R),
-                                  (float)rt.r.dphi_r / (float)(1L << TWSBR_Q_DPHI_R),
-                                  (float)rt.r.ddphi_r / (float)(1L << TWSBR_Q_DDPHI_R)};
-        t0 = hal_cycles_now();
-        twsbr_ctrl_step_f(&xf, &rf, &out);
-        rt.step_cycles = hal_cycles_since(t0);
-    }
-#else
     t0 = hal_cycles_now();
-    twsbr_ctrl_step_q(&rt.x, &rt.r, &out);
-    rt.step_cycles = hal_cycles_since(t0);
-#endif
-    if (!rt.armed) {
+    twsbr_ctrl_step(&rt->x, &rt->r, &out);
+    rt->step_cycles = hal_cycles_since(t0);
+    if (!rt->armed) {
         out.duty_l = out.duty_r = 0;
     }
     /* duties in Q(TWSBR_DUTY_FRAC): the HAL dithers the PWM inside the period so that
      * the motors see the law's value, not the nearest of 256 steps */
-    hal_motors(rt.mode == TWSBR_MODE_STANDALONE ? out.duty_l : 0, rt.mode == TWSBR_MODE_STANDALONE ? out.duty_r : 0);
-    report(out.duty_l, out.duty_r, out.sigma, out.flags);
+    hal_motors(rt->mode == TWSBR_MODE_STANDALONE ? out.duty_l : 0, rt->mode == TWSBR_MODE_STANDALONE ? out.duty_r : 0);
+    report(rt, out.duty_l, out.duty_r, out.sigma, out.flags);
 }
 
-static void sample_complete(uint8_t seq)
+static void sample_complete(twsbr_rt_t *rt, uint8_t seq)
 {
-    rt.ack = seq;
-    rt.stale = 0;
-    rt.fresh = 1;
-    if (rt.mode == TWSBR_MODE_LOCKSTEP) {
-        step();
+    rt->ack = seq;
+    rt->stale = 0;
+    rt->fresh = 1;
+    if (rt->mode == TWSBR_MODE_LOCKSTEP) {
+        step(rt);
     }
 }
 
-static void on_message(const twsbr_msg_t *m)
+void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
 {
-    const uint8_t follows = rt.have_pend && (uint8_t)(rt.pend_seq + 1u) == m->seq;
+    const uint8_t follows = rt->have_pend && (uint8_t)(rt->pend_seq + 1u) == m->seq;
     switch (m->id) {
     case TWSBR_MSG_STATE_A:
-        rt.pend[0] = m->u.state_a.theta;
-        rt.pend[1] = m->u.state_a.psi;
-        rt.pend[2] = m->u.state_a.dtheta;
+        rt->pend[0] = m->u.state_a.theta;
+        rt->pend[1] = m->u.state_a.psi;
+        rt->pend[2] = m->u.state_a.dtheta;
         break;
     case TWSBR_MSG_RAW_A:
-        rt.pend[0] = m->u.raw_a.enc_l;
-        rt.pend[1] = m->u.raw_a.enc_r;
-        rt.pend[2] = m->u.raw_a.gyro_y;
+        rt->pend[0] = m->u.raw_a.enc_l;
+        rt->pend[1] = m->u.raw_a.enc_r;
+        rt->pend[2] = m->u.raw_a.gyro_y;
         break;
     case TWSBR_MSG_STATE_B:
-        if (follows && rt.pend_id == TWSBR_MSG_STATE_A && rt.mode != TWSBR_MODE_STANDALONE) {
-            rt.x.theta = rt.pend[0];
-            rt.x.psi = rt.pend[1];
-            rt.x.dtheta = rt.pend[2];
-            rt.x.dpsi = m->u.state_b.dpsi;
-            rt.x.phi = m->u.state_b.phi;
-            rt.x.dphi = m->u.state_b.dphi;
-            sample_complete(m->seq);
+        if (follows && rt->pend_id == TWSBR_MSG_STATE_A && rt->mode != TWSBR_MODE_STANDALONE) {
+            rt->x.theta = rt->pend[0];
+            rt->x.psi = rt->pend[1];
+            rt->x.dtheta = rt->pend[2];
+            rt->x.dpsi = m->u.state_b.dpsi;
+            rt->x.phi = m->u.state_b.phi;
+            rt->x.dphi = m->u.state_b.dphi;
+            sample_complete(rt, m->seq);
         }
         break;
     case TWSBR_MSG_RAW_B:
-        if (follows && rt.pend_id == TWSBR_MSG_RAW_A && rt.mode != TWSBR_MODE_STANDALONE) {
-            twsbr_est_update(&rt.est, rt.pend[0], rt.pend[1], rt.pend[2], m->u.raw_b.acc_x, m->u.raw_b.acc_z, &rt.x);
-            sample_complete(m->seq);
+        if (follows && rt->pend_id == TWSBR_MSG_RAW_A && rt->mode != TWSBR_MODE_STANDALONE) {
+            twsbr_est_update(&rt->est, rt->pend[0], rt->pend[1], rt->pend[2], m->u.raw_b.acc_x, m->u.raw_b.acc_z, &rt->x);
+            sample_complete(rt, m->seq);
         }
         break;
     case TWSBR_MSG_REFERENCE:
-        rt.r.phi_r = m->u.reference.phi_r;
-        rt.r.dphi_r = m->u.reference.dphi_r;
-        rt.r.ddphi_r = m->u.reference.ddphi_r;
+        rt->r.phi_r = m->u.reference.phi_r;
+        rt->r.dphi_r = m->u.reference.dphi_r;
+        rt->r.ddphi_r = m->u.reference.ddphi_r;
         break;
     case TWSBR_MSG_ARM:
         if (m->u.arm.arm == 0u) {
-            disarm(0);
-        } else if (rt.fresh && rt.x.psi <= TWSBR_ARM_MAX_PITCH_Q && rt.x.psi >= (int16_t)-TWSBR_ARM_MAX_PITCH_Q) {
-            rt.faults = 0;
-            rt.armed = 1;
+            disarm(rt, 0);
+        } else if (rt->fresh && rt->x.psi <= TWSBR_ARM_MAX_PITCH_Q && rt->x.psi >= (int16_t)-TWSBR_ARM_MAX_PITCH_Q) {
+            rt->faults = 0;
+            rt->armed = 1;
         } else {
-            rt.faults |= TWSBR_FAULT_ARM_REFUSED;
+            rt->faults |= TWSBR_FAULT_ARM_REFUSED;
         }
         break;
     case TWSBR_MSG_MODE:
         if (m->u.mode.mode <= TWSBR_MODE_STANDALONE) {
-            disarm(0);
-            rt.mode = m->u.mode.mode;
-            rt.fresh = 0;
-            twsbr_est_init(&rt.est);
+            disarm(rt, 0);
+            rt->mode = m->u.mode.mode;
+            rt->fresh = 0;
+            twsbr_est_init(&rt->est);
         }
         break;
     default: /* heartbeat_host: liveness only, not a sample */
         break;
     }
-    rt.have_pend = (m->id == TWSBR_MSG_STATE_A || m->id == TWSBR_MSG_RAW_A);
-    rt.pend_id = m->id;
-    rt.pend_seq = m->seq;
+    rt->have_pend = (m->id == TWSBR_MSG_STATE_A || m->id == TWSBR_MSG_RAW_A);
+    rt->pend_id = m->id;
+    rt->pend_seq = m->seq;
 }
 
-static void on_tick(void)
+void twsbr_rt_tick(twsbr_rt_t *rt)
 {
-    if (rt.mode == TWSBR_MODE_STANDALONE) {
+    if (rt->mode == TWSBR_MODE_STANDALONE) {
         int16_t el, er, g, ax, az;
         hal_sensors(&el, &er, &g, &ax, &az);
-        twsbr_est_update(&rt.est, el, er, g, ax, az, &rt.x);
-        rt.fresh = 1;
-        step();
+        twsbr_est_update(&rt->est, el, er, g, ax, az, &rt->x);
+        rt->fresh = 1;
+        step(rt);
         return;
     }
-    if (rt.stale < 0xFFu) {
-        ++rt.stale;
+    if (rt->stale < 0xFFu) {
+        ++rt->stale;
     }
-    if (rt.stale >= TWSBR_LINK_TIMEOUT && rt.fresh) {
+    if (rt->stale >= TWSBR_LINK_TIMEOUT && rt->fresh) {
         /* no sample for TWSBR_LINK_TIMEOUT periods: failsafe, say so once */
-        rt.fresh = 0;
-        disarm(TWSBR_FAULT_LINK_LOSS);
-        report(0, 0, 0, 0);
-    } else if (rt.mode == TWSBR_MODE_REALTIME && rt.fresh) {
-        step();
-    } else if (!rt.fresh && (rt.stale % 100u) == 0u) {
+        rt->fresh = 0;
+        disarm(rt, TWSBR_FAULT_LINK_LOSS);
+        report(rt, 0, 0, 0, 0);
+    } else if (rt->mode == TWSBR_MODE_REALTIME && rt->fresh) {
+        step(rt);
+    } else if (!rt->fresh && (rt->stale % 100u) == 0u) {
         twsbr_msg_t m;
         m.id = TWSBR_MSG_HEARTBEAT_FW;
-        m.u.heartbeat_fw.status = status_bits();
-        m.u.heartbeat_fw.faults = rt.faults;
-        m.u.heartbeat_fw.rx_bad = rt.rx.count.rejected;
-        send(&m);
+        m.u.heartbeat_fw.status = status_bits(rt);
+        m.u.heartbeat_fw.faults = rt->faults;
+        m.u.heartbeat_fw.rx_bad = rt->rx.count.rejected;
+        send(rt, &m);
     }
 }
 
-void twsbr_rt_init(void)
+void twsbr_rt_init(twsbr_rt_t *rt)
 {
-    hal_init();
-    twsbr_parser_init(&rt.rx);
-    twsbr_est_init(&rt.est);
-    rt.mode = TWSBR_MODE_LOCKSTEP;
+    memset(rt, 0, sizeof *rt);
+    twsbr_parser_init(&rt->rx);
+    twsbr_est_init(&rt->est);
+    rt->mode = TWSBR_MODE_LOCKSTEP;
 }
 
-void twsbr_rt_poll(void)
+void twsbr_rt_poll(twsbr_rt_t *rt)
 {
     twsbr_msg_t m = {0, 0, {{0, 0, 0}}};
     uint8_t busy = 0;
@@ -250,21 +208,21 @@ void twsbr_rt_poll(void)
         uint8_t data[8], dlc;
         while (hal_can_read(&id, data, &dlc)) {
             busy = 1;
-            if (twsbr_can_unpack(&rt.rx, id, data, dlc, &m)) {
-                on_message(&m);
+            if (twsbr_can_unpack(&rt->rx, id, data, dlc, &m)) {
+                twsbr_rt_message(rt, &m);
             }
         }
     } else {
         int16_t b;
         while ((b = hal_link_read()) >= 0) {
             busy = 1;
-            if (twsbr_parser_feed(&rt.rx, (uint8_t)b, &m)) {
-                on_message(&m);
+            if (twsbr_parser_feed(&rt->rx, (uint8_t)b, &m)) {
+                twsbr_rt_message(rt, &m);
             }
         }
     }
     if (hal_tick()) {
-        on_tick();
+        twsbr_rt_tick(rt);
         busy = 1;
     }
     if (!busy) {

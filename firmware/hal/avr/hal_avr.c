@@ -163,8 +163,10 @@ static void mpu_write(uint8_t reg, uint8_t v)
 }
 
 /* --- HAL ----------------------------------------------------------------- */
-void hal_init(void)
+void hal_init(int argc, char **argv)
 {
+    (void)argc;
+    (void)argv;
     cli();
     /* Timer1: CTC on OCR1A, prescaler 8 */
     TCCR1A = 0;

@@ -63,8 +63,10 @@ void twsbr_systick(void)
     tick_flag = 1;
 }
 
-void hal_init(void)
+void hal_init(int argc, char **argv)
 {
+    (void)argc;
+    (void)argv;
     SYSCTL_RCGC0 |= (1u << 20);                           /* PWM */
     SYSCTL_RCGC1 |= (1u << 0) | (1u << 8) | (1u << 9) | (1u << 12); /* UART0, QEI0, QEI1, I2C0 */
     SYSCTL_RCGC2 |= (1u << 0) | (1u << 1) | (1u << 3);    /* GPIOA, GPIOB, GPIOD */

@@ -2,7 +2,7 @@
 #include <stdint.h>
 
 extern uint32_t _etext, _sdata, _edata, _sbss, _ebss, _estack;
-int main(void);
+int main(int argc, char **argv);
 void twsbr_reset(void);
 void twsbr_systick(void);
 static void twsbr_fault(void);
@@ -28,7 +28,7 @@ void twsbr_reset(void)
     for (dst = &_sbss; dst < &_ebss;) {
         *dst++ = 0;
     }
-    (void)main();
+    (void)main(0, 0);
     for (;;) {
     }
 }

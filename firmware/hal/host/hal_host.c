@@ -28,7 +28,6 @@
 
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
-#include "twsbr_runtime.h"
 
 static int link_fd = -1;
 static uint8_t use_slcan;
@@ -123,13 +122,10 @@ static int open_link(int argc, char **argv)
     return fd;
 }
 
-static int host_argc;
-static char **host_argv;
-
-void hal_init(void)
+void hal_init(int argc, char **argv)
 {
     signal(SIGPIPE, SIG_IGN);
-    link_fd = open_link(host_argc, host_argv);
+    link_fd = open_link(argc, argv);
     fcntl(link_fd, F_SETFL, fcntl(link_fd, F_GETFL) | O_NONBLOCK);
     clock_gettime(CLOCK_MONOTONIC, &next_tick);
 }
@@ -335,14 +331,4 @@ void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x
     /* no sensors on the host: standalone mode there sees a robot at rest, upright */
     *enc_l = *enc_r = *gyro_y = *acc_x = 0;
     *acc_z = 16384;
-}
-
-int main(int argc, char **argv)
-{
-    host_argc = argc;
-    host_argv = argv;
-    twsbr_rt_init();
-    for (;;) {
-        twsbr_rt_poll();
-    }
 }

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from codegen.robot import Plant
+from twsbr.contract import Plant, Sensors
 
 
 def _i16(v: float) -> int:
@@ -29,11 +29,11 @@ def _wrap16(v: int) -> int:
 class SensorModel:
     """Turns the plant state (and its derivative) into quantised raw readings."""
 
-    def __init__(self, plant: Plant, sensors: dict, gyro_noise: float = 0.0, acc_noise: float = 0.0, seed: int = 1):
+    def __init__(self, plant: Plant, sensors: Sensors, gyro_noise: float = 0.0, acc_noise: float = 0.0, seed: int = 1):
         self.p = plant
-        self.cpr = sensors["encoder_cpr"]
-        self.gyro_lsb = sensors["gyro_lsb_per_rad_s"]
-        self.acc_lsb = sensors["acc_lsb_per_g"]
+        self.cpr = sensors.encoder_cpr
+        self.gyro_lsb = sensors.gyro_lsb_per_rad_s
+        self.acc_lsb = sensors.acc_lsb_per_g
         self.gyro_noise = gyro_noise
         self.acc_noise = acc_noise
         self.rng = np.random.default_rng(seed)

@@ -1,26 +1,26 @@
-"""The ``twsbr`` command line."""
+"""The ``twsbr`` command line: parse arguments, call the library (:mod:`twsbr.api` and
+the stages it names), print.  Imports are deferred to each command, so that a command
+loads only what it uses."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
-from . import __version__
+from . import __version__, resources
 from .errors import TwsbrError
-from .robot import DEFAULT_ROBOT, load_robot
 
 DEFAULT_GAINS = Path("build/gains.json")
 
 
 def _robot_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", type=Path, default=None, help=f"robot file (default: {DEFAULT_ROBOT.name}, the paper's robot)")
+    p.add_argument("--robot", type=Path, default=None, help="robot file (default: paper.toml, the paper's robot)")
 
 
 def _print_synthesis(syn, out=None) -> None:
-    from .pipeline import STEERING_CONTROLLERS
+    from .codegen.pipeline import STEERING_CONTROLLERS
 
     out = out or sys.stdout
     r = syn.robot
@@ -48,52 +48,41 @@ def _print_synthesis(syn, out=None) -> None:
 
 
 def cmd_synth(args) -> int:
-    from .gains import write_gains
-    from .pipeline import require_stable, synthesize
+    from . import api
+    from .codegen.pipeline import require_stable
 
     t0 = time.perf_counter()
-    robot = load_robot(args.robot)
-    syn = synthesize(robot, args.controller or None, "printed" if args.printed_model else None)
+    syn = api.synthesize(api.load_robot(args.robot), args.controller or None, args.printed_model)
     if args.controller:
         require_stable(syn, args.controller, force=args.force)
-    path, sha = write_gains(syn, args.output)
+    path, sha = api.write_gains(api.gains_of(syn), args.output)
     _print_synthesis(syn)
     print(f"wrote {path} (sha256 {sha[:16]}...) in {time.perf_counter() - t0:.2f} s")
     return 0
 
 
 def cmd_audit(args) -> int:
-    from .audit import audit, format_audit
+    from . import api
+    from .codegen.audit import audit, format_audit
     from .fsutil import write_atomic
 
-    rows = audit(load_robot(args.robot))
+    rows = audit(api.load_robot(args.robot))
     print(format_audit(rows))
     if args.json:
-        write_atomic(args.json, json.dumps([r.as_dict() for r in rows], indent=2) + "\n")
+        write_atomic(args.json, api.audit_json(rows))
         print(f"wrote {args.json}")
     return 0
 
 
 def cmd_render(args) -> int:
-    from .gains import load_gains
-    from .render import render
+    from . import api
+    from .fsutil import write_atomic
 
-    doc = load_gains(args.gains)
-    args.controller = args.controller or doc["firmware"]["balance"]
-    args.steering = args.steering or doc["firmware"]["steering"]
-    for name in [args.controller] + ([args.steering] if args.steering != "none" else []):
-        entry = doc["controllers"].get(name)
-        if entry is None:
-            raise TwsbrError(f"no controller {name!r} in {args.gains}; it has {', '.join(doc['controllers'])}")
-        if not entry["stable_at_T"] and not args.force:
-            raise TwsbrError(
-                f"{name} fails at T = {doc['T']:g} s ({'; '.join(entry['check']['reasons'])}); "
-                "refusing to emit it (--force emits it anyway)"
-            )
-    paths = render(doc, args.output, args.controller, None if args.steering == "none" else args.steering)
+    gains = api.load_gains(args.gains)
+    pair = gains.pair(args.controller, args.steering, force=args.force)
+    sources = api.render(gains, api.fixed_point(gains, pair), args.output)
+    paths = list(sources.paths)
     if args.copy_gains:
-        from .fsutil import write_atomic
-
         paths.append(write_atomic(Path(args.output) / "gains.json", Path(args.gains).read_bytes()))
     for p in paths:
         print(f"wrote {p}")
@@ -101,7 +90,7 @@ def cmd_render(args) -> int:
 
 
 def cmd_diff(args) -> int:
-    from .diff import diff, read_source
+    from .codegen.diff import diff, read_source
 
     old, old_name = read_source(args.old)
     new, new_name = read_source(args.new)
@@ -111,7 +100,9 @@ def cmd_diff(args) -> int:
 
 
 def cmd_build(args) -> int:
-    from . import build
+    import json
+
+    from .codegen import build
     from .fsutil import write_atomic
 
     out = Path(args.output)
@@ -143,33 +134,20 @@ def cmd_build(args) -> int:
 
 
 def cmd_check_generated(args) -> int:
-    from .generated import check_generated
+    from .codegen.generated import check_generated
 
     problems = check_generated(args.robot, Path(args.gen))
     if problems:
         print("firmware/generated is stale:\n  " + "\n  ".join(problems), file=sys.stderr)
         print("regenerate with `make firmware` and commit the result", file=sys.stderr)
         return 1
-    print(f"{args.gen} is up to date with {args.robot or DEFAULT_ROBOT}")
+    print(f"{args.gen} is up to date with {args.robot or resources.robot('paper')}")
     return 0
 
 
-def cmd_hil(args) -> int:
-    from hil.scenario import load_scenario
-    from hil.session import hil_session
-
-    from .gains import load_gains
-
-    doc = load_gains(args.gains)
-    sc = load_scenario(args.scenario)
-    controller = args.controller or doc["firmware"]["balance"]
-    steering = args.steering or doc["firmware"]["steering"]
-    ses = hil_session(
-        doc, sc, controller, None if steering == "none" else steering, Path(args.output), target=args.target,
-        transport=args.transport, realtime=args.realtime, force=args.force, endpoint=args.endpoint, port=args.port,
-    )
+def _print_session(ses, sc, args) -> None:
     m = ses.metrics
-    print(f"{sc.name}: {controller} on {args.target} over {args.transport} ({m['timing']}, {sc.mode} mode)")
+    print(f"{sc.name}: {m['controller']} on {m['target']} over {m['transport']} ({m['timing']}, {sc.mode} mode)")
     print(f"  IATE {m['IATE']:.4g}  IAPE {m['IAPE']:.4g}  IASA {m['IASA']:.4g}  CWPEI {m['CWPEI_percent']:.2f} %")
     settle = m["settling_time_psi"]
     print(f"  |psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "  |psi| never settled")
@@ -180,6 +158,17 @@ def cmd_hil(args) -> int:
         rt = m["realtime"]
         print(f"  deadline misses {rt['deadline_misses']}, latency median {rt['latency_ms']['median']} ms, max {rt['latency_ms']['max']} ms")
     print(f"  {m['realtime_factor']:.0f}x real time; wrote {', '.join(p.name for p in ses.paths)} in {args.output}")
+
+
+def cmd_hil(args) -> int:
+    from . import api
+
+    gains = api.load_gains(args.gains)
+    sc = api.load_scenario(args.scenario)
+    pair = gains.pair(args.controller, args.steering, force=args.force)
+    ses = api.hil(gains, sc, pair, args.output, target=args.target, transport=args.transport, realtime=args.realtime,
+                  endpoint=args.endpoint, port=args.port)
+    _print_session(ses, sc, args)
     return 0
 
 
@@ -193,15 +182,12 @@ def cmd_pil(args) -> int:
 
 
 def cmd_target_report(args) -> int:
-    from hil.scenario import load_scenario
-    from hil.target_report import format_report, measure, write_report
+    from . import api
+    from .hil.target_report import format_report, measure, write_report
 
-    from .gains import load_gains
-
-    doc = load_gains(args.gains)
-    controller = args.controller or doc["firmware"]["balance"]
-    steering = args.steering or doc["firmware"]["steering"]
-    report = measure(doc, load_scenario(args.scenario), controller, None if steering == "none" else steering, Path(args.work))
+    gains = api.load_gains(args.gains)
+    pair = gains.pair(args.controller, args.steering, force=True)
+    report = measure(gains, api.load_scenario(args.scenario), pair, Path(args.work))
     print(format_report(report))
     path = write_report(report, Path(args.output))
     print(f"wrote {path}")
@@ -209,7 +195,7 @@ def cmd_target_report(args) -> int:
 
 
 def cmd_flash(args) -> int:
-    from hil.board import flash
+    from .hil.board import flash
 
     out = flash(Path(args.hex), args.port)
     print(out.strip().splitlines()[-3] if out.strip() else "flashed")
@@ -218,16 +204,17 @@ def cmd_flash(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from hil.experiments import reproduction_plan, run_batch
-    from hil.reproduction import write_report
+    from . import api
+    from .hil.experiments import reproduction_plan, run_batch
+    from .hil.reproduction import write_report
 
-    robot = load_robot(args.robot)
+    robot = api.load_robot(args.robot)
     t0 = time.perf_counter()
-    doc, groups = reproduction_plan(robot, args.target, args.controllers.split(",") if args.controllers else None,
-                                    args.duration, switching=not args.no_switching)
+    gains, groups = reproduction_plan(robot, args.target, args.controllers.split(",") if args.controllers else None,
+                                      args.duration, switching=not args.no_switching)
     results = run_batch(groups, args.workers)
     seconds = time.perf_counter() - t0
-    path = write_report(robot, doc, results, Path(args.output), args.target, seconds)
+    path = write_report(robot, gains, results, Path(args.output), args.target, seconds)
     voided = [f"{r.label}/{r.scenario}: {r.error}" for r in results if r.error]
     print(f"{len(results)} runs on {args.target} in {seconds:.1f} s; wrote {path}")
     for v in voided:
@@ -239,11 +226,12 @@ def cmd_sweep(args) -> int:
     import dataclasses
     import tomllib
 
-    from hil.experiments import sweep
-    from hil.scenario import load_scenario
-    from hil.sweep_report import summarise, write_sweep
+    from . import api
+    from .contract import PLANT
+    from .hil.experiments import sweep
+    from .hil.sweep_report import summarise, write_sweep
 
-    robot = load_robot(args.robot)
+    robot = api.load_robot(args.robot)
     try:
         raw = tomllib.loads(Path(args.ranges).read_text(encoding="utf-8"))
     except (OSError, tomllib.TOMLDecodeError) as exc:
@@ -251,18 +239,17 @@ def cmd_sweep(args) -> int:
     ranges = raw.get("ranges")
     if not isinstance(ranges, dict) or not ranges:
         raise TwsbrError(f"{args.ranges}: expected a [ranges] table of parameter = [low, high] factors")
-    from .robot import PLANT_FIELDS
-
     for k, v in ranges.items():
-        if k not in PLANT_FIELDS:
-            raise TwsbrError(f"{args.ranges}: [ranges] {k}: not a plant parameter; expected one of {', '.join(PLANT_FIELDS)}")
+        if k not in PLANT:
+            raise TwsbrError(f"{args.ranges}: [ranges] {k}: not a plant parameter; expected one of {', '.join(PLANT)}")
         if not (isinstance(v, list) and len(v) == 2 and 0 < v[0] <= v[1]):
             raise TwsbrError(f"{args.ranges}: [ranges] {k} = {v!r}: expected [low, high] with 0 < low <= high")
-    sc = load_scenario(args.scenario)
+    sc = api.load_scenario(args.scenario)
     if args.duration:
         sc = dataclasses.replace(sc, duration=args.duration)
     steering = None if args.steering == "none" else args.steering
-    results, draws, seconds = sweep(robot, args.controller, steering, ranges, args.n, args.seed, sc, args.workers,
+    gains = api.gains_of(api.synthesize(robot))
+    results, draws, seconds = sweep(gains, args.controller, steering, ranges, args.n, args.seed, sc, args.workers,
                                     args.target, args.dask)
     names = sorted(ranges)
     summary = summarise(results, draws, names, seconds, args.controller, args.target)
@@ -277,43 +264,30 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_run(args) -> int:
-    """The main job on one robot: synth, audit, render, build, host HIL of experiment 1, score, plots."""
-    from hil.scenario import load_scenario
-    from hil.session import hil_session
+    """The main job on one robot (:func:`twsbr.api.main_job`)."""
+    from . import api
+    from .codegen.audit import format_audit
 
-    from . import build
-    from .gains import load_gains
-    from .render import render
-
+    job = api.main_job(args.robot, args.build)
     out = Path(args.build)
-    args.controller = None
-    args.printed_model = False
-    args.force = False
-    args.output = out / "gains.json"
     print("== synth")
-    cmd_synth(args)
+    _print_synthesis(job.synthesis)
+    print(f"wrote {job.gains_path} (sha256 {job.gains.sha256[:16]}...)")
     print("\n== audit")
-    args.json = out / "audit.json"
-    cmd_audit(args)
-    doc = load_gains(out / "gains.json")
-    bal, st = doc["firmware"]["balance"], doc["firmware"]["steering"]
-    st = None if st == "none" else st
-    print(f"\n== render {bal} + {st or 'no steering'} -> {out / 'firmware'}")
-    render(doc, out / "firmware", bal, st)
+    print(format_audit(job.audit))
+    print(f"wrote {out / 'audit.json'}")
+    bal, st = job.pair.names
+    print(f"\n== render {bal} + {st or 'no steering'} -> {job.sources.dir}")
     print("== build")
-    host = build.build_host_firmware(out / "firmware", out / "fw")
-    avr = build.build_avr_firmware(out / "firmware", out / "fw")
-    arm = build.build_arm_firmware(out / "firmware", out / "fw")
-    print(f"host {host}\navr  {avr.hex}: flash {avr.flash} B, RAM {avr.ram} B\ncortex-m3 {arm.elf}: flash {arm.flash} B, RAM {arm.ram} B")
-    scenario = Path(__file__).resolve().parent.parent / "scenarios" / "exp1.toml"
-    print(f"\n== HIL: {scenario.name} on the host build over a pty")
-    ses = hil_session(doc, load_scenario(scenario), bal, st, out / "hil" / "exp1")
-    m = ses.metrics
+    print(f"host {job.host}\navr  {job.avr.hex}: flash {job.avr.flash} B, RAM {job.avr.ram} B\n"
+          f"cortex-m3 {job.arm.elf}: flash {job.arm.flash} B, RAM {job.arm.ram} B")
+    print("\n== HIL: exp1.toml on the host build over a pty")
+    m = job.session.metrics
     settle = m["settling_time_psi"]
     print(f"IATE {m['IATE']:.4g}  IAPE {m['IAPE']:.4g}  IASA {m['IASA']:.4g}  CWPEI {m['CWPEI_percent']:.2f} %")
     print(f"|psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "|psi| never settled")
     print(f"peak {m['peak_voltage']:.2f} V; max |psi_hil - psi_python| = {m['versus_python_double']['max_abs_psi_diff']:.2e} rad")
-    print(f"wrote {', '.join(str(p) for p in ses.paths)}")
+    print(f"wrote {', '.join(str(p) for p in job.session.paths)}")
     return 0
 
 
@@ -385,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("target-report", help="cycles per step and ISR, share of the period, flash and RAM (fixed vs float, simavr)")
     p.add_argument("--gains", type=Path, default=Path("firmware/generated/gains.json"))
-    p.add_argument("--scenario", type=Path, default=Path(__file__).resolve().parent.parent / "scenarios" / "exp1.toml")
+    p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"))
     p.add_argument("--controller")
     p.add_argument("--steering")
     p.add_argument("--work", type=Path, default=Path("build/target-report"))
@@ -411,11 +385,11 @@ def build_parser() -> argparse.ArgumentParser:
     _robot_arg(p)
     p.add_argument("--controller", default="lmi_smc", help="balance controller (default lmi_smc)")
     p.add_argument("--steering", default="steering", help="steering controller (default steering)")
-    p.add_argument("--ranges", type=Path, default=Path(__file__).resolve().parent.parent / "robots" / "paper_uncertainty.toml",
+    p.add_argument("--ranges", type=Path, default=resources.robot("paper_uncertainty"),
                    help="TOML of relative ranges per plant parameter (default robots/paper_uncertainty.toml)")
     p.add_argument("-n", type=int, default=100, help="number of runs (default 100)")
     p.add_argument("--seed", type=int, default=1, help="seed of the parameter draws (default 1)")
-    p.add_argument("--scenario", type=Path, default=Path(__file__).resolve().parent.parent / "scenarios" / "exp1.toml",
+    p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"),
                    help="scenario each run plays (default scenarios/exp1.toml)")
     p.add_argument("--duration", type=float, help="run length override, s")
     p.add_argument("--target", default="host", choices=("host", "simavr", "python"),

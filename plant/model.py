@@ -20,13 +20,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
-from .robot import Plant
-
-BALANCE_STATE = ("theta", "psi", "dtheta", "dpsi")
-STEERING_STATE = ("phi", "dphi")
-FULL_STATE = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi")
+from twsbr.contract import Plant
 
 # The paper's printed numbers, Eq. 38 and Eq. 39.
 A1_PRINTED = np.array(
@@ -71,10 +66,14 @@ def constants(p: Plant) -> Constants:
     return Constants(a, b, E, F, G, H, I, J, K)
 
 
-def make_derivative(p: Plant):
+def make_derivative(p: Plant, xp=math):
     """The nonlinear state derivative of Eqs. 14-16 with the forces of Eqs. 23-25,
     as a function ``f(x, v_l, v_r, f_u1=0, d_phi=0)`` with the plant's constants
     precomputed (it runs four times per RK4 step).
+
+    Written once for one run and for a batch: ``xp`` supplies ``sin`` and ``cos``
+    (:mod:`math` for Python floats; :mod:`numpy` when the plant's parameters and the
+    state are arrays over a batch of runs, each element computed as the scalar one).
 
     ``x`` = [theta, psi, dtheta, dpsi, phi, dphi]; ``v_l, v_r`` wheel voltages, V;
     ``f_u1`` the matched balance disturbance in volts of ``u1`` (the ``f(x, t)`` of
@@ -96,7 +95,7 @@ def make_derivative(p: Plant):
     k = p.W / (2 * R)
     i0 = 0.5 * p.m * p.W**2 + Jphi + 2 * k * k * (Jw + n2Jm)
     ka, kkb = k * a, 2 * k * k * bw
-    sin, cos = math.sin, math.cos
+    sin, cos = xp.sin, xp.cos
 
     def f(x, v_l, v_r, f_u1=0.0, d_phi=0.0):
         _, psi, dth, dpsi, _, dphi = x
@@ -153,6 +152,8 @@ class LinearModel:
 
 def zoh(A: np.ndarray, B: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation: ``x[k+1] = Ad x[k] + Bd u[k]``."""
+    import scipy.linalg  # here, not at the top: the closed loop needs the model, not expm
+
     n, m = B.shape
     block = np.zeros((n + m, n + m))
     block[:n, :n] = A

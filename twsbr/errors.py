@@ -24,3 +24,11 @@ class VerificationError(TwsbrError):
 
 class GainsFileError(TwsbrError, ValueError):
     """A gains.json file does not follow the documented schema."""
+
+
+class QuantisationError(TwsbrError, ValueError):
+    """A gain or signal cannot be represented in the fixed-point design."""
+
+
+class SelectionError(TwsbrError, ValueError):
+    """A requested controller is not in gains.json, is of the wrong kind, or fails at T."""

@@ -40,7 +40,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from codegen.errors import TwsbrError
+from twsbr.contract import Plant
+from twsbr.errors import TwsbrError
 
 
 class ScenarioError(TwsbrError, ValueError):
@@ -85,9 +86,18 @@ class Scenario:
         return self.balance_disturbance.at(t), self.yaw_disturbance.at(t)
 
     def ref(self, t: float) -> tuple[float, float, float]:
+        """``[phi_r, dphi_r, ddphi_r]`` at ``t``: zero, or the paper's ``[sin t, cos t]``."""
         if self.reference == "sine":
             return math.sin(t), math.cos(t), -math.sin(t)
         return 0.0, 0.0, 0.0
+
+    def changed_plant(self, plant: Plant) -> tuple[float, Plant] | None:
+        """The plant change of ``[plant_change]`` applied to ``plant``: (time, plant), or None."""
+        if self.change_at is None:
+            return None
+        values = {k: getattr(plant, k) * f for k, f in self.change_scale.items()}
+        values.update(self.change_set)
+        return self.change_at, plant.with_changes(f"{self.source}: [plant_change]", ScenarioError, **values)
 
 
 _TABLES = {

@@ -17,69 +17,15 @@ layer ``Delta``::
     tanh  tanh(s / Delta)
     cont  s / (|s| + Delta)       (the paper's "continuous function" th(S))
 
-This module and the templates are the only two places the law is written.
+This module and the templates are the only two places the law is written; its
+implementable form, :class:`~twsbr.contract.Law`, is part of the gains contract.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-SWITCHING = ("none", "sgn", "sat", "tanh", "cont")
-
-
-@dataclass(frozen=True)
-class Law:
-    """One controller in implementable form (see module docstring)."""
-
-    subsystem: str  # "balance" | "steering"
-    K: tuple[float, ...]
-    c: tuple[float, ...]
-    kappa: float
-    switching: str
-    Delta: float
-    ff: tuple[float, ...] = ()
-
-    def __post_init__(self) -> None:
-        n = 4 if self.subsystem == "balance" else 2
-        if self.subsystem not in ("balance", "steering"):
-            raise ValueError(f"law subsystem {self.subsystem!r}: expected 'balance' or 'steering'")
-        if len(self.K) != n or len(self.c) != n:
-            raise ValueError(f"{self.subsystem} law: K and c need {n} entries, found {len(self.K)} and {len(self.c)}")
-        if self.switching not in SWITCHING:
-            raise ValueError(f"switching {self.switching!r}: expected one of {', '.join(SWITCHING)}")
-        if self.subsystem == "steering" and len(self.ff) != 3:
-            raise ValueError(f"steering law: ff needs 3 entries, found {len(self.ff)}")
-        if self.Delta <= 0:
-            raise ValueError(f"Delta = {self.Delta}: expected > 0")
-
-    @property
-    def is_linear(self) -> bool:
-        return self.switching == "none" or self.kappa == 0.0
-
-    def as_dict(self) -> dict:
-        return {
-            "subsystem": self.subsystem,
-            "K": list(self.K),
-            "c": list(self.c),
-            "kappa": self.kappa,
-            "switching": self.switching,
-            "Delta": self.Delta,
-            "ff": list(self.ff),
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Law":
-        return cls(
-            subsystem=d["subsystem"],
-            K=tuple(float(v) for v in d["K"]),
-            c=tuple(float(v) for v in d["c"]),
-            kappa=float(d["kappa"]),
-            switching=d["switching"],
-            Delta=float(d["Delta"]),
-            ff=tuple(float(v) for v in d["ff"]),
-        )
+from twsbr.contract import SWITCHING, Actuator, Law
 
 
 def switch(kind: str, s, Delta: float):
@@ -131,7 +77,7 @@ def voltage_to_duty(v, supply_voltage: float, pwm_top: int, duty_limit: int):
     return (np.sign(d) * q).astype(np.int64)
 
 
-def duties(balance: Law, steering: Law | None, x6, ref, actuator: dict, whole: bool = True):
+def duties(balance: Law, steering: Law | None, x6, ref, actuator: Actuator, whole: bool = True):
     """The whole step as the firmware computes it: signed PWM duties ``(duty_l, duty_r)``.
 
     ``x6`` = [theta, psi, dtheta, dpsi, phi, dphi] and ``ref`` = [phi_r, dphi_r,
@@ -141,9 +87,9 @@ def duties(balance: Law, steering: Law | None, x6, ref, actuator: dict, whole: b
     """
     u1 = balance_u1(balance, x6[:4])
     u2 = steering_u2(steering, x6[4], x6[5], ref) if steering is not None else 0.0 * u1
-    v_l, v_r = wheel_voltages(u1, u2, actuator["limit"])
-    args = (actuator["supply_voltage"], actuator["pwm_top"], actuator["duty_limit"])
+    v_l, v_r = wheel_voltages(u1, u2, actuator.limit)
+    args = (actuator.supply_voltage, actuator.pwm_top, actuator.duty_limit)
     if whole:
         return voltage_to_duty(v_l, *args), voltage_to_duty(v_r, *args)
-    per_volt, lim = actuator["pwm_top"] / actuator["supply_voltage"], actuator["duty_limit"]
+    per_volt, lim = actuator.pwm_top / actuator.supply_voltage, actuator.duty_limit
     return np.clip(v_l * per_volt, -lim, lim), np.clip(v_r * per_volt, -lim, lim)

@@ -1,0 +1,324 @@
+"""The one closed loop: a controller sampled every T, its wheel voltages held over the
+period while classical RK4 integrates the nonlinear plant (docs/api.md).
+
+Every closed-loop run of the project goes through :func:`run_loop`: the checks of
+``twsbr synth`` and the Python reference runs (the double-precision law,
+:class:`LawController`), HIL over every link and the in-process firmware (the
+controllers of :mod:`twsbr.hil.controllers`) and the sweeps.  One divergence
+rule, one record (:class:`Run`).
+
+The controller sees the state at ``t_k`` (or, in sensor mode, the raw readings of
+:class:`~twsbr.plant.sensors.SensorModel`) and answers a :class:`Command`; its
+voltages are a zero-order hold over ``[t_k, t_k + T)``, integrated with
+``substeps`` RK4 steps; the disturbances may vary inside the period (they are
+evaluated at the RK4 stage times).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Mapping, Protocol
+
+import numpy as np
+
+from twsbr.contract import Actuator, Law, Plant
+
+from .laws import balance_u1, sliding_variable, steering_u2
+from .model import make_derivative
+from .scenario import Scenario
+from .sensors import SensorModel
+
+PSI_DIVERGED = 100.0  # rad: a run whose |psi| passes this (or whose state is not finite) has diverged
+
+Disturbance = Callable[[float], tuple[float, float]]
+
+
+def no_disturbance(t: float) -> tuple[float, float]:
+    """``(f_u1, d_phi)`` identically zero."""
+    return 0.0, 0.0
+
+
+def rk4_period(f, x: tuple, v_l, v_r, t: float, T: float, substeps: int, disturbance: Disturbance = no_disturbance) -> tuple:
+    """Advance the state by one period ``T`` with ``v_l, v_r`` held.
+
+    Parameters
+    ----------
+    f : callable
+        The plant's derivative, :func:`twsbr.plant.model.make_derivative`.
+    x : tuple of 6
+        State at time ``t``: ``[theta, psi, dtheta, dpsi, phi, dphi]`` (floats, or arrays
+        over a batch of runs).
+    v_l, v_r
+        Wheel voltages held over the period, V.
+    t, T : float
+        Time at the start of the period and the period, s.
+    substeps : int
+        RK4 steps per period (>= 1).
+    disturbance : callable
+        ``t -> (f_u1, d_phi)``: matched balance disturbance in volts of u1 and yaw
+        disturbance in rad/s^2.
+
+    Returns
+    -------
+    tuple of 6
+        State at ``t + T``.
+
+    Raises
+    ------
+    ValueError
+        If ``substeps`` < 1 or ``x`` does not have 6 entries.
+    """
+    if substeps < 1:
+        raise ValueError(f"substeps = {substeps}: expected an integer >= 1")
+    if len(x) != 6:
+        raise ValueError(f"state has {len(x)} entries: expected 6 (theta psi dtheta dpsi phi dphi)")
+    h = T / substeps
+    h2, h6 = h / 2, h / 6
+    x0, x1, x2, x3, x4, x5 = x
+    for i in range(substeps):  # unrolled over the 6 states: this runs once per HIL exchange
+        ts = t + i * h
+        dm = disturbance(ts + h2)
+        a0, a1, a2, a3, a4, a5 = f((x0, x1, x2, x3, x4, x5), v_l, v_r, *disturbance(ts))
+        b0, b1, b2, b3, b4, b5 = f((x0 + h2 * a0, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, x5 + h2 * a5), v_l, v_r, *dm)
+        c0, c1, c2, c3, c4, c5 = f((x0 + h2 * b0, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, x5 + h2 * b5), v_l, v_r, *dm)
+        d0, d1, d2, d3, d4, d5 = f((x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5), v_l, v_r, *disturbance(ts + h))
+        x0 += h6 * (a0 + 2 * b0 + 2 * c0 + d0)
+        x1 += h6 * (a1 + 2 * b1 + 2 * c1 + d1)
+        x2 += h6 * (a2 + 2 * b2 + 2 * c2 + d2)
+        x3 += h6 * (a3 + 2 * b3 + 2 * c3 + d3)
+        x4 += h6 * (a4 + 2 * b4 + 2 * c4 + d4)
+        x5 += h6 * (a5 + 2 * b5 + 2 * c5 + d5)
+    return (x0, x1, x2, x3, x4, x5)
+
+
+def auto_substeps(plant: Plant, T: float) -> int:
+    """RK4 steps per period so that h |lambda_max| <= 0.25 on the linearised plant."""
+    from .model import derived_matrices
+
+    A1, _, A2, _ = derived_matrices(plant)
+    lam = max(np.max(np.abs(np.linalg.eigvals(A1))), np.max(np.abs(np.linalg.eigvals(A2))))
+    return max(1, int(math.ceil(T * lam / 0.25)))
+
+
+# --------------------------------------------------------------------------
+# The controller side
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Observation:
+    """What the controller is given at ``t_k``: the true state (ideal-state mode) or the
+    raw sensor readings (sensor mode), and the steering reference."""
+
+    k: int
+    t: float
+    x: tuple  # [theta, psi, dtheta, dpsi, phi, dphi]
+    ref: tuple  # [phi_r, dphi_r, ddphi_r]
+    raw: Mapping | None  # sensor mode: enc_l, enc_r, gyro_y, acc_x, acc_z
+
+
+class Command:
+    """A controller's answer for one period.  A firmware fills the telemetry fields
+    (``s``, ``faults``, ``status``, ``isr``) as they arrive, possibly one period later."""
+
+    __slots__ = ("v_l", "v_r", "cmd_l", "cmd_r", "duty_l", "duty_r", "s", "faults", "status", "cycles", "isr", "latency")
+
+    def __init__(self, v_l, v_r, cmd_l, cmd_r, duty_l, duty_r, s=0.0, faults=0, status=0, cycles=0, isr=0, latency=None):
+        self.v_l, self.v_r = v_l, v_r  # applied wheel voltages, V
+        self.cmd_l, self.cmd_r = cmd_l, cmd_r  # commanded before the voltage clamp, V
+        self.duty_l, self.duty_r = duty_l, duty_r  # PWM steps (fractional)
+        self.s = s  # balance sliding variable, V s
+        self.faults, self.status = faults, status  # firmware fault and status bits
+        self.cycles, self.isr = cycles, isr  # step duration and longest ISR (CPU cycles; host: ns)
+        self.latency = latency  # real-time mode: s from sample to command, NaN when missed
+
+
+class Controller(Protocol):
+    """The controller side of :func:`run_loop`.  ``balance``, ``steering``, ``target``,
+    ``transport`` and ``realtime`` label the run."""
+
+    balance: str
+    steering: str | None
+    target: str
+    transport: str
+    realtime: bool
+
+    def start(self, obs: Observation) -> None:
+        """Before the first period (a firmware: mode, a first sample, arm)."""
+
+    def step(self, obs: Observation) -> Command:
+        """The command of period ``obs.k``."""
+
+    def finish(self) -> None:
+        """After the last period (a firmware: the telemetry still in flight)."""
+
+
+class LawController:
+    """The double-precision law of :mod:`twsbr.plant.laws` on the true state: the
+    reference the firmware is compared with, and what ``synth`` checks."""
+
+    target, transport, realtime = "python", "none", False
+
+    def __init__(self, balance: Law, steering: Law | None, actuator: Actuator, names: tuple[str, str | None] = ("", None)):
+        self.law_b, self.law_s = balance, steering
+        self.limit = actuator.limit
+        self.per_volt = actuator.pwm_top / actuator.supply_voltage
+        self.balance, self.steering = names
+
+    def start(self, obs: Observation) -> None:
+        pass
+
+    def step(self, obs: Observation) -> Command:
+        x, law_b, limit = obs.x, self.law_b, self.limit
+        s = 0.0 if law_b.is_linear else sliding_variable(law_b, x[:4])
+        u1 = balance_u1(law_b, x[:4])
+        u2 = steering_u2(self.law_s, x[4], x[5], obs.ref) if self.law_s is not None else 0.0
+        cmd_l, cmd_r = 0.5 * (u1 - u2), 0.5 * (u1 + u2)
+        v_l = max(-limit, min(limit, cmd_l))
+        v_r = max(-limit, min(limit, cmd_r))
+        return Command(v_l, v_r, cmd_l, cmd_r, v_l * self.per_volt, v_r * self.per_volt, s)
+
+    def finish(self) -> None:
+        pass
+
+
+# --------------------------------------------------------------------------
+# The record
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Run:
+    """A closed-loop run.  Rows of ``v`` .. ``latency`` apply over ``[t_k, t_k+1)``; after a
+    divergence every row is NaN."""
+
+    scenario: str
+    balance: str
+    steering: str | None
+    target: str
+    transport: str
+    realtime: bool
+    T: float
+    t: np.ndarray  # (N+1,)
+    x: np.ndarray  # (N+1, 6): theta psi dtheta dpsi phi dphi
+    v: np.ndarray  # (N, 2) applied wheel voltages
+    v_cmd: np.ndarray  # (N, 2) commanded before the clamp
+    duty: np.ndarray  # (N, 2) PWM steps (fractional: Q(duty_frac) from a firmware)
+    s: np.ndarray  # (N,) balance sliding variable, V s (0 for linear laws)
+    ref: np.ndarray  # (N+1, 3) phi_r, dphi_r, ddphi_r
+    cycles: np.ndarray  # (N,) step duration reported by the firmware (CPU cycles; host: ns)
+    faults: np.ndarray  # (N,) firmware fault bits
+    status: np.ndarray  # (N,) firmware status bits
+    isr_cycles: np.ndarray  # (N,) longest ISR in the period
+    latency: np.ndarray | None  # (N,) real-time mode: s from sample to command, NaN when missed
+    deadline_misses: int
+    link: Mapping  # receive counters of the harness side
+    wall_time: float  # s the loop took (a report, never an input of the run)
+    diverged_at: int | None  # the period after which the state diverged
+
+    @property
+    def diverged(self) -> bool:
+        return self.diverged_at is not None
+
+
+def diverged(x) -> bool:
+    """The divergence rule: a state that is not finite, or a pitch beyond :data:`PSI_DIVERGED`."""
+    return not all(math.isfinite(c) for c in x) or abs(x[1]) > PSI_DIVERGED
+
+
+def run_loop(plant: Plant, scenario: Scenario, controller: Controller, T: float, substeps: int,
+             sensors: SensorModel | None = None, on_step: Callable[[int], None] | None = None) -> Run:
+    """Run ``scenario`` in closed loop with ``controller`` on the nonlinear plant.
+
+    Parameters
+    ----------
+    plant : Plant
+        The nominal plant; the scenario's ``[plant_change]`` applies from its time on.
+    scenario : Scenario
+        Initial state, duration, reference and disturbances.
+    controller : Controller
+    T : float
+        Sample period, s.
+    substeps : int
+        RK4 steps per period.
+    sensors : SensorModel, optional
+        Sensor mode: the controller gets raw readings of the true state.
+    on_step : callable, optional
+        Called with the number of periods done (a progress display).
+
+    Raises
+    ------
+    ValueError
+        If the scenario's ``x0`` has not 6 entries or its duration is shorter than ``T``.
+    """
+    if len(scenario.x0) != 6:
+        raise ValueError(f"x0 has {len(scenario.x0)} entries: expected 6 (theta psi dtheta dpsi phi dphi)")
+    steps = int(round(scenario.duration / T))
+    if steps < 1:
+        raise ValueError(f"duration = {scenario.duration} s: expected at least one period T = {T} s")
+    change = scenario.changed_plant(plant)
+    f_nominal = make_derivative(plant)
+    f_changed = make_derivative(change[1]) if change else None
+    disturbance = scenario.disturbance
+
+    def f_at(t: float):
+        return f_nominal if change is None or t < change[0] else f_changed
+
+    # rows are kept in Python lists while running (numpy scalars would make the plant's
+    # arithmetic several times slower) and become arrays at the end
+    X: list = [None] * (steps + 1)
+    R: list = [None] * (steps + 1)
+    cmds: list = [None] * steps
+    x = tuple(float(v) for v in scenario.x0)
+    X[0] = x
+    v = (0.0, 0.0)
+
+    def observe(k: int, x, v) -> Observation:
+        tk = k * T
+        r = R[k] = scenario.ref(tk)
+        raw = sensors.read(x, f_at(tk)(x, v[0], v[1], *disturbance(tk))) if sensors is not None else None
+        return Observation(k, tk, x, r, raw)
+
+    t_wall = time.perf_counter()
+    controller.start(observe(0, x, v))
+    last = None
+    for k in range(steps):
+        cmd = cmds[k] = controller.step(observe(k, x, v))
+        v = (cmd.v_l, cmd.v_r)
+        tk = k * T
+        x = X[k + 1] = rk4_period(f_at(tk), x, v[0], v[1], tk, T, substeps, disturbance)
+        if on_step is not None:
+            on_step(k + 1)
+        if diverged(x):
+            last = k
+            break
+    else:
+        R[steps] = scenario.ref(steps * T)
+    controller.finish()
+    wall = time.perf_counter() - t_wall
+    return _record(scenario, controller, T, steps, X, R, cmds, last, wall)
+
+
+def _record(scenario, controller, T, steps, X, R, cmds, last, wall) -> Run:
+    nan6, nan3 = (math.nan,) * 6, (math.nan,) * 3
+    n_done = steps if last is None else last + 1
+    if last is not None:
+        X[last + 1 :] = [nan6] * (steps - last)
+        R[last + 1 :] = [nan3] * (steps - last)
+    done = cmds[:n_done]
+    pad = steps - n_done
+
+    def col(get, dtype=float, fill=math.nan):
+        return np.array([get(c) for c in done] + [fill] * pad, dtype=dtype)
+
+    def pair(a, b):
+        return np.column_stack([col(lambda c: getattr(c, a)), col(lambda c: getattr(c, b))]).reshape(steps, 2)
+
+    latency = col(lambda c: math.nan if c.latency is None else c.latency) if controller.realtime else None
+    return Run(
+        scenario.name, controller.balance, controller.steering, controller.target, controller.transport,
+        controller.realtime, T, np.arange(steps + 1) * T, np.array(X, dtype=float).reshape(steps + 1, 6),
+        pair("v_l", "v_r"), pair("cmd_l", "cmd_r"), pair("duty_l", "duty_r"), col(lambda c: c.s),
+        np.array(R, dtype=float).reshape(steps + 1, 3),
+        col(lambda c: c.cycles, np.int64, 0), col(lambda c: c.faults, np.int64, 0), col(lambda c: c.status, np.int64, 0),
+        col(lambda c: c.isr, np.int64, 0), latency, getattr(controller, "deadline_misses", 0),
+        dict(getattr(controller, "link_counters", dict)()), wall, last,
+    )

@@ -1,0 +1,282 @@
+"""Robot files: TOML in, frozen, validated dataclasses out (docs/robot-file.md).
+
+A robot file holds the physical parameters of Table 1 of the paper (``[plant]``,
+SI units, the paper's symbols as keys), the sample period, the actuator, the
+design parameters of each controller (defaults are the paper's Table 2 and
+section 4) and the fixed-point operating envelope.  Only ``[plant]`` is
+required; every other table falls back to its documented defaults key by key.
+The physical tables share their rules with gains.json (:mod:`twsbr.contract`).
+
+Every problem is reported as :class:`~twsbr.errors.RobotFileError` naming the
+file, the table, the key, what was found and what was expected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from twsbr import resources
+from twsbr.contract import (ACTUATOR, ENVELOPE, FIRMWARE, PLANT, SAFETY, SENSORS, T_FIELD, Actuator, Envelope, Field,
+                            SWITCHING_FUNCTIONS, FrozenMap, Plant, Safety, Selection, Sensors, check_value,
+                            safety_problems)
+from twsbr.errors import RobotFileError
+
+MODEL_MATRICES = ("derived", "printed")
+# the sampled nonlinear check of `synth` integrates at most this many RK4 steps per controller
+MAX_VERIFY_RK4_STEPS = 2_000_000
+
+
+def default_robot() -> Path:
+    """The bundled robot of the paper, robots/paper.toml."""
+    return resources.robot("paper")
+
+
+# --------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------
+def _smc(margin: float, discrete: bool) -> dict[str, Field]:
+    t = {
+        "delta_f": Field("bound on the matched disturbance, V", 0.90, "nonnegative", hi=1e4),
+        "eps0": Field("reaching margin epsilon_0" + (", V" if discrete else ""), 0.10, "positive", hi=1e4),
+    }
+    if discrete:
+        t["q"] = Field("linear rate of the discrete reaching law, 1/s", 10.0, "positive", hi=1e6)
+    t.update({
+        "Delta": Field("boundary layer" + (", V s" if discrete else " of sat/tanh/cont, V s"), 0.05, "positive", hi=1e6),
+        "switching": Field("switching function", "sat", "choice", choices=SWITCHING_FUNCTIONS),
+        "alpha": Field("decay rate of the sliding dynamics, 1/s", 2.0, "nonnegative", hi=1e4),
+        "margin": Field("strictness margin of the LMI", margin, "positive", hi=1.0),
+    })
+    return t
+
+
+def _steering(margin: float, discrete: bool) -> dict[str, Field]:
+    t = {"eta": Field("bound on the matched yaw disturbance, rad/s^2", 50.0, "nonnegative", hi=1e6)}
+    if discrete:
+        t["q"] = Field("linear rate of the discrete reaching law, 1/s", 10.0, "positive", hi=1e6)
+    t.update({
+        "Delta": Field("boundary layer, V s", 0.13, "positive", hi=1e6),
+        "switching": Field("switching function", "sat", "choice", choices=SWITCHING_FUNCTIONS),
+        "alpha": Field("decay rate of the tracking error, 1/s", 3.0, "nonnegative", hi=1e4),
+        "margin": Field("strictness margin of the LMI", margin, "positive", hi=1.0),
+    })
+    return t
+
+
+def _weights(n: int, default: list, what: str) -> Field:
+    return Field(what, default, "list", length=n, item="nonnegative", hi=1e12)
+
+
+DESIGN_TABLES: dict[str, dict[str, Field]] = {
+    "lmi_smc": _smc(1e-3, False),
+    "lmi_smc_d": _smc(1e-6, True),
+    "steering": _steering(1e-3, False),
+    "steering_d": _steering(1e-6, True),
+    "steering_pp": {
+        "poles": Field("closed-loop poles of the yaw tracking error, [re, im] pairs", [[-4.0, 0.0], [-6.0, 0.0]], "poles", length=2),
+    },
+    "steering_lqr": {
+        "Q": _weights(2, [100.0, 1.0], "diagonal of the tracking-error weight"),
+        "R": Field("input weight", 1.0, "positive", lo=1e-12, hi=1e12),
+    },
+    "steering_hinf": {
+        "q": _weights(2, [1.0, 1.0], "performance-output weights on the tracking error"),
+        "rho": Field("attenuation level gamma", 1.0, "positive", lo=1e-9, hi=1e9),
+    },
+    "pole_placement": {
+        "poles": Field("closed-loop poles as [re, im] pairs", [[-1.5, 2.6], [-1.5, -2.6], [-8.0, 0.0], [-10.0, 0.0]], "poles", length=4),
+    },
+    "lqr": {
+        "Q": _weights(4, [1e4, 1.0, 1e4, 1.0], "diagonal of the state weight"),
+        "R": Field("input weight", 1.0, "positive", lo=1e-12, hi=1e12),
+    },
+    "dlqr": {
+        "Q": _weights(4, [1e4, 1.0, 1e4, 1.0], "diagonal of the state weight"),
+        "R": Field("input weight", 1.0, "positive", lo=1e-12, hi=1e12),
+    },
+    "lmi_hinf": {
+        "q": _weights(4, [1.0, 1.0, 1.0, 1.0], "performance-output weights on the state"),
+        "rho": Field("performance-output weight on the input", 1.0, "positive", lo=1e-9, hi=1e9),
+    },
+}
+
+VERIFY: dict[str, Field] = {
+    "x0": Field("initial balance state [theta, psi, dtheta, dpsi] of the sampled check", [0.0, 0.1, 0.3, 0.3], "list",
+                length=4, item="number", lo=-100.0, hi=100.0),
+    "duration": Field("length of the sampled nonlinear check, s", 5.0, "positive", hi=120.0),
+    "psi_tol": Field("|psi| the balance law must reach within duration, rad", 1e-3, "positive", hi=1.0),
+    "substeps": Field("RK4 sub-steps per period T", 10, "integer", lo=1, hi=1000),
+}
+
+TABLES: dict[str, dict[str, Field]] = {
+    "robot": {
+        "name": Field("robot name", "robot", "text"),
+        "description": Field("free text", "", "text"),
+    },
+    "plant": PLANT,
+    "sampling": {"T": T_FIELD},
+    "actuator": ACTUATOR,
+    "model": {
+        "matrices": Field("linear model used for design: 'derived' from [plant], or the paper's 'printed' Eq. 38/39",
+                          "derived", "choice", choices=MODEL_MATRICES),
+    },
+    **DESIGN_TABLES,
+    "envelope": ENVELOPE,
+    "firmware": FIRMWARE,
+    "safety": SAFETY,
+    "sensors": SENSORS,
+    "verify": VERIFY,
+}
+
+
+# --------------------------------------------------------------------------
+# Dataclasses
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Robot:
+    """A validated robot file.  ``design`` maps each design table to its values."""
+
+    name: str
+    description: str
+    plant: Plant
+    T: float
+    actuator: Actuator
+    matrices: str
+    design: Mapping[str, Mapping[str, Any]]
+    envelope: Envelope
+    firmware: Selection
+    safety: Safety
+    sensors: Sensors
+    verify: Mapping[str, Any]
+    source: str  # path of the file, for messages
+    sha256: str  # of the file bytes
+
+    def __hash__(self) -> int:  # the mappings are not hashable: hash the file instead
+        return hash((self.sha256, self.source))
+
+
+# --------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------
+def _table(where: str, raw: Any, schema: dict[str, Field], required: bool) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise RobotFileError(f"{where}: expected a table, found {type(raw).__name__}")
+    unknown = sorted(set(raw) - set(schema))
+    if unknown:
+        raise RobotFileError(f"{where}: unknown key {unknown[0]!r}; expected one of {', '.join(schema)}")
+    out: dict[str, Any] = {}
+    for key, field_ in schema.items():
+        if key in raw:
+            out[key] = check_value(f"{where} {key}", field_, raw[key], RobotFileError)
+        elif field_.default is None or required:
+            raise RobotFileError(f"{where}: missing key {key!r} ({field_.what})")
+        else:
+            out[key] = check_value(f"{where} {key}", field_, field_.default, RobotFileError)
+    return out
+
+
+def parse_robot(text: str, source: str = "<string>") -> Robot:
+    """Parse and validate the text of a robot file.
+
+    Parameters
+    ----------
+    text : str
+        TOML text.
+    source : str
+        Name used in error messages.
+
+    Raises
+    ------
+    RobotFileError
+        On a TOML syntax error, an unknown table or key, a missing ``[plant]`` key,
+        a value outside what the physics allows, safety limits the firmware could not
+        enforce, or a check whose work would be unbounded.
+    """
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RobotFileError(f"{source}: not valid TOML: {exc}") from None
+    unknown = sorted(set(raw) - set(TABLES))
+    if unknown:
+        raise RobotFileError(f"{source}: unknown table [{unknown[0]}]; expected one of " + ", ".join(f"[{t}]" for t in TABLES))
+    if "plant" not in raw:
+        raise RobotFileError(f"{source}: missing table [plant] (Table 1 parameters)")
+    tables = {name: _table(f"{source}: [{name}]", raw.get(name, {}), schema, required=(name == "plant"))
+              for name, schema in TABLES.items()}
+    actuator = Actuator(**tables["actuator"])
+    if actuator.limit > actuator.supply_voltage:
+        raise RobotFileError(
+            f"{source}: [actuator] limit = {actuator.limit}: expected at most "
+            f"supply_voltage = {actuator.supply_voltage} (PWM cannot exceed the supply)"
+        )
+    envelope = Envelope(**tables["envelope"])
+    safety = Safety(**tables["safety"])
+    for key, message in safety_problems(envelope, safety):
+        raise RobotFileError(f"{source}: [safety] {key}: {message}")
+    T = tables["sampling"]["T"]
+    ver = tables["verify"]
+    work = (ver["duration"] + 1.0) / T * ver["substeps"]
+    if work > MAX_VERIFY_RK4_STEPS:
+        raise RobotFileError(f"{source}: [verify] duration = {ver['duration']:g} s at T = {T:g} s with substeps = "
+                             f"{ver['substeps']} is {work:.3g} RK4 steps per controller: expected at most "
+                             f"{MAX_VERIFY_RK4_STEPS:.0e} (shorten the check or use fewer substeps)")
+    return Robot(
+        name=tables["robot"]["name"],
+        description=tables["robot"]["description"],
+        plant=Plant(**tables["plant"]),
+        T=T,
+        actuator=actuator,
+        matrices=tables["model"]["matrices"],
+        design=FrozenMap({name: FrozenMap(tables[name]) for name in DESIGN_TABLES}),
+        envelope=envelope,
+        firmware=Selection(**tables["firmware"]),
+        safety=safety,
+        sensors=Sensors(**tables["sensors"]),
+        verify=FrozenMap(ver),
+        source=source,
+        sha256=hashlib.sha256(text.encode()).hexdigest(),
+    )
+
+
+def load_robot(path: str | Path | None = None) -> Robot:
+    """Read a robot file (default: the bundled ``robots/paper.toml``).
+
+    Raises
+    ------
+    RobotFileError
+        If the file cannot be read, is not UTF-8 or is invalid (see :func:`parse_robot`).
+    """
+    path = Path(path) if path is not None else default_robot()
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise RobotFileError(f"cannot read robot file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise RobotFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    return parse_robot(text, source=str(path))
+
+
+def replace_design(robot: Robot, table: str, **changes: Any) -> Robot:
+    """A copy of ``robot`` with some design parameters of one table replaced.
+
+    Raises
+    ------
+    RobotFileError
+        For an unknown table or key, or a value outside its rule.
+    """
+    if table not in robot.design:
+        raise RobotFileError(f"unknown design table [{table}]; expected one of {', '.join(robot.design)}")
+    schema = TABLES[table]
+    new = dict(robot.design[table])
+    for key, value in changes.items():
+        if key not in schema:
+            raise RobotFileError(f"[{table}]: unknown key {key!r}; expected one of {', '.join(schema)}")
+        raw = [[p.real, p.imag] for p in value] if schema[key].rule == "poles" else value
+        new[key] = check_value(f"[{table}] {key}", schema[key], raw, RobotFileError)
+    design = dict(robot.design)
+    design[table] = FrozenMap(new)
+    return Robot(**{**{f.name: getattr(robot, f.name) for f in fields(robot)}, "design": FrozenMap(design)})

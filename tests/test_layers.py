@@ -1,0 +1,126 @@
+"""The package's layering (docs/api.md): every import goes down the line
+
+    leaf modules (contract, qformat, errors, ...) <- plant <- codegen synthesis <- codegen
+    code generation <- hil <- api, cli
+
+and no two units import each other.  The graph is read from the source (every import
+statement, also those inside functions), not from what happens to be loaded.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+FOLDERS = {"twsbr": "twsbr", "plant": "twsbr.plant", "codegen": "twsbr.codegen", "hil": "twsbr.hil"}
+LEAVES = {"twsbr", "twsbr.errors", "twsbr.qformat", "twsbr.contract", "twsbr.fsutil", "twsbr.resources"}
+SYNTHESIS = {"twsbr.codegen.synth", "twsbr.codegen.verify", "twsbr.codegen.pipeline", "twsbr.codegen.gains",
+             "twsbr.codegen.audit", "twsbr.codegen.paper"}
+LINE = ("leaf", "plant", "synthesis", "codegen", "hil", "front")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for folder, package in FOLDERS.items():
+        for path in (ROOT / folder).glob("*.py"):
+            name = package if path.stem == "__init__" else f"{package}.{path.stem}"
+            out[name] = path
+    return out
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """Every twsbr module a module imports (absolute or relative, anywhere in the file)."""
+    package = name if path.stem == "__init__" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1] + ([base] if base else []))
+            found.add(base)
+            found |= {f"{base}.{a.name}" for a in node.names}
+    return {m for m in found if m == "twsbr" or m.startswith("twsbr.")}
+
+
+def _layer(module: str) -> str:
+    if module in LEAVES:
+        return "leaf"
+    if module.startswith("twsbr.plant"):
+        return "plant"
+    if module in SYNTHESIS or module == "twsbr.codegen":  # the package itself: a docstring, imported by all
+        return "synthesis"
+    if module.startswith("twsbr.codegen"):
+        return "codegen"
+    if module.startswith("twsbr.hil"):
+        return "hil"
+    return "front"  # twsbr.api, twsbr.cli
+
+
+def _unit(module: str) -> str:
+    """A package for plant, codegen and hil; each module of the top package on its own."""
+    parts = module.split(".")
+    return ".".join(parts[:2]) if len(parts) > 1 and parts[1] in ("plant", "codegen", "hil") else module
+
+
+def test_every_import_goes_down_the_line():
+    modules = _modules()
+    assert {"twsbr.contract", "twsbr.plant.loop", "twsbr.codegen.render", "twsbr.hil.session", "twsbr.cli"} <= set(modules)
+    upward = []
+    for name, path in modules.items():
+        for target in _imports(name, path):
+            if target not in modules:
+                continue  # a name imported from a module (from .x import y): the module itself is listed too
+            if LINE.index(_layer(target)) > LINE.index(_layer(name)):
+                upward.append(f"{name} ({_layer(name)}) imports {target} ({_layer(target)})")
+    assert not upward, "imports that go up the layer line:\n  " + "\n  ".join(sorted(upward))
+    for package in ("twsbr.plant", "twsbr.codegen", "twsbr.hil"):  # which is why a package may sit that low
+        assert not _imports(package, modules[package]), f"{package}/__init__.py imports from the package"
+
+
+def test_no_cycle_between_units():
+    modules = _modules()
+    edges: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        for target in _imports(name, path):
+            if target in modules and _unit(target) != _unit(name):
+                edges.setdefault(_unit(name), set()).add(_unit(target))
+    # depth-first search for a back edge
+    state: dict[str, int] = {}
+    cycle: list[str] = []
+
+    def visit(u: str, stack: list[str]) -> bool:
+        state[u] = 1
+        for v in sorted(edges.get(u, ())):
+            if state.get(v) == 1:
+                cycle.extend(stack[stack.index(v):] + [u, v] if v in stack else [u, v])
+                return True
+            if state.get(v) is None and visit(v, stack + [u]):
+                return True
+        state[u] = 2
+        return False
+
+    for u in sorted(edges):
+        if state.get(u) is None and visit(u, []):
+            break
+    assert not cycle, "import cycle between units: " + " -> ".join(cycle)
+
+
+def test_reading_gains_loads_no_solver_and_no_simulator():
+    """The contract is a leaf: loading a gains file imports neither cvxpy, python-control,
+    scipy nor numpy, nor any other layer of the package."""
+    code = ("import sys, json; import twsbr.contract as c; g = c.load_gains(sys.argv[1]); "
+            "print(json.dumps([g.sha256, sorted(sys.modules)]))")
+    proc = subprocess.run([sys.executable, "-c", code, str(ROOT / "firmware/generated/gains.json")],
+                          capture_output=True, text=True, check=True, cwd="/")
+    sha, loaded = json.loads(proc.stdout)
+    heavy = [m for m in loaded if m.split(".")[0] in ("cvxpy", "control", "scipy", "numpy", "matplotlib", "jinja2")]
+    ours = [m for m in loaded if m.startswith("twsbr.") and _layer(m) != "leaf"]
+    assert not heavy and not ours, f"reading gains.json loaded {heavy + ours}"
+    assert sha == __import__("hashlib").sha256((ROOT / "firmware/generated/gains.json").read_bytes()).hexdigest()

@@ -1,0 +1,936 @@
+"""gains.json: the one contract between the Python side and the C side (docs/gains-json.md).
+
+The file's schema as frozen dataclasses: :func:`load_gains` / :func:`parse_gains` read
+and validate a file (every key, type, shape, finiteness and range, with the path of the
+offending key in the message), :meth:`Gains.canonical_bytes` writes it back in the
+canonical form, :attr:`Gains.sha256` is what generated C names as its input.
+
+Canonical form: UTF-8, sorted keys, two-space indent, ``\\n`` line ends, every float
+written with 12 significant digits (so a solver's last-bit noise does not churn the
+file), complex numbers as ``[re, im]``, non-finite numbers as ``null``.
+
+The robot file's physical tables share their rules with this schema (:data:`PLANT`,
+:data:`ACTUATOR`, ...), so a value the robot loader accepts is one the gains loader
+accepts.  Safety limits are checked in the quantised domain the firmware compares in
+(:func:`safety_problems`).
+
+This module imports only the standard library and its sibling leaf modules.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+from . import __version__
+from .errors import GainsFileError, QuantisationError, SelectionError
+from .qformat import BALANCE_STATE, STEERING_STATE, signals_for
+
+SCHEMA = "twsbr-gains/1"
+SIGNIFICANT = 12
+SWITCHING_FUNCTIONS = ("sgn", "sat", "tanh", "cont")
+SWITCHING = ("none",) + SWITCHING_FUNCTIONS  # "none": a linear law
+FAMILIES = ("lmi_smc", "pp", "lqr", "lmi_hinf", "steering")
+SUBSYSTEMS = ("balance", "steering")
+
+CONVENTION = {
+    "u1": "v_l + v_r (balance, common mode; b1 = B1[:, 0])",
+    "u2": "v_r - v_l (steering, differential; b2 = B2[:, 1])",
+    "v_l": "(u1 - u2) / 2",
+    "v_r": "(u1 + u2) / 2",
+    "balance_state": list(BALANCE_STATE),
+    "steering_state": list(STEERING_STATE),
+    "balance_gain": "u1 = -K x",
+    "steering_gain": "u2 = F z + u_r + u_s, z = x2 - x_r (paper's sign); law block: u2 = -K z + ff . r - kappa sw(c . z)",
+    "law": "u = -K x - kappa * sw(c . x) (+ ff . [phi_r, dphi_r, ddphi_r] for steering)",
+}
+
+
+class FrozenMap(Mapping):
+    """A read-only mapping that pickles (the frozen dataclasses travel to worker processes)."""
+
+    __slots__ = ("_d",)
+
+    def __init__(self, items: Mapping | None = None):
+        self._d = dict(items or {})
+
+    def __getitem__(self, key: str) -> Any:
+        return self._d[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._d)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def __repr__(self) -> str:
+        return f"FrozenMap({self._d!r})"
+
+    def __reduce__(self):
+        return FrozenMap, (self._d,)
+
+
+# --------------------------------------------------------------------------
+# Value rules, shared with the robot file
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Field:
+    """One key of a table: its meaning, default (None: required) and validity rule.
+
+    ``rule`` is one of: text, number, positive, nonnegative, integer, choice, bool,
+    list (``length`` numbers, each checked like ``item``), poles (``length`` [re, im]
+    pairs with negative real parts, conjugate-closed).  ``lo``/``hi`` bound numbers
+    and integers (inclusive), so that no value makes the tool's work unbounded.
+    """
+
+    what: str
+    default: Any = None
+    rule: str = "number"
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+    length: int = 0
+    item: str = "number"
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def check_value(where: str, field_: Field, value: Any, error: type[Exception]) -> Any:
+    """Validate one value against its rule and return it normalised (floats, tuples).
+
+    ``where`` names the key in messages ("robots/x.toml: [plant] M", "gains.json: plant.M").
+
+    Raises
+    ------
+    error
+        Naming ``where``, the value found and what was expected.
+    """
+
+    def fail(expected: str) -> Exception:
+        return error(f"{where} = {_show(value)}: expected {expected} ({field_.what})")
+
+    rule = field_.rule
+    if rule == "text":
+        if not isinstance(value, str):
+            raise fail("a string")
+        return value
+    if rule == "bool":
+        if not isinstance(value, bool):
+            raise fail("true or false")
+        return value
+    if rule == "choice":
+        if value not in field_.choices:
+            raise fail("one of " + ", ".join(repr(c) for c in field_.choices))
+        return value
+    if rule in ("number", "positive", "nonnegative"):
+        return _check_number(value, rule, field_, fail)
+    if rule == "integer":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise fail("an integer")
+        lo = 1 if field_.lo is None else field_.lo
+        if value < lo or (field_.hi is not None and value > field_.hi):
+            raise fail(f"an integer in [{lo:g}, {field_.hi:g}]" if field_.hi is not None else f"an integer >= {lo:g}")
+        return value
+    if rule == "list":
+        if not isinstance(value, (list, tuple)) or len(value) != field_.length:
+            raise fail(f"a list of {field_.length} numbers")
+        item = Field(field_.what, rule=field_.item, lo=field_.lo, hi=field_.hi)
+        return tuple(_check_number(v, field_.item, item, fail) for v in value)
+    if rule == "poles":
+        ok = isinstance(value, (list, tuple)) and len(value) == field_.length
+        ok = ok and all(isinstance(p, (list, tuple)) and len(p) == 2 and all(_is_number(c) and math.isfinite(c) for c in p)
+                        for p in value)
+        if not ok:
+            raise fail(f"a list of {field_.length} [re, im] pairs of finite numbers")
+        poles = [complex(float(p[0]), float(p[1])) for p in value]
+        if any(p.real >= 0 for p in poles):
+            raise fail("poles with negative real parts")
+        if any(abs(p) > 1e6 for p in poles):
+            raise fail("poles of magnitude at most 1e6 rad/s")
+        for p in poles:
+            if p.imag != 0 and not any(abs(q - p.conjugate()) < 1e-12 for q in poles):
+                raise fail("complex poles in conjugate pairs")
+        return tuple(poles)
+    raise AssertionError(f"unknown rule {rule}")  # pragma: no cover - schema bug
+
+
+def _check_number(value: Any, rule: str, field_: Field, fail: Callable[[str], Exception]) -> float:
+    if not _is_number(value) or not math.isfinite(value):
+        raise fail("a finite number")
+    value = float(value)
+    if rule == "positive" and value <= 0:
+        raise fail("a value > 0")
+    if rule == "nonnegative" and value < 0:
+        raise fail("a value >= 0")
+    if field_.lo is not None and value < field_.lo or field_.hi is not None and value > field_.hi:
+        lo = "-inf" if field_.lo is None else f"{field_.lo:g}"
+        hi = "inf" if field_.hi is None else f"{field_.hi:g}"
+        raise fail(f"a value in [{lo}, {hi}]")
+    return value
+
+
+# The physical tables.  Bounds are generous for any two-wheeled robot; they exist so that
+# no input drives the model or the solver into overflow or unbounded work.
+PLANT: dict[str, Field] = {
+    "g": Field("gravity acceleration, m/s^2", rule="positive", lo=0.1, hi=100.0),
+    "m": Field("wheel mass, kg", rule="positive", lo=1e-4, hi=1e3),
+    "R": Field("wheel radius, m", rule="positive", lo=1e-3, hi=10.0),
+    "M": Field("body mass, kg", rule="positive", lo=1e-3, hi=1e4),
+    "W": Field("body width, m", rule="positive", lo=1e-3, hi=10.0),
+    "D": Field("body depth, m", rule="positive", lo=1e-3, hi=10.0),
+    "H": Field("body height, m", rule="positive", lo=1e-3, hi=10.0),
+    "Jm": Field("DC motor inertia moment, kg m^2", rule="nonnegative", hi=1.0),
+    "Rm": Field("DC motor resistance, ohm", rule="positive", lo=1e-4, hi=1e4),
+    "Kb": Field("DC motor back-EMF constant, V s/rad", rule="positive", lo=1e-6, hi=100.0),
+    "Kt": Field("DC motor torque constant, N m/A", rule="positive", lo=1e-6, hi=100.0),
+    "n": Field("gear ratio", rule="positive", lo=1e-2, hi=1e5),
+    "fm": Field("friction coefficient between body and DC motor", rule="nonnegative", hi=1e3),
+    "fw": Field("friction coefficient between wheel and floor", rule="nonnegative", hi=1e3),
+}
+PLANT_DERIVED = ("L", "Jw", "Jpsi", "Jphi", "alpha", "beta")
+ACTUATOR: dict[str, Field] = {
+    "supply_voltage": Field("motor supply voltage at 100 % PWM duty, V", 24.0, "positive", hi=1000.0),
+    "limit": Field("largest wheel voltage the controller may command, V", 24.0, "positive", hi=1000.0),
+    # the firmware outputs duty in at least Q3 of a PWM step in an int16
+    "pwm_top": Field("PWM counter TOP: duty resolution in steps", 255, "integer", lo=1, hi=4095),
+}
+ENVELOPE: dict[str, Field] = {
+    "theta": Field("bound on |theta|, rad", 50.0, "positive", hi=1e6),
+    "psi": Field("bound on |psi|, rad", 0.8, "positive", hi=1e6),
+    "dtheta": Field("bound on |dtheta|, rad/s", 60.0, "positive", hi=1e6),
+    "dpsi": Field("bound on |dpsi|, rad/s", 10.0, "positive", hi=1e6),
+    "phi": Field("bound on |phi| and |phi_r|, rad", 10.0, "positive", hi=1e6),
+    "dphi": Field("bound on |dphi| and |dphi_r|, rad/s", 10.0, "positive", hi=1e6),
+    "ddphi": Field("bound on |ddphi_r|, rad/s^2", 10.0, "positive", hi=1e6),
+}
+FIRMWARE: dict[str, Field] = {
+    "balance": Field("balance controller that `make firmware` renders", "lmi_smc", "text"),
+    "steering": Field("steering controller that `make firmware` renders, or 'none'", "steering", "text"),
+}
+SAFETY: dict[str, Field] = {
+    "tip_over": Field("|psi| beyond which the motors are cut and the robot disarms, rad", 0.7, "positive"),
+    "arm_max_pitch": Field("largest |psi| at which arming is accepted, rad", 0.3, "positive"),
+    # the firmware counts periods in 8 bits
+    "link_timeout": Field("periods without a sensor frame before the HIL failsafe cuts the motors", 2, "integer", lo=1, hi=255),
+}
+SENSORS: dict[str, Field] = {
+    "encoder_cpr": Field("encoder ticks per wheel revolution (after the gearbox)", 1320, "integer", lo=1, hi=1_000_000),
+    "gyro_lsb_per_rad_s": Field("gyro scale, LSB per rad/s (MPU-6050 at +-250 deg/s: 7505.75)", 7505.747, "positive", hi=1e7),
+    "acc_lsb_per_g": Field("accelerometer scale, LSB per g (MPU-6050 at +-2 g: 16384)", 16384.0, "positive", hi=1e7),
+    "filter_tau": Field("complementary filter time constant for psi, s", 0.5, "positive", hi=1e3),
+    "rate_tau": Field("low-pass time constant of the encoder rates, s", 0.03, "positive", hi=1e3),
+}
+T_FIELD = Field("controller sample period, s", 0.01, "positive", lo=5e-4, hi=0.1)
+
+
+# --------------------------------------------------------------------------
+# The blocks
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Plant:
+    """Physical parameters of Table 1 (SI units) and the derived constants."""
+
+    g: float
+    m: float
+    R: float
+    M: float
+    W: float
+    D: float
+    H: float
+    Jm: float
+    Rm: float
+    Kb: float
+    Kt: float
+    n: float
+    fm: float
+    fw: float
+
+    @property
+    def L(self) -> float:
+        """Distance of the body's centre of mass from the axle, H/2."""
+        return self.H / 2.0
+
+    @property
+    def Jw(self) -> float:
+        """Wheel inertia moment, m R^2 / 2."""
+        return self.m * self.R**2 / 2.0
+
+    @property
+    def Jpsi(self) -> float:
+        """Body pitch inertia moment, M L^2 / 3."""
+        return self.M * self.L**2 / 3.0
+
+    @property
+    def Jphi(self) -> float:
+        """Body yaw inertia moment, M (W^2 + D^2) / 12."""
+        return self.M * (self.W**2 + self.D**2) / 12.0
+
+    @property
+    def alpha(self) -> float:
+        """Eq. 26: torque per volt at the wheel, n Kt / Rm."""
+        return self.n * self.Kt / self.Rm
+
+    @property
+    def beta(self) -> float:
+        """Eq. 26: back-EMF plus friction damping, n Kt Kb / Rm + fm."""
+        return self.n * self.Kt * self.Kb / self.Rm + self.fm
+
+    def with_changes(self, where: str = "plant", error: type[Exception] = GainsFileError, **changes: float) -> "Plant":
+        """A copy with some parameters replaced, validated like a file's.
+
+        Raises
+        ------
+        error
+            For an unknown parameter or a value outside its rule, naming ``where``.
+        """
+        values = self.as_dict()
+        for key, value in changes.items():
+            if key not in PLANT:
+                raise error(f"{where}: unknown plant parameter {key!r}; expected one of {', '.join(PLANT)}")
+            values[key] = check_value(f"{where} {key}", PLANT[key], value, error)
+        return Plant(**values)
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def document(self) -> dict[str, float]:
+        """The gains file's plant block: the parameters and the derived constants."""
+        return {**self.as_dict(), **{k: getattr(self, k) for k in PLANT_DERIVED}}
+
+
+@dataclass(frozen=True)
+class Actuator:
+    supply_voltage: float
+    limit: float
+    pwm_top: int
+
+    @property
+    def volts_per_lsb(self) -> float:
+        """Wheel voltage of one PWM duty step."""
+        return self.supply_voltage / self.pwm_top
+
+    @property
+    def duty_limit(self) -> int:
+        """Largest |duty| the controller may command (the voltage limit, in steps)."""
+        return min(self.pwm_top, int(math.floor(self.limit / self.volts_per_lsb + 1e-9)))
+
+    def document(self) -> dict:
+        return {"supply_voltage": self.supply_voltage, "limit": self.limit, "pwm_top": self.pwm_top,
+                "duty_limit": self.duty_limit}
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Bounds of the fixed-point operating envelope; the firmware clamps its inputs to them."""
+
+    theta: float
+    psi: float
+    dtheta: float
+    dpsi: float
+    phi: float
+    dphi: float
+    ddphi: float
+
+    def __getitem__(self, name: str) -> float:  # the bound of a signal by its name
+        return getattr(self, name)
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The controller pair `make firmware` renders (``steering = "none"``: no steering law)."""
+
+    balance: str
+    steering: str
+
+    def as_dict(self) -> dict[str, str]:
+        return {"balance": self.balance, "steering": self.steering}
+
+
+@dataclass(frozen=True)
+class Safety:
+    tip_over: float
+    arm_max_pitch: float
+    link_timeout: int
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class Sensors:
+    encoder_cpr: int
+    gyro_lsb_per_rad_s: float
+    acc_lsb_per_g: float
+    filter_tau: float
+    rate_tau: float
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def safety_problems(envelope: Envelope, safety: Safety) -> list[tuple[str, str]]:
+    """What is wrong with the safety limits in the domain the firmware compares in.
+
+    The firmware sees pitch as an int16 in the envelope's Q-format, clamped to the
+    envelope's limit, and compares it with the quantised limits: the tip-over limit
+    must quantise strictly below the clamped maximum (or the clamped pitch never
+    exceeds it and the cut-off cannot fire), and the arming limit strictly below the
+    tip-over limit.  Returns ``(key, message)`` pairs; empty when the limits hold.
+    """
+    try:
+        psi = signals_for(envelope)["psi"]
+    except QuantisationError as exc:
+        return [("psi", str(exc))]
+    lsb = 2.0**-psi.frac
+    tip, arm, lim = psi.to_q(safety.tip_over), psi.to_q(safety.arm_max_pitch), psi.limit_q
+    out = []
+    if tip >= lim:
+        out.append(("tip_over", f"tip_over = {safety.tip_over:g} rad is {tip} LSB of pitch in Q{psi.frac} and the envelope "
+                                f"clamps pitch at {lim} LSB ({envelope.psi:g} rad): the firmware could never see the robot "
+                                f"tip over; expected tip_over <= {(lim - 1) * lsb:.6g} rad (or a wider [envelope] psi)"))
+    elif arm >= tip:
+        out.append(("arm_max_pitch", f"arm_max_pitch = {safety.arm_max_pitch:g} rad is {arm} LSB of pitch in Q{psi.frac}, "
+                                     f"not below tip_over = {safety.tip_over:g} rad ({tip} LSB): expected "
+                                     f"arm_max_pitch <= {(tip - 1) * lsb:.6g} rad"))
+    return out
+
+
+# --------------------------------------------------------------------------
+# Controllers
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Law:
+    """One controller in implementable form, the only thing C and the reference evaluate::
+
+        balance   u1 = -K . x - kappa * sw(c . x)
+        steering  u2 = -K . z + ff . r - kappa * sw(c . z),  z = [phi - phi_r, dphi - dphi_r]
+
+    A linear law has ``kappa = 0`` (or ``switching = "none"``).
+    """
+
+    subsystem: str  # "balance" | "steering"
+    K: tuple[float, ...]
+    c: tuple[float, ...]
+    kappa: float
+    switching: str
+    Delta: float
+    ff: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = 4 if self.subsystem == "balance" else 2
+        if self.subsystem not in SUBSYSTEMS:
+            raise ValueError(f"law subsystem {self.subsystem!r}: expected 'balance' or 'steering'")
+        if len(self.K) != n or len(self.c) != n:
+            raise ValueError(f"{self.subsystem} law: K and c need {n} entries, found {len(self.K)} and {len(self.c)}")
+        if self.switching not in SWITCHING:
+            raise ValueError(f"switching {self.switching!r}: expected one of {', '.join(SWITCHING)}")
+        if len(self.ff) != (3 if self.subsystem == "steering" else 0):
+            raise ValueError(f"{self.subsystem} law: ff needs {3 if self.subsystem == 'steering' else 0} entries, found {len(self.ff)}")
+        if not self.Delta > 0:
+            raise ValueError(f"Delta = {self.Delta}: expected > 0")
+
+    @property
+    def is_linear(self) -> bool:
+        return self.switching == "none" or self.kappa == 0.0
+
+    def as_dict(self) -> dict:
+        return {"subsystem": self.subsystem, "K": list(self.K), "c": list(self.c), "kappa": self.kappa,
+                "switching": self.switching, "Delta": self.Delta, "ff": list(self.ff)}
+
+
+@dataclass(frozen=True)
+class SimSummary:
+    """The nonlinear sampled run of a controller's check at T (None: not finite)."""
+
+    duration: float
+    settle_time: float | None  # first t after which |psi| < psi_tol for the rest of the run
+    band_s: float | None  # max |s| over the last second (quasi-sliding band)
+    ultimate_bound: tuple[float | None, ...]  # max |x_i| over the last second, 6 states
+    peak_command: float | None  # max |commanded wheel voltage| before the clamp, V
+    time_saturated: float | None  # s during which a command exceeded the limit
+    tracking_error: float | None  # steering: max |phi - phi_r| over the second half
+    diverged: bool
+
+    def as_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["ultimate_bound"] = list(self.ultimate_bound)
+        return d
+
+
+@dataclass(frozen=True)
+class Check:
+    """How the controller was checked at T, and why it failed (empty reasons: passed)."""
+
+    criterion: str
+    reasons: tuple[str, ...]
+    equivalent_spectral_radius: float | None
+    sim: SimSummary | None
+    balance_law: str | None = None  # steering checks: the balance law that held the robot up
+
+    def as_dict(self, subsystem: str) -> dict:
+        d = {"criterion": self.criterion, "reasons": list(self.reasons),
+             "equivalent_spectral_radius": self.equivalent_spectral_radius,
+             "sim": self.sim.as_dict() if self.sim else None}
+        if subsystem == "steering":
+            d["balance_law"] = self.balance_law
+        return d
+
+
+@dataclass(frozen=True)
+class LmiCertificate:
+    """An LMI recomputed in numpy from the solver's solution (never the solver's own claim)."""
+
+    max_eig: float  # largest eigenvalue of the LMI (must be < 0)
+    P_min_eig: float  # smallest eigenvalue of P (> 0)
+    inequality: str  # the inequality, in words
+
+    @property
+    def holds(self) -> bool:
+        return self.max_eig < 0 and self.P_min_eig > 0
+
+    def as_dict(self) -> dict:
+        return {"inequality": self.inequality, "max_eig": self.max_eig, "P_min_eig": self.P_min_eig}
+
+
+COMMON_KEYS = ("family", "subsystem", "discrete", "law", "eigenvalues", "eigenvalues_T", "spectral_radius",
+               "stable_at_T", "check", "lmi")
+
+
+@dataclass(frozen=True)
+class Controller:
+    """One controller entry: its law, its verdict at T, and its design's own quantities.
+
+    ``design`` holds the keys that differ by design (``P K poles Q R delta_f ...``,
+    docs/gains-json.md), as read-only numbers, strings and tuples.
+    """
+
+    name: str
+    family: str
+    subsystem: str
+    discrete: bool
+    law: Law
+    eigenvalues: tuple[complex, ...]
+    eigenvalues_T: tuple[complex, ...]
+    spectral_radius: float
+    stable_at_T: bool
+    check: Check
+    lmi: LmiCertificate | None
+    design: Mapping[str, Any] = field(default_factory=lambda: FrozenMap({}))
+
+    def document(self) -> dict:
+        d = {k: _plain(v) for k, v in self.design.items()}
+        d.update({
+            "family": self.family, "subsystem": self.subsystem, "discrete": self.discrete, "law": self.law.as_dict(),
+            "eigenvalues": [[z.real, z.imag] for z in self.eigenvalues],
+            "eigenvalues_T": [[z.real, z.imag] for z in self.eigenvalues_T],
+            "spectral_radius": self.spectral_radius, "stable_at_T": self.stable_at_T,
+            "check": self.check.as_dict(self.subsystem),
+        })
+        if self.lmi is not None:
+            d["lmi"] = self.lmi.as_dict()
+        return d
+
+
+def _plain(v: Any) -> Any:
+    return [_plain(x) for x in v] if isinstance(v, tuple) else v
+
+
+@dataclass(frozen=True)
+class Model:
+    """The decoupled linear subsystems the designs used (B per wheel, Eqs. 32-33) and their ZOH at T."""
+
+    source: str
+    A1: tuple[tuple[float, ...], ...]
+    B1: tuple[tuple[float, ...], ...]
+    A2: tuple[tuple[float, ...], ...]
+    B2: tuple[tuple[float, ...], ...]
+    A1d: tuple[tuple[float, ...], ...]
+    B1d: tuple[tuple[float, ...], ...]
+    A2d: tuple[tuple[float, ...], ...]
+    B2d: tuple[tuple[float, ...], ...]
+
+    SHAPES = {"A1": (4, 4), "B1": (4, 2), "A2": (2, 2), "B2": (2, 2), "A1d": (4, 4), "B1d": (4, 2), "A2d": (2, 2), "B2d": (2, 2)}
+
+    def document(self) -> dict:
+        return {"source": self.source, **{k: [list(r) for r in getattr(self, k)] for k in self.SHAPES}}
+
+
+@dataclass(frozen=True)
+class RobotRef:
+    name: str
+    file: str
+    sha256: str
+
+
+@dataclass(frozen=True)
+class Pair:
+    """The controller pair to emit or run."""
+
+    balance: Controller
+    steering: Controller | None
+
+    @property
+    def names(self) -> tuple[str, str | None]:
+        return self.balance.name, self.steering.name if self.steering else None
+
+
+@dataclass(frozen=True)
+class Gains:
+    """A validated gains.json."""
+
+    generator: str
+    robot: RobotRef
+    T: float
+    convention: Mapping[str, Any]
+    plant: Plant
+    actuator: Actuator
+    envelope: Envelope
+    firmware: Selection
+    safety: Safety
+    sensors: Sensors
+    model: Model
+    controllers: Mapping[str, Controller]
+    failed: Mapping[str, str]
+    source: str = "<gains>"  # where it was read from, for messages; not part of the file
+
+    def document(self) -> dict:
+        """The file's JSON document (not yet canonical)."""
+        return {
+            "schema": SCHEMA,
+            "generator": self.generator,
+            "robot": {"name": self.robot.name, "file": self.robot.file, "sha256": self.robot.sha256},
+            "T": self.T,
+            "convention": dict(self.convention),
+            "plant": self.plant.document(),
+            "actuator": self.actuator.document(),
+            "envelope": self.envelope.as_dict(),
+            "firmware": self.firmware.as_dict(),
+            "safety": self.safety.as_dict(),
+            "sensors": self.sensors.as_dict(),
+            "model": self.model.document(),
+            "controllers": {n: c.document() for n, c in self.controllers.items()},
+            "failed": dict(self.failed),
+        }
+
+    def canonical_bytes(self) -> bytes:
+        return canonical_bytes(self.document())
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.canonical_bytes()).hexdigest()
+
+    def controller(self, name: str) -> Controller:
+        """The entry of controller ``name``.
+
+        Raises
+        ------
+        SelectionError
+            If there is no such controller (saying why, if its design failed).
+        """
+        c = self.controllers.get(name)
+        if c is None:
+            if name in self.failed:
+                raise SelectionError(f"controller {name!r} could not be designed: {self.failed[name]}")
+            raise SelectionError(f"no controller {name!r} in {self.source}; it has {', '.join(self.controllers)}")
+        return c
+
+    def pair(self, balance: str | None = None, steering: str | None = None, force: bool = False) -> Pair:
+        """The controller pair to emit or run: the named ones, or the file's [firmware] selection.
+
+        ``steering = "none"`` means no steering law.  This is the one place a pair is chosen
+        and a controller that fails at T is refused.
+
+        Raises
+        ------
+        SelectionError
+            For an unknown controller, one of the wrong subsystem, or (unless ``force``)
+            one that fails at T, naming why it fails.
+        """
+        b = balance or self.firmware.balance
+        s = steering or self.firmware.steering
+        chosen = []
+        for name, want in ((b, "balance"), (None if s == "none" else s, "steering")):
+            if name is None:
+                chosen.append(None)
+                continue
+            c = self.controller(name)
+            if c.subsystem != want:
+                raise SelectionError(f"{name!r} is a {c.subsystem} controller; expected a {want} controller")
+            if not c.stable_at_T and not force:
+                raise SelectionError(f"{name} fails at T = {self.T:g} s ({'; '.join(c.check.reasons)}); "
+                                     "refusing it (--force uses it anyway)")
+            chosen.append(c)
+        return Pair(chosen[0], chosen[1])
+
+
+# --------------------------------------------------------------------------
+# Canonical form
+# --------------------------------------------------------------------------
+def _clean(obj: Any) -> Any:
+    """Round floats, turn arrays/tuples/complex into JSON values (numpy values by duck typing:
+    this module does not import numpy)."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, bool):
+        return obj
+    if isinstance(obj, int):
+        return int(obj)
+    if isinstance(obj, complex):
+        return [_clean(obj.real), _clean(obj.imag)]
+    if isinstance(obj, float):
+        v = float(obj)
+        if not math.isfinite(v):
+            return None
+        v = float(f"{v:.{SIGNIFICANT}g}")
+        return 0.0 if v == 0 else v  # no "-0.0" in the file
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars (np.bool_, np.int64, np.complex128)
+        return _clean(obj.tolist())
+    return obj
+
+
+def canonical_bytes(doc: dict) -> bytes:
+    """The canonical serialisation of a gains document."""
+    return (json.dumps(_clean(doc), sort_keys=True, indent=2, ensure_ascii=False, allow_nan=False) + "\n").encode()
+
+
+# --------------------------------------------------------------------------
+# Reading and validating
+# --------------------------------------------------------------------------
+class _Reader:
+    """Walks a JSON document; every failure names the key path, what was found and what was expected."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, path: str, expected: str, found: Any = None, missing: bool = False) -> GainsFileError:
+        if missing:
+            return GainsFileError(f"{self.source}: missing key {path!r} ({expected})")
+        return GainsFileError(f"{self.source}: {path} = {_show(found)}: expected {expected}")
+
+    def table(self, doc: Any, path: str, keys=(), what: str = "a table") -> dict:
+        if not isinstance(doc, dict):
+            raise self.fail(path or "top level", "a JSON object", doc)
+        for k in keys:
+            if k not in doc:
+                raise self.fail(f"{path}.{k}" if path else k, what, missing=True)
+        return doc
+
+    def value(self, doc: dict, path: str, key: str, field_: Field) -> Any:
+        where = f"{path}.{key}" if path else key
+        if key not in doc:
+            raise self.fail(where, field_.what, missing=True)
+        return check_value(f"{self.source}: {where}", field_, doc[key], GainsFileError)
+
+    def block(self, doc: dict, key: str, table: dict[str, Field], extra=()) -> dict:
+        raw = self.table(doc.get(key), key) if key in doc else None
+        if raw is None:
+            raise self.fail(key, "a table", missing=True)
+        return {k: self.value(raw, key, k, f) for k, f in table.items()}
+
+    def number(self, v: Any, path: str, nullable: bool = False) -> float | None:
+        if v is None and nullable:
+            return None
+        if not _is_number(v) or not math.isfinite(v):
+            raise self.fail(path, "a finite number" + (" or null" if nullable else ""), v)
+        return float(v)
+
+    def vector(self, v: Any, path: str, n: int | None = None, nullable: bool = False) -> tuple:
+        if not isinstance(v, list) or (n is not None and len(v) != n):
+            raise self.fail(path, f"a list of {n} numbers" if n is not None else "a list of numbers", v)
+        return tuple(self.number(x, f"{path}[{i}]", nullable) for i, x in enumerate(v))
+
+    def matrix(self, v: Any, path: str, rows: int, cols: int) -> tuple:
+        if not isinstance(v, list) or len(v) != rows:
+            raise self.fail(path, f"a {rows}x{cols} matrix (a list of {rows} rows)", v)
+        return tuple(self.vector(r, f"{path}[{i}]", cols) for i, r in enumerate(v))
+
+    def text(self, v: Any, path: str) -> str:
+        if not isinstance(v, str):
+            raise self.fail(path, "a string", v)
+        return v
+
+    def boolean(self, v: Any, path: str) -> bool:
+        if not isinstance(v, bool):
+            raise self.fail(path, "true or false", v)
+        return v
+
+    def complexes(self, v: Any, path: str) -> tuple[complex, ...]:
+        if not isinstance(v, list):
+            raise self.fail(path, "a list of [re, im] pairs", v)
+        return tuple(complex(*self.vector(z, f"{path}[{i}]", 2)) for i, z in enumerate(v))
+
+    def design(self, v: Any, path: str) -> Any:
+        """A design quantity: a finite number, a string, a bool or nested lists of them."""
+        if isinstance(v, (str, bool)):
+            return v
+        if isinstance(v, list):
+            return tuple(self.design(x, f"{path}[{i}]") for i, x in enumerate(v))
+        return self.number(v, path)
+
+
+def _law(r: _Reader, raw: Any, path: str) -> Law:
+    d = r.table(raw, path, ("subsystem", "K", "c", "kappa", "switching", "Delta", "ff"), "part of the law block")
+    subsystem = d["subsystem"]
+    if subsystem not in SUBSYSTEMS:
+        raise r.fail(f"{path}.subsystem", "'balance' or 'steering'", subsystem)
+    n = 4 if subsystem == "balance" else 2
+    kappa = r.number(d["kappa"], f"{path}.kappa")
+    if kappa < 0:
+        raise r.fail(f"{path}.kappa", "a value >= 0 (the switching amplitude)", kappa)
+    if d["switching"] not in SWITCHING:
+        raise r.fail(f"{path}.switching", "one of " + ", ".join(SWITCHING), d["switching"])
+    Delta = r.number(d["Delta"], f"{path}.Delta")
+    if not Delta > 0:
+        raise r.fail(f"{path}.Delta", "a value > 0 (the boundary layer)", Delta)
+    return Law(subsystem, r.vector(d["K"], f"{path}.K", n), r.vector(d["c"], f"{path}.c", n), kappa, d["switching"], Delta,
+               r.vector(d["ff"], f"{path}.ff", 3 if subsystem == "steering" else 0))
+
+
+def _sim(r: _Reader, raw: Any, path: str) -> SimSummary | None:
+    if raw is None:
+        return None
+    keys = ("duration", "settle_time", "band_s", "ultimate_bound", "peak_command", "time_saturated", "tracking_error", "diverged")
+    d = r.table(raw, path, keys, "part of the nonlinear check's summary")
+    return SimSummary(
+        r.number(d["duration"], f"{path}.duration"),
+        *(r.number(d[k], f"{path}.{k}", nullable=True) for k in ("settle_time", "band_s")),
+        r.vector(d["ultimate_bound"], f"{path}.ultimate_bound", 6, nullable=True),
+        *(r.number(d[k], f"{path}.{k}", nullable=True) for k in ("peak_command", "time_saturated", "tracking_error")),
+        r.boolean(d["diverged"], f"{path}.diverged"),
+    )
+
+
+def _controller(r: _Reader, name: str, raw: Any) -> Controller:
+    path = f"controllers.{name}"
+    d = r.table(raw, path, ("family", "subsystem", "discrete", "law", "eigenvalues", "eigenvalues_T", "spectral_radius",
+                            "stable_at_T", "check"), "part of every controller entry")
+    if d["family"] not in FAMILIES:
+        raise r.fail(f"{path}.family", "one of " + ", ".join(FAMILIES), d["family"])
+    if d["subsystem"] not in SUBSYSTEMS:
+        raise r.fail(f"{path}.subsystem", "'balance' or 'steering'", d["subsystem"])
+    law = _law(r, d["law"], f"{path}.law")
+    if law.subsystem != d["subsystem"]:
+        raise r.fail(f"{path}.law.subsystem", f"{d['subsystem']!r}, the entry's subsystem", law.subsystem)
+    rho = r.number(d["spectral_radius"], f"{path}.spectral_radius")
+    if rho < 0:
+        raise r.fail(f"{path}.spectral_radius", "a value >= 0", rho)
+    ch = r.table(d["check"], f"{path}.check", ("criterion", "reasons", "equivalent_spectral_radius", "sim"), "part of the check")
+    reasons = ch["reasons"]
+    if not isinstance(reasons, list) or not all(isinstance(x, str) for x in reasons):
+        raise r.fail(f"{path}.check.reasons", "a list of strings", reasons)
+    check = Check(r.text(ch["criterion"], f"{path}.check.criterion"), tuple(reasons),
+                  r.number(ch["equivalent_spectral_radius"], f"{path}.check.equivalent_spectral_radius", nullable=True),
+                  _sim(r, ch["sim"], f"{path}.check.sim"),
+                  (r.text(ch["balance_law"], f"{path}.check.balance_law") if ch.get("balance_law") is not None else None))
+    lmi = None
+    if "lmi" in d:
+        lm = r.table(d["lmi"], f"{path}.lmi", ("inequality", "max_eig", "P_min_eig"), "part of the LMI certificate")
+        lmi = LmiCertificate(r.number(lm["max_eig"], f"{path}.lmi.max_eig"), r.number(lm["P_min_eig"], f"{path}.lmi.P_min_eig"),
+                             r.text(lm["inequality"], f"{path}.lmi.inequality"))
+    design = {k: r.design(v, f"{path}.{k}") for k, v in d.items() if k not in COMMON_KEYS}
+    return Controller(name, d["family"], d["subsystem"], r.boolean(d["discrete"], f"{path}.discrete"), law,
+                      r.complexes(d["eigenvalues"], f"{path}.eigenvalues"), r.complexes(d["eigenvalues_T"], f"{path}.eigenvalues_T"),
+                      rho, r.boolean(d["stable_at_T"], f"{path}.stable_at_T"), check, lmi, FrozenMap(design))
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+TOP_KEYS = ("schema", "generator", "robot", "T", "convention", "plant", "actuator", "envelope", "firmware", "safety",
+            "sensors", "model", "controllers", "failed")
+
+
+def parse_gains(text: str, source: str = "<string>") -> Gains:
+    """Parse and validate the text of a gains.json.
+
+    Raises
+    ------
+    GainsFileError
+        If it is not JSON, has another schema, or any key is missing, of the wrong type,
+        shape or range, or not finite; the message names the key's path.
+    """
+    r = _Reader(source)
+    try:
+        doc = json.loads(text, parse_constant=_reject_constant)
+    except ValueError as exc:  # JSONDecodeError is a ValueError
+        raise GainsFileError(f"{source}: not valid JSON: {exc}") from None
+    r.table(doc, "")
+    if doc.get("schema") != SCHEMA:
+        raise GainsFileError(f"{source}: schema {doc.get('schema')!r}: expected {SCHEMA!r}")
+    for key in TOP_KEYS:
+        if key not in doc:
+            raise r.fail(key, "a top-level key of every gains file", missing=True)
+    rb = r.table(doc["robot"], "robot", ("name", "file", "sha256"))
+    robot = RobotRef(*(r.text(rb[k], f"robot.{k}") for k in ("name", "file", "sha256")))
+    T = r.value(doc, "", "T", T_FIELD)
+    plant_raw = r.table(doc["plant"], "plant", tuple(PLANT) + PLANT_DERIVED, "a plant parameter")
+    plant = Plant(**{k: r.value(plant_raw, "plant", k, f) for k, f in PLANT.items()})
+    for k in PLANT_DERIVED:
+        r.number(plant_raw[k], f"plant.{k}")
+    actuator = Actuator(**r.block(doc, "actuator", ACTUATOR))
+    act_raw = r.table(doc["actuator"], "actuator", ("duty_limit",), "the duty limit in PWM steps")
+    if actuator.limit > actuator.supply_voltage:
+        raise r.fail("actuator.limit", f"at most supply_voltage = {actuator.supply_voltage:g} V", actuator.limit)
+    if act_raw["duty_limit"] != actuator.duty_limit:
+        raise r.fail("actuator.duty_limit", f"{actuator.duty_limit}, floor(limit / supply_voltage * pwm_top)", act_raw["duty_limit"])
+    envelope = Envelope(**r.block(doc, "envelope", ENVELOPE))
+    firmware = Selection(**r.block(doc, "firmware", FIRMWARE))
+    safety = Safety(**r.block(doc, "safety", SAFETY))
+    for key, message in safety_problems(envelope, safety):
+        raise GainsFileError(f"{source}: safety.{key}: {message}")
+    sensors = Sensors(**r.block(doc, "sensors", SENSORS))
+    md = r.table(doc["model"], "model", ("source",) + tuple(Model.SHAPES), "a model matrix")
+    if md["source"] not in ("derived", "printed"):
+        raise r.fail("model.source", "'derived' or 'printed'", md["source"])
+    model = Model(md["source"], *(r.matrix(md[k], f"model.{k}", *shape) for k, shape in Model.SHAPES.items()))
+    ctrl = r.table(doc["controllers"], "controllers")
+    controllers = {name: _controller(r, name, entry) for name, entry in ctrl.items()}
+    failed = r.table(doc["failed"], "failed")
+    for name, why in failed.items():
+        r.text(why, f"failed.{name}")
+    convention = r.table(doc["convention"], "convention")
+    return Gains(r.text(doc["generator"], "generator"), robot, T, FrozenMap(convention), plant, actuator, envelope,
+                 firmware, safety, sensors, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
+
+
+def load_gains(path: str | Path) -> Gains:
+    """Read and validate a gains.json file (see :func:`parse_gains`).
+
+    Raises
+    ------
+    GainsFileError
+        If the file cannot be read, is not UTF-8, or is invalid.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise GainsFileError(f"cannot read gains file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise GainsFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    return parse_gains(text, str(path))
+
+
+def gains_from_document(doc: dict, source: str = "<synthesis>") -> Gains:
+    """The Gains a reader of the written file would see: canonicalised (12 digits), then validated."""
+    return parse_gains(canonical_bytes(doc).decode(), source)
+
+
+GENERATOR = f"twsbr {__version__}"
