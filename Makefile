@@ -45,6 +45,7 @@ flash: setup                    ## build the .hex and flash it: make flash PORT=
 bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr
 	$(PY) bench/bench_step.py
 	$(PY) bench/bench_hil.py
+	$(PY) bench/bench_sweep.py
 
 test: setup                     ## the test suite
 	$(PY) -m pytest -q

@@ -55,7 +55,7 @@ def main() -> int:
     for transport, endpoint in (("serial", "pty"), ("serial", "tcp"), ("can", "pty")):
         runs, void = [], []
         for _ in range(RUNS):
-            target = HostTarget(work / "firmware", work / "build", transport, endpoint, exe=exe)
+            target = HostTarget(work / "firmware", transport, endpoint, exe=exe)
             link = target.start()
             before = cpu_ticks()
             try:

@@ -1,17 +1,29 @@
 """Stage ``build``: compile the generated controller and the firmware for each target.
 
-The same C sources build for the host (gcc), the ATmega328P (avr-gcc) and a
-Cortex-M3 (arm-none-eabi-gcc), always with ``-std=c99 -Wall -Wextra -Werror
--pedantic``.  Compiler output is captured and raised as :class:`BuildError`.
+The same C sources build for the host (gcc), the in-process SIL library, the
+ATmega328P (avr-gcc) and a Cortex-M3 (arm-none-eabi-gcc), always with ``-std=c99
+-Wall -Wextra -Werror -pedantic``.  Compiler output is captured and raised as
+:class:`BuildError`.
+
+The images a run needs (host firmware, SIL library, AVR image, simavr harness) are
+cached (:func:`cached`): the key is the SHA-256 of every source that goes in (the
+generated files name their inputs' hash in their headers; the hand-written firmware is
+hashed too), the flags and the compiler's version, so an unchanged firmware is built
+once, whatever directory it was rendered into.  ``twsbr build`` always builds.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import os
 import re
 import shutil
 import subprocess
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from twsbr import resources
 from twsbr.errors import TwsbrError
@@ -148,13 +160,17 @@ def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_f
         o = out_dir / (src.stem + ".o")
         run(base + AVR_SIZE_FLAGS + ["-c", str(src), "-o", str(o)], f"avr-gcc of {src.name}")
         objs.append(o)
-    stem = "twsbr_fw_avr" + ("_can" if link == "can" else "") + ("_float" if use_float else "")
+    stem = _avr_stem(link, use_float)
     elf = out_dir / f"{stem}.elf"
     run(base + AVR_SIZE_FLAGS + ["-Wl,--gc-sections", *map(str, objs), "-lm", "-o", str(elf)], "avr-gcc link")
     hexf = out_dir / f"{stem}.hex"
     run([tool("avr-objcopy"), "-O", "ihex", "-R", ".eeprom", str(elf), str(hexf)], "avr-objcopy")
     flash, ram = _size("avr-size", elf)
     return Image(stem.removeprefix("twsbr_fw_").replace("_", "-"), elf, hexf, flash, ram)
+
+
+def _avr_stem(link: str, use_float: bool) -> str:
+    return "twsbr_fw_avr" + ("_can" if link == "can" else "") + ("_float" if use_float else "")
 
 
 def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:
@@ -186,6 +202,22 @@ def build_avr_program(gen_dir: Path, sources: list, out: Path, with_float: bool 
     return out
 
 
+def build_sil_library(gen_dir: Path, out_dir: Path) -> Path:
+    """The in-process firmware (SIL): controller, estimator and runtime as a shared library
+    with the SIL entry points (firmware/sil/twsbr_sil.h), for ctypes."""
+    gen_dir = Path(gen_dir)
+    _check_generated(gen_dir)
+    out = Path(out_dir) / "libtwsbr_sil.so"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sil = FIRMWARE / "sil"
+    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_proto.c", FIRMWARE / "src/twsbr_runtime.c",
+            FIRMWARE / "src/twsbr_estimator.c", FIRMWARE / CTRL_VARIANTS["fixed"][1], sil / "twsbr_sil.c", sil / "hal_sil.c"]
+    cmd = [tool("gcc"), *STRICT, *HOST_EXTRA, "-O2", "-shared", "-fPIC", f"-DTWSBR_LINK_KIND={LINKS['serial']}",
+           *_includes(gen_dir), f"-I{sil}", *map(str, srcs), "-o", str(out)]
+    run(cmd, "SIL library")
+    return out
+
+
 def build_sim_tools(out_dir: Path) -> tuple[Path, Path]:
     """Our libsimavr harness: the shared library (ctypes) and the command-line runner."""
     out_dir = Path(out_dir)
@@ -198,3 +230,76 @@ def build_sim_tools(out_dir: Path) -> tuple[Path, Path]:
     run([gcc, *flags, "-shared", "-fPIC", str(sim / "twsbr_sim.c"), *SIMAVR_LIBS, "-o", str(lib)], "simavr harness library")
     run([gcc, *flags, str(sim / "twsbr_sim.c"), str(sim / "twsbr_sim_main.c"), *SIMAVR_LIBS, "-o", str(exe)], "simavr runner")
     return lib, exe
+
+
+# --------------------------------------------------------------------------
+# the build cache
+# --------------------------------------------------------------------------
+def cache_root() -> Path:
+    """``$XDG_CACHE_HOME/twsbr/build`` (default ``~/.cache/twsbr/build``); delete it at will."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "twsbr" / "build"
+
+
+@functools.lru_cache(maxsize=None)
+def _compiler_version(name: str) -> str:
+    return run([tool(name), "--version"], f"{name} --version").splitlines()[0]
+
+
+def _tree_files(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in (".c", ".h", ".ld")
+                  and "generated" not in p.relative_to(root).parts)
+
+
+def cached(kind: str, gen_dir: Path | None, compiler: str, make: Callable[[Path], object], artifact: str) -> Path:
+    """The artifact ``make(out_dir)`` builds, from the cache when its inputs were built before.
+
+    The key covers ``kind`` (which build, with its flags), the compiler's version, the
+    generated sources in ``gen_dir`` and every hand-written firmware source.  A build
+    goes to a temporary directory first and is renamed into place, so two processes
+    building the same image at once cannot see half of one.
+    """
+    h = hashlib.sha256(f"{kind}\0{_compiler_version(compiler)}\0".encode())
+    sources = ([] if gen_dir is None else sorted(p for p in Path(gen_dir).iterdir() if p.suffix in (".c", ".h")))
+    for p in sources + _tree_files(FIRMWARE):
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    final = cache_root() / f"{kind}-{h.hexdigest()[:32]}"
+    if (final / artifact).is_file():
+        return final / artifact
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{kind}-", dir=final.parent))
+    try:
+        make(tmp)
+        try:
+            os.replace(tmp, final)
+        except OSError:  # another process put it there first: use theirs
+            shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final / artifact
+
+
+def host_firmware(gen_dir: Path, sanitize: bool = False) -> Path:
+    """:func:`build_host_firmware`, cached."""
+    name = "twsbr_fw_host_san" if sanitize else "twsbr_fw_host"
+    return cached(name, gen_dir, "gcc", lambda d: build_host_firmware(gen_dir, d, sanitize), name)
+
+
+def sil_library(gen_dir: Path) -> Path:
+    """:func:`build_sil_library`, cached."""
+    return cached("sil", gen_dir, "gcc", lambda d: build_sil_library(gen_dir, d), "libtwsbr_sil.so")
+
+
+def avr_firmware(gen_dir: Path, link: str = "serial", use_float: bool = False) -> Image:
+    """:func:`build_avr_firmware`, cached."""
+    stem = _avr_stem(link, use_float)
+    elf = cached(stem, gen_dir, "avr-gcc", lambda d: build_avr_firmware(gen_dir, d, link, use_float), f"{stem}.elf")
+    flash, ram = _size("avr-size", elf)
+    return Image(stem.removeprefix("twsbr_fw_").replace("_", "-"), elf, elf.with_suffix(".hex"), flash, ram)
+
+
+def sim_tools() -> tuple[Path, Path]:
+    """:func:`build_sim_tools`, cached."""
+    lib = cached("simavr", None, "gcc", build_sim_tools, "libtwsbr_sim.so")
+    return lib, lib.parent / "twsbr_sim"

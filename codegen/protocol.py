@@ -45,6 +45,7 @@ class Message:
     direction: str  # "host" (plant/harness -> firmware) or "fw" (firmware -> harness)
     fields: tuple[tuple[str, str], ...]
     doc: str
+    hello: bool = False  # the peer's first message: accepted whatever its sequence number, which restarts the window
 
     @property
     def size(self) -> int:
@@ -62,9 +63,12 @@ SCHEMA: tuple[Message, ...] = (
             "sensor mode: accelerometer (raw LSB); must follow raw_a with the next seq"),
     Message("reference", 0x05, "host", (("phi_r", "i16"), ("dphi_r", "i16"), ("ddphi_r", "i16")),
             "steering reference (Q-formats of twsbr_params.h), held until the next one"),
-    Message("arm", 0x06, "host", (("arm", "u8"),), "1 arms (if no fault and |psi| small), 0 disarms"),
-    Message("mode", 0x07, "host", (("mode", "u8"),), "0 lockstep, 1 real-time, 2 standalone; disarms"),
+    Message("arm", 0x06, "host", (("arm", "u8"),), "1 arms (if no fault and |psi| small), 0 disarms; any other value is refused"),
+    Message("mode", 0x07, "host", (("mode", "u8"),),
+            "0 lockstep, 1 real-time, 2 standalone; disarms; the harness's hello: restarts the sequence window", hello=True),
     Message("heartbeat_host", 0x08, "host", (("status", "u8"),), "keeps the link alive without data"),
+    Message("advance", 0x09, "host", (("periods", "u8"),),
+            "lockstep: this many periods pass without a sample; the link-loss watchdog counts them"),
     Message("command", 0x10, "fw", (("ack", "u8"), ("duty_l", "i16"), ("duty_r", "i16"), ("cycles", "u16")),
             "wheel duties of the step answering sensor sample ack; cycles the step took"),
     Message("telemetry", 0x11, "fw", (("ack", "u8"), ("sigma", "i16"), ("status", "u8"), ("faults", "u8"), ("isr_cycles", "u16")),

@@ -277,6 +277,7 @@ def protocol_context() -> dict:
                 "direction_doc": "harness -> firmware" if m.direction == "host" else "firmware -> harness",
                 "doc": m.doc,
                 "fields": fields,
+                "hello": m.hello,
             }
         )
     return {

@@ -1,9 +1,10 @@
 """Batches of HIL runs on the available cores: the paper's results section
-(:func:`reproduce`) and Monte Carlo robustness sweeps (:func:`sweep`).
+(:func:`reproduction_plan`, :func:`run_batch`).  (Sweeps are batched differently:
+:mod:`twsbr.hil.sweep`.)
 
 A batch is a list of groups; a group is one controller pair rendered and built
 once, then run on several scenarios.  Groups are independent, so they go to a
-process pool (or, for a sweep, to a Dask cluster with the same function).
+process pool.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ import dataclasses
 import os
 import sys
 import tempfile
-import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from twsbr import resources
-from twsbr.codegen.build import build_avr_firmware, build_host_firmware
+from twsbr.codegen.build import avr_firmware, host_firmware
 from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
 from twsbr.contract import SWITCHING_FUNCTIONS, Gains
-from twsbr.errors import QuantisationError, TwsbrError
+from twsbr.errors import QuantisationError
 from twsbr.plant.robot import Robot, replace_design
 from twsbr.plant.scenario import Scenario, load_scenario
 
@@ -107,11 +107,11 @@ def run_group(group: Group) -> list[Result]:
             return [_void(group, sc, f"no firmware: {exc}") for sc in group.scenarios]
         gen = render(gains, fp, work / "firmware").dir
         if group.target == "simavr":
-            image = build_avr_firmware(gen, work / "avr")
-            make = lambda: SimavrTarget(gen, work / "avr", gains.T, image=image)  # noqa: E731
+            image = avr_firmware(gen)
+            make = lambda: SimavrTarget(gen, gains.T, image=image)  # noqa: E731
         else:
-            exe = build_host_firmware(gen, work / "host")
-            make = lambda: HostTarget(gen, work / "host", exe=exe)  # noqa: E731
+            exe = host_firmware(gen)
+            make = lambda: HostTarget(gen, exe=exe)  # noqa: E731
         out = []
         for sc in group.scenarios:
             tgt = make()
@@ -129,11 +129,9 @@ def run_group(group: Group) -> list[Result]:
 
 
 def default_workers(target: str) -> int:
-    """Parallel runs that keep every process on its own core: a host run is two busy
-    processes (harness + firmware; the firmware's link-loss watchdog counts real
-    periods and voids a run whose harness is descheduled for 20 ms), a simavr run one."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores // 2) if target == "host" else cores  # simavr and python: one process per run
+    """One run per core (lockstep runs do not care how busy the machine is: a host run is two
+    processes, but only one of them computes at a time)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def run_batch(groups: list[Group], workers: int | None = None, progress: bool | None = None) -> list[Result]:
@@ -188,38 +186,3 @@ def reproduction_plan(robot: Robot, target: str = "host", controllers=None, dura
             groups.append(Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering",
                                 (conds[0],), target, force=True))
     return gains, groups
-
-
-def sweep_plan(gains: Gains, controller: str, steering: str | None, ranges: dict, n: int, seed: int,
-               scenario: Scenario, target: str = "host", per_group: int = 25) -> tuple[list[Group], np.ndarray]:
-    """N scenarios with plant parameters drawn uniformly from ``ranges`` (relative factors),
-    the controller designed for the nominal robot (gains unchanged)."""
-    rng = np.random.default_rng(seed)
-    names = sorted(ranges)
-    draws = np.column_stack([rng.uniform(*ranges[k], n) for k in names]) if names else np.ones((n, 0))
-    scs = []
-    for i, row in enumerate(draws):
-        scs.append(dataclasses.replace(scenario, name=f"{scenario.name}#{i}", change_at=0.0,
-                                       change_scale={k: float(v) for k, v in zip(names, row)}, change_set={}))
-    groups = [Group(f"sweep/{i // per_group}", gains, controller, steering, tuple(scs[i : i + per_group]), target)
-              for i in range(0, n, per_group)]
-    return groups, draws
-
-
-def sweep(gains: Gains, controller: str, steering: str | None, ranges: dict, n: int, seed: int, scenario: Scenario,
-          workers: int | None = None, target: str = "host", dask_address: str | None = None, progress: bool | None = None):
-    """Run a sweep locally (process pool) or on a Dask cluster; returns (results, draws, seconds)."""
-    groups, draws = sweep_plan(gains, controller, steering, ranges, n, seed, scenario, target)
-    t0 = time.perf_counter()
-    if dask_address:
-        try:
-            from dask.distributed import Client
-        except ImportError:
-            raise TwsbrError("--dask needs the optional extra: pip install 'twsbr[dask]'") from None
-        client = Client(dask_address)
-        results = [r for rs in client.gather(client.map(run_group, groups)) for r in rs]
-    else:
-        results = run_batch(groups, workers, progress)
-    order = {f"{scenario.name}#{i}": i for i in range(n)}
-    results.sort(key=lambda r: order.get(r.scenario, 0))
-    return results, draws, time.perf_counter() - t0

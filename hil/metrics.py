@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from twsbr.codegen.protocol import FAULTS
+
 WEIGHTS = (0.3, 0.5, 0.2)
 
 
@@ -91,3 +93,32 @@ def per(cwpei_values) -> float:
     if not vals or max(vals) == 0:
         return float("nan")
     return abs(max(vals) - min(vals)) / max(vals)
+
+
+OUTCOMES = ("balanced", "not settled", "fell", "cut off", "void")
+BALANCED_PSI = 0.01  # rad: the largest |psi| over a run's last second that counts as balanced
+
+
+def faults_seen(run) -> list[str]:
+    """The names of the firmware fault bits raised at any period of the run."""
+    bits = int(np.bitwise_or.reduce(run.faults)) if len(run.faults) else 0
+    return [name for name, bit in FAULTS.items() if bits & bit]
+
+
+def outcome(run, metrics: dict, tip_over: float) -> str:
+    """The verdict of a completed run (a run that could not complete is ``void``):
+
+    * ``fell``: the state diverged, or |psi| passed the tip-over limit;
+    * ``cut off``: the firmware's safety logic cut the motors (tip-over or link-loss
+      fault) although the robot did not fall;
+    * ``not settled``: |psi| over the last second stayed at or above :data:`BALANCED_PSI`;
+    * ``balanced``: none of these.
+    """
+    psi = run.x[:, 1]
+    if metrics["diverged"] or not np.all(np.isfinite(psi)) or np.max(np.abs(psi)) > tip_over:
+        return "fell"
+    if set(faults_seen(run)) & {"tip_over", "link_loss"}:
+        return "cut off"
+    if metrics["final_abs_psi"] >= BALANCED_PSI:
+        return "not settled"
+    return "balanced"

@@ -148,12 +148,15 @@ def decode_fields(msg: Message, data: bytes) -> dict:
 
 
 class SeqWindow:
-    """Accept a sequence number only if newer than the last (mod 256, window of 127)."""
+    """Accept a sequence number only if newer than the last (mod 256, window of 127); a
+    hello message (:attr:`Message.hello`) restarts the window."""
 
     def __init__(self) -> None:
         self.last: int | None = None
 
-    def accept(self, seq: int) -> bool:
+    def accept(self, seq: int, msg: Message) -> bool:
+        if msg.hello:
+            self.last = None
         if self.last is not None and not 1 <= ((seq - self.last) & 0xFF) <= 127:
             return False
         self.last = seq
@@ -237,7 +240,7 @@ class Parser:
         if any(body[2 + msg.size :]):
             c.bad_padding += 1
             return None
-        if not self.window.accept(body[1]):
+        if not self.window.accept(body[1], msg):
             c.stale_seq += 1
             return None
         c.ok += 1
@@ -271,7 +274,7 @@ class CanDecoder:
         if len(data) != 1 + msg.size:
             c.bad_length += 1
             return None
-        if not self.window.accept(data[0]):
+        if not self.window.accept(data[0], msg):
             c.stale_seq += 1
             return None
         c.ok += 1

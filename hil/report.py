@@ -46,13 +46,16 @@ BALANCE_PANELS = [
 ]
 
 
+def _figure(figsize, rows: int, cols: int):
+    """A bare matplotlib Figure: no pyplot, no global state (a run's PNG is on the command's path)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(rows, cols, squeeze=False)
+
+
 def _figure_balance(runs: dict, title: str):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(3, 2, figsize=(11, 9))
+    fig, ax = _figure((11, 9), 3, 2)
     for a, (label, get) in zip(ax.ravel(), BALANCE_PANELS):
         for name, r in runs.items():
             tt, yy = get(r)
@@ -62,17 +65,13 @@ def _figure_balance(runs: dict, title: str):
         a.grid(alpha=0.3)
     ax[0, 0].legend(fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.06, top=0.92, hspace=0.45, wspace=0.2)
     return fig
 
 
 def _figure_steering(runs: dict, title: str):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    fig, ax = _figure((11, 4), 1, 2)
+    ax = ax[0]
     first = next(iter(runs.values()))
     ax[0].plot(first.t, first.ref[:, 0], "k--", label="phi_r = sin t", lw=1)
     ax[1].plot(first.t, first.ref[:, 1], "k--", label="dphi_r = cos t", lw=1)
@@ -86,16 +85,18 @@ def _figure_steering(runs: dict, title: str):
         a.set_xlabel("t [s]", fontsize=8)
         a.legend(fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.06, right=0.98, bottom=0.13, top=0.85, wspace=0.2)
     return fig
 
 
 def png_bytes(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
+    """The figure as PNG bytes, without a timestamp or version (byte-reproducible)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
-    plt.close(fig)
+    if getattr(fig.canvas, "manager", None) is not None:  # made with pyplot: let it go
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
     return buf.getvalue()
 
 
@@ -104,16 +105,19 @@ def plot_runs(runs: dict, title: str, steering: bool) -> bytes:
     return png_bytes(_figure_steering(runs, title) if steering else _figure_balance(runs, title))
 
 
-def write_run(out_dir: Path, run, metrics: dict, extra: dict | None = None) -> list[Path]:
-    """trajectory.csv, telemetry.csv, metrics.json, balance.png (and steering.png for a tracking run)."""
+def write_run(out_dir: Path, run, metrics: dict, extra: dict | None = None, plot: bool = True) -> list[Path]:
+    """trajectory.csv, telemetry.csv, metrics.json and, with ``plot``, balance.png (and steering.png
+    for a tracking run)."""
     out_dir = Path(out_dir)
     label = f"{run.balance} ({run.target}, {run.transport})"
     paths = [
         write_atomic(out_dir / "trajectory.csv", trajectory_csv(run)),
         write_atomic(out_dir / "telemetry.csv", telemetry_csv(run)),
         write_atomic(out_dir / "metrics.json", json.dumps({**metrics, **(extra or {})}, indent=2, sort_keys=True) + "\n"),
-        write_atomic(out_dir / "balance.png", plot_runs({label: run}, f"{run.scenario}: {run.balance}", steering=False)),
     ]
+    if not plot:
+        return paths
+    paths.append(write_atomic(out_dir / "balance.png", plot_runs({label: run}, f"{run.scenario}: {run.balance}", steering=False)))
     if np.any(run.ref[:, 0] != 0):
         paths.append(write_atomic(out_dir / "steering.png", plot_runs({label: run}, f"{run.scenario}: {run.steering}", True)))
     return paths

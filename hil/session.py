@@ -29,7 +29,7 @@ from .metrics import score
 from .report import write_run
 from .targets import HostTarget
 
-TARGETS = ("host", "simavr", "board")
+TARGETS = ("host", "sil", "simavr", "board")
 
 
 @dataclass(frozen=True)
@@ -40,18 +40,40 @@ class Session:
     paths: list
 
 
-def make_target(target: str, gen: Path, work: Path, transport: str, T: float, **kwargs):
+def make_target(target: str, gen: Path, transport: str, T: float, **kwargs):
+    """A target with a link: the host build, the AVR binary in simavr, a board."""
     if target == "host":
-        return HostTarget(gen, work, transport, kwargs.get("endpoint", "pty"), kwargs.get("sanitize", False))
+        return HostTarget(gen, transport, kwargs.get("endpoint", "pty"), kwargs.get("sanitize", False))
     if target == "simavr":
         from .simavr import SimavrTarget
 
-        return SimavrTarget(gen, work, T, transport, kwargs.get("bridge", "inprocess"), kwargs.get("use_float", False))
+        return SimavrTarget(gen, T, transport, kwargs.get("bridge", "inprocess"), kwargs.get("use_float", False))
     if target == "board":
         from .board import BoardTarget
 
         return BoardTarget(kwargs.get("port"), transport)
     raise TwsbrError(f"unknown target {target!r}; expected one of {', '.join(TARGETS)}")
+
+
+@contextmanager
+def firmware_controller(target: str, gains: Gains, fp, gen: Path, sc: Scenario, transport: str = "serial",
+                        realtime: bool = False, **target_kwargs):
+    """The firmware on ``target`` as a controller of the closed loop, started; stopped on exit."""
+    with_reference = sc.reference != "zero"
+    if target == "sil":
+        from .sil import SilController, SilLibrary
+
+        if realtime:
+            raise TwsbrError("the sil target runs in lockstep only: it has no clock of its own")
+        yield SilController(SilLibrary(gen), gains, fp, with_reference=with_reference)
+        return
+    tgt = make_target(target, gen, transport, period(gains, sc), **target_kwargs)
+    link = tgt.start()
+    try:
+        yield LinkController(link, gains, fp, target, transport, realtime, with_reference=with_reference)
+    finally:
+        link.close()
+        tgt.stop()
 
 
 def period(gains: Gains, sc: Scenario) -> float:
@@ -72,19 +94,18 @@ def substeps_of(gains: Gains, sc: Scenario) -> int:
     return sc.substeps or auto_substeps(gains.plant, period(gains, sc))
 
 
-def sensors_of(gains: Gains, sc: Scenario) -> SensorModel | None:
-    return SensorModel(gains.plant, gains.sensors, sc.noise_gyro, sc.noise_acc, sc.noise_seed) if sc.mode == "sensor" else None
-
-
 def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
     """The scenario with the double-precision law in Python (no firmware, ideal state)."""
     ctrl = LawController(pair.balance.law, pair.steering.law if pair.steering else None, gains.actuator, pair.names)
     return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc))
 
 
-def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None) -> Run:
-    """The scenario with a firmware behind ``controller`` (a link or in-process)."""
-    return run_loop(gains.plant, sc, controller, period(gains, sc), substeps_of(gains, sc), sensors_of(gains, sc), on_step)
+def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None, plant=None) -> Run:
+    """The scenario with a firmware behind ``controller`` (a link or in-process), on the gains'
+    plant or on ``plant`` (a sweep's draw)."""
+    plant = plant or gains.plant
+    sensors = SensorModel(plant, gains.sensors, sc.noise_gyro, sc.noise_acc, sc.noise_seed) if sc.mode == "sensor" else None
+    return run_loop(plant, sc, controller, period(gains, sc), substeps_of(gains, sc), sensors, on_step)
 
 
 @contextmanager
@@ -133,6 +154,7 @@ def hil_session(
     realtime: bool = False,
     compare: bool = True,
     progress: bool | None = None,
+    plot: bool = True,
     **target_kwargs,
 ) -> Session:
     """Run one scenario through the firmware on a target and (optionally) write the outputs.
@@ -148,17 +170,13 @@ def hil_session(
     work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
     fp = quantise(gains, pair)
     sources = render(gains, fp, work / "firmware")
-    tgt = make_target(target, sources.dir, work / "build", transport, T, **target_kwargs)
-    link = tgt.start()
     bar = Progress(int(round(sc.duration / T)), f"{sc.name} {pair.balance.name}", progress if sc.duration >= 5 else False)
     try:
-        ctrl = LinkController(link, gains, fp, target, transport, realtime, with_reference=sc.reference != "zero")
-        with collector_paused(realtime):
-            run = firmware_run(gains, sc, ctrl, bar.update)
+        with firmware_controller(target, gains, fp, sources.dir, sc, transport, realtime, **target_kwargs) as ctrl:
+            with collector_paused(realtime):
+                run = firmware_run(gains, sc, ctrl, bar.update if bar.enabled else None)
     finally:
         bar.done()
-        link.close()
-        tgt.stop()
     metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit)
     ref = None
     extra = {
@@ -181,5 +199,5 @@ def hil_session(
             "max_abs_theta_diff": float(np.max(np.abs(run.x[ok, 0] - ref.x[ok, 0]))),
             "max_abs_phi_diff": float(np.max(np.abs(run.x[ok, 4] - ref.x[ok, 4]))),
         }
-    paths = write_run(work, run, metrics, extra) if out_dir is not None else []
+    paths = write_run(work, run, metrics, extra, plot) if out_dir is not None else []
     return Session(run, {**metrics, **extra}, ref, paths)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-from twsbr.codegen.build import AVR_F_CPU, build_avr_firmware, build_sim_tools
+from twsbr.codegen.build import AVR_F_CPU, avr_firmware, sim_tools
 from twsbr.errors import TwsbrError
 
 from .transport import FramedLink, LinkError
@@ -87,15 +87,14 @@ class SimavrTarget:
 
     name = "simavr"
 
-    def __init__(self, gen_dir: Path, work: Path, T: float, transport: str = "serial", bridge: str = "inprocess",
+    def __init__(self, gen_dir: Path, T: float, transport: str = "serial", bridge: str = "inprocess",
                  use_float: bool = False, image=None):
         if transport != "serial":
             raise SimavrError("the simavr target speaks the serial framing (the MCP2515 CAN HAL has no model in simavr)")
         if bridge != "inprocess":
             raise SimavrError(f"bridge {bridge!r}: only 'inprocess' (ctypes, lockstep in emulated time) is provided")
-        work = Path(work)
-        self.image = image if image is not None else build_avr_firmware(gen_dir, work, "serial", use_float=use_float)
-        lib_path, _ = build_sim_tools(work / "sim")
+        self.image = image if image is not None else avr_firmware(gen_dir, "serial", use_float=use_float)
+        lib_path, _ = sim_tools()
         self.lib = _load(lib_path)
         self.T = T
         self.handle = None

@@ -33,7 +33,7 @@ def measure(gains: Gains, sc: Scenario, pair: Pair, work: Path) -> dict:
     out = {"balance": balance, "steering": steering, "scenario": sc.name, "cpu": "ATmega328P @ 16 MHz (simavr)",
            "period_cycles": int(period_cycles), "builds": {}}
     for variant, use_float in (("fixed", False), ("float", True)):
-        tgt = SimavrTarget(gen, work / variant, gains.T, use_float=use_float)
+        tgt = SimavrTarget(gen, gains.T, use_float=use_float)
         link = tgt.start()
         try:
             ctrl = LinkController(link, gains, fp, "simavr", "serial", with_reference=sc.reference != "zero")

@@ -12,7 +12,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from twsbr.codegen.build import build_host_firmware
+from twsbr.codegen.build import host_firmware
 from twsbr.errors import TwsbrError
 
 from .transport import CanLink, Link, LinkError, SerialLink
@@ -40,13 +40,13 @@ class HostTarget:
 
     name = "host"
 
-    def __init__(self, gen_dir: Path, work: Path, transport: str = "serial", endpoint: str = "pty", sanitize: bool = False,
+    def __init__(self, gen_dir: Path, transport: str = "serial", endpoint: str = "pty", sanitize: bool = False,
                  exe: Path | None = None):
         if transport not in TRANSPORTS:
             raise TargetError(f"transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
         if endpoint not in ("pty", "tcp"):
             raise TargetError(f"endpoint {endpoint!r}: expected 'pty' or 'tcp'")
-        self.exe = exe if exe is not None else build_host_firmware(gen_dir, work, sanitize=sanitize)
+        self.exe = exe if exe is not None else host_firmware(gen_dir, sanitize=sanitize)
         self.transport, self.endpoint = transport, endpoint
         self.proc: subprocess.Popen | None = None
 

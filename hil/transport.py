@@ -13,7 +13,6 @@ import select
 import socket
 import time
 
-import can
 import serial
 
 from twsbr.errors import TwsbrError
@@ -180,7 +179,10 @@ class CanLink(Link):
     """python-can: by default the slcan line protocol on a pyserial URL (a pty or socket://)."""
 
     def __init__(self, channel: str, interface: str = "slcan", **kwargs):
+        import can  # here: python-can is needed by this link only
+
         super().__init__()
+        self.can = can
         if interface == "slcan":
             kwargs.setdefault("sleep_after_open", 0)
             kwargs.setdefault("bitrate", 1_000_000)
@@ -200,7 +202,7 @@ class CanLink(Link):
             s = self._next()
             seqs.append(s)
             arb, data = to_can(name, s, **fields)
-            self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+            self.bus.send(self.can.Message(arbitration_id=arb, data=data, is_extended_id=False))
         return seqs
 
     def receive(self, count, timeout):

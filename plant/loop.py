@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Mapping, Protocol
+from typing import Callable, Mapping, NamedTuple, Protocol
 
 import numpy as np
 
@@ -77,19 +77,19 @@ def rk4_period(f, x: tuple, v_l, v_r, t: float, T: float, substeps: int, disturb
     h = T / substeps
     h2, h6 = h / 2, h / 6
     x0, x1, x2, x3, x4, x5 = x
-    for i in range(substeps):  # unrolled over the 6 states: this runs once per HIL exchange
+    for i in range(substeps):  # unrolled over the 6 states; x = x + ..., not +=, which would change a batch's arrays in place
         ts = t + i * h
         dm = disturbance(ts + h2)
         a0, a1, a2, a3, a4, a5 = f((x0, x1, x2, x3, x4, x5), v_l, v_r, *disturbance(ts))
         b0, b1, b2, b3, b4, b5 = f((x0 + h2 * a0, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, x5 + h2 * a5), v_l, v_r, *dm)
         c0, c1, c2, c3, c4, c5 = f((x0 + h2 * b0, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, x5 + h2 * b5), v_l, v_r, *dm)
         d0, d1, d2, d3, d4, d5 = f((x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5), v_l, v_r, *disturbance(ts + h))
-        x0 += h6 * (a0 + 2 * b0 + 2 * c0 + d0)
-        x1 += h6 * (a1 + 2 * b1 + 2 * c1 + d1)
-        x2 += h6 * (a2 + 2 * b2 + 2 * c2 + d2)
-        x3 += h6 * (a3 + 2 * b3 + 2 * c3 + d3)
-        x4 += h6 * (a4 + 2 * b4 + 2 * c4 + d4)
-        x5 += h6 * (a5 + 2 * b5 + 2 * c5 + d5)
+        x0 = x0 + h6 * (a0 + 2 * b0 + 2 * c0 + d0)
+        x1 = x1 + h6 * (a1 + 2 * b1 + 2 * c1 + d1)
+        x2 = x2 + h6 * (a2 + 2 * b2 + 2 * c2 + d2)
+        x3 = x3 + h6 * (a3 + 2 * b3 + 2 * c3 + d3)
+        x4 = x4 + h6 * (a4 + 2 * b4 + 2 * c4 + d4)
+        x5 = x5 + h6 * (a5 + 2 * b5 + 2 * c5 + d5)
     return (x0, x1, x2, x3, x4, x5)
 
 
@@ -105,8 +105,7 @@ def auto_substeps(plant: Plant, T: float) -> int:
 # --------------------------------------------------------------------------
 # The controller side
 # --------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Observation:
+class Observation(NamedTuple):  # a tuple, not a dataclass: one is made every period
     """What the controller is given at ``t_k``: the true state (ideal-state mode) or the
     raw sensor readings (sensor mode), and the steering reference."""
 
@@ -174,8 +173,11 @@ class LawController:
         u1 = balance_u1(law_b, x[:4])
         u2 = steering_u2(self.law_s, x[4], x[5], obs.ref) if self.law_s is not None else 0.0
         cmd_l, cmd_r = 0.5 * (u1 - u2), 0.5 * (u1 + u2)
-        v_l = max(-limit, min(limit, cmd_l))
-        v_r = max(-limit, min(limit, cmd_r))
+        if isinstance(cmd_l, np.ndarray):  # a batch
+            v_l, v_r = np.clip(cmd_l, -limit, limit), np.clip(cmd_r, -limit, limit)
+        else:
+            v_l = max(-limit, min(limit, cmd_l))
+            v_r = max(-limit, min(limit, cmd_r))
         return Command(v_l, v_r, cmd_l, cmd_r, v_l * self.per_volt, v_r * self.per_volt, s)
 
     def finish(self) -> None:
@@ -220,8 +222,53 @@ class Run:
 
 
 def diverged(x) -> bool:
-    """The divergence rule: a state that is not finite, or a pitch beyond :data:`PSI_DIVERGED`."""
-    return not all(math.isfinite(c) for c in x) or abs(x[1]) > PSI_DIVERGED
+    """The divergence rule: a state that is not finite, or a pitch beyond :data:`PSI_DIVERGED`.
+    (The sum of the states is finite exactly when each is, short of overflow, which is divergence too.)"""
+    return not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5]) or abs(x[1]) > PSI_DIVERGED
+
+
+class _One:
+    """A single run: the state is a tuple of Python floats (fastest for one run)."""
+
+    n = None
+    xp = math
+
+    def state(self, x0) -> tuple:
+        return tuple(float(v) for v in x0)
+
+    def plant(self, plants):
+        return plants[0]
+
+    def check(self, x, k: int) -> tuple[tuple, bool]:
+        return x, diverged(x)
+
+
+class _Batch:
+    """A batch: the state is a tuple of numpy columns, one element per run, each computed
+    as its single run would be; a run that diverges is NaN from then on, the others go on."""
+
+    xp = np
+
+    def __init__(self, n: int):
+        self.n = n
+        self.alive = np.ones(n, dtype=bool)
+        self.diverged_at = np.full(n, -1)
+
+    def state(self, x0) -> tuple:
+        return tuple(np.full(self.n, float(v)) for v in x0)
+
+    def plant(self, plants):
+        return Plant(**{k: np.array([getattr(p, k) for p in plants]) for k in Plant.__dataclass_fields__})
+
+    def check(self, x, k: int) -> tuple[tuple, bool]:
+        with np.errstate(invalid="ignore", over="ignore"):
+            bad = ~np.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5]) | (np.abs(x[1]) > PSI_DIVERGED)
+        new = bad & self.alive
+        if new.any():
+            self.diverged_at[new] = k
+            self.alive &= ~bad
+            x = tuple(np.where(self.alive, c, np.nan) for c in x)
+        return x, not self.alive.any()
 
 
 def run_loop(plant: Plant, scenario: Scenario, controller: Controller, T: float, substeps: int,
@@ -249,26 +296,47 @@ def run_loop(plant: Plant, scenario: Scenario, controller: Controller, T: float,
     ValueError
         If the scenario's ``x0`` has not 6 entries or its duration is shorter than ``T``.
     """
+    return _loop(_One(), [plant], scenario, controller, T, substeps, sensors, on_step)[0]
+
+
+def run_batch(plants, scenario: Scenario, controller: Controller, T: float, substeps: int,
+              on_step: Callable[[int], None] | None = None) -> list[Run]:
+    """The loop of :func:`run_loop` for many plants at once (one controller instance per
+    plant, numpy columns): each run's result is the one it would have alone, whatever the
+    batch it is in.  Ideal-state mode.
+
+    Raises
+    ------
+    ValueError
+        As :func:`run_loop`, or for an empty batch.
+    """
+    if not plants:
+        raise ValueError("a batch needs at least one plant")
+    return _loop(_Batch(len(plants)), list(plants), scenario, controller, T, substeps, None, on_step)
+
+
+def _loop(ops, plants, scenario, controller, T, substeps, sensors, on_step) -> list[Run]:
+    """The closed loop itself, written once for a single run and for a batch (``ops``)."""
     if len(scenario.x0) != 6:
         raise ValueError(f"x0 has {len(scenario.x0)} entries: expected 6 (theta psi dtheta dpsi phi dphi)")
     steps = int(round(scenario.duration / T))
     if steps < 1:
         raise ValueError(f"duration = {scenario.duration} s: expected at least one period T = {T} s")
-    change = scenario.changed_plant(plant)
-    f_nominal = make_derivative(plant)
-    f_changed = make_derivative(change[1]) if change else None
-    disturbance = scenario.disturbance
+    changes = [scenario.changed_plant(p) for p in plants]
+    f_nominal = make_derivative(ops.plant(plants), ops.xp)
+    f_changed = make_derivative(ops.plant([c[1] for c in changes]), ops.xp) if changes[0] else None
+    t_change = changes[0][0] if changes[0] else None
+    disturbance = scenario.disturbance if scenario.disturbed else no_disturbance
 
     def f_at(t: float):
-        return f_nominal if change is None or t < change[0] else f_changed
+        return f_nominal if t_change is None or t < t_change else f_changed
 
     # rows are kept in Python lists while running (numpy scalars would make the plant's
     # arithmetic several times slower) and become arrays at the end
     X: list = [None] * (steps + 1)
     R: list = [None] * (steps + 1)
     cmds: list = [None] * steps
-    x = tuple(float(v) for v in scenario.x0)
-    X[0] = x
+    x = X[0] = ops.state(scenario.x0)
     v = (0.0, 0.0)
 
     def observe(k: int, x, v) -> Observation:
@@ -284,17 +352,24 @@ def run_loop(plant: Plant, scenario: Scenario, controller: Controller, T: float,
         cmd = cmds[k] = controller.step(observe(k, x, v))
         v = (cmd.v_l, cmd.v_r)
         tk = k * T
-        x = X[k + 1] = rk4_period(f_at(tk), x, v[0], v[1], tk, T, substeps, disturbance)
+        x, stop = ops.check(rk4_period(f_at(tk), x, v[0], v[1], tk, T, substeps, disturbance), k)
+        X[k + 1] = x
         if on_step is not None:
             on_step(k + 1)
-        if diverged(x):
+        if stop:
             last = k
             break
     else:
         R[steps] = scenario.ref(steps * T)
     controller.finish()
     wall = time.perf_counter() - t_wall
-    return _record(scenario, controller, T, steps, X, R, cmds, last, wall)
+    if ops.n is None:
+        return [_record(scenario, controller, T, steps, X, R, cmds, last, wall)]
+    return _record_batch(ops, scenario, controller, T, steps, X, R, cmds, last, wall)
+
+
+def _labels(scenario, controller) -> tuple:
+    return scenario.name, controller.balance, controller.steering, controller.target, controller.transport, controller.realtime
 
 
 def _record(scenario, controller, T, steps, X, R, cmds, last, wall) -> Run:
@@ -314,11 +389,48 @@ def _record(scenario, controller, T, steps, X, R, cmds, last, wall) -> Run:
 
     latency = col(lambda c: math.nan if c.latency is None else c.latency) if controller.realtime else None
     return Run(
-        scenario.name, controller.balance, controller.steering, controller.target, controller.transport,
-        controller.realtime, T, np.arange(steps + 1) * T, np.array(X, dtype=float).reshape(steps + 1, 6),
+        *_labels(scenario, controller), T, np.arange(steps + 1) * T, np.array(X, dtype=float).reshape(steps + 1, 6),
         pair("v_l", "v_r"), pair("cmd_l", "cmd_r"), pair("duty_l", "duty_r"), col(lambda c: c.s),
         np.array(R, dtype=float).reshape(steps + 1, 3),
         col(lambda c: c.cycles, np.int64, 0), col(lambda c: c.faults, np.int64, 0), col(lambda c: c.status, np.int64, 0),
         col(lambda c: c.isr, np.int64, 0), latency, getattr(controller, "deadline_misses", 0),
         dict(getattr(controller, "link_counters", dict)()), wall, last,
     )
+
+
+def _record_batch(ops: _Batch, scenario, controller, T, steps, X, R, cmds, last, wall) -> list[Run]:
+    """One :class:`Run` per member of the batch, each as its single run records it."""
+    n = ops.n
+    done = steps if last is None else last + 1
+    # run-major copies, once: each run's arrays are then views of contiguous memory
+    Xa = np.full((n, steps + 1, 6), np.nan)
+    Xa[:, : done + 1] = np.array(X[: done + 1], dtype=float).transpose(2, 0, 1)
+    Ra = np.array([r if r is not None else (np.nan,) * 3 for r in R], dtype=float)  # (steps + 1, 3): common to all
+
+    def field(name: str, dtype=float, fill=np.nan) -> np.ndarray:  # (n, steps)
+        out = np.full((n, steps), fill, dtype=dtype)
+        if done:
+            out[:, :done] = np.array([getattr(c, name) for c in cmds[:done]], dtype=dtype).reshape(done, -1).T
+        return out
+
+    f = {name: field(name) for name in ("v_l", "v_r", "cmd_l", "cmd_r", "duty_l", "duty_r", "s")}
+    g = {name: field(name, np.int64, 0) for name in ("cycles", "faults", "status", "isr")}
+    t = np.arange(steps + 1) * T
+    runs = []
+    for i in range(n):
+        d = int(ops.diverged_at[i])
+        x, r = Xa[i], Ra.copy()
+        cols = {k: a[i] for k, a in f.items()}
+        ints = {k: a[i] for k, a in g.items()}
+        if d >= 0:  # after its divergence a run has no data, as a single run records it
+            x[d + 1 :], r[d + 1 :] = np.nan, np.nan
+            for a in cols.values():
+                a[d + 1 :] = np.nan
+            for a in ints.values():
+                a[d + 1 :] = 0
+        runs.append(Run(
+            *_labels(scenario, controller), T, t, x, np.column_stack([cols["v_l"], cols["v_r"]]),
+            np.column_stack([cols["cmd_l"], cols["cmd_r"]]), np.column_stack([cols["duty_l"], cols["duty_r"]]), cols["s"], r,
+            ints["cycles"], ints["faults"], ints["status"], ints["isr"], None, 0, {}, wall / n, d if d >= 0 else None,
+        ))
+    return runs

@@ -83,7 +83,12 @@ class Scenario:
         return hash((self.name, self.source))
 
     def disturbance(self, t: float) -> tuple[float, float]:
+        """``(f_u1, d_phi)`` at ``t``: the matched balance disturbance (V of u1) and the yaw one (rad/s^2)."""
         return self.balance_disturbance.at(t), self.yaw_disturbance.at(t)
+
+    @property
+    def disturbed(self) -> bool:
+        return bool(self.balance_disturbance.amplitude or self.yaw_disturbance.amplitude)
 
     def ref(self, t: float) -> tuple[float, float, float]:
         """``[phi_r, dphi_r, ddphi_r]`` at ``t``: zero, or the paper's ``[sin t, cos t]``."""

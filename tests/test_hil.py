@@ -114,13 +114,16 @@ class _Firmware:
 
     def __init__(self, doc, tmp_path):
         self.fp = quantise(doc, doc.pair("lmi_smc", "steering"))
-        self.target = HostTarget(GEN, tmp_path)
+        self.target = HostTarget(GEN)
         self.link = self.target.start()
 
-    def sample(self, psi=0.0):
+    def sample_only(self, psi=0.0):
         q = self.fp.signals
         self.link.send([("state_a", {"theta": 0, "psi": q["psi"].to_q(psi), "dtheta": 0}),
                         ("state_b", {"dpsi": 0, "phi": 0, "dphi": 0})])
+
+    def sample(self, psi=0.0):
+        self.sample_only(psi)
         return self.link.receive(2, 1.0)
 
     def close(self):
@@ -128,27 +131,94 @@ class _Firmware:
         self.target.stop()
 
 
-def test_link_loss_cuts_the_motors_within_two_periods_and_stays_disarmed(doc, tmp_path):
+def test_lockstep_link_loss_counts_the_links_periods_never_the_wall_clock(doc, tmp_path):
+    """In lockstep the firmware's time is the link's: a harness that stalls for many periods of
+    wall time trips nothing; periods the harness says passed without a sample do."""
     fw = _Firmware(doc, tmp_path)
     try:
         fw.sample(0.05)
         fw.link.send([("arm", {"arm": 1})])
-        for _ in range(5):
+        for _ in range(3):
             cmd, tel = fw.sample(0.05)
             assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0
-        t_last = time.monotonic()
-        got = fw.link.receive(2, 0.5)  # no more samples: wait for the failsafe
-        t_cut = time.monotonic()
-        assert [f.name for f in got] == ["command", "telemetry"]
-        assert got[0]["duty_l"] == 0 and got[0]["duty_r"] == 0
-        assert got[1]["faults"] & FAULTS["link_loss"] and not got[1]["status"] & STATUS["armed"]
-        assert t_cut - t_last <= 2 * doc.T + 0.01  # two periods (+ scheduler jitter)
-        for _ in range(5):  # samples again: still disarmed, zero duties
+        time.sleep(30 * doc.T)  # a stalled harness: 30 periods of wall time
+        assert fw.link.receive(1, 0.05) == []
+        cmd, tel = fw.sample(0.05)
+        assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0 and not tel["faults"] & FAULTS["link_loss"]
+        timeout = doc.safety.link_timeout
+        fw.link.send([("advance", {"periods": timeout - 1})])
+        assert fw.link.receive(1, 0.05) == []  # not yet
+        fw.link.send([("advance", {"periods": 1})])
+        cmd, tel = fw.link.receive(2, 1.0)
+        assert cmd["duty_l"] == 0 and cmd["duty_r"] == 0
+        assert tel["faults"] & FAULTS["link_loss"] and not tel["status"] & STATUS["armed"]
+        for _ in range(3):  # samples again: still disarmed, zero duties
             cmd, tel = fw.sample(0.05)
             assert cmd["duty_l"] == 0 and not tel["status"] & STATUS["armed"]
         fw.link.send([("arm", {"arm": 1})])
         cmd, tel = fw.sample(0.05)
         assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0 and tel["faults"] == 0
+    finally:
+        fw.close()
+
+
+def test_realtime_link_loss_cuts_the_motors_and_stays_disarmed(doc, tmp_path):
+    """In real time the firmware's own timer counts the periods without a sample (the bound in
+    periods is checked in emulated time, tests/test_pil.py)."""
+    fw = _Firmware(doc, tmp_path)
+    try:
+        fw.link.send([("mode", {"mode": 1})])
+        fw.sample_only(0.05)
+        fw.link.send([("arm", {"arm": 1})])
+        for _ in range(5):  # the firmware answers on its tick, the harness with the next sample
+            fw.sample_only(0.05)
+            frames = fw.link.receive(2, 1.0)
+        assert frames[1]["status"] & STATUS["armed"]
+        for _ in range(100):  # no more samples: the failsafe speaks (within a second, whatever the machine)
+            got = fw.link.receive(1, 0.01)
+            if got and got[0].name == "telemetry" and got[0]["faults"] & FAULTS["link_loss"]:
+                break
+        else:
+            raise AssertionError("the real-time link-loss failsafe did not fire")
+        assert not got[0]["status"] & STATUS["armed"]
+    finally:
+        fw.close()
+
+
+def test_a_restarted_harness_is_heard_at_once(doc, tmp_path):
+    """The harness's hello (mode) restarts the firmware's sequence window: a harness that starts
+    again from sequence number 0 has its first sample answered."""
+    fw = _Firmware(doc, tmp_path)
+    try:
+        for _ in range(60):
+            fw.sample(0.0)  # the firmware's window is now near 120
+        fw.link.seq = 0  # a new harness on the same firmware
+        fw.link.send([("mode", {"mode": 0})])
+        cmd, tel = fw.sample(0.0)
+        assert cmd["ack"] == 2  # mode 0, state_a 1, state_b 2: answered
+    finally:
+        fw.close()
+
+
+def test_only_arm_1_arms_and_a_disarmed_firmware_reports_no_saturation(doc, tmp_path):
+    fw = _Firmware(doc, tmp_path)
+    try:
+        fw.sample(0.05)
+        for bad in (2, 7, 255):
+            fw.link.send([("arm", {"arm": bad})])
+            cmd, tel = fw.sample(0.05)
+            assert not tel["status"] & STATUS["armed"] and cmd["duty_l"] == 0 and tel["faults"] & FAULTS["arm_refused"]
+        # at the edge of the envelope the law saturates; disarmed, the duties are zero and so is the flag
+        q = fw.fp.signals
+        edge = [("state_a", {"theta": 0, "psi": q["psi"].to_q(0.29), "dtheta": q["dtheta"].limit_q}),
+                ("state_b", {"dpsi": q["dpsi"].limit_q, "phi": 0, "dphi": 0})]
+        fw.link.send(edge)
+        cmd, tel = fw.link.receive(2, 1.0)
+        assert cmd["duty_l"] == 0 and not tel["faults"] & FAULTS["saturated"]
+        fw.link.send([("arm", {"arm": 1})] + edge)
+        cmd, tel = fw.link.receive(2, 1.0)
+        limit_q = doc.actuator.duty_limit * 2**fw.fp.duty_frac
+        assert tel["status"] & STATUS["armed"] and abs(cmd["duty_l"]) == limit_q and tel["faults"] & FAULTS["saturated"]
     finally:
         fw.close()
 

@@ -36,7 +36,8 @@ def test_wheel_installs_and_runs_the_main_job(tmp_path):
     assert all(n.startswith(("twsbr/", "twsbr-")) for n in names), "the wheel claims top-level names besides twsbr"
     for data in ("twsbr/templates/twsbr_ctrl_q.c.j2", "twsbr/templates/reproduction/README.md.j2",
                  "twsbr/firmware/src/twsbr_runtime.c", "twsbr/firmware/hal/avr/hal_avr.c", "twsbr/firmware/include/twsbr_q.h",
-                 "twsbr/firmware/hal/cortexm/lm3s6965.ld", "twsbr/robots/paper.toml", "twsbr/scenarios/exp1.toml",
+                 "twsbr/firmware/hal/cortexm/lm3s6965.ld", "twsbr/firmware/sil/twsbr_sil.c", "twsbr/robots/paper.toml",
+                 "twsbr/scenarios/exp1.toml",
                  "twsbr/plant/loop.py", "twsbr/hil/session.py", "twsbr/codegen/render.py"):
         assert data in names, f"{data} is not in the wheel"
 

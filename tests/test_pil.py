@@ -49,28 +49,60 @@ def test_simavr_commands_equal_the_host_build(doc, name, tmp_path):
     assert (Path(tmp_path) / "avr" / "trajectory.csv").is_file()
 
 
-def test_simavr_link_loss_in_emulated_time(doc, tmp_path):
-    """The chip's own Timer1: samples stop, the command goes to zero within two periods."""
+def _emulated(doc):
     from twsbr.codegen.quantise import quantise
     from twsbr.hil.simavr import SimavrTarget
 
     fp = quantise(doc, doc.pair("lmi_smc", "steering"))
-    tgt = SimavrTarget(GEN, tmp_path, doc.T)
+    q = fp.signals["psi"].to_q(0.05)
+    sample = [("state_a", {"theta": 0, "psi": q, "dtheta": 0}), ("state_b", {"dpsi": 0, "phi": 0, "dphi": 0})]
+    return SimavrTarget(GEN, doc.T), sample
+
+
+def test_simavr_realtime_link_loss_in_emulated_time(doc):
+    """Real time: the chip's own Timer1 counts the periods without a sample, and within
+    link_timeout of them (+ the phase of the tick) the command goes to zero."""
+    tgt, sample = _emulated(doc)
     link = tgt.start()
     try:
-        q = fp.signals["psi"].to_q(0.05)
-        sample = [("state_a", {"theta": 0, "psi": q, "dtheta": 0}), ("state_b", {"dpsi": 0, "phi": 0, "dphi": 0})]
-        link.send(sample)
-        assert len(link.receive(2, 0.05)) == 2
+        link.send([("mode", {"mode": 1})] + sample)
         link.send([("arm", {"arm": 1})])
-        for _ in range(3):
+        for _ in range(4):  # the firmware answers each tick with the latest sample
             link.send(sample)
             cmd, tel = link.receive(2, 0.05)
-            assert cmd["duty_l"] != 0
+        assert cmd["duty_l"] != 0 and tel["status"] & 0x01
         c0 = link.cycle()
-        cmd, tel = link.receive(2, 0.1)  # no samples: run on until the failsafe speaks
-        assert cmd["duty_l"] == 0 and tel["faults"] & 0x01
-        assert (link.cycle() - c0) / 16e6 <= 2 * doc.T + 0.002
+        while True:  # no more samples: run on until the failsafe speaks
+            got = link.receive(1, 0.1)
+            assert got, "the failsafe did not fire"
+            if got[0].name == "telemetry" and got[0]["faults"] & 0x01:
+                break
+        assert not got[0]["status"] & 0x01
+        assert (link.cycle() - c0) / 16e6 <= (doc.safety.link_timeout + 1) * doc.T
+    finally:
+        tgt.stop()
+
+
+def test_simavr_lockstep_ignores_its_timer_and_counts_advance(doc):
+    """Lockstep in emulated time: a second of the chip's Timer1 without a sample trips nothing
+    (and the heartbeat goes on, once a second, while no sample arrives); advance messages do."""
+    tgt, sample = _emulated(doc)
+    link = tgt.start()
+    try:
+        beats = link.receive(10, 3.5)  # before any sample: a heartbeat at emulated seconds 1, 2 and 3
+        assert [f.name for f in beats] == ["heartbeat_fw"] * 3
+        link.send(sample)
+        link.receive(2, 0.05)
+        link.send([("arm", {"arm": 1})] + sample)
+        cmd, tel = link.receive(2, 0.05)
+        assert cmd["duty_l"] != 0 and tel["status"] & 0x01
+        assert link.receive(1, 1.0) == []  # 100 timer periods, no sample: nothing
+        link.send(sample)
+        cmd, tel = link.receive(2, 0.05)
+        assert cmd["duty_l"] != 0 and tel["status"] & 0x01
+        link.send([("advance", {"periods": doc.safety.link_timeout})])
+        cmd, tel = link.receive(2, 0.05)
+        assert cmd["duty_l"] == 0 and tel["faults"] & 0x01 and not tel["status"] & 0x01
     finally:
         tgt.stop()
 

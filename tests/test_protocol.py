@@ -22,6 +22,7 @@ from twsbr.hil.protocol import BY_NAME, CanDecoder, Parser, ProtocolError, cobs_
 
 ROOT = Path(__file__).resolve().parent.parent
 HOST_MSGS = [m for m in SCHEMA if m.direction == "host"]
+NUMBERED = [m for m in HOST_MSGS if not m.hello]  # a hello restarts the sequence window: tested on its own
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +55,8 @@ def _c_feed(exe, data, can: bool = False):
     return frames, counters
 
 
-def _random_message(rng, seq):
-    m = HOST_MSGS[rng.integers(len(HOST_MSGS))]
+def _random_message(rng, seq, kinds=NUMBERED):
+    m = kinds[rng.integers(len(kinds))]
     fields = {}
     for name, typ in m.fields:
         lo, hi = {"u8": (0, 256), "u16": (0, 65536), "i16": (-32768, 32768)}[typ]
@@ -272,3 +273,20 @@ def test_parsers_never_crash_on_arbitrary_bytes(c_parser):
     _, c = _c_feed(c_parser, data)
     assert c["ok"] == p.counters.ok and c["rejected"] == min(0xFFFF, p.counters.rejected)
     assert p.counters.rejected > 0
+
+
+def test_a_hello_restarts_the_sequence_window_in_both_parsers(c_parser):
+    """A harness restarted against a running firmware numbers from 0 again: its hello (the mode
+    message) is accepted whatever its number, and so are the numbers that follow it."""
+    hello = next(m for m in HOST_MSGS if m.hello)
+    frames = [encode("arm", s, arm=0) for s in range(100, 110)]  # the window is now at 109
+    frames += [encode("arm", 5, arm=0)]  # out of order: rejected
+    frames += [encode(hello.name, 0, mode=0), encode("arm", 1, arm=0), encode("arm", 2, arm=0)]  # a new harness
+    frames += [encode(hello.name, 0, mode=0)]  # a repeated hello is a new start too
+    stream = b"".join(frames)
+    py = Parser()
+    got = [(f.name, f.seq) for f in py.feed(stream)]
+    want = [("arm", s) for s in range(100, 110)] + [("mode", 0), ("arm", 1), ("arm", 2), ("mode", 0)]
+    assert got == want and py.counters.stale_seq == 1
+    c_frames, c_count = _c_feed(c_parser, stream)
+    assert [(i, s) for i, s, _ in c_frames] == [(BY_NAME[n].id, s) for n, s in want] and c_count["stale_seq"] == 1

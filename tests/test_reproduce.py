@@ -13,7 +13,8 @@ from twsbr.cli import main
 from twsbr.codegen.gains import gains_of
 from twsbr.codegen.pipeline import synthesize
 from twsbr.plant.robot import default_robot, parse_robot
-from twsbr.hil.experiments import reproduction_plan, run_batch, sweep
+from twsbr.hil.experiments import reproduction_plan, run_batch
+from twsbr.hil.sweep import sweep
 from twsbr.hil.reproduction import cwpei, table3, write_report
 from twsbr.plant.scenario import load_scenario
 
@@ -78,18 +79,25 @@ def test_sweep_is_seeded_and_scored(tmp_path):
     sc = load_scenario(ROOT / "scenarios/exp1.toml")
     ranges = {"M": [0.8, 1.2], "H": [0.9, 1.1]}
     gains = gains_of(synthesize(robot))
-    r1, d1, _ = sweep(gains, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
-    r2, d2, _ = sweep(gains, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
+    r1, _, d1, _ = sweep(gains, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
+    r2, _, d2, _ = sweep(gains, "lmi_smc", "steering", ranges, 6, 7, sc, target="python", progress=False)
     np.testing.assert_array_equal(d1, d2)
     assert [r.metrics["CWPEI_percent"] for r in r1] == [r.metrics["CWPEI_percent"] for r in r2]
     assert len({round(r.metrics["CWPEI_percent"], 9) for r in r1}) == 6  # different plants, different scores
 
 
 def test_sweep_command_through_the_firmware(tmp_path, capsys):
-    assert main(["sweep", "-n", "4", "--duration", "3", "-o", str(tmp_path)]) == 0
+    gains = ROOT / "firmware/generated/gains.json"
+    assert main(["sweep", "-n", "4", "--duration", "3", "--gains", str(gains), "-o", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert re.search(r"4 runs on host, [\d.]+ % stayed balanced", out) and "runs/s" in out
+    assert re.search(r"4 runs on sil: \d+ balanced, \d+ not settled, \d+ fell, \d+ cut off, 0 void", out) and "runs/s" in out
     s = json.loads((tmp_path / "sweep.json").read_text())
     assert s["runs"] == 4 and 0 <= s["balanced_share"] <= 1 and s["runs_per_second"] > 0
     assert (tmp_path / "cwpei_hist.png").is_file() and len((tmp_path / "samples.csv").read_text().splitlines()) == 5
-    assert main(["sweep", "-n", "2", "--ranges", str(ROOT / "robots/paper.toml"), "-o", str(tmp_path)]) == 2
+    assert main(["sweep", "-n", "2", "--gains", str(gains), "--ranges", str(ROOT / "robots/paper.toml"), "-o", str(tmp_path)]) == 2
+    # a share of balanced runs below --min-balanced is a failed check
+    assert main(["sweep", "-n", "4", "--duration", "1", "--gains", str(gains), "--ranges", str(tmp_path / "wide.toml"),
+                 "--min-balanced", "1.0", "-o", str(tmp_path)]) == 2  # no such file: an input error
+    (tmp_path / "wide.toml").write_text("[ranges]\nM = [4.0, 8.0]\nH = [2.0, 4.0]\n")
+    assert main(["sweep", "-n", "4", "--duration", "2", "--gains", str(gains), "--ranges", str(tmp_path / "wide.toml"),
+                 "--min-balanced", "1.0", "-o", str(tmp_path)]) == 1

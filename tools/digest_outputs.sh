@@ -26,5 +26,5 @@ for sc in scenarios/*.toml; do
   # telemetry without its cycles column: on the host that is the step's wall time in ns
   echo "$(cut -d, -f1-4,6- "$out/hil/$name/telemetry.csv" | sha256sum | cut -d' ' -f1)  hil/$name/telemetry.csv (no cycles)"
 done
-$TWSBR sweep -n 8 --target python --duration 3 -o "$out/sweep" >/dev/null
+$TWSBR sweep -n 8 --target python --duration 3 --gains "$out/paper/gains.json" --no-plot -o "$out/sweep" >/dev/null
 (cd "$out" && sha256sum sweep/samples.csv)

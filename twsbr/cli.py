@@ -167,7 +167,7 @@ def cmd_hil(args) -> int:
     sc = api.load_scenario(args.scenario)
     pair = gains.pair(args.controller, args.steering, force=args.force)
     ses = api.hil(gains, sc, pair, args.output, target=args.target, transport=args.transport, realtime=args.realtime,
-                  endpoint=args.endpoint, port=args.port)
+                  plot=not args.no_plot, endpoint=args.endpoint, port=args.port)
     _print_session(ses, sc, args)
     return 0
 
@@ -227,39 +227,37 @@ def cmd_sweep(args) -> int:
     import tomllib
 
     from . import api
-    from .contract import PLANT
-    from .hil.experiments import sweep
+    from .hil.sweep import check_ranges, sweep
     from .hil.sweep_report import summarise, write_sweep
 
-    robot = api.load_robot(args.robot)
+    gains = api.load_gains(args.gains)
     try:
-        raw = tomllib.loads(Path(args.ranges).read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raw = tomllib.loads(Path(args.ranges).read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise TwsbrError(f"cannot read ranges file {args.ranges}: {exc}") from None
-    ranges = raw.get("ranges")
-    if not isinstance(ranges, dict) or not ranges:
-        raise TwsbrError(f"{args.ranges}: expected a [ranges] table of parameter = [low, high] factors")
-    for k, v in ranges.items():
-        if k not in PLANT:
-            raise TwsbrError(f"{args.ranges}: [ranges] {k}: not a plant parameter; expected one of {', '.join(PLANT)}")
-        if not (isinstance(v, list) and len(v) == 2 and 0 < v[0] <= v[1]):
-            raise TwsbrError(f"{args.ranges}: [ranges] {k} = {v!r}: expected [low, high] with 0 < low <= high")
+    ranges = check_ranges(raw.get("ranges"), str(args.ranges))
     sc = api.load_scenario(args.scenario)
     if args.duration:
         sc = dataclasses.replace(sc, duration=args.duration)
-    steering = None if args.steering == "none" else args.steering
-    gains = api.gains_of(api.synthesize(robot))
-    results, draws, seconds = sweep(gains, args.controller, steering, ranges, args.n, args.seed, sc, args.workers,
-                                    args.target, args.dask)
-    names = sorted(ranges)
-    summary = summarise(results, draws, names, seconds, args.controller, args.target)
-    paths = write_sweep(Path(args.output), summary, results, draws, names)
-    c = summary["cwpei_percent"]
-    print(f"{args.controller}: {summary['runs']} runs on {args.target}, {100 * summary['balanced_share']:.1f} % stayed balanced")
+    pair = gains.pair(args.controller, args.steering, force=args.force)
+    balance, steering = pair.names
+    samples, names, _, seconds = sweep(gains, balance, steering, ranges, args.n, args.seed, sc, args.target, args.workers,
+                                       args.batch, args.dask)
+    summary = summarise(samples, seconds, balance, args.target, args.seed)
+    paths = write_sweep(Path(args.output), summary, samples, names, plot=not args.no_plot)
+    o, c = summary["outcomes"], summary["cwpei_percent"]
+    share = summary["balanced_share"]
+    print(f"{balance}: {summary['runs']} runs on {args.target}: {o['balanced']} balanced, {o['not settled']} not settled, "
+          f"{o['fell']} fell, {o['cut off']} cut off, {o['void']} void"
+          + (f" ({100 * share:.1f} % of the completed runs balanced)" if share is not None else ""))
     if c["median"] is not None:
         print(f"  CWPEI median {c['median']:.2f} %, 5-95 % [{c['p5']:.2f}, {c['p95']:.2f}] %, worst {c['max']:.2f} % "
               f"(run {summary['worst_case']['run']})")
     print(f"  {seconds:.1f} s: {summary['runs_per_second']:.1f} runs/s; wrote {', '.join(p.name for p in paths)} in {args.output}")
+    if args.min_balanced is not None and (share is None or share < args.min_balanced):
+        print(f"twsbr sweep: {0 if share is None else 100 * share:.1f} % balanced, below --min-balanced "
+              f"{100 * args.min_balanced:.1f} %", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -339,12 +337,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", type=Path, default=DEFAULT_GAINS)
     p.add_argument("--controller", help="balance controller (default: gains' [firmware] balance)")
     p.add_argument("--steering", help="steering controller or 'none' (default: [firmware] steering)")
-    p.add_argument("--target", default="host", choices=("host", "simavr", "board"))
+    p.add_argument("--target", default="host", choices=("host", "sil", "simavr", "board"),
+                   help="host build over a pty or TCP (default), sil (in-process library), simavr (the AVR binary), board")
     p.add_argument("--transport", default="serial", choices=("serial", "can"))
     p.add_argument("--endpoint", default="pty", choices=("pty", "tcp"), help="host target: pty or socket:// (default pty)")
     p.add_argument("--port", help="board target: serial port, e.g. /dev/ttyACM0")
     p.add_argument("--realtime", action="store_true", help="real-time mode instead of lockstep")
     p.add_argument("--force", action="store_true", help="run controllers that fail at T")
+    p.add_argument("--no-plot", action="store_true", help="write no PNG")
     p.add_argument("-o", "--output", type=Path, default=Path("build/hil"), help="output directory")
     p.set_defaults(func=cmd_hil)
 
@@ -354,6 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller")
     p.add_argument("--steering")
     p.add_argument("--force", action="store_true")
+    p.add_argument("--no-plot", action="store_true", help="write no PNG")
     p.add_argument("-o", "--output", type=Path, default=Path("build/pil"))
     p.set_defaults(func=cmd_pil)
 
@@ -381,10 +382,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="parallel runs (default: one per free core pair for host, per core for simavr)")
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("sweep", help="Monte Carlo over parameter uncertainty for one controller")
-    _robot_arg(p)
-    p.add_argument("--controller", default="lmi_smc", help="balance controller (default lmi_smc)")
-    p.add_argument("--steering", default="steering", help="steering controller (default steering)")
+    p = sub.add_parser("sweep", help="Monte Carlo over parameter uncertainty, batched through the generated C")
+    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS, help="gains file (default build/gains.json)")
+    p.add_argument("--controller", help="balance controller (default: gains' [firmware] balance)")
+    p.add_argument("--steering", help="steering controller or 'none' (default: gains' [firmware] steering)")
+    p.add_argument("--force", action="store_true", help="sweep a controller that fails at T")
     p.add_argument("--ranges", type=Path, default=resources.robot("paper_uncertainty"),
                    help="TOML of relative ranges per plant parameter (default robots/paper_uncertainty.toml)")
     p.add_argument("-n", type=int, default=100, help="number of runs (default 100)")
@@ -392,10 +394,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"),
                    help="scenario each run plays (default scenarios/exp1.toml)")
     p.add_argument("--duration", type=float, help="run length override, s")
-    p.add_argument("--target", default="host", choices=("host", "simavr", "python"),
-                   help="host firmware (default), the AVR binary in simavr, or the Python double-precision law")
-    p.add_argument("--workers", type=int, help="parallel runs (default: one per free core pair for host, per core otherwise)")
+    p.add_argument("--target", default="sil", choices=("sil", "python", "host", "simavr"),
+                   help="sil: the generated C in-process, batched (default); python: the double-precision law, batched; "
+                        "host: the host build over a pty; simavr: the AVR binary")
+    p.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    p.add_argument("--batch", type=int, help="runs per batch (default: the runs shared out over the workers, at most 512)")
     p.add_argument("--dask", help="scheduler address of a Dask cluster (optional extra twsbr[dask])")
+    p.add_argument("--min-balanced", type=float, help="exit 1 when the balanced share of the completed runs is below this fraction")
+    p.add_argument("--no-plot", action="store_true", help="do not draw the CWPEI histogram")
     p.add_argument("-o", "--output", type=Path, default=Path("build/sweep"), help="output directory (default build/sweep)")
     p.set_defaults(func=cmd_sweep)
 

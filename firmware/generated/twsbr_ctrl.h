@@ -35,7 +35,7 @@
  * proven overflow-free.  Outside it the clamped inputs make the law see the
  * envelope's edge: the output saturates, it never wraps.
  *
- * Accuracy against the double-precision law (codegen/laws.py) at the same
+ * Accuracy against the double-precision law (plant/laws.py) at the same
  * quantised inputs: the constants' rounding costs at most the bounds printed in
  * twsbr_params.h (0.18 PWM steps at most); the rounding to Q4 adds 1/16.
  */

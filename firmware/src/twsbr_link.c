@@ -2,8 +2,9 @@
 #include "twsbr_hal.h"
 #include "twsbr_runtime.h"
 
-void twsbr_link_send(const twsbr_msg_t *m)
+void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m)
 {
+    (void)rt; /* one firmware, one link */
     if (hal_link_kind() == TWSBR_LINK_CAN) {
         uint16_t id;
         uint8_t data[8];

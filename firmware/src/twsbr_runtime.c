@@ -8,11 +8,16 @@
  *   standalone  step on every timer tick from the HAL's own sensors through the
  *               estimator and drive the motors; the link carries telemetry only.
  *
- * Safety: motors (or commanded duties) are zero unless armed; arming needs no
- * fresh fault and |psi| below TWSBR_ARM_MAX_PITCH_Q; |psi| beyond
- * TWSBR_TIP_OVER_Q cuts the motors and disarms; TWSBR_LINK_TIMEOUT periods
- * without a sample in a HIL mode cut the motors and disarm (link loss).  Every
- * fault is latched until the next accepted arm command.
+ * Safety: motors (or commanded duties) are zero unless armed; arming needs a
+ * fresh sample and |psi| below TWSBR_ARM_MAX_PITCH_Q (an arm payload other than
+ * 0 or 1 is refused); |psi| beyond TWSBR_TIP_OVER_Q cuts the motors and disarms;
+ * TWSBR_LINK_TIMEOUT periods without a sample in a HIL mode cut the motors and
+ * disarm (link loss).  Every fault is latched until the next accepted arm command.
+ *
+ * Time: in lockstep the firmware's periods are the link's: a sample, or an advance
+ * message for periods without one.  So a harness that stalls (a busy host, a
+ * debugger) never trips the watchdog; link loss in lockstep is a harness that says
+ * periods passed without data.  In real time the hardware timer counts them.
  */
 #include "twsbr_runtime.h"
 
@@ -28,7 +33,7 @@ void twsbr_ctrl_step(const twsbr_state_q_t *x, const twsbr_ref_q_t *r, twsbr_out
 static void send(twsbr_rt_t *rt, twsbr_msg_t *m)
 {
     m->seq = rt->tx_seq++;
-    twsbr_link_send(m);
+    twsbr_link_send(rt, m);
 }
 
 static uint8_t status_bits(const twsbr_rt_t *rt)
@@ -62,7 +67,7 @@ static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma
     m.u.telemetry.ack = rt->ack;
     m.u.telemetry.sigma = sigma;
     m.u.telemetry.status = status_bits(rt);
-    m.u.telemetry.faults = (uint8_t)(rt->faults | ((flags != 0u) ? TWSBR_FAULT_SATURATED : 0u));
+    m.u.telemetry.faults = (uint8_t)(rt->faults | ((flags != 0u && rt->armed) ? TWSBR_FAULT_SATURATED : 0u));
     m.u.telemetry.isr_cycles = hal_isr_cycles_max();
     send(rt, &m);
 }
@@ -96,6 +101,18 @@ static void sample_complete(twsbr_rt_t *rt, uint8_t seq)
     rt->fresh = 1;
     if (rt->mode == TWSBR_MODE_LOCKSTEP) {
         step(rt);
+    }
+}
+
+/* periods without a sample: past TWSBR_LINK_TIMEOUT the failsafe fires, and says so once */
+static void periods_without_sample(twsbr_rt_t *rt, uint8_t periods)
+{
+    const uint16_t stale = (uint16_t)(rt->stale + periods);
+    rt->stale = (uint8_t)((stale > 0xFFu) ? 0xFFu : stale);
+    if (rt->stale >= TWSBR_LINK_TIMEOUT && rt->fresh) {
+        rt->fresh = 0;
+        disarm(rt, TWSBR_FAULT_LINK_LOSS);
+        report(rt, 0, 0, 0, 0);
     }
 }
 
@@ -138,7 +155,8 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
     case TWSBR_MSG_ARM:
         if (m->u.arm.arm == 0u) {
             disarm(rt, 0);
-        } else if (rt->fresh && rt->x.psi <= TWSBR_ARM_MAX_PITCH_Q && rt->x.psi >= (int16_t)-TWSBR_ARM_MAX_PITCH_Q) {
+        } else if (m->u.arm.arm == 1u && rt->fresh && rt->x.psi <= TWSBR_ARM_MAX_PITCH_Q
+                   && rt->x.psi >= (int16_t)-TWSBR_ARM_MAX_PITCH_Q) {
             rt->faults = 0;
             rt->armed = 1;
         } else {
@@ -151,6 +169,11 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             rt->mode = m->u.mode.mode;
             rt->fresh = 0;
             twsbr_est_init(&rt->est);
+        }
+        break;
+    case TWSBR_MSG_ADVANCE:
+        if (rt->mode == TWSBR_MODE_LOCKSTEP) {
+            periods_without_sample(rt, m->u.advance.periods);
         }
         break;
     default: /* heartbeat_host: liveness only, not a sample */
@@ -171,23 +194,24 @@ void twsbr_rt_tick(twsbr_rt_t *rt)
         step(rt);
         return;
     }
-    if (rt->stale < 0xFFu) {
-        ++rt->stale;
+    if (rt->mode == TWSBR_MODE_REALTIME) {
+        periods_without_sample(rt, 1);
+        if (rt->fresh) {
+            step(rt);
+        }
     }
-    if (rt->stale >= TWSBR_LINK_TIMEOUT && rt->fresh) {
-        /* no sample for TWSBR_LINK_TIMEOUT periods: failsafe, say so once */
-        rt->fresh = 0;
-        disarm(rt, TWSBR_FAULT_LINK_LOSS);
-        report(rt, 0, 0, 0, 0);
-    } else if (rt->mode == TWSBR_MODE_REALTIME && rt->fresh) {
-        step(rt);
-    } else if (!rt->fresh && (rt->stale % 100u) == 0u) {
+    if (rt->fresh) {
+        rt->beat = 0;
+    } else if (rt->beat == 0u) { /* a heartbeat a second while no sample arrives */
         twsbr_msg_t m;
+        rt->beat = (uint16_t)(1000000L / TWSBR_T_US);
         m.id = TWSBR_MSG_HEARTBEAT_FW;
         m.u.heartbeat_fw.status = status_bits(rt);
         m.u.heartbeat_fw.faults = rt->faults;
         m.u.heartbeat_fw.rx_bad = rt->rx.count.rejected;
         send(rt, &m);
+    } else {
+        --rt->beat;
     }
 }
 
@@ -197,6 +221,7 @@ void twsbr_rt_init(twsbr_rt_t *rt)
     twsbr_parser_init(&rt->rx);
     twsbr_est_init(&rt->est);
     rt->mode = TWSBR_MODE_LOCKSTEP;
+    rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
 }
 
 void twsbr_rt_poll(twsbr_rt_t *rt)

@@ -24,12 +24,13 @@ typedef struct {
     uint8_t pend_id, pend_seq, have_pend;
     uint8_t mode, armed, faults, fresh;
     uint8_t tx_seq, ack;
-    uint8_t stale; /* periods since the last sample */
+    uint8_t stale; /* periods without a sample: the link's periods in lockstep, the timer's otherwise */
+    uint16_t beat; /* timer periods to the next heartbeat while no sample arrives */
     uint16_t step_cycles;
 } twsbr_rt_t;
 
-/* Where the runtime's messages go (numbered by the runtime). */
-void twsbr_link_send(const twsbr_msg_t *m);
+/* Where the runtime's messages go (numbered by the runtime); rt says whose they are. */
+void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m);
 
 /* Start in lockstep mode, disarmed. */
 void twsbr_rt_init(twsbr_rt_t *rt);
@@ -37,7 +38,8 @@ void twsbr_rt_init(twsbr_rt_t *rt);
 /* One message received from the link. */
 void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m);
 
-/* One period of the hardware timer. */
+/* One period of the hardware timer.  In lockstep it only paces the heartbeat: there the
+ * firmware's time is the link's (samples and advance messages), never the wall clock. */
 void twsbr_rt_tick(twsbr_rt_t *rt);
 
 /* The embedded loop body: handle what the HAL has (received bytes or CAN frames, the

@@ -1,0 +1,292 @@
+"""``twsbr sweep``: Monte Carlo over parameter uncertainty, batched.
+
+Each plant parameter of ``ranges`` is multiplied by a factor drawn uniformly from its
+range (seeded); the controller stays the one designed for the nominal robot.  The
+draws are cut into chunks; a chunk runs in one worker process (every core is used)
+and, on the in-process target, as one batch: the plant integrated over numpy columns
+and one C call stepping every firmware of the chunk per period
+(:func:`twsbr.plant.loop.run_batch`).  A run's result is the one it would have alone,
+whatever the chunk size or the number of workers.
+
+Every run ends with an outcome (:data:`twsbr.hil.metrics.OUTCOMES`); a run that could
+not complete (a build or link failure) is ``void`` and reported apart from the falls,
+never counted as one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import PLANT, Gains
+from twsbr.errors import TwsbrError
+from twsbr.plant.loop import LawController, run_batch
+from twsbr.plant.scenario import Scenario
+
+from .metrics import outcome, score
+from .session import firmware_controller, firmware_run, period, substeps_of
+
+TARGETS = ("sil", "python", "host", "simavr")
+BATCHED = ("sil", "python")
+MAX_CHUNK = 512  # runs per batch: beyond this numpy's per-call cost is paid off, the memory is not
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One run of a sweep: its factors, its scores (empty for a void run), its outcome."""
+
+    index: int
+    factors: dict
+    metrics: dict
+    outcome: str
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """The runs one worker makes (picklable)."""
+
+    gains: Gains
+    balance: str
+    steering: str | None
+    scenario: Scenario
+    target: str
+    gen_dir: str | None  # the rendered firmware (None for the Python law)
+    names: tuple[str, ...]
+    indices: tuple[int, ...]
+    factors: tuple[tuple[float, ...], ...]
+
+
+def check_ranges(ranges, where: str) -> dict[str, tuple[float, float]]:
+    """Validate ``[ranges]``: plant parameter = [low, high] factors, 0 < low <= high.
+
+    Raises
+    ------
+    TwsbrError
+        Naming the file, the key and what was expected.
+    """
+    if not isinstance(ranges, dict) or not ranges:
+        raise TwsbrError(f"{where}: expected a [ranges] table of parameter = [low, high] factors")
+    out = {}
+    for k, v in ranges.items():
+        if k not in PLANT:
+            raise TwsbrError(f"{where}: [ranges] {k}: not a plant parameter; expected one of {', '.join(PLANT)}")
+        ok = isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        and math.isfinite(x) for x in v)
+        if not ok or not 0 < v[0] <= v[1] <= 100:
+            raise TwsbrError(f"{where}: [ranges] {k} = {v!r}: expected [low, high] with 0 < low <= high <= 100")
+        out[k] = (float(v[0]), float(v[1]))
+    return out
+
+
+def draw(ranges: dict, n: int, seed: int) -> tuple[tuple[str, ...], np.ndarray]:
+    """The factors of ``n`` runs: (parameter names, an n x len(names) array), seeded, drawn row
+    by row, so that run i has the same factors in a sweep of any length."""
+    rng = np.random.default_rng(seed)
+    names = tuple(sorted(ranges))
+    lo, hi = np.array([ranges[k][0] for k in names]), np.array([ranges[k][1] for k in names])
+    return names, rng.uniform(lo, hi, size=(n, len(names)))
+
+
+def _plant(gains: Gains, names, row):
+    return gains.plant.with_changes("sweep", TwsbrError, **{k: getattr(gains.plant, k) * f for k, f in zip(names, row)})
+
+
+def _sample(gains: Gains, sc: Scenario, index: int, names, row, run) -> Sample:
+    m = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit)
+    return Sample(index, dict(zip(names, map(float, row))), m, outcome(run, m, gains.safety.tip_over))
+
+
+def _void(index: int, names, row, why: str) -> Sample:
+    return Sample(index, dict(zip(names, map(float, row))), {}, "void", why)
+
+
+_progress = None  # a shared counter of periods done, set in each worker by the pool's initializer
+
+
+def _share_progress(counter) -> None:
+    global _progress
+    _progress = counter
+
+
+def _count(k: int, every: int, batch: int) -> None:
+    if _progress is not None and k % every == 0:
+        with _progress.get_lock():
+            _progress.value += every * batch
+
+
+def run_chunk(chunk: Chunk) -> list[Sample]:
+    """Run one chunk (in a worker, or a Dask task): batched on sil and python, one run at a
+    time on host and simavr.  A chunk without a rendered firmware (a Dask task, which may
+    run on another machine) renders its own."""
+    if chunk.target != "python" and chunk.gen_dir is None:
+        with tempfile.TemporaryDirectory(prefix="twsbr_chunk_") as tmp:
+            pair = chunk.gains.pair(chunk.balance, chunk.steering or "none", force=True)
+            gen = render(chunk.gains, quantise(chunk.gains, pair), Path(tmp) / "firmware").dir
+            return run_chunk(dataclasses.replace(chunk, gen_dir=str(gen)))
+    gains, sc = chunk.gains, chunk.scenario
+    pair = gains.pair(chunk.balance, chunk.steering or "none", force=True)
+    plants = [_plant(gains, chunk.names, row) for row in chunk.factors]
+    T = period(gains, sc)
+    if chunk.target in BATCHED:
+        n = len(plants)
+        try:
+            if chunk.target == "python":
+                ctrl = LawController(pair.balance.law, pair.steering.law if pair.steering else None, gains.actuator, pair.names)
+            else:
+                from .sil import SilController, SilLibrary
+
+                ctrl = SilController(SilLibrary(Path(chunk.gen_dir)), gains, quantise(gains, pair), n,
+                                     with_reference=sc.reference != "zero")
+            runs = run_batch(plants, sc, ctrl, T, substeps_of(gains, sc), lambda k: _count(k, 50, n))
+        except TwsbrError as exc:  # the firmware could not be built or stepped: every run of the chunk is void
+            return [_void(i, chunk.names, row, f"{type(exc).__name__}: {exc}") for i, row in zip(chunk.indices, chunk.factors)]
+        return [_sample(gains, sc, i, chunk.names, row, run) for i, row, run in zip(chunk.indices, chunk.factors, runs)]
+    fp = quantise(gains, pair)
+    out = []
+    for i, row, plant in zip(chunk.indices, chunk.factors, plants):
+        try:
+            with firmware_controller(chunk.target, gains, fp, Path(chunk.gen_dir), sc) as ctrl:
+                run = firmware_run(gains, sc, ctrl, lambda k: _count(k, 50, 1), plant=plant)
+            out.append(_sample(gains, sc, i, chunk.names, row, run))
+        except TwsbrError as exc:  # a link or build failure voids this run, not the sweep
+            out.append(_void(i, chunk.names, row, f"{type(exc).__name__}: {exc}"))
+    return out
+
+
+def default_workers() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+class _Reporter:
+    """Progress with an ETA: a bar on a terminal (tqdm), a line every few seconds otherwise."""
+
+    def __init__(self, total: int, enabled: bool | None, every: float = 5.0):
+        self.total, self.every = total, every
+        self.enabled = True if enabled is None else enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = self.last = time.perf_counter()
+        self.bar = None
+        if self.enabled and self.tty:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="run-period", unit_scale=True, desc="sweep", file=sys.stderr)
+        self.done = 0
+
+    def update(self, done: int) -> None:
+        if not self.enabled:
+            return
+        done = min(done, self.total)
+        if self.bar is not None:
+            self.bar.update(done - self.done)
+        elif time.perf_counter() - self.last >= self.every and done:
+            elapsed = time.perf_counter() - self.t0
+            eta = elapsed * (self.total - done) / done
+            print(f"sweep: {100 * done / self.total:5.1f} % in {elapsed:.0f} s, about {eta:.0f} s to go", file=sys.stderr,
+                  flush=True)
+            self.last = time.perf_counter()
+        self.done = done
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def sweep(gains: Gains, balance: str, steering: str | None, ranges: dict, n: int, seed: int, scenario: Scenario,
+          target: str = "sil", workers: int | None = None, batch: int | None = None, dask_address: str | None = None,
+          progress: bool | None = None) -> tuple[list[Sample], tuple[str, ...], np.ndarray, float]:
+    """Run ``n`` parameter draws; returns (samples in draw order, names, factors, seconds).
+
+    Raises
+    ------
+    TwsbrError
+        For an unknown target, a bad count or chunk size, a scenario the sweep cannot run,
+        or a missing Dask installation.
+    """
+    if target not in TARGETS:
+        raise TwsbrError(f"sweep target {target!r}: expected one of {', '.join(TARGETS)}")
+    if n < 1:
+        raise TwsbrError(f"sweep -n {n}: expected at least one run")
+    if batch is not None and batch < 1:
+        raise TwsbrError(f"sweep --batch {batch}: expected at least 1 run per batch")
+    if scenario.mode != "ideal" and target in BATCHED:
+        raise TwsbrError(f"scenario {scenario.name} is in {scenario.mode} mode: the batched targets run the ideal state; "
+                         "use --target host or simavr")
+    pair = gains.pair(balance, steering or "none")
+    names, factors = draw(ranges, n, seed)
+    workers = workers or default_workers()
+    size = batch or min(MAX_CHUNK, math.ceil(n / workers))
+    steps = int(round(scenario.duration / period(gains, scenario)))
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="twsbr_sweep_") as tmp:
+        gen = None
+        if target != "python":
+            fp = quantise(gains, pair)
+            gen = str(render(gains, fp, Path(tmp) / "firmware").dir)
+            _prebuild(target, Path(gen))
+        chunks = [Chunk(gains, balance, steering, scenario, target, None if dask_address else gen, names,
+                        tuple(range(i, min(n, i + size))), tuple(map(tuple, factors[i : i + size])))
+                  for i in range(0, n, size)]
+        reporter = _Reporter(n * steps, progress)
+        try:
+            if dask_address:
+                samples = _on_dask(dask_address, chunks, reporter, steps)
+            else:
+                samples = _on_pool(chunks, workers, reporter)
+        finally:
+            reporter.close()
+    samples.sort(key=lambda s: s.index)
+    return samples, names, factors, time.perf_counter() - t0
+
+
+def _prebuild(target: str, gen: Path) -> None:
+    """Build the image once here, so that the workers find it in the cache."""
+    from twsbr.codegen import build
+
+    if target == "sil":
+        build.sil_library(gen)
+    elif target == "host":
+        build.host_firmware(gen)
+    else:
+        build.avr_firmware(gen)
+        build.sim_tools()
+
+
+def _on_pool(chunks: list[Chunk], workers: int, reporter: _Reporter) -> list[Sample]:
+    ctx = multiprocessing.get_context("fork") if hasattr(os, "fork") else multiprocessing.get_context()
+    counter = ctx.Value("q", 0)
+    out: list[Sample] = []
+    with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx, initializer=_share_progress,
+                             initargs=(counter,)) as pool:
+        pending = {pool.submit(run_chunk, c) for c in chunks}
+        while pending:
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                out += fut.result()
+            reporter.update(counter.value)
+    return out
+
+
+def _on_dask(address: str, chunks: list[Chunk], reporter: _Reporter, steps: int) -> list[Sample]:
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:
+        raise TwsbrError("--dask needs the optional extra: pip install 'twsbr[dask]'") from None
+    out: list[Sample] = []
+    with Client(address) as client:
+        for fut in as_completed(client.map(run_chunk, chunks, pure=False)):
+            out += fut.result()
+            reporter.update(len(out) * steps)
+    return out
