@@ -87,6 +87,18 @@ def estimator_scales(gains: Gains, fp: FixedPoint) -> dict:
     cf_c = int(math.floor(T / sens.filter_tau * 2**15 + 0.5))
     if not (0 < rate_b < 2**15 and 0 < cf_c < 2**15):
         raise QuantisationError("estimator: rate_tau and filter_tau must be longer than about T/32768")
+    # the pitch integrator is clamped to the envelope (in its own Q) after every update, so that
+    # no input, however long it is held, can overflow it: the largest value it can reach before
+    # the clamp, and the largest difference it forms with the accelerometer's pitch, fit int32
+    by = {sc.name: sc for sc in scales}
+    psi_hi_lim = sig["psi"].limit_q << PSI_EXTRA
+    step_max = math.ceil(sig["dpsi"].limit_q * abs(by["psi_step"].m) / 2 ** by["psi_step"].s) + 1
+    acc_max = math.ceil(32768 * abs(by["psi_acc"].m) / 2 ** by["psi_acc"].s) + 1
+    cf_max = math.ceil(32767 * cf_c / 2 ** (15 - PSI_EXTRA)) + 1
+    psi_hi_bound = psi_hi_lim + step_max + cf_max
+    diff_bound = psi_hi_lim + step_max + acc_max
+    if max(psi_hi_bound, diff_bound) >= 2**31:
+        raise QuantisationError(f"estimator: the pitch integrator could reach {max(psi_hi_bound, diff_bound)}, beyond int32")
     return {
         "scales": scales,
         "sum_lim": sum_lim,
@@ -97,4 +109,7 @@ def estimator_scales(gains: Gains, fp: FixedPoint) -> dict:
         "psi_extra": PSI_EXTRA,
         "rate_b": rate_b,
         "cf_c": cf_c,
+        "psi_hi_lim": psi_hi_lim,
+        "psi_hi_bound": psi_hi_bound,
+        "diff_bound": diff_bound,
     }

@@ -110,6 +110,10 @@
 #define TWSBR_EST_DSTEP_LIM ((int16_t)126) /* per-period |ticks_r - ticks_l| clamp */
 #define TWSBR_EST_PSI_HI_FRAC 23u /* psi integrator: int32 in Q23 */
 #define TWSBR_EST_PSI_EXTRA 8u
+/* the integrator is clamped to +-TWSBR_EST_PSI_HI_LIM (the psi envelope) after every update: before the
+ * clamp |psi_hi| <= 7717341 and |psi_acc - psi_hi| <= 24326882, both < 2^31, for any
+ * sensor input held for any time */
+#define TWSBR_EST_PSI_HI_LIM ((int32_t)6710784L)
 #define TWSBR_EST_RATE_B ((int16_t)8192) /* rate low-pass T/(rate_tau + T), Q15, rate_tau = 0.03 s */
 #define TWSBR_EST_CF_C ((int16_t)655) /* complementary filter T/filter_tau, Q15, filter_tau = 0.5 s */
 

@@ -28,6 +28,12 @@ static int16_t twsbr_add_sat(int16_t a, int16_t b, int16_t lim)
     return twsbr_sat((int32_t)a + b, lim);
 }
 
+/* clamp an int32 to +-lim (saturating: never wraps) */
+static int32_t twsbr_clamp_i32(int32_t v, int32_t lim)
+{
+    return (v > lim) ? lim : ((v < -lim) ? -lim : v);
+}
+
 /* round(x * m / 2^s), s >= 1 */
 static TWSBR_SHARED int32_t twsbr_scale(int16_t x, int16_t m, uint8_t s)
 {
@@ -81,10 +87,12 @@ void twsbr_est_update(twsbr_est_t *e, int16_t enc_l, int16_t enc_r, int16_t gyro
     e->dtheta = twsbr_lowpass(e->dtheta, twsbr_scale(step, TWSBR_EST_DTHETA_M, TWSBR_EST_DTHETA_S), TWSBR_EST_RATE_B);
     e->dphi = twsbr_lowpass(e->dphi, twsbr_scale(dstep, TWSBR_EST_DPHI_M, TWSBR_EST_DPHI_S), TWSBR_EST_RATE_B);
 
-    /* complementary filter: integrate the gyro, pull towards the accelerometer by T/filter_tau */
+    /* complementary filter: integrate the gyro, pull towards the accelerometer by T/filter_tau;
+     * the integrator stays inside the envelope (the bounds are proven in twsbr_params.h) */
     e->psi_hi += twsbr_scale(dpsi, TWSBR_EST_PSI_STEP_M, TWSBR_EST_PSI_STEP_S);
     e->psi_hi += twsbr_scale(twsbr_sat(twsbr_rshift_round_q31(psi_acc - e->psi_hi, TWSBR_EST_PSI_EXTRA), 32767),
                              TWSBR_EST_CF_C, (uint8_t)(15u - TWSBR_EST_PSI_EXTRA));
+    e->psi_hi = twsbr_clamp_i32(e->psi_hi, TWSBR_EST_PSI_HI_LIM);
 
     x->theta = twsbr_sat(twsbr_scale(e->sum, TWSBR_EST_THETA_M, TWSBR_EST_THETA_S), TWSBR_LIM_THETA);
     x->phi = twsbr_sat(twsbr_scale(e->dif, TWSBR_EST_PHI_M, TWSBR_EST_PHI_S), TWSBR_LIM_PHI);
