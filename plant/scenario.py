@@ -40,7 +40,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from twsbr.contract import Plant
+from twsbr.contract import PLANT, T_FIELD, Field, Plant, check_value
 from twsbr.errors import TwsbrError
 
 
@@ -105,38 +105,76 @@ class Scenario:
         return self.change_at, plant.with_changes(f"{self.source}: [plant_change]", ScenarioError, **values)
 
 
-_TABLES = {
-    "scenario": {"name", "description", "duration", "T", "x0", "reference", "mode", "substeps"},
-    "disturbance": {"balance", "yaw"},
-    "plant_change": {"at", "scale", "set"},
-    "noise": {"gyro", "acc", "seed"},
-    "scoring": {"n_pitch", "n_yaw"},
-}
+def _scenario_fields() -> dict[str, dict[str, Field]]:
+    x0 = Field("initial state [theta, psi, dtheta, dpsi, phi, dphi]", None, "list", length=6, item="number", lo=-1e3, hi=1e3)
+    return {
+        "scenario": {
+            "name": Field("scenario name", None, "text"),
+            "description": Field("free text", "", "text"),
+            "duration": Field("length of the run, s", None, "positive", hi=MAX_DURATION),
+            "T": T_FIELD,
+            "x0": x0,
+            "reference": Field("steering reference: 'zero', or 'sine' (phi_r = sin t)", "zero", "choice", choices=("zero", "sine")),
+            "mode": Field("'ideal' state or raw 'sensor' readings", "ideal", "choice", choices=("ideal", "sensor")),
+            "substeps": Field("RK4 steps per T; 0 = chosen from the fastest plant pole", 0, "integer", lo=0, hi=1000),
+        },
+        "plant_change": {"at": Field("time of the plant change, s", 0.0, "nonnegative", hi=MAX_DURATION)},
+        "noise": {
+            "gyro": Field("gyro noise, standard deviation in raw LSB", 0.0, "nonnegative", hi=32767.0),
+            "acc": Field("accelerometer noise, standard deviation in raw LSB", 0.0, "nonnegative", hi=32767.0),
+            "seed": Field("seed of the sensor noise", 1, "integer", lo=0, hi=2**63 - 1),
+        },
+        "scoring": {
+            "n_pitch": Field("CWPEI normaliser of the wheel and pitch errors, rad", 0.1, "positive", hi=1e6),
+            "n_yaw": Field("CWPEI normaliser of the yaw error, rad", 1.0, "positive", hi=1e6),
+        },
+    }
 
 
-def _num(where, key, v, positive=False, nonneg=False):
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-        raise ScenarioError(f"{where} {key} = {v!r}: expected a finite number")
-    if positive and v <= 0:
-        raise ScenarioError(f"{where} {key} = {v!r}: expected a value > 0")
-    if nonneg and v < 0:
-        raise ScenarioError(f"{where} {key} = {v!r}: expected a value >= 0")
-    return float(v)
+MAX_DURATION = 3600.0  # s: an hour of plant time is the longest run a scenario may ask for
+_SINE = {"amplitude": Field("amplitude of the sine disturbance", 0.0, "number", lo=-1e4, hi=1e4),
+         "omega": Field("angular frequency of the sine disturbance, rad/s", 1.0, "nonnegative", hi=1e4)}
+_TABLES = {**_scenario_fields(), "disturbance": {"balance": None, "yaw": None}}
 
 
-def _sine(where, key, v) -> Sine:
-    if not isinstance(v, dict) or set(v) - {"amplitude", "omega"}:
-        raise ScenarioError(f"{where} {key}: expected {{ amplitude = A, omega = w }}")
-    return Sine(_num(where, f"{key}.amplitude", v.get("amplitude", 0.0)), _num(where, f"{key}.omega", v.get("omega", 1.0)))
+def _value(table: str, raw: dict, key: str, source: str):
+    field_ = _TABLES[table][key]
+    where = f"{source}: [{table}] {key}"
+    if key not in raw:
+        if field_.default is None:
+            raise ScenarioError(f"{source}: [{table}] missing key {key!r} ({field_.what})")
+        return check_value(where, field_, field_.default, ScenarioError)
+    return check_value(where, field_, raw[key], ScenarioError)
+
+
+def _sine(source: str, key: str, v) -> Sine:
+    where = f"{source}: [disturbance] {key}"
+    if not isinstance(v, dict) or set(v) - set(_SINE):
+        raise ScenarioError(f"{where}: expected {{ amplitude = A, omega = w }}")
+    return Sine(*(check_value(f"{where}.{k}", f, v.get(k, f.default), ScenarioError) for k, f in _SINE.items()))
+
+
+def _plant_values(source: str, what: str, d) -> dict[str, float]:
+    where = f"{source}: [plant_change] {what}"
+    if not isinstance(d, dict):
+        raise ScenarioError(f"{where}: expected a table of plant parameters")
+    out = {}
+    for k, v in d.items():
+        if k not in PLANT:
+            raise ScenarioError(f"{where}.{k}: not a plant parameter; expected one of {', '.join(PLANT)}")
+        rule = Field("factor on the parameter", rule="positive", hi=100.0) if what == "scale" else PLANT[k]
+        out[k] = check_value(f"{where}.{k}", rule, v, ScenarioError)
+    return out
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
-    """Parse a scenario TOML text.
+    """Parse and validate a scenario TOML text.
 
     Raises
     ------
     ScenarioError
-        On bad TOML, unknown tables or keys, or values of the wrong kind.
+        On bad TOML, unknown tables or keys, or values of the wrong kind or out of range
+        (a run is at most an hour of plant time).
     """
     try:
         raw = tomllib.loads(text)
@@ -145,62 +183,36 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     for table, keys in raw.items():
         if table not in _TABLES:
             raise ScenarioError(f"{source}: unknown table [{table}]; expected one of {', '.join(_TABLES)}")
-        unknown = set(keys) - _TABLES[table]
+        if not isinstance(keys, dict):
+            raise ScenarioError(f"{source}: [{table}] is not a table")
+        allowed = set(_TABLES[table]) | ({"scale", "set"} if table == "plant_change" else set())
+        unknown = set(keys) - allowed
         if unknown:
-            raise ScenarioError(f"{source}: [{table}] unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(_TABLES[table]))}")
-    sc = raw.get("scenario")
-    if sc is None:
+            raise ScenarioError(f"{source}: [{table}] unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(allowed))}")
+    if "scenario" not in raw:
         raise ScenarioError(f"{source}: missing table [scenario]")
-    w = f"{source}: [scenario]"
-    for key in ("name", "duration", "x0"):
-        if key not in sc:
-            raise ScenarioError(f"{w} missing key {key!r}")
-    x0 = sc["x0"]
-    if not isinstance(x0, list) or len(x0) != 6:
-        raise ScenarioError(f"{w} x0 = {x0!r}: expected 6 numbers [theta, psi, dtheta, dpsi, phi, dphi]")
-    x0 = tuple(_num(w, "x0", v) for v in x0)
-    reference = sc.get("reference", "zero")
-    if reference not in ("zero", "sine"):
-        raise ScenarioError(f"{w} reference = {reference!r}: expected 'zero' or 'sine'")
-    mode = sc.get("mode", "ideal")
-    if mode not in ("ideal", "sensor"):
-        raise ScenarioError(f"{w} mode = {mode!r}: expected 'ideal' or 'sensor'")
-    substeps = sc.get("substeps", 0)
-    if not isinstance(substeps, int) or substeps < 0:
-        raise ScenarioError(f"{w} substeps = {substeps!r}: expected an integer >= 0 (0 = automatic)")
+    sc, ch, noise, scoring = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "scoring"))
+    v = {k: _value("scenario", sc, k, source) for k in _TABLES["scenario"] if k != "T"}
     dist = raw.get("disturbance", {})
-    ch = raw.get("plant_change", {})
-    wc = f"{source}: [plant_change]"
-    scale = ch.get("scale", {})
-    setv = ch.get("set", {})
-    for what, d in (("scale", scale), ("set", setv)):
-        if not isinstance(d, dict):
-            raise ScenarioError(f"{wc} {what}: expected a table of plant parameters")
-        for k, v in d.items():
-            _num(wc, f"{what}.{k}", v, positive=(what == "scale"))
-    noise = raw.get("noise", {})
-    wn = f"{source}: [noise]"
-    scoring = raw.get("scoring", {})
-    ws = f"{source}: [scoring]"
     return Scenario(
-        name=str(sc["name"]),
-        description=str(sc.get("description", "")),
-        duration=_num(w, "duration", sc["duration"], positive=True),
-        x0=x0,
-        reference=reference,
-        mode=mode,
-        substeps=substeps,
-        T=_num(w, "T", sc["T"], positive=True) if "T" in sc else None,
-        balance_disturbance=_sine(f"{source}: [disturbance]", "balance", dist["balance"]) if "balance" in dist else Sine(),
-        yaw_disturbance=_sine(f"{source}: [disturbance]", "yaw", dist["yaw"]) if "yaw" in dist else Sine(),
-        change_at=_num(wc, "at", ch.get("at", 0.0), nonneg=True) if ch else None,
-        change_scale={k: float(v) for k, v in scale.items()},
-        change_set={k: float(v) for k, v in setv.items()},
-        noise_gyro=_num(wn, "gyro", noise.get("gyro", 0.0), nonneg=True),
-        noise_acc=_num(wn, "acc", noise.get("acc", 0.0), nonneg=True),
-        noise_seed=int(noise.get("seed", 1)),
-        n_pitch=_num(ws, "n_pitch", scoring.get("n_pitch", 0.1), positive=True),
-        n_yaw=_num(ws, "n_yaw", scoring.get("n_yaw", 1.0), positive=True),
+        name=v["name"],
+        description=v["description"],
+        duration=v["duration"],
+        x0=v["x0"],
+        reference=v["reference"],
+        mode=v["mode"],
+        substeps=v["substeps"],
+        T=_value("scenario", sc, "T", source) if "T" in sc else None,
+        balance_disturbance=_sine(source, "balance", dist["balance"]) if "balance" in dist else Sine(),
+        yaw_disturbance=_sine(source, "yaw", dist["yaw"]) if "yaw" in dist else Sine(),
+        change_at=_value("plant_change", ch, "at", source) if ch else None,
+        change_scale=_plant_values(source, "scale", ch.get("scale", {})),
+        change_set=_plant_values(source, "set", ch.get("set", {})),
+        noise_gyro=_value("noise", noise, "gyro", source),
+        noise_acc=_value("noise", noise, "acc", source),
+        noise_seed=_value("noise", noise, "seed", source),
+        n_pitch=_value("scoring", scoring, "n_pitch", source),
+        n_yaw=_value("scoring", scoring, "n_yaw", source),
         source=source,
     )
 
@@ -215,7 +227,9 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     return parse_scenario(text, str(path))

@@ -263,7 +263,7 @@ def test_metrics_definitions():
 
 
 def test_bad_scenarios():
-    with pytest.raises(ScenarioError, match="x0 .*expected 6 numbers"):
+    with pytest.raises(ScenarioError, match="x0 .*expected a list of 6 numbers"):
         parse_scenario('[scenario]\nname = "a"\nduration = 1\nx0 = [0, 1]\n')
     with pytest.raises(ScenarioError, match="unknown key 'durration'"):
         parse_scenario('[scenario]\nname = "a"\ndurration = 1\nx0 = [0,0,0,0,0,0]\n')
