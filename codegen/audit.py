@@ -12,8 +12,10 @@ from decimal import ROUND_HALF_UP, Decimal
 
 import numpy as np
 
-from twsbr.plant.model import LinearModel, constants, linear_model
+from twsbr import resources
+from twsbr.plant.model import LinearModel, constants, linear_model, printed_yaw_inertia
 from twsbr.plant.robot import Robot
+from twsbr.plant.scenario import load_scenario
 
 from . import paper
 from .synth import design_lmi_hinf, design_lmi_smc, design_lqr, design_pp
@@ -94,7 +96,7 @@ def _eq39_rows(robot: Robot, m: LinearModel) -> list[Row]:
     p = robot.plant
     k = constants(p)
     rows = []
-    I_alt = 0.5 * p.m * p.W**2 + p.Jphi + p.n**2 * p.Jm
+    I_alt = printed_yaw_inertia(p)  # the inertia of a steering_plant = "printed" scenario
     for item, printed, ours, alt in [
         ("A2(2,2) = -J/I", paper.EQ39_A2[1, 1], m.A2[1, 1], -k.J / I_alt),
         ("B2(2,2) = K/I", paper.EQ39_B2[1, 1], m.B2[1, 1], k.K / I_alt),
@@ -127,6 +129,17 @@ def _stabilises(K: np.ndarray, m: LinearModel) -> tuple[str, bool, float, float]
         out.append((label, _max_real(A - b @ Ks), _rho(Ad - bd @ Ks)))
     label, re, rho = min(out, key=lambda r: r[1])
     return label, re < 0, re, rho
+
+
+def printed_gain_laws(m: LinearModel) -> dict[str, tuple[np.ndarray, str]]:
+    """Table 2's printed K that stabilise ``m`` at T as ``u1 = -K_law x`` laws:
+    ``{name: (K_law, sign convention)}`` (the convention that stabilises Eq. 38)."""
+    out = {}
+    for name, printed in paper.TABLE2_K.items():
+        label, ok, _, rho = _stabilises(printed, m)
+        if ok and rho < 1:
+            out[name] = (printed if label == "u1 = -Kx" else -printed, label)
+    return out
 
 
 def _table2_rows(robot: Robot, m: LinearModel) -> list[Row]:
@@ -177,10 +190,100 @@ def _sec41_rows(robot: Robot, m: LinearModel) -> list[Row]:
     T = m.T
     rows.append(
         Row("Sec. 4.1", "sat(s) boundary layer acts linearly at T", f"layer pole {rate:.0f} 1/s (b1'Pb1 = {bPb:.1f})",
-            f"layer pole {our_rate:.1f} 1/s (b1'Pb1 = 1)", rate * T < 2,
+            f"layer pole {our_rate:.1f} 1/s (b1'Pb1 = {ours.params['bPb']:g})", rate * T < 2,
             f"explicit sampling needs pole x T < 2: paper {rate * T:.1f}, ours {our_rate * T:.2f}; with the printed P the sat law switches like sgn")
     )
+    c = b.T @ P
+    sliding = (np.eye(4) - b @ c / float((c @ b)[0, 0])) @ A  # equivalent-control motion on s = 0
+    ev = np.linalg.eigvals(sliding)
+    ev = ev[np.argsort(np.abs(ev))][1:]  # the zero eigenvalue is the s direction itself
+    worst = float(np.max(ev.real))
+    rows.append(Row("Sec. 4.1", "printed P: sliding motion on s = b1'P x = 0", "stable (Theorem 2)", f"max Re(eig) {worst:+.3f}",
+                    worst < 0, "eigenvalues of (I - b1 (c b1)^-1 c) A1, c = b1'P, but its zero one; an SMC on it cannot balance"))
     return rows
+
+
+def printed_bPb(model: LinearModel) -> float:
+    """``b1' P b1`` of the paper's printed P on ``model``: the paper's scale of P."""
+    b = model.b1
+    return float((b.T @ paper.SEC41_P @ b)[0, 0])
+
+
+def _eq70(iate: float, iape: float, iasa: float, t: float, n1: float, n3: float) -> float:
+    """Eq. 70 in percent with the paper's weights (the same formula as hil/metrics.py cwpei)."""
+    w1, w2, w3 = paper.CWPEI_WEIGHTS
+    return 100.0 * (w1 * iate / (n1 * t) + w2 * iape / (n1 * t**2) + w3 * iasa / (n3 * t))
+
+
+def _table3_rows(duration: float, n_pitch: float, n_yaw: float) -> list[Row]:
+    """Eq. 70 applied to the printed IATE, IAPE, IASA of every Table 3 row, under each
+    normalisation rule (hil/metrics.py), against the printed CWPEI.
+
+    ``fixed``: the printed inputs span +-half a unit of their last digit, so their CWPEI
+    spans an interval (Eq. 70 is increasing in each); it agrees if that interval meets the
+    printed CWPEI +- half a unit.  ``per-run``: the paper does not print the maxima, so
+    the row is tested for consistency: normalisers that a run's own maxima could be.
+    A run's N1 is at least the initial max(|theta|, |psi|), its mean IATE/(2t) and
+    IAPE/t^2; each controller's IASA comes from one steering run (the same in every row),
+    whose term ``Y = w3 IASA / (N3 t)`` is in (0, w3] because N3 >= IASA/t.  The
+    controller's rows are consistent if one Y leaves every row an N1 above its bound.
+    """
+    w1, w2, w3 = paper.CWPEI_WEIGHTS
+    t = duration
+    h = 0.5 * 10.0**-paper.TABLE3_DECIMALS
+    hc = 0.5 * 10.0**-paper.TABLE3_CWPEI_DECIMALS
+    n0 = max(abs(paper.SEC41_X0[0]), abs(paper.SEC41_X0[1]))
+    rows = []
+    for (exp, ctrl), (iate, iape, iasa, printed) in paper.TABLE3.items():
+        lo = _eq70(iate - h, iape - h, iasa - h, t, n_pitch, n_yaw)
+        hi = _eq70(iate + h, iape + h, iasa + h, t, n_pitch, n_yaw)
+        ok = lo <= printed + hc and hi >= printed - hc
+        rows.append(Row("Table 3", f"CWPEI {ctrl} exp. {exp} from printed IATE/IAPE/IASA, rule fixed", f"{printed:.2f} %",
+                        f"{_eq70(iate, iape, iasa, t, n_pitch, n_yaw):.2f} %", ok,
+                        f"N1 = {n_pitch:g} rad, N3 = {n_yaw:g} rad, t = {t:g} s; with input rounding {lo:.2f}..{hi:.2f} %"))
+    for ctrl in dict.fromkeys(c for _, c in paper.TABLE3):
+        mine = [(e, v) for (e, c), v in paper.TABLE3.items() if c == ctrl]
+        y_lo, y_hi = 0.0, min(w3, min(v[3] / 100 for _, v in mine))
+        bounds = {}
+        for e, (iate, iape, iasa, printed) in mine:
+            B = w1 * iate / t + w2 * iape / t**2  # the balance terms are B / N1
+            n1_min = max(n0, iate / (2 * t), iape / t**2)
+            bounds[e] = (B, n1_min)
+            y_lo = max(y_lo, printed / 100 - B / n1_min)
+        ok = y_lo < y_hi
+        iasa = mine[0][1][2]
+        n3 = f"N3 {w3 * iasa / (y_hi * t):.3g}..{w3 * iasa / (y_lo * t):.3g} rad" if y_lo > 0 else f"N3 >= {w3 * iasa / (y_hi * t):.3g} rad"
+        for e, (iate, iape, _, printed) in mine:
+            B, n1_min = bounds[e]
+            c = printed / 100
+            top = f"{B / (c - y_hi):.3g}" if c > y_hi else "inf"  # Y -> CWPEI: N1 unbounded
+            n1 = f"N1 {B / (c - y_lo):.3g}..{top} rad" if ok else "no N1"
+            rows.append(Row("Table 3", f"CWPEI {ctrl} exp. {e} from printed IATE/IAPE/IASA, rule per-run", f"{printed:.2f} %",
+                            f"consistent: {n1}, {n3}" if ok else "inconsistent", ok,
+                            f"maxima not printed: N1 >= {n1_min:.3g} rad (initial pitch, mean error), yaw term {100 * y_lo:.2f}..{100 * y_hi:.2f} %"))
+    rows.append(_constant_fit_row())
+    return rows
+
+
+def _constant_fit_row() -> Row:
+    """Can any constant normalisers (N1, N3) and duration t give all 16 printed rows?
+
+    With constants, Eq. 70 is linear in (IATE, IAPE, IASA) with nonnegative
+    coefficients, so for any two rows ``CWPEI_i >= min_k(in_ik / in_jk) CWPEI_j``.
+    The pair that violates this bound the most decides.
+    """
+    rows = list(paper.TABLE3.items())
+    worst = None
+    for (ki, vi) in rows:
+        for (kj, vj) in rows:
+            bound = min(a / b for a, b in zip(vi[:3], vj[:3])) * vj[3]
+            if worst is None or bound / vi[3] > worst[0]:
+                worst = (bound / vi[3], ki, kj, bound)
+    ratio, (ei, ci), (ej, cj), bound = worst
+    return Row("Table 3", "one constant (N1, N3, t) for all 16 printed rows", "16 printed CWPEI",
+               f"{ci} exp. {ei} >= {bound:.1f} % (printed {paper.TABLE3[(ei, ci)][3]:.2f} %)", ratio <= 1,
+               f"every input of {ci} exp. {ei} is at least {bound / paper.TABLE3[(ej, cj)][3]:.2f}x that of {cj} exp. {ej}, "
+               "and with constants Eq. 70 is linear with nonnegative weights")
 
 
 def _sec42_rows(m_printed: LinearModel) -> list[Row]:
@@ -225,12 +328,14 @@ def audit(robot: Robot) -> list[Row]:
     """All audit rows for a robot (the paper's numbers concern its Table 1 robot)."""
     m = linear_model(robot.plant, robot.T, "derived")
     m_printed = linear_model(robot.plant, robot.T, "printed")
+    exp1 = load_scenario(resources.scenario("exp1"))  # the duration and the fixed normalisers of our runs
     return (
         _eq38_rows(m)
         + _eq39_rows(robot, m)
         + _table2_rows(robot, m)
         + _sec41_rows(robot, m)
         + _sec42_rows(m_printed)
+        + _table3_rows(exp1.duration, exp1.n_pitch, exp1.n_yaw)
         + _text_rows()
     )
 

@@ -34,6 +34,7 @@ SEC41_P = np.array(
     ]
 )
 SEC41_K = TABLE2_K["lmi_smc"]
+SEC41_X0 = (0.0, 0.1, 0.3, 0.3)  # theta(0), psi(0), dtheta(0), dpsi(0) of section 4.1
 SEC41_DELTA_F = 0.90
 SEC41_EPS0 = 0.10
 SEC41_BOUNDARY = 0.05
@@ -66,8 +67,19 @@ TABLE3 = {
     ("3H", "lmi_hinf"): (8.417, 4.834, 2.385, 32.91),
     ("3M", "lmi_hinf"): (5.926, 4.402, 2.385, 26.51),
 }
+TABLE3_DECIMALS = 3  # IATE, IAPE, IASA (trailing zeros dropped: "0.5", "0.62")
+TABLE3_CWPEI_DECIMALS = 2
+CWPEI_WEIGHTS = (0.3, 0.5, 0.2)  # section 4.3: w1, w2, w3 of Eq. 70
 # Eq. 71 as printed in section 4.3 (fractions).
 PER = {"lmi_smc": 0.0576, "pp": 0.5566, "lqr": 0.2430, "lmi_hinf": 0.5692}
+
+# Section 5 (Fig. 17): the Simscape floor's friction coefficients, the run's
+# duration and the distance it travelled (5 m commanded, "about 4.8 m" reached).
+SEC5_MU_KINETIC = 0.3
+SEC5_MU_STATIC = 0.5
+SEC5_DURATION = 10.0
+SEC5_DISTANCE = (5.0, 4.8)
+SEC5_ROLL = 0.03  # rad, "the roll angle fluctuates within ... about 0.03"
 
 # Experiment 3 as printed: payload M 0.2 -> 0.3 kg (wheel mass "remains at 0.065 kg"),
 # height H 0.14 -> 0.20 m.  Table 1 has M = 0.703 kg, m = 0.051 kg, H = 0.112 m.

@@ -123,7 +123,10 @@ def design_lmi_smc(model: LinearModel, p: dict[str, Any]) -> Design:
     """Continuous-time LMI-SMC of Eqs. 40-57.
 
     Solves Eq. 56 with a decay rate: ``A1 X + X A1' - b1 L - L' b1' + 2 alpha X < 0``,
-    ``X > 0``; ``P = X^-1`` (scaled so that ``b1' P b1 = 1``), ``K = L X^-1``.
+    ``X > 0``; ``P = X^-1`` scaled so that ``b1' P b1 = bPb`` (the design parameter,
+    default 1), ``K = L X^-1``.  The LMI fixes P only up to a positive factor; the
+    factor scales ``s`` and so sets what the boundary layer ``Delta`` means: the
+    layer's closed-loop pole is ``(bPb delta_f + eps0) / Delta`` (docs/synthesis.md).
     Law: ``u1 = u_eq + u_n`` with ``u_eq = -(b1'Pb1)^-1 b1'PA1 x`` (Eq. 42) and
     ``u_n = -(b1'Pb1)^-1 (|b1'Pb1| delta_f + eps0) sw(s)``, ``s = b1' P x`` (Eq. 43).
     """
@@ -133,7 +136,7 @@ def design_lmi_smc(model: LinearModel, p: dict[str, Any]) -> Design:
     K = L @ P
     lmi = A @ X + X @ A.T - b @ L - L.T @ b.T + 2 * p["alpha"] * X
     scale = float((b.T @ P @ b)[0, 0])
-    P = P / scale
+    P = P / scale * p["bPb"]
     bPb = float((b.T @ P @ b)[0, 0])
     c = b.T @ P
     K_eq = c @ A / bPb

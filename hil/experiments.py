@@ -29,7 +29,7 @@ from twsbr.plant.robot import Robot, replace_design
 from twsbr.plant.scenario import Scenario, load_scenario
 
 from .controllers import LinkController
-from .metrics import score
+from .metrics import score, traction
 from .session import firmware_run, reference_run
 from .simavr import SimavrTarget
 from .targets import HostTarget
@@ -38,6 +38,9 @@ BALANCE = ("pp", "pp_d", "lqr", "dlqr", "lmi_smc", "lmi_smc_d", "lmi_hinf", "lmi
 # the steering law scored with each balance family (Table 3's IASA column)
 STEERING_OF = {"pp": "steering_pp", "pp_d": "steering_pp", "lqr": "steering_lqr", "dlqr": "steering_lqr",
                "lmi_smc": "steering", "lmi_smc_d": "steering_d", "lmi_hinf": "steering_hinf", "lmi_hinf_d": "steering_hinf"}
+STEERING_PLANTS = {"derived": "steering", "printed": "steering_eq39"}  # steering plant -> tracking scenario
+STEERING_CHANGED = ("steering_M", "steering_H")  # tracking on the robots of experiment 3
+SECTION5 = ("sec5_floor", "sec5_sensor", "sec5_noise", "sec5_long")
 
 
 @dataclass(frozen=True)
@@ -86,7 +89,10 @@ def _run_python(group: Group, via: str | None = None) -> list[Result]:
 
 
 def _result(group: Group, sc: Scenario, run, via: str | None = None) -> Result:
-    m = score(run, sc.n_pitch, sc.n_yaw, group.gains.actuator.limit)
+    m = score(run, sc.n_pitch, sc.n_yaw, group.gains.actuator.limit, rule=sc.cwpei_rule)
+    if sc.mu_static is not None:  # the plant after any change: a floor scenario asks what it demands
+        plant = (sc.changed_plant(group.gains.plant) or (0.0, group.gains.plant))[1]
+        m["floor"] = traction(run, plant, sc.mu_static, sc.mu_kinetic if sc.mu_kinetic is not None else sc.mu_static)
     m["fell"] = bool(np.nanmax(np.abs(run.x[:, 1])) > group.gains.safety.tip_over) or m["diverged"]
     m["realtime_factor"] = sc.duration / run.wall_time if run.wall_time else None
     return Result(group.label, sc.name, group.balance, group.steering, m, run.t, run.x, run.v, run.s, run.ref, via=via)
@@ -157,11 +163,32 @@ def run_batch(groups: list[Group], workers: int | None = None, progress: bool | 
     return results
 
 
-def _gains(robot: Robot, names=None) -> Gains:
+def _gains(robot: Robot, names=None, matrices: str | None = None) -> Gains:
     from twsbr.codegen.gains import gains_of
     from twsbr.codegen.pipeline import synthesize
 
-    return gains_of(synthesize(robot, names))
+    return gains_of(synthesize(robot, names, matrices))
+
+
+def _printed_gains(robot: Robot) -> tuple[Gains, list[str]]:
+    """Gains holding, under its own name, each balance controller of Table 2 whose printed
+    K stabilises the model at T (in the sign convention that does, codegen/audit.py), with
+    the steering laws beside them; each printed law is checked like any design.  Returns
+    the gains and those names."""
+    from twsbr.codegen.audit import printed_gain_laws
+    from twsbr.codegen.gains import gains_of
+    from twsbr.codegen.pipeline import synthesize
+    from twsbr.codegen.synth import Design, _linear_law
+    from twsbr.codegen.verify import check
+
+    syn = synthesize(robot, ["lmi_smc", "steering", "steering_hinf", "steering_pp", "steering_lqr"])
+    designs, checks = dict(syn.designs), dict(syn.checks)
+    names = []
+    for name, (K, convention) in printed_gain_laws(syn.model).items():
+        d = Design(name, name, "balance", False, {"K": list(K), "printed": convention}, _linear_law("balance", K))
+        designs[name], checks[name] = d, check(d, syn.model, robot)
+        names.append(name)
+    return gains_of(dataclasses.replace(syn, designs=designs, checks=checks)), names
 
 
 def _scenario(name: str, duration: float | None) -> Scenario:
@@ -170,15 +197,16 @@ def _scenario(name: str, duration: float | None) -> Scenario:
 
 
 def reproduction_plan(robot: Robot, target: str = "host", controllers=None, duration: float | None = None,
-                      switching: bool = True) -> tuple[Gains, list[Group]]:
+                      switching: bool = True, fidelity: bool = True) -> tuple[Gains, list[Group]]:
     """The groups of the paper's results section: every balance law on experiments 1, 2, 3-H
-    and 3-M, each family's steering law on the tracking run, and the switching functions of Fig. 3."""
+    and 3-M, each family's steering law on the tracking run, the switching functions of Fig. 3
+    and (``fidelity``) the runs of :func:`fidelity_groups`."""
     gains = _gains(robot)
     controllers = tuple(controllers or BALANCE)
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
     groups = [Group(b, gains, b, "steering", conds, target, force=True) for b in controllers]
     steer = sorted({STEERING_OF[b] for b in controllers})
-    track = (_scenario("steering", duration),)
+    track = (_scenario("steering", duration),) + (tuple(_scenario(c, duration) for c in STEERING_CHANGED) if fidelity else ())
     groups += [Group(f"steering/{s}", gains, "lmi_smc", s, track, target, force=True) for s in steer]
     if switching:
         for sw in SWITCHING_FUNCTIONS:
@@ -187,7 +215,36 @@ def reproduction_plan(robot: Robot, target: str = "host", controllers=None, dura
             r = replace_design(robot, "lmi_smc", switching=sw)
             groups.append(Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering",
                                 (conds[0],), target, force=True))
+    groups += fidelity_groups(robot, gains, steer, target, duration) if fidelity else []
     return gains, groups
+
+
+def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: float | None) -> list[Group]:
+    """The runs that show where the paper's numbers come from (docs/reproduction):
+    LMI-SMC at the paper's scale of P, the printed gains that work, the steering laws
+    designed on and run against the printed Eq. 39, and section 5.  (The steering laws
+    on the changed robots of experiment 3 run in the steering groups.)"""
+    from twsbr.codegen.audit import printed_bPb
+    from twsbr.plant.model import linear_model
+
+    conds = tuple(_scenario(c, duration) for c in CONDITIONS)
+    bpb = printed_bPb(linear_model(robot.plant, robot.T, robot.matrices))
+    scaled = _gains(replace_design(robot, "lmi_smc", bPb=bpb), ["lmi_smc", "steering"])
+    groups = [Group("scale/lmi_smc", scaled, "lmi_smc", "steering", conds, target, force=True)]
+    printed, names = _printed_gains(robot)
+    groups += [Group(f"printed/{n}", printed, n, "steering", conds, target, force=True) for n in names]
+    on39 = _gains(robot, ["lmi_smc", *steer], matrices="printed")  # designed as the paper did, on Eq. 39
+    track39 = (_scenario(STEERING_PLANTS["printed"], duration),)
+    groups += [Group(f"steering39/{s}", on39, "lmi_smc", s, track39, target, force=True) for s in steer]
+    if "steering" in steer:  # Eq. 60 switches with sgn: the steering law as printed, on both plants
+        sgn = replace_design(robot, "steering", switching="sgn")
+        groups += [Group("steering/steering_sgn", _gains(sgn, ["lmi_smc", "steering"]), "lmi_smc", "steering",
+                         (_scenario(STEERING_PLANTS["derived"], duration),), target, force=True),
+                   Group("steering39/steering_sgn", _gains(sgn, ["lmi_smc", "steering"], matrices="printed"), "lmi_smc",
+                         "steering", track39, target, force=True)]
+    sec5 = tuple(_scenario(c, duration) for c in SECTION5)
+    groups.append(Group("sec5/lmi_smc", gains, "lmi_smc", "steering", sec5, target, force=True))
+    return groups
 
 
 def sweep_plan(gains: Gains, controller: str, steering: str | None, ranges: dict, n: int, seed: int,

@@ -10,19 +10,81 @@ trapezoidal rule over the run's samples:
     CWPEI = w1 IATE / (N1 t) + w2 IAPE / (N1 t^2) + w3 IASA / (N3 t)    (70)
     Per   = |max CWPEI - min CWPEI| / max CWPEI over a set of runs      (71)
 
-with ``t`` the run's duration, weights (0.3, 0.5, 0.2) and the normalisers
-``N1 = max(|e_wheel|, |e_pitch|)`` and ``N3 = |e_yaw|_max``.  The paper leaves
-the normalisers to "the experimental results"; here they are fixed per
-scenario (``[scoring] n_pitch``, default 0.1 rad, the initial pitch of
-experiment 1; ``n_yaw``, default 1 rad, the amplitude of the steering command)
-so that CWPEI compares controllers on one scale.  CWPEI is reported in percent.
+with ``t`` the run's duration and weights (0.3, 0.5, 0.2).  The paper sets
+``N1 = max(|e_wheel|, |e_pitch|)`` "according to the experimental results" and
+calls ``N3 = |e_yaw|_max`` "the maximum steering angle"; two rules are offered
+(:data:`RULES`, a scenario's ``[scoring] rule``, ``twsbr reproduce --cwpei-rule``):
+
+``per-run`` (the default)
+    each run is normalised by its own maxima over its samples::
+
+        N1 = max_k max(|theta(t_k)|, |psi(t_k)|)
+        N3 = max_k |phi(t_k) - phi_r(t_k)|
+
+    so every term is a shape factor: ``IATE / (N1 t) <= 2``, ``IAPE / (N1 t^2) <= 1``,
+    ``IASA / (N3 t) <= 1``.  A term whose error is identically zero (a run without
+    yaw motion: ``N3 = IASA = 0``) counts 0.
+``fixed``
+    the same numbers for every run: ``N1 = [scoring] n_pitch`` (default 0.1 rad,
+    the initial pitch of experiment 1), ``N3 = n_yaw`` (default 1 rad, the
+    amplitude of the steering command).
+
+The paper's printed CWPEI rows are consistent with ``per-run`` and not with any
+constant normalisers (``twsbr audit``, section Table 3).  CWPEI is reported in percent.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from twsbr.errors import ScoringError
+from twsbr.plant.scenario import CWPEI_RULES as RULES
+from twsbr.plant.scenario import DEFAULT_CWPEI_RULE as DEFAULT_RULE
+
 WEIGHTS = (0.3, 0.5, 0.2)
+
+
+def check_rule(rule: str) -> str:
+    """``rule`` if it is one of :data:`RULES`.
+
+    Raises
+    ------
+    ScoringError
+        For any other name.
+    """
+    if rule not in RULES:
+        raise ScoringError(f"CWPEI normalisation rule {rule!r}: expected one of {', '.join(RULES)}")
+    return rule
+
+
+def normalisers(rule: str, max_balance: float, max_yaw: float, n_pitch: float, n_yaw: float) -> tuple[float, float]:
+    """``(N1, N3)`` of Eq. 70 under ``rule`` (module docstring).
+
+    Parameters
+    ----------
+    rule : {"per-run", "fixed"}
+    max_balance, max_yaw : float
+        The run's ``max max(|e_wheel|, |e_pitch|)`` and ``max |e_yaw|`` (used by ``per-run``).
+    n_pitch, n_yaw : float
+        The scenario's fixed values (used by ``fixed``).
+
+    Raises
+    ------
+    ScoringError
+        For an unknown rule.
+    """
+    return (max_balance, max_yaw) if check_rule(rule) == "per-run" else (n_pitch, n_yaw)
+
+
+def _term(weight: float, integral: float, scale: float) -> float:
+    # an identically zero error has a zero integral and a zero per-run maximum: it costs nothing
+    return 0.0 if integral == 0.0 else weight * integral / scale
+
+
+def cwpei(iate: float, iape: float, iasa: float, duration: float, n1: float, n3: float, weights=WEIGHTS) -> float:
+    """Eq. 70 in percent, with the normalisers ``n1 = N1`` and ``n3 = N3`` already chosen."""
+    w1, w2, w3 = weights
+    return 100.0 * (_term(w1, iate, n1 * duration) + _term(w2, iape, n1 * duration**2) + _term(w3, iasa, n3 * duration))
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> float:
@@ -30,8 +92,14 @@ def _trapz(y: np.ndarray, t: np.ndarray) -> float:
 
 
 def score(run, n_pitch: float = 0.1, n_yaw: float = 1.0, limit: float | None = None, psi_tol: float = 1e-3,
-          weights=WEIGHTS) -> dict:
-    """Every metric of one run (a :class:`hil.runner.Run`)."""
+          weights=WEIGHTS, rule: str = DEFAULT_RULE) -> dict:
+    """Every metric of one run (a :class:`twsbr.plant.loop.Run`); CWPEI under ``rule``.
+
+    Raises
+    ------
+    ScoringError
+        For an unknown ``rule``.
+    """
     ok = np.all(np.isfinite(run.x), axis=1)
     t, x, ref = run.t[ok], run.x[ok], run.ref[ok]
     dur = float(t[-1] - t[0]) if len(t) > 1 else 0.0
@@ -40,8 +108,10 @@ def score(run, n_pitch: float = 0.1, n_yaw: float = 1.0, limit: float | None = N
     iate = _trapz(e_bal, t)
     iape = _trapz(t * e_bal, t)
     iasa = _trapz(e_yaw, t)
-    w1, w2, w3 = weights
-    cwpei = (w1 * iate / (n_pitch * dur) + w2 * iape / (n_pitch * dur**2) + w3 * iasa / (n_yaw * dur)) if dur > 0 else float("nan")
+    max_bal = float(np.max(np.maximum(np.abs(x[:, 0]), np.abs(x[:, 1])))) if len(x) else 0.0
+    max_yaw = float(np.max(e_yaw)) if len(x) else 0.0
+    n1, n3 = normalisers(rule, max_bal, max_yaw, n_pitch, n_yaw)
+    cw = cwpei(iate, iape, iasa, dur, n1, n3, weights) if dur > 0 else float("nan")
     v = run.v[np.all(np.isfinite(run.v), axis=1)]
     outside = np.abs(x[:, 1]) >= psi_tol
     if not outside.any():
@@ -56,18 +126,22 @@ def score(run, n_pitch: float = 0.1, n_yaw: float = 1.0, limit: float | None = N
         "IATE": iate,
         "IAPE": iape,
         "IASA": iasa,
-        "CWPEI_percent": 100.0 * cwpei,
-        "normalisers": {"n_pitch": n_pitch, "n_yaw": n_yaw, "weights": list(weights)},
+        "CWPEI_percent": cw,
+        "normalisers": {"rule": rule, "N1": n1, "N3": n3, "n_pitch": n_pitch, "n_yaw": n_yaw, "weights": list(weights)},
+        "max_abs_balance_error": max_bal,
         "peak_voltage": float(np.max(np.abs(v))) if len(v) else 0.0,
         "time_at_limit": float(np.count_nonzero(np.max(np.abs(v), axis=1) >= limit - 1e-9) * run.T) if limit and len(v) else 0.0,
         "saturated_periods": int(np.count_nonzero(run.faults & 0x04)),
         "chattering": {"total_variation_v_l": float(np.sum(np.abs(np.diff(v[:, 0])))) if len(v) > 1 else 0.0,
-                       "total_variation_v_r": float(np.sum(np.abs(np.diff(v[:, 1])))) if len(v) > 1 else 0.0},
+                       "total_variation_v_r": float(np.sum(np.abs(np.diff(v[:, 1])))) if len(v) > 1 else 0.0,
+                       "total_variation_u1": float(np.sum(np.abs(np.diff(v[:, 0] + v[:, 1])))) if len(v) > 1 else 0.0},
         "settling_time_psi": settle,
         "psi_tol": psi_tol,
         "final_abs_psi": float(np.max(np.abs(x[-max(1, int(1.0 / run.T)):, 1]))),
-        "max_abs_yaw_error": float(np.max(e_yaw)),
+        "max_abs_yaw_error": max_yaw,
     }
+    s_ok = run.s[np.isfinite(run.s)]
+    out["sliding_band"] = float(np.max(np.abs(s_ok[-max(1, int(round(1.0 / run.T))):]))) if len(s_ok) else 0.0
     if run.latency is not None:
         lat = run.latency[np.isfinite(run.latency)]
         out["realtime"] = {
@@ -83,6 +157,28 @@ def score(run, n_pitch: float = 0.1, n_yaw: float = 1.0, limit: float | None = N
     if run.cycles.any():
         out["step_cycles"] = {"min": int(run.cycles.min()), "median": int(np.median(run.cycles)), "max": int(run.cycles.max())}
     return out
+
+
+def traction(run, plant, mu_static: float, mu_kinetic: float) -> dict:
+    """The floor force a run asks for, against Coulomb friction (the plant cannot slip).
+
+    The robot's horizontal momentum is ``(2m + M) R dtheta + M L cos(psi) dpsi``, so the
+    floor pushes ``F = (2m + M) R ddtheta + M L (ddpsi cos psi - dpsi^2 sin psi)``
+    and carries ``N = (2m + M) g - M L (ddpsi sin psi + dpsi^2 cos psi)``; the
+    accelerations are central differences of the recorded rates.  No wheel slips
+    while ``|F| / N < mu_static``.
+    """
+    ok = np.all(np.isfinite(run.x), axis=1)
+    t, x = run.t[ok], run.x[ok]
+    if len(t) < 3:
+        return {"mu_static": mu_static, "mu_kinetic": mu_kinetic, "peak_ratio": None, "slips": None}
+    psi, dpsi = x[:, 1], x[:, 3]
+    ddth, ddpsi = np.gradient(x[:, 2], t), np.gradient(dpsi, t)
+    mass, ML = 2 * plant.m + plant.M, plant.M * plant.L
+    F = mass * plant.R * ddth + ML * (ddpsi * np.cos(psi) - dpsi**2 * np.sin(psi))
+    N = mass * plant.g - ML * (ddpsi * np.sin(psi) + dpsi**2 * np.cos(psi))
+    ratio = float(np.max(np.abs(F) / N))
+    return {"mu_static": mu_static, "mu_kinetic": mu_kinetic, "peak_ratio": ratio, "slips": ratio >= mu_static}
 
 
 def per(cwpei_values) -> float:

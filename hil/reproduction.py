@@ -1,8 +1,11 @@
 """The reproduction report: our Table 3, Per, peak voltages and the paper's
-figures, from the runs just made, beside what the paper printed.
+figures, from the runs just made, beside what the paper printed, and the rows
+that say what causes each remaining gap.
 
 Every number in the report is computed here from :class:`hil.experiments.Result`
-objects; the paper's own numbers come from :mod:`codegen.paper`.
+objects; the paper's own numbers come from :mod:`codegen.paper`.  The report is
+a function of its inputs: the same results give the same bytes (README, JSON and
+PNG files alike).
 """
 
 from __future__ import annotations
@@ -16,156 +19,300 @@ import numpy as np
 
 from twsbr import resources
 from twsbr.codegen import paper
-from twsbr.codegen.audit import audit
+from twsbr.codegen.audit import audit, printed_bPb
 from twsbr.contract import Gains
 from twsbr.fsutil import write_atomic
+from twsbr.plant.model import linear_model
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import load_scenario
 
-from .experiments import BALANCE, CONDITIONS, STEERING_OF, Result
-from .metrics import WEIGHTS, per
-from .report import BALANCE_PANELS, png_bytes
+from .experiments import BALANCE, CONDITIONS, SECTION5, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS, Result
+from .metrics import DEFAULT_RULE, RULES, WEIGHTS, check_rule, cwpei, normalisers, per
+from .report import png_bytes
+
+__all__ = ["cwpei", "per_table", "table3", "write_report"]
+
 PAPER_ROW = {"exp1": "1", "exp2": "2", "exp3_H": "3H", "exp3_M": "3M"}
 FAMILY_FIGS = {"pp": (6, "pp", "pp_d"), "lqr": (7, "lqr", "dlqr"), "lmi_smc": (8, "lmi_smc", "lmi_smc_d"),
                "lmi_hinf": (9, "lmi_hinf", "lmi_hinf_d")}
 STEER_FIGS = {10: "steering_pp", 11: "steering_lqr", 12: "steering", 13: "steering_hinf"}
-
-
-def cwpei(iate: float, iape: float, iasa: float, duration: float, n_pitch: float, n_yaw: float, weights=WEIGHTS) -> float:
-    """Eq. 70 in percent."""
-    w1, w2, w3 = weights
-    return 100.0 * (w1 * iate / (n_pitch * duration) + w2 * iape / (n_pitch * duration**2) + w3 * iasa / (n_yaw * duration))
+# Table 3 rows beyond the paper's controllers: label -> (paper row it stands beside, steering law of its IASA)
+VARIANTS = {"scale/lmi_smc": ("lmi_smc", "steering"), "printed/lmi_hinf": ("lmi_hinf", "steering_hinf")}
+PLANT_OF = {v: k for k, v in STEERING_PLANTS.items()}  # tracking scenario -> steering plant
+SMC_LAWS = ("lmi_smc", "lmi_smc_d", "scale/lmi_smc")  # rows with a sliding surface: Fig. 8 (f)
 
 
 def _index(results: list[Result]) -> dict:
     return {(r.label, r.scenario): r for r in results}
 
 
-def table3(results: list[Result]) -> list[dict]:
-    """Rows of our Table 3: IATE, IAPE from each balance run, IASA from the family's steering run."""
+def _ok(r: Result | None) -> bool:
+    return r is not None and bool(r.metrics) and not r.metrics.get("fell", True)
+
+
+# --------------------------------------------------------------------------
+# tables
+# --------------------------------------------------------------------------
+def table3(results: list[Result], rule: str = DEFAULT_RULE, labels=None) -> list[dict]:
+    """Rows of our Table 3: IATE, IAPE and N1 from each balance run, IASA and N3 from
+    the family's steering run, CWPEI under every rule and ``CWPEI`` under ``rule``.
+
+    ``labels`` maps a run label to the steering law whose run gives its IASA (default:
+    the balance laws of :data:`BALANCE` with :data:`STEERING_OF`).
+
+    Raises
+    ------
+    ScoringError
+        For an unknown rule.
+    """
+    check_rule(rule)
     idx = _index(results)
+    labels = labels or {b: STEERING_OF[b] for b in BALANCE}
     rows = []
-    for b in BALANCE:
-        steer = idx.get((f"steering/{STEERING_OF[b]}", "steering"))
+    for b, steering in labels.items():
+        steer = idx.get((f"steering/{steering}", "steering"))
+        ms = steer.metrics if steer is not None else {}
+        paper_name = VARIANTS.get(b, (b,))[0]
         for cond in CONDITIONS:
             r = idx.get((b, cond))
             if r is None:
                 continue
-            m, ms = r.metrics, (steer.metrics if steer else {})
-            row = {"controller": b, "condition": cond, "fell": (not m) or m.get("fell", True), "error": r.error,
-                   "via": r.via}
+            m = r.metrics
+            row = {"controller": b, "condition": cond, "fell": (not m) or m.get("fell", True), "error": r.error, "via": r.via}
             if m:
-                iasa = ms.get("IASA", float("nan"))
+                iasa, n3_run = ms.get("IASA", float("nan")), ms.get("max_abs_yaw_error", float("nan"))
                 n = m["normalisers"]
+                by_rule = {}
+                for k in RULES:
+                    n1, n3 = normalisers(k, m["max_abs_balance_error"], n3_run, n["n_pitch"], n["n_yaw"])
+                    by_rule[k] = cwpei(m["IATE"], m["IAPE"], iasa, m["duration"], n1, n3)
                 row.update({"IATE": m["IATE"], "IAPE": m["IAPE"], "IASA": iasa, "duration": m["duration"],
-                            "CWPEI": cwpei(m["IATE"], m["IAPE"], iasa, m["duration"], n["n_pitch"], n["n_yaw"]),
-                            "peak_voltage": m["peak_voltage"], "settling": m["settling_time_psi"]})
-            pr = paper.TABLE3.get((PAPER_ROW[cond], b))
-            if pr:
+                            "N1": m["max_abs_balance_error"], "N3": n3_run, "CWPEI_by_rule": by_rule, "CWPEI": by_rule[rule],
+                            "peak_voltage": m["peak_voltage"], "time_at_limit": m["time_at_limit"],
+                            "tv_u1": m["chattering"]["total_variation_u1"], "settling": m["settling_time_psi"]})
+            pr = paper.TABLE3.get((PAPER_ROW[cond], paper_name))
+            if pr and b not in VARIANTS:
                 row["paper"] = dict(zip(("IATE", "IAPE", "IASA", "CWPEI"), pr))
             rows.append(row)
     return rows
 
 
 def per_table(rows: list[dict]) -> list[dict]:
+    """Eq. 71 over the four conditions of each controller, under every rule."""
     out = []
-    for b in BALANCE:
-        vals = [r["CWPEI"] for r in rows if r["controller"] == b and not r["fell"] and "CWPEI" in r]
-        fell = [r["condition"] + (" (void)" if r["error"] else "") for r in rows if r["controller"] == b and r["fell"]]
-        if not vals and not fell:
-            continue
-        out.append({"controller": b, "per": per(vals) if len(vals) > 1 else float("nan"), "n": len(vals),
-                    "fell": fell, "paper": paper.PER.get(b)})
+    for b in dict.fromkeys(r["controller"] for r in rows):
+        mine = [r for r in rows if r["controller"] == b]
+        good = [r for r in mine if not r["fell"] and "CWPEI" in r]
+        fell = [r["condition"] + (" (void)" if r["error"] else "") for r in mine if r["fell"]]
+        pers = {k: per([r["CWPEI_by_rule"][k] for r in good]) if len(good) > 1 else float("nan") for k in RULES}
+        out.append({"controller": b, "per": pers, "n": len(good), "fell": fell,
+                    "paper": paper.PER.get(b) if b not in VARIANTS else None, "via": any(r["via"] for r in mine)})
     return out
+
+
+def _second_half(r: Result) -> slice:
+    return slice(len(r.t) // 2, len(r.t))
+
+
+def steering_table(results: list[Result]) -> list[dict]:
+    """Every tracking run: the law, the steering plant, the robot, IASA, N3 and how well it tracks."""
+    rows = []
+    for r in sorted(results, key=lambda r: (r.label, r.scenario)):
+        if not r.label.startswith(("steering/", "steering39/")):
+            continue
+        law = r.label.split("/", 1)[1]
+        row = {"law": law, "scenario": r.scenario, "plant": PLANT_OF.get(r.scenario, "derived"),
+               "robot": {"steering_M": "M x 1.5", "steering_H": "H x 1.43"}.get(r.scenario, "nominal"),
+               "error": r.error, "via": r.via, "fell": not _ok(r)}
+        if r.metrics:
+            h = _second_half(r)
+            u2 = r.v[:, 1] - r.v[:, 0]
+            row.update({"IASA": r.metrics["IASA"], "N3": r.metrics["max_abs_yaw_error"],
+                        "amplitude": float(np.max(np.abs(r.x[h, 4]))),  # of phi_r = sin t: 1 when it tracks
+                        "error_late": float(np.max(np.abs(r.x[h, 4] - r.ref[h, 0]))),
+                        "peak_u2": float(np.max(np.abs(u2))), "tv_u2": float(np.sum(np.abs(np.diff(u2))))})
+        rows.append(row)
+    order = {"derived": 0, "printed": 1}
+    return sorted(rows, key=lambda x: (x["robot"] != "nominal", x["robot"], order[x["plant"]], x["law"]))
+
+
+def switching_table(results: list[Result], Delta: float) -> list[dict]:
+    """LMI-SMC of experiment 1 with each switching function (Fig. 3)."""
+    idx = _index(results)
+    rows = []
+    runs = {"sat": idx.get(("lmi_smc", "exp1"))}
+    runs.update({lbl.split("/")[1]: r for (lbl, sc), r in idx.items() if sc == "exp1" and lbl.startswith("switching/")})
+    for sw, r in sorted(runs.items()):
+        if r is None or not r.metrics:
+            continue
+        m = r.metrics
+        rows.append({"switching": sw, "CWPEI": m["CWPEI_percent"], "rule": m["normalisers"]["rule"],
+                     "tv_u1": m["chattering"]["total_variation_u1"], "band": m["sliding_band"],
+                     "Delta": None if sw == "sgn" else Delta, "peak": m["peak_voltage"], "settling": m["settling_time_psi"],
+                     "final_psi": m["final_abs_psi"], "fell": m["fell"]})
+    return rows
+
+
+def section5_table(results: list[Result]) -> list[dict]:
+    idx = _index(results)
+    rows = []
+    for name in SECTION5:
+        r = idx.get(("sec5/lmi_smc", name))
+        if r is None or not r.metrics:
+            continue
+        sc = load_scenario(resources.scenario(name))
+        m = r.metrics
+        fl = m.get("floor") or {}
+        rows.append({"scenario": name, "mode": sc.mode, "noise": f"{sc.noise_gyro:g} / {sc.noise_acc:g}" if sc.mode == "sensor" else "-",
+                     "duration": m["duration"], "IATE": m["IATE"], "CWPEI": m["CWPEI_percent"], "N1": m["max_abs_balance_error"],
+                     "final_psi": m["final_abs_psi"], "peak": m["peak_voltage"], "tv_u1": m["chattering"]["total_variation_u1"],
+                     "theta_end": float(r.x[-1, 0]), "traction": fl.get("peak_ratio"), "mu_static": fl.get("mu_static"),
+                     "mu_kinetic": fl.get("mu_kinetic"), "slips": fl.get("slips"), "fell": m["fell"]})
+    return rows
 
 
 # --------------------------------------------------------------------------
 # figures
 # --------------------------------------------------------------------------
-def _fig(panels: list[tuple[str, callable]], runs: dict, title: str, ncols: int = 2):
+PANELS = [  # title, y-axis label, run -> (t, y)
+    ("(a) average wheel angle", "theta [rad]", lambda r: (r.t, r.x[:, 0])),
+    ("(b) average wheel rate", "dtheta [rad/s]", lambda r: (r.t, r.x[:, 2])),
+    ("(c) body pitch", "psi [rad]", lambda r: (r.t, r.x[:, 1])),
+    ("(d) pitch rate", "dpsi [rad/s]", lambda r: (r.t, r.x[:, 3])),
+    ("(e) control input", "u1 = v_l + v_r [V]", lambda r: (r.t[:-1], r.v[:, 0] + r.v[:, 1])),
+    ("(f) sliding surface", "s [V s]", lambda r: (r.t[:-1], r.s)),
+]
+STEER_PANELS = [
+    ("(a) yaw", "phi [rad]", lambda r: (r.t, r.x[:, 4])),
+    ("(b) yaw rate", "dphi [rad/s]", lambda r: (r.t, r.x[:, 5])),
+    ("(c) steering input", "u2 = v_r - v_l [V]", lambda r: (r.t[:-1], r.v[:, 1] - r.v[:, 0])),
+]
+STYLES = ("-", "--", "-.", ":")
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _colours(n: int):
+    """One colour per series: tab10 up to ten, tab20 beyond (each distinct)."""
+    plt = _pyplot()
+    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
+    return [cmap(i) for i in range(n)]
+
+
+def _fig(panels, runs: dict, title: str, ncols: int = 2) -> bytes:
+    """Each panel with its own y label and legend; every series its own colour and dash."""
+    plt = _pyplot()
     nrows = (len(panels) + ncols - 1) // ncols
-    fig, ax = plt.subplots(nrows, ncols, figsize=(11, 3 * nrows), squeeze=False)
-    for a, (label, get) in zip(ax.ravel(), panels):
-        for name, r in runs.items():
+    fig, ax = plt.subplots(nrows, ncols, figsize=(11, 3.2 * nrows), squeeze=False)
+    colours = _colours(len(runs))
+    for a, (label, ylabel, get) in zip(ax.ravel(), panels):
+        for i, (name, r) in enumerate(runs.items()):
             if len(r.t) == 0:
                 continue
             tt, yy = get(r)
-            a.plot(tt, yy, label=name, lw=1)
+            if not np.isfinite(yy).any():  # e.g. the reference has no input to show
+                continue
+            a.plot(tt, yy, label=name, lw=1.1, color=colours[i], ls=STYLES[i % len(STYLES)])
         a.set_title(label, fontsize=9)
         a.set_xlabel("t [s]", fontsize=8)
+        a.set_ylabel(ylabel, fontsize=8)
+        a.tick_params(labelsize=7)
         a.grid(alpha=0.3)
+        a.legend(fontsize=6.5, loc="best")
     for a in ax.ravel()[len(panels):]:
         a.axis("off")
-    ax[0, 0].legend(fontsize=7)
-    fig.suptitle(title)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return png_bytes(fig)
 
 
-STEER_PANELS = [
-    ("(a) yaw phi and phi_r = sin t [rad]", lambda r: (r.t, r.x[:, 4])),
-    ("(b) yaw rate dphi and dphi_r = cos t [rad/s]", lambda r: (r.t, r.x[:, 5])),
-]
+def _forced(gains: Gains, name: str, r: Result) -> bool:
+    """A run shown apart: its law fails the check at T, or it did not run on the firmware."""
+    return r.via is not None or (name in gains.controllers and not gains.controller(name).stable_at_T)
 
 
-def figures(results: list[Result], out: Path) -> dict[str, str]:
-    """The paper's Figs. 3-14 as PNG files; returns {figure: file name}."""
+def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[str, str]:
+    """The paper's Figs. 3-14 and 17 as PNG files; returns {file stem: file name}."""
     idx = _index(results)
     files = {}
 
     def put(name: str, data: bytes) -> None:
         write_atomic(out / name, data)
-        files[name.split("_")[0]] = name
+        files[name[:-4]] = name
 
     sw = {"sat (default)" if lbl == "lmi_smc" else lbl.split("/")[1]: r for (lbl, sc), r in idx.items()
-          if sc == "exp1" and (lbl == "lmi_smc" or lbl.startswith("switching/"))}
+          if sc == "exp1" and (lbl == "lmi_smc" or lbl.startswith("switching/")) and _ok(r)}
     if sw:
-        put("fig3_switching.png", _fig(BALANCE_PANELS, dict(sorted(sw.items())), "Fig. 3: switching functions of LMI-SMC, experiment 1"))
+        put("fig3_switching.png", _fig(PANELS, dict(sorted(sw.items())), "Fig. 3: switching functions of LMI-SMC, experiment 1"))
     for num, cond, title in ((4, "exp1", "experiment 1"), (5, "exp2", "experiment 2, f = 0.3 sin t")):
-        runs = {b: idx[(b, cond)] for b in BALANCE if (b, cond) in idx and not idx[(b, cond)].metrics.get("fell", True)}
-        if runs:
-            put(f"fig{num}_{cond}.png", _fig(BALANCE_PANELS, runs, f"Fig. {num}: controllers, {title} (runs that fell are left out)"))
+        runs = {b: idx[(b, cond)] for b in BALANCE if _ok(idx.get((b, cond)))}
+        shown = {b: r for b, r in runs.items() if not _forced(gains, b, r)}
+        apart = {b: r for b, r in runs.items() if _forced(gains, b, r)}
+        if shown:
+            put(f"fig{num}_{cond}.png", _fig(PANELS, shown, f"Fig. {num}: controllers that work at T, {title}"))
+        if apart:
+            put(f"fig{num}_{cond}_forced.png", _fig(PANELS[:5], apart, f"Fig. {num}, apart: laws that fail at T, forced, {title}"))
     for fam, (num, cont, disc) in FAMILY_FIGS.items():
-        runs = {}
+        shown, apart = {}, {}
         for name in (cont, disc):
             for cond, lab in (("exp1", "N"), ("exp3_M", "M"), ("exp3_H", "H")):
                 r = idx.get((name, cond))
-                if r is not None and not r.metrics.get("fell", True):
-                    runs[f"{name} {lab}"] = r
-        if runs:
-            put(f"fig{num}_{fam}.png", _fig(BALANCE_PANELS[:5], runs, f"Fig. {num}: {fam} after the robot's parameters change"))
+                if _ok(r):
+                    (apart if _forced(gains, name, r) else shown)[f"{name} {lab}"] = r
+        panels = PANELS if fam == "lmi_smc" else PANELS[:5]
+        if shown:
+            put(f"fig{num}_{fam}.png", _fig(panels, shown, f"Fig. {num}: {fam} after the robot's parameters change"))
+        if apart:
+            put(f"fig{num}_{fam}_forced.png", _fig(PANELS[:5], apart, f"Fig. {num}, apart: {fam} laws that fail at T, forced"))
     for num, s in STEER_FIGS.items():
-        r = idx.get((f"steering/{s}", "steering"))
-        if r is not None and len(r.t):
-            ref = SimpleNamespace(t=r.t, x=np.column_stack([np.zeros((len(r.t), 4)), r.ref[:, :2]]))
-            put(f"fig{num}_{s}.png", _fig(STEER_PANELS, {s: r, "reference": ref}, f"Fig. {num}: trajectory tracking, {s}"))
-    rows = table3(results)
+        runs = {}
+        for prefix, plant in (("steering", "Eq. 31 plant"), ("steering39", "Eq. 39 plant")):
+            r = idx.get((f"{prefix}/{s}", STEERING_PLANTS["derived" if prefix == "steering" else "printed"]))
+            if r is not None and len(r.t):
+                runs[f"{s}, {plant}"] = r
+        if runs:
+            first = next(iter(runs.values()))
+            ref = SimpleNamespace(t=first.t, x=np.column_stack([np.zeros((len(first.t), 4)), first.ref[:, :2]]),
+                                  v=np.full((len(first.t) - 1, 2), np.nan))
+            put(f"fig{num}_{s}.png", _fig(STEER_PANELS, {**runs, "reference sin t, cos t": ref},
+                                          f"Fig. {num}: trajectory tracking, {s}, on both steering plants"))
+    scale = {f"lmi_smc, b1'Pb1 = {lab}": idx.get((lbl, "exp2")) for lbl, lab in (("lmi_smc", "1"), ("scale/lmi_smc", "paper's"))}
+    scale = {k: r for k, r in scale.items() if _ok(r)}
+    if scale:
+        put("fig8s_scale.png", _fig([PANELS[2], PANELS[4], PANELS[5]], scale,
+                                    "LMI-SMC at two scales of P, experiment 2", ncols=3))
+    sec5 = {name: idx.get(("sec5/lmi_smc", name)) for name in SECTION5}
+    sec5 = {k: r for k, r in sec5.items() if r is not None and len(r.t)}
+    if sec5:
+        put("fig17_section5.png", _fig(PANELS[:5], sec5, "Fig. 17 (section 5): LMI-SMC with floor friction and sensor noise"))
+    rows = table3(results, rule)
     if rows:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(11, 4))
+        plt = _pyplot()
+        fig, axes = plt.subplots(1, len(RULES), figsize=(12, 4), squeeze=False)
         ctrls = [b for b in BALANCE if any(r["controller"] == b for r in rows)]
+        colours = _colours(len(CONDITIONS))
         w = 0.8 / len(CONDITIONS)
-        for j, cond in enumerate(CONDITIONS):
-            vals = []
-            for b in ctrls:
-                r = next((r for r in rows if r["controller"] == b and r["condition"] == cond), None)
-                vals.append(r["CWPEI"] if r and not r["fell"] else 0.0)
-            ax.bar(np.arange(len(ctrls)) + j * w, vals, w, label=cond)
-        ax.set_xticks(np.arange(len(ctrls)) + 0.4 - w / 2)
-        ax.set_xticklabels(ctrls, fontsize=8)
-        ax.set_ylabel("CWPEI [%]")
-        ax.set_title("Fig. 14: CWPEI in the robustness test (0 = the robot fell)")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3, axis="y")
+        for ax, k in zip(axes[0], RULES):
+            for j, cond in enumerate(CONDITIONS):
+                vals = []
+                for b in ctrls:
+                    r = next((r for r in rows if r["controller"] == b and r["condition"] == cond), None)
+                    vals.append(r["CWPEI_by_rule"][k] if r and not r["fell"] else 0.0)
+                ax.bar(np.arange(len(ctrls)) + j * w, vals, w, label=cond, color=colours[j])
+            ax.set_xticks(np.arange(len(ctrls)) + 0.4 - w / 2)
+            ax.set_xticklabels(ctrls, fontsize=7, rotation=30)
+            ax.set_ylabel("CWPEI [%]", fontsize=8)
+            ax.set_title(f"rule {k}" + (" (headline)" if k == rule else ""), fontsize=9)
+            ax.legend(fontsize=7)
+            ax.grid(alpha=0.3, axis="y")
+        fig.suptitle("Fig. 14: CWPEI in the robustness test (0 = the robot fell)", fontsize=10)
         fig.tight_layout()
         put("fig14_cwpei.png", png_bytes(fig))
     return files
@@ -178,6 +325,10 @@ def _f(v, digits=3):
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "-"
     return f"{v:.{digits}g}" if abs(v) < 1e4 else f"{v:.3e}"
+
+
+def _pct(v) -> str:
+    return f"{100 * v:.2f} %" if v is not None and np.isfinite(v) else "-"
 
 
 def _assumption_facts(robot: Robot, gains: Gains) -> dict:
@@ -201,23 +352,131 @@ def _assumption_facts(robot: Robot, gains: Gains) -> dict:
         "paper_H": " -> ".join(_f(v) for v in paper.EXP3["H"]),
         "paper_peaks": " and ".join(f"{_f(v)} V ({k})" for k, v in sorted(paper.FIG4_PEAKS.items())),
         "unstable": unstable,
+        "steer_Delta": _f(robot.design["steering"]["Delta"]),
+        "steer_switching": robot.design["steering"]["switching"],
+        "bal_Delta": _f(robot.design["lmi_smc"]["Delta"]),
+        "bPb": _f(robot.design["lmi_smc"]["bPb"]),
     }
 
 
-def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, target: str, seconds: float) -> Path:
-    """docs/reproduction/README.md, results.json and the figures."""
+def _audit_summary(rows) -> dict:
+    """How many printed CWPEI rows each rule reproduces (fixed) or is consistent with (per-run)."""
+    t3 = [r for r in rows if r.section == "Table 3"]
+    fixed = [r for r in t3 if r.item.endswith("rule fixed")]
+    per_run = [r for r in t3 if r.item.endswith("rule per-run")]
+    const = next(r for r in t3 if r.item.startswith("one constant"))
+    return {"fixed": sum(r.agrees for r in fixed), "per_run": sum(r.agrees for r in per_run), "n": len(fixed),
+            "fixed_range": f"{min(float(r.ours.split()[0]) for r in fixed):.1f}-{max(float(r.ours.split()[0]) for r in fixed):.0f} %",
+            "constant": f"{const.ours}: {const.detail}"}
+
+
+def _gaps(robot: Robot, t3: dict, pers: dict, steer: list[dict], audit_rows) -> dict:
+    """The computed numbers behind each claim of the gap analysis (None where a run is missing)."""
+    def cell(ctrl, cond, key):
+        r = t3.get((ctrl, cond))
+        return r.get(key) if r and not r["fell"] else None
+
+    def ratio(a, b):
+        return a / b if a is not None and b else None
+
+    def srow(law, plant, robot_="nominal"):
+        return next((s for s in steer if s["law"] == law and s["plant"] == plant and s["robot"] == robot_ and "IASA" in s), {})
+
+    smc = [t3.get(("lmi_smc", c)) for c in CONDITIONS]
+    smc = [r for r in smc if r and not r["fell"]]
+    exp1 = load_scenario(resources.scenario("exp1"))
+
+    def per_with_yaw(law, plant):
+        """Per of LMI-SMC with the yaw term of another steering run (IASA and N3 from it)."""
+        s = srow(law, plant)
+        if not s or len(smc) < 2:
+            return {k: "-" for k in RULES}
+        out = {}
+        for k in RULES:
+            vals = []
+            for r in smc:
+                n1, n3 = normalisers(k, r["N1"], s["N3"], exp1.n_pitch, exp1.n_yaw)
+                vals.append(cwpei(r["IATE"], r["IAPE"], s["IASA"], r["duration"], n1, n3))
+            out[k] = _pct(per(vals))
+        return out
+
+    return {
+        "per_yaw": {f"{law} on {plant}": per_with_yaw(law, plant)
+                    for law, plant in (("steering", "derived"), ("steering", "printed"), ("steering_sgn", "printed"))},
+        "audit": _audit_summary(audit_rows),
+        "per": {b: {k: _pct(pers[b]["per"][k]) if b in pers else "-" for k in RULES} for b in (*BALANCE, *VARIANTS)},
+        "smc_peak": _f(max((r["peak_voltage"] for r in smc), default=None), 3),
+        "smc_at_limit": _f(sum(r["time_at_limit"] for r in smc), 3),
+        "limit": _f(robot.actuator.limit),
+        "iape_ratio": _f(ratio(cell("lmi_smc", "exp2", "IAPE"), cell("lmi_smc", "exp1", "IAPE")), 3),
+        "iape_ratio_scaled": _f(ratio(cell("scale/lmi_smc", "exp2", "IAPE"), cell("scale/lmi_smc", "exp1", "IAPE")), 3),
+        "iape_ratio_paper": _f(paper.TABLE3[("2", "lmi_smc")][1] / paper.TABLE3[("1", "lmi_smc")][1], 3),
+        "tv": _f(cell("lmi_smc", "exp1", "tv_u1"), 3), "tv_scaled": _f(cell("scale/lmi_smc", "exp1", "tv_u1"), 3),
+        "tv_ratio": _f(ratio(cell("scale/lmi_smc", "exp1", "tv_u1"), cell("lmi_smc", "exp1", "tv_u1")), 3),
+        "peak_scaled": _f(cell("scale/lmi_smc", "exp1", "peak_voltage"), 3),
+        "scaled_via": bool(t3.get(("scale/lmi_smc", "exp1"), {}).get("via")),
+        "bPb_paper": _f(printed_bPb(linear_model(robot.plant, robot.T, robot.matrices)), 4),
+        "iasa": {law: {p: _f(srow(law, p).get("IASA")) for p in STEERING_PLANTS} for law in ("steering", "steering_sgn")},
+        "iasa_paper": _f(paper.TABLE3[("1", "lmi_smc")][2]),
+        "iasa_ratio": _f(ratio(srow("steering", "derived").get("IASA"), paper.TABLE3[("1", "lmi_smc")][2]), 3),
+        "iasa_ratio_sgn39": _f(ratio(srow("steering_sgn", "printed").get("IASA"), paper.TABLE3[("1", "lmi_smc")][2]), 3),
+        "eq39_ratio": _f(abs(float(paper.EQ39_B2[1][1])) / abs(float(linear_model(robot.plant, robot.T).B2[1, 1])), 3),
+        "amp": {law: {p: _f(srow(law, p).get("amplitude"), 3) for p in STEERING_PLANTS}
+                for law in ("steering_pp", "steering_lqr", "steering", "steering_hinf", "steering_sgn")},
+        "err": {law: {p: _f(srow(law, p).get("error_late"), 3) for p in STEERING_PLANTS}
+                for law in ("steering_pp", "steering_lqr", "steering", "steering_hinf", "steering_sgn")},
+        "iasa_changed": {c: _f(srow("steering", "derived", {"steering_M": "M x 1.5", "steering_H": "H x 1.43"}[c]).get("IASA"))
+                         for c in STEERING_CHANGED},
+    }
+
+
+def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, target: str, seconds: float,
+                 rule: str = DEFAULT_RULE) -> Path:
+    """docs/reproduction/README.md, results.json and the figures, with Table 3 and Per
+    under ``rule`` in the headline and under every rule beside it.
+
+    Raises
+    ------
+    ScoringError
+        For an unknown rule.
+    """
+    check_rule(rule)
     out = Path(out)
-    rows = table3(results)
+    rows = table3(results, rule)
+    variants = table3(results, rule, {k: v[1] for k, v in VARIANTS.items()})
     pers = per_table(rows)
-    figs = figures(results, out)
+    var_pers = per_table(variants)
+    steer = steering_table(results)
+    sw = switching_table(results, robot.design["lmi_smc"]["Delta"])
+    sec5 = section5_table(results)
+    figs = figures(results, out, gains, rule)
     limit = gains.actuator.limit
     peaks = [{"controller": r["controller"], "condition": r["condition"], "peak": _f(r.get("peak_voltage"), 4),
               "over": "void" if r["error"] else ("fell" if r["fell"] else ("at the limit" if r.get("peak_voltage", 0) >= limit - 1e-9 else "no")),
               "fell": r["fell"]}
              for r in rows if r["condition"] in ("exp1", "exp2")]
-    errata = [row.as_dict() for row in audit(robot) if not row.agrees]
+    audit_rows = audit(robot)
+    errata = [row.as_dict() for row in audit_rows if not row.agrees]
+    consistent = [row.as_dict() for row in audit_rows if row.section == "Table 3" and row.agrees]
+    t3 = {(r["controller"], r["condition"]): r for r in rows + variants}
+    gaps = _gaps(robot, t3, {p["controller"]: p for p in pers + var_pers}, steer, audit_rows)
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(resources.templates() / "reproduction")), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
+
+    def fmt_row(r):
+        return {"controller": r["controller"], "condition": r["condition"], "fell": r["fell"],
+                "IATE": _f(r.get("IATE")), "IAPE": _f(r.get("IAPE")), "IASA": _f(r.get("IASA")),
+                "N1": _f(r.get("N1")), "N3": _f(r.get("N3")),
+                "CWPEI": {k: _f(r["CWPEI_by_rule"][k], 4) for k in RULES} if "CWPEI_by_rule" in r else None,
+                "settling": _f(r.get("settling")), "tv_u1": _f(r.get("tv_u1"), 4), "peak": _f(r.get("peak_voltage"), 4),
+                "paper": {k: _f(v, 4) for k, v in r["paper"].items()} if "paper" in r else None,
+                "error": r["error"], "via": r["via"]}
+
+    def fmt_per(p):
+        return {"controller": p["controller"], "per": {k: _pct(p["per"][k]) for k in RULES},
+                "paper": _pct(p["paper"]) if p["paper"] is not None else "-", "fell": ", ".join(p["fell"]) or "none",
+                "via": p["via"]}
+
     ctx = {
         "robot": robot.name,
         "target": target,
@@ -225,27 +484,33 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
         "seconds": f"{seconds:.0f}",
         "limit": _f(limit),
         "weights": " / ".join(str(w) for w in WEIGHTS),
+        "rule": rule,
+        "rules": list(RULES),
+        "other_rule": next(k for k in RULES if k != rule),
         "facts": _assumption_facts(robot, gains),
-        "rows": [
-            {"controller": r["controller"], "condition": r["condition"], "fell": r["fell"],
-             "IATE": _f(r.get("IATE")), "IAPE": _f(r.get("IAPE")), "IASA": _f(r.get("IASA")),
-             "CWPEI": _f(r.get("CWPEI"), 4), "settling": _f(r.get("settling")),
-             "paper": {k: _f(v, 4) for k, v in r["paper"].items()} if "paper" in r else None,
-             "error": r["error"], "via": r["via"]}
-            for r in rows
-        ],
-        "pers": [{"controller": p["controller"], "per": f"{100 * p['per']:.2f} %" if np.isfinite(p["per"]) else "-",
-                  "paper": f"{100 * p['paper']:.2f} %" if p["paper"] is not None else "-",
-                  "fell": ", ".join(p["fell"]) or "none"} for p in pers],
+        "gaps": gaps,
+        "rows": [fmt_row(r) for r in rows],
+        "variants": [fmt_row(r) for r in variants],
+        "pers": [fmt_per(p) for p in pers],
+        "var_pers": [fmt_per(p) for p in var_pers],
+        "steer": [{**s, **{k: _f(s.get(k), 3) for k in ("IASA", "N3", "amplitude", "error_late", "peak_u2", "tv_u2")}} for s in steer],
+        "switching": [{**s, **{k: _f(s.get(k), 4) for k in ("CWPEI", "tv_u1", "band", "Delta", "peak", "settling", "final_psi")}}
+                      for s in sw],
+        "sec5": [{**s, **{k: _f(s.get(k), 3) for k in ("duration", "IATE", "CWPEI", "N1", "final_psi", "peak", "tv_u1",
+                                                       "theta_end", "traction", "mu_static", "mu_kinetic")}} for s in sec5],
+        "sec5_paper": {"mu_k": _f(paper.SEC5_MU_KINETIC), "mu_s": _f(paper.SEC5_MU_STATIC), "distance": _f(paper.SEC5_DISTANCE[0]),
+                       "reached": _f(paper.SEC5_DISTANCE[1]), "duration": _f(paper.SEC5_DURATION), "roll": _f(paper.SEC5_ROLL)},
         "peaks": peaks,
-        "figures": [{"key": k, "file": v} for k, v in sorted(figs.items(), key=lambda kv: int(kv[0][3:]))],
+        "figures": [{"key": k, "file": v} for k, v in sorted(figs.items(), key=lambda kv: (int("".join(c for c in kv[0].split("_")[0][3:] if c.isdigit())), kv[0]))],
         "errata": errata,
-        "paper_per_lmi_smc": f"{100 * paper.PER['lmi_smc']:.2f} %",
+        "consistent": consistent,
+        "paper_per_lmi_smc": _pct(paper.PER["lmi_smc"]),
         "voids": sorted({f"{r.label}: {r.error}" for r in results if r.error}),
         "vias": sorted({f"{r.label}: {r.via}" for r in results if r.via}),
     }
     text = env.get_template("README.md.j2").render(**ctx)
     write_atomic(out / "README.md", text)
-    write_atomic(out / "results.json", json.dumps({"table3": rows, "per": pers, "peaks": peaks}, indent=2, sort_keys=True,
-                                                  default=lambda o: None) + "\n")
+    doc = {"rule": rule, "table3": rows, "variants": variants, "per": pers + var_pers, "peaks": peaks, "steering": steer,
+           "switching": sw, "section5": sec5}
+    write_atomic(out / "results.json", json.dumps(doc, indent=2, sort_keys=True, default=lambda o: None) + "\n")
     return out / "README.md"

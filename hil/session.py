@@ -159,7 +159,7 @@ def hil_session(
         bar.done()
         link.close()
         tgt.stop()
-    metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit)
+    metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit, rule=sc.cwpei_rule)
     ref = None
     extra = {
         "scenario": sc.name,

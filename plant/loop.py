@@ -255,8 +255,8 @@ def run_loop(plant: Plant, scenario: Scenario, controller: Controller, T: float,
     if steps < 1:
         raise ValueError(f"duration = {scenario.duration} s: expected at least one period T = {T} s")
     change = scenario.changed_plant(plant)
-    f_nominal = make_derivative(plant)
-    f_changed = make_derivative(change[1]) if change else None
+    f_nominal = make_derivative(plant, steering_plant=scenario.steering_plant)
+    f_changed = make_derivative(change[1], steering_plant=scenario.steering_plant) if change else None
     disturbance = scenario.disturbance
 
     def f_at(t: float):

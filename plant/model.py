@@ -66,10 +66,25 @@ def constants(p: Plant) -> Constants:
     return Constants(a, b, E, F, G, H, I, J, K)
 
 
-def make_derivative(p: Plant, xp=math):
+def printed_yaw_inertia(p: Plant) -> float:
+    """The yaw inertia behind the printed Eq. 39: ``m W^2/2 + Jphi + n^2 Jm``.
+
+    Eq. 31 has ``I = m W^2/2 + Jphi + W^2/(2R^2) (Jw + n^2 Jm)``; the printed A2(2,2)
+    and B2(2,2) are ``-J/I`` and ``K/I`` with this smaller ``I`` (the wheels' and
+    rotors' inertia not reflected through ``W^2/2R^2``), the same ``J`` and ``K``.
+    """
+    return 0.5 * p.m * p.W**2 + p.Jphi + p.n**2 * p.Jm
+
+
+def make_derivative(p: Plant, xp=math, steering_plant: str = "derived"):
     """The nonlinear state derivative of Eqs. 14-16 with the forces of Eqs. 23-25,
     as a function ``f(x, v_l, v_r, f_u1=0, d_phi=0)`` with the plant's constants
     precomputed (it runs four times per RK4 step).
+
+    ``steering_plant = "printed"`` replaces the yaw inertia at psi = 0 by
+    :func:`printed_yaw_inertia`, so that the yaw equation linearises to the printed
+    Eq. 39 instead of Eq. 31 (the balance equations are unchanged): the plant the
+    paper evidently simulated its steering on, for comparison only.
 
     Written once for one run and for a batch: ``xp`` supplies ``sin`` and ``cos``
     (:mod:`math` for Python floats; :mod:`numpy` when the plant's parameters and the
@@ -80,6 +95,11 @@ def make_derivative(p: Plant, xp=math):
     section 3.1.2), split equally between the wheels; ``d_phi`` a yaw disturbance
     as an angular acceleration, rad/s^2 (the matched part of the ``d`` of Eq. 58).
     Returns the 6 derivatives as a tuple.
+
+    Raises
+    ------
+    ValueError
+        For a ``steering_plant`` other than ``"derived"`` or ``"printed"``.
     """
     n2Jm = p.n**2 * p.Jm
     L, R, M, g = p.H / 2.0, p.R, p.M, p.g
@@ -93,7 +113,10 @@ def make_derivative(p: Plant, xp=math):
     e22 = M * L**2 + Jpsi + 2 * n2Jm
     mlr, mgl, ml2 = M * L * R, M * g * L, M * L**2
     k = p.W / (2 * R)
-    i0 = 0.5 * p.m * p.W**2 + Jphi + 2 * k * k * (Jw + n2Jm)
+    if steering_plant not in ("derived", "printed"):
+        raise ValueError(f"steering plant {steering_plant!r}: expected 'derived' or 'printed'")
+    reflected = 2 * k * k * (Jw + n2Jm) if steering_plant == "derived" else n2Jm
+    i0 = 0.5 * p.m * p.W**2 + Jphi + reflected
     ka, kkb = k * a, 2 * k * k * bw
     sin, cos = xp.sin, xp.cos
 

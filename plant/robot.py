@@ -45,6 +45,9 @@ def _smc(margin: float, discrete: bool) -> dict[str, Field]:
     }
     if discrete:
         t["q"] = Field("linear rate of the discrete reaching law, 1/s", 10.0, "positive", hi=1e6)
+    else:  # the discrete law fixes b1d' P b1d = T (docs/synthesis.md)
+        t["bPb"] = Field("scale of P: b1' P b1, which sets the units of s and so what Delta means", 1.0, "positive",
+                         lo=1e-9, hi=1e9)
     t.update({
         "Delta": Field("boundary layer" + (", V s" if discrete else " of sat/tanh/cont, V s"), 0.05, "positive", hi=1e6),
         "switching": Field("switching function", "sat", "choice", choices=SWITCHING_FUNCTIONS),

@@ -11,6 +11,8 @@
     reference = "zero"                    # or "sine": phi_r = sin t, dphi_r = cos t
     mode = "ideal"                        # or "sensor": raw encoders/IMU, the firmware estimates
     substeps = 0                          # RK4 steps per T; 0 = chosen from the fastest plant pole
+    steering_plant = "derived"            # or "printed": the yaw inertia for which the
+                                          # plant's linearisation is the printed Eq. 39
 
     [disturbance]                         # optional
     balance = { amplitude = 0.3, omega = 1.0 }   # f = A sin(omega t), volts of u1
@@ -26,9 +28,14 @@
     acc = 8.0
     seed = 1
 
-    [scoring]                             # normalisers of Eq. 70
-    n_pitch = 0.1                         # rad: max(|e_wheel|, |e_pitch|) of the paper
-    n_yaw = 1.0                           # rad: |e_yaw|_max of the paper
+    [floor]                               # optional: Coulomb friction of the floor; the plant
+    mu_static = 0.5                       # rolls without slipping, the score says how much
+    mu_kinetic = 0.3                      # traction each run asked for against these
+
+    [scoring]                             # normalisers of Eq. 70 (hil/metrics.py)
+    rule = "per-run"                      # or "fixed": n_pitch and n_yaw for every run
+    n_pitch = 0.1                         # rad: max(|e_wheel|, |e_pitch|) of the fixed rule
+    n_yaw = 1.0                           # rad: |e_yaw|_max of the fixed rule
 
 Errors name the file, table and key.
 """
@@ -46,6 +53,11 @@ from twsbr.errors import TwsbrError
 
 class ScenarioError(TwsbrError, ValueError):
     """A scenario file is malformed."""
+
+
+CWPEI_RULES = ("per-run", "fixed")  # normalisers of Eq. 70 (hil/metrics.py)
+DEFAULT_CWPEI_RULE = "per-run"
+STEERING_PLANTS = ("derived", "printed")
 
 
 @dataclass(frozen=True)
@@ -77,6 +89,10 @@ class Scenario:
     noise_seed: int = 1
     n_pitch: float = 0.1
     n_yaw: float = 1.0
+    cwpei_rule: str = DEFAULT_CWPEI_RULE
+    steering_plant: str = "derived"
+    mu_static: float | None = None
+    mu_kinetic: float | None = None
     source: str = "<scenario>"
 
     def __hash__(self) -> int:
@@ -101,11 +117,12 @@ class Scenario:
 
 
 _TABLES = {
-    "scenario": {"name", "description", "duration", "T", "x0", "reference", "mode", "substeps"},
+    "scenario": {"name", "description", "duration", "T", "x0", "reference", "mode", "substeps", "steering_plant"},
     "disturbance": {"balance", "yaw"},
     "plant_change": {"at", "scale", "set"},
     "noise": {"gyro", "acc", "seed"},
-    "scoring": {"n_pitch", "n_yaw"},
+    "floor": {"mu_static", "mu_kinetic"},
+    "scoring": {"rule", "n_pitch", "n_yaw"},
 }
 
 
@@ -160,6 +177,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     mode = sc.get("mode", "ideal")
     if mode not in ("ideal", "sensor"):
         raise ScenarioError(f"{w} mode = {mode!r}: expected 'ideal' or 'sensor'")
+    steering_plant = sc.get("steering_plant", "derived")
+    if steering_plant not in STEERING_PLANTS:
+        raise ScenarioError(f"{w} steering_plant = {steering_plant!r}: expected 'derived' or 'printed'")
     substeps = sc.get("substeps", 0)
     if not isinstance(substeps, int) or substeps < 0:
         raise ScenarioError(f"{w} substeps = {substeps!r}: expected an integer >= 0 (0 = automatic)")
@@ -177,6 +197,14 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     wn = f"{source}: [noise]"
     scoring = raw.get("scoring", {})
     ws = f"{source}: [scoring]"
+    rule = scoring.get("rule", DEFAULT_CWPEI_RULE)
+    if rule not in CWPEI_RULES:
+        raise ScenarioError(f"{ws} rule = {rule!r}: expected one of {', '.join(CWPEI_RULES)}")
+    floor = raw.get("floor", {})
+    wf = f"{source}: [floor]"
+    mu = {k: _num(wf, k, floor[k], positive=True) if k in floor else None for k in ("mu_static", "mu_kinetic")}
+    if None not in mu.values() and mu["mu_kinetic"] > mu["mu_static"]:
+        raise ScenarioError(f"{wf} mu_kinetic = {mu['mu_kinetic']:g}: expected at most mu_static = {mu['mu_static']:g}")
     return Scenario(
         name=str(sc["name"]),
         description=str(sc.get("description", "")),
@@ -196,6 +224,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         noise_seed=int(noise.get("seed", 1)),
         n_pitch=_num(ws, "n_pitch", scoring.get("n_pitch", 0.1), positive=True),
         n_yaw=_num(ws, "n_yaw", scoring.get("n_yaw", 1.0), positive=True),
+        cwpei_rule=rule,
+        steering_plant=steering_plant,
+        mu_static=mu["mu_static"],
+        mu_kinetic=mu["mu_kinetic"],
         source=source,
     )
 

@@ -13,6 +13,7 @@ import pytest
 from twsbr.codegen.protocol import FAULTS, STATUS
 from twsbr.codegen.quantise import quantise
 from twsbr.contract import load_gains
+from twsbr.errors import ScoringError
 from twsbr.hil.metrics import per, score
 from twsbr.plant.scenario import ScenarioError, load_scenario, parse_scenario
 from twsbr.hil.session import hil_session
@@ -181,14 +182,29 @@ def test_metrics_definitions():
     x = np.zeros((len(t), 6))
     x[:, 1] = 0.1  # |psi| = 0.1 constant
     x[:, 4] = 0.5  # yaw error 0.5 with a zero reference
+    x[:, 0] = 0.3 * np.sin(np.pi * t / 2)  # |theta| peaks at 0.3 rad, integral 1.2/pi
     run = SimpleNamespace(t=t, x=x, ref=np.zeros((len(t), 3)), v=np.zeros((len(t) - 1, 2)), T=0.001,
-                          faults=np.zeros(len(t) - 1, dtype=int), latency=None, cycles=np.zeros(len(t) - 1, dtype=int))
-    m = score(run, n_pitch=0.1, n_yaw=1.0, limit=24.0)
-    assert m["IATE"] == pytest.approx(0.2)
-    assert m["IAPE"] == pytest.approx(0.1 * 2**2 / 2)
+                          s=np.zeros(len(t) - 1), faults=np.zeros(len(t) - 1, dtype=int), latency=None,
+                          cycles=np.zeros(len(t) - 1, dtype=int))
+    m = score(run, n_pitch=0.1, n_yaw=1.0, limit=24.0, rule="fixed")
+    iate = 0.2 + 1.2 / np.pi
+    iape = 0.1 * 2**2 / 2 + 0.3 * 4 / np.pi  # int_0^2 t 0.3 sin(pi t/2) dt = 1.2/pi
+    assert m["IATE"] == pytest.approx(iate, rel=1e-6)
+    assert m["IAPE"] == pytest.approx(iape, rel=1e-6)
     assert m["IASA"] == pytest.approx(1.0)
-    expected = 0.3 * 0.2 / (0.1 * 2) + 0.5 * 0.2 / (0.1 * 4) + 0.2 * 1.0 / (1.0 * 2)
-    assert m["CWPEI_percent"] == pytest.approx(100 * expected)
+    fixed = 0.3 * iate / (0.1 * 2) + 0.5 * iape / (0.1 * 4) + 0.2 * 1.0 / (1.0 * 2)
+    assert m["CWPEI_percent"] == pytest.approx(100 * fixed, rel=1e-6)
+    # per-run: N1 = max over the run of max(|theta|, |psi|) = 0.3, N3 = max |e_yaw| = 0.5
+    m = score(run, n_pitch=0.1, n_yaw=1.0, limit=24.0, rule="per-run")
+    assert (m["normalisers"]["N1"], m["normalisers"]["N3"]) == pytest.approx((0.3, 0.5), rel=1e-6)
+    per_run = 0.3 * iate / (0.3 * 2) + 0.5 * iape / (0.3 * 4) + 0.2 * 1.0 / (0.5 * 2)
+    assert m["CWPEI_percent"] == pytest.approx(100 * per_run, rel=1e-6)
+    # the defining property of per-run: twice the error everywhere scores the same; fixed scores twice
+    big = SimpleNamespace(**{**vars(run), "x": 2 * x})
+    assert score(big, rule="per-run")["CWPEI_percent"] == pytest.approx(m["CWPEI_percent"], rel=1e-9)
+    assert score(big, rule="fixed")["CWPEI_percent"] == pytest.approx(2 * 100 * fixed, rel=1e-6)
+    with pytest.raises(ScoringError, match="rule 'max'"):
+        score(run, rule="max")
     assert per([18.82, 19.97, 19.88, 19.41]) == pytest.approx(0.0576, abs=1e-4)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -9,19 +10,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from twsbr import resources
 from twsbr.cli import main
+from twsbr.codegen import audit as audit_mod
+from twsbr.codegen import paper
 from twsbr.codegen.gains import gains_of
 from twsbr.codegen.pipeline import synthesize
-from twsbr.plant.robot import default_robot, parse_robot
-from twsbr.hil.experiments import reproduction_plan, run_batch, sweep
+from twsbr.codegen.synth import design_lmi_smc
+from twsbr.errors import ScoringError
+from twsbr.plant.model import linear_model, make_derivative, printed_yaw_inertia
+from twsbr.plant.robot import default_robot, parse_robot, replace_design
+from twsbr.hil.experiments import STEERING_OF, Group, _printed_gains, reproduction_plan, run_batch, run_group, sweep
+from twsbr.hil.metrics import cwpei as metrics_cwpei
+from twsbr.hil.metrics import traction
 from twsbr.hil.reproduction import cwpei, table3, write_report
-from twsbr.plant.scenario import load_scenario
+from twsbr.plant.scenario import ScenarioError, load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _reduced(robot, out: Path):
-    doc, groups = reproduction_plan(robot, controllers=["lmi_smc", "pp_d"], duration=3.0, switching=False)
+    doc, groups = reproduction_plan(robot, controllers=["lmi_smc", "pp_d"], duration=3.0, switching=False, fidelity=False)
     results = run_batch(groups, progress=False)
     return doc, results, write_report(robot, doc, results, out, "host", 1.0)
 
@@ -47,10 +56,10 @@ def test_report_is_written_from_the_runs(nominal):
     rows = table3(results)
     r = next(r for r in rows if r["controller"] == "lmi_smc" and r["condition"] == "exp1")
     # the CWPEI in the table is Eq. 70 of that run's IATE and IAPE and the steering run's IASA
-    assert r["CWPEI"] == pytest.approx(cwpei(r["IATE"], r["IAPE"], r["IASA"], r["duration"], 0.1, 1.0))
+    assert r["CWPEI"] == pytest.approx(cwpei(r["IATE"], r["IAPE"], r["IASA"], r["duration"], r["N1"], r["N3"]))
     cells = _row(text, "lmi_smc", "exp1")
     assert float(cells[2]) == pytest.approx(r["IATE"], rel=1e-2)
-    assert cells[6] == "0.301"  # the paper's printed IATE beside ours
+    assert cells[9] == "0.301"  # the paper's printed IATE beside ours
     for fig in ("fig4_exp1.png", "fig8_lmi_smc.png", "fig12_steering.png", "fig14_cwpei.png"):
         assert (readme.parent / fig).read_bytes()[:4] == b"\x89PNG"
     data = json.loads((readme.parent / "results.json").read_text())
@@ -63,14 +72,132 @@ def test_changing_a_parameter_changes_the_table(nominal, tmp_path):
     _, results2, readme2 = _reduced(heavier, tmp_path)
     a = _row(readme.read_text(), "lmi_smc", "exp1")
     b = _row(readme2.read_text(), "lmi_smc", "exp1")
-    assert a[2:6] != b[2:6]
-    assert a[6:10] == b[6:10]  # the paper's columns do not move
+    assert a[2:9] != b[2:9]
+    assert a[9:13] == b[9:13]  # the paper's columns do not move
 
 
 def test_reproduce_command(tmp_path, capsys):
-    assert main(["reproduce", "-o", str(tmp_path), "--controllers", "lmi_smc", "--duration", "2", "--no-switching"]) == 0
+    assert main(["reproduce", "-o", str(tmp_path), "--controllers", "lmi_smc", "--duration", "2", "--no-switching",
+                 "--no-fidelity"]) == 0
     assert "runs on host" in capsys.readouterr().out
     assert (tmp_path / "README.md").is_file()
+    assert main(["reproduce", "-o", str(tmp_path / "x"), "--cwpei-rule", "largest"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "rule 'largest'" in err and not (tmp_path / "x").exists()
+
+
+def _trajectory_max(r, columns, ref=None) -> float:
+    x = r.x[np.all(np.isfinite(r.x), axis=1)]
+    if ref is None:
+        return float(np.max(np.abs(x[:, columns])))
+    return float(np.max(np.abs(x[:, 4] - r.ref[: len(x), 0])))
+
+
+def test_switching_the_rule_changes_table3_as_the_rule_says(nominal):
+    robot, _, results, _ = nominal
+    idx = {(r.label, r.scenario): r for r in results}
+    fixed, per_run = table3(results, "fixed"), table3(results, "per-run")
+    exp1 = load_scenario(resources.scenario("exp1"))
+    for f, p in zip(fixed, per_run):
+        run = idx[(f["controller"], f["condition"])]
+        n1 = _trajectory_max(run, [0, 1])  # max over the run of max(|theta|, |psi|), from the trajectory itself
+        n3 = _trajectory_max(idx[(f"steering/{STEERING_OF[f['controller']]}", "steering")], None, ref=True)
+        assert f["CWPEI"] == pytest.approx(metrics_cwpei(f["IATE"], f["IAPE"], f["IASA"], f["duration"], exp1.n_pitch, exp1.n_yaw))
+        assert p["CWPEI"] == pytest.approx(metrics_cwpei(p["IATE"], p["IAPE"], p["IASA"], p["duration"], n1, n3))
+        assert (f["IATE"], f["IAPE"], f["IASA"]) == (p["IATE"], p["IAPE"], p["IASA"])  # only the normalisers move
+    with pytest.raises(ScoringError, match="rule 'median'"):
+        table3(results, "median")
+
+
+def test_report_regenerates_byte_identically(nominal, tmp_path):
+    robot, doc, results, _ = nominal
+    a, b = tmp_path / "a", tmp_path / "b"
+    write_report(robot, doc, results, a, "host", 1.0)
+    write_report(robot, doc, results, b, "host", 1.0)
+    names = sorted(p.name for p in a.iterdir())
+    assert names == sorted(p.name for p in b.iterdir()) and any(n.endswith(".png") for n in names)
+    for n in names:
+        assert (a / n).read_bytes() == (b / n).read_bytes(), n
+
+
+def test_the_printed_hinf_gain_balances_through_the_firmware():
+    robot = parse_robot(default_robot().read_text())
+    gains, names = _printed_gains(robot)
+    assert names == ["lmi_hinf"]  # the audit: the only printed K that stabilises Eq. 38 and works at T
+    c = gains.controller("lmi_hinf")
+    assert np.allclose(c.law.K, -paper.TABLE2_K["lmi_hinf"]) and c.design["printed"] == "u1 = +Kx"
+    assert c.stable_at_T
+    sc = dataclasses.replace(load_scenario(resources.scenario("exp1")), duration=5.0)
+    (res,) = run_group(Group("printed/lmi_hinf", gains, "lmi_hinf", None, (sc,)))
+    assert res.via is None and res.error is None  # through the firmware
+    assert not res.metrics["fell"] and res.metrics["final_abs_psi"] < 1e-3
+
+
+def test_the_scale_of_p_is_a_design_parameter():
+    robot = parse_robot(default_robot().read_text())
+    m = linear_model(robot.plant, robot.T)
+    one = design_lmi_smc(m, robot.design["lmi_smc"])
+    k = 281.876
+    big = design_lmi_smc(m, replace_design(robot, "lmi_smc", bPb=k).design["lmi_smc"])
+    b = m.b1
+    assert float((b.T @ np.array(big.params["P"]) @ b)[0, 0]) == pytest.approx(k, rel=1e-9)
+    assert np.allclose(big.law.c, k * np.array(one.law.c), rtol=1e-9)  # s scales with P
+    assert np.allclose(big.law.K, one.law.K, rtol=1e-9)  # the equivalent control does not
+    d = robot.design["lmi_smc"]
+    assert big.law.kappa == pytest.approx((k * d["delta_f"] + d["eps0"]) / k)
+    assert robot.design["lmi_smc"]["bPb"] == 1.0 and one.params["bPb"] == pytest.approx(1.0)
+
+
+def test_the_printed_steering_plant_linearises_to_eq39():
+    p = parse_robot(default_robot().read_text()).plant
+    f = make_derivative(p, steering_plant="printed")
+    h = 1e-6
+    a22 = (f((0, 0, 0, 0, 0, h), 0, 0)[5] - f((0, 0, 0, 0, 0, -h), 0, 0)[5]) / (2 * h)
+    b22 = (f((0,) * 6, -h / 2, h / 2)[5] - f((0,) * 6, h / 2, -h / 2)[5]) / (2 * h)  # u2 = v_r - v_l
+    half = 0.5 * 10.0**-paper.EQ38_DECIMALS
+    assert abs(a22 - paper.EQ39_A2[1, 1]) <= half + 1e-6 and abs(b22 - paper.EQ39_B2[1, 1]) <= half + 1e-6
+    # the balance equations are Eq. 31's
+    x = (0.1, 0.05, 0.3, -0.2, 0.0, 0.0)
+    assert f(x, 1.0, 2.0)[:4] == make_derivative(p)(x, 1.0, 2.0)[:4]
+    assert b22 == pytest.approx(p.W / (2 * p.R) * p.alpha / printed_yaw_inertia(p), rel=1e-6)  # K / I, Eq. 31's K
+    with pytest.raises(ScenarioError, match="steering_plant = 'eq39'"):
+        parse_scenario('[scenario]\nname = "a"\nduration = 1\nx0 = [0,0,0,0,0,0]\nsteering_plant = "eq39"\n')
+    with pytest.raises(ScenarioError, match=r"\[scoring\] rule = 'max'"):
+        parse_scenario('[scenario]\nname = "a"\nduration = 1\nx0 = [0,0,0,0,0,0]\n[scoring]\nrule = "max"\n')
+
+
+def test_traction_of_a_run_with_known_acceleration():
+    from types import SimpleNamespace
+
+    p = parse_robot(default_robot().read_text()).plant
+    t = np.linspace(0, 1, 101)
+    a = 4.0  # rad/s^2 of the wheels, body upright
+    x = np.zeros((len(t), 6))
+    x[:, 2] = a * t
+    out = traction(SimpleNamespace(t=t, x=x), p, 0.5, 0.3)
+    assert out["peak_ratio"] == pytest.approx(p.R * a / p.g, rel=1e-9)  # F = (2m+M) R a, N = (2m+M) g
+    assert out["slips"] is False
+    assert traction(SimpleNamespace(t=t, x=x), p, 0.01, 0.01)["slips"] is True
+
+
+def test_audit_tests_the_printed_cwpei_under_both_rules(monkeypatch):
+    robot = parse_robot(default_robot().read_text())
+    rows = [r for r in audit_mod.audit(robot) if r.section == "Table 3"]
+    fixed = [r for r in rows if r.item.endswith("rule fixed")]
+    per_run = [r for r in rows if r.item.endswith("rule per-run")]
+    assert len(fixed) == len(per_run) == len(paper.TABLE3) == 16
+    exp1 = load_scenario(resources.scenario("exp1"))
+    for r, ((e, c), v) in zip(fixed, paper.TABLE3.items()):
+        # the audit's Eq. 70 is the tool's
+        assert float(r.ours.split()[0]) == pytest.approx(metrics_cwpei(*v[:3], exp1.duration, exp1.n_pitch, exp1.n_yaw), abs=5e-3)
+    const = next(r for r in rows if r.item.startswith("one constant"))
+    assert not const.agrees
+    # the consistency test can fail: a printed CWPEI above what any per-run maxima allow
+    table = dict(paper.TABLE3)
+    table[("1", "lqr")] = (0.104, 0.488, 0.089, 90.0)  # balance <= 5.6 % (N1 >= 0.1), yaw <= 20 %
+    monkeypatch.setattr(paper, "TABLE3", table)
+    bad = [r for r in audit_mod.audit(robot) if r.section == "Table 3" and r.item.startswith("CWPEI lqr") and "per-run" in r.item]
+    assert bad and not any(r.agrees for r in bad)
 
 
 def test_sweep_is_seeded_and_scored(tmp_path):

@@ -206,15 +206,17 @@ def cmd_flash(args) -> int:
 def cmd_reproduce(args) -> int:
     from . import api
     from .hil.experiments import reproduction_plan, run_batch
+    from .hil.metrics import check_rule
     from .hil.reproduction import write_report
 
     robot = api.load_robot(args.robot)
     t0 = time.perf_counter()
+    rule = check_rule(args.cwpei_rule)
     gains, groups = reproduction_plan(robot, args.target, args.controllers.split(",") if args.controllers else None,
-                                      args.duration, switching=not args.no_switching)
+                                      args.duration, switching=not args.no_switching, fidelity=not args.no_fidelity)
     results = run_batch(groups, args.workers)
     seconds = time.perf_counter() - t0
-    path = write_report(robot, gains, results, Path(args.output), args.target, seconds)
+    path = write_report(robot, gains, results, Path(args.output), args.target, seconds, rule)
     voided = [f"{r.label}/{r.scenario}: {r.error}" for r in results if r.error]
     print(f"{len(results)} runs on {args.target} in {seconds:.1f} s; wrote {path}")
     for v in voided:
@@ -378,6 +380,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", help="comma list of balance controllers (default: all of Table 3 and the discrete variants)")
     p.add_argument("--duration", type=float, help="shorten every run to this many seconds (default: the scenarios' 10 s)")
     p.add_argument("--no-switching", action="store_true", help="skip the switching-function runs of Fig. 3")
+    p.add_argument("--no-fidelity", action="store_true",
+                   help="skip the runs behind the gap analysis (paper's P scale, printed gains, Eq. 39 steering, section 5)")
+    p.add_argument("--cwpei-rule", default="per-run",
+                   help="normalisers of Eq. 70 for the headline Table 3 and Per: per-run (default) or fixed; the report shows both")
     p.add_argument("--workers", type=int, help="parallel runs (default: one per free core pair for host, per core for simavr)")
     p.set_defaults(func=cmd_reproduce)
 

@@ -32,3 +32,7 @@ class QuantisationError(TwsbrError, ValueError):
 
 class SelectionError(TwsbrError, ValueError):
     """A requested controller is not in gains.json, is of the wrong kind, or fails at T."""
+
+
+class ScoringError(TwsbrError, ValueError):
+    """A score is asked for under a rule the metrics do not define."""
