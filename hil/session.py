@@ -177,7 +177,7 @@ def hil_session(
                 run = firmware_run(gains, sc, ctrl, bar.update if bar.enabled else None)
     finally:
         bar.done()
-    metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit)
+    metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit, rule=sc.cwpei_rule)
     ref = None
     extra = {
         "scenario": sc.name,

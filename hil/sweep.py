@@ -105,7 +105,7 @@ def _plant(gains: Gains, names, row):
 
 
 def _sample(gains: Gains, sc: Scenario, index: int, names, row, run) -> Sample:
-    m = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit)
+    m = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit, rule=sc.cwpei_rule)
     return Sample(index, dict(zip(names, map(float, row))), m, outcome(run, m, gains.safety.tip_over))
 
 

@@ -323,8 +323,8 @@ def _loop(ops, plants, scenario, controller, T, substeps, sensors, on_step) -> l
     if steps < 1:
         raise ValueError(f"duration = {scenario.duration} s: expected at least one period T = {T} s")
     changes = [scenario.changed_plant(p) for p in plants]
-    f_nominal = make_derivative(ops.plant(plants), ops.xp)
-    f_changed = make_derivative(ops.plant([c[1] for c in changes]), ops.xp) if changes[0] else None
+    f_nominal = make_derivative(ops.plant(plants), ops.xp, scenario.steering_plant)
+    f_changed = make_derivative(ops.plant([c[1] for c in changes]), ops.xp, scenario.steering_plant) if changes[0] else None
     t_change = changes[0][0] if changes[0] else None
     disturbance = scenario.disturbance if scenario.disturbed else no_disturbance
 

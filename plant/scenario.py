@@ -11,6 +11,8 @@
     reference = "zero"                    # or "sine": phi_r = sin t, dphi_r = cos t
     mode = "ideal"                        # or "sensor": raw encoders/IMU, the firmware estimates
     substeps = 0                          # RK4 steps per T; 0 = chosen from the fastest plant pole
+    steering_plant = "derived"            # or "printed": the yaw inertia for which the
+                                          # plant's linearisation is the printed Eq. 39
 
     [disturbance]                         # optional
     balance = { amplitude = 0.3, omega = 1.0 }   # f = A sin(omega t), volts of u1
@@ -26,9 +28,14 @@
     acc = 8.0
     seed = 1
 
-    [scoring]                             # normalisers of Eq. 70
-    n_pitch = 0.1                         # rad: max(|e_wheel|, |e_pitch|) of the paper
-    n_yaw = 1.0                           # rad: |e_yaw|_max of the paper
+    [floor]                               # optional: Coulomb friction of the floor; the plant
+    mu_static = 0.5                       # rolls without slipping, the score says how much
+    mu_kinetic = 0.3                      # traction each run asked for against these
+
+    [scoring]                             # normalisers of Eq. 70 (hil/metrics.py)
+    rule = "per-run"                      # or "fixed": n_pitch and n_yaw for every run
+    n_pitch = 0.1                         # rad: max(|e_wheel|, |e_pitch|) of the fixed rule
+    n_yaw = 1.0                           # rad: |e_yaw|_max of the fixed rule
 
 Errors name the file, table and key.
 """
@@ -46,6 +53,11 @@ from twsbr.errors import TwsbrError
 
 class ScenarioError(TwsbrError, ValueError):
     """A scenario file is malformed."""
+
+
+CWPEI_RULES = ("per-run", "fixed")  # normalisers of Eq. 70 (hil/metrics.py)
+DEFAULT_CWPEI_RULE = "per-run"
+STEERING_PLANTS = ("derived", "printed")
 
 
 @dataclass(frozen=True)
@@ -77,6 +89,10 @@ class Scenario:
     noise_seed: int = 1
     n_pitch: float = 0.1
     n_yaw: float = 1.0
+    cwpei_rule: str = DEFAULT_CWPEI_RULE
+    steering_plant: str = "derived"
+    mu_static: float | None = None
+    mu_kinetic: float | None = None
     source: str = "<scenario>"
 
     def __hash__(self) -> int:
@@ -117,6 +133,8 @@ def _scenario_fields() -> dict[str, dict[str, Field]]:
             "reference": Field("steering reference: 'zero', or 'sine' (phi_r = sin t)", "zero", "choice", choices=("zero", "sine")),
             "mode": Field("'ideal' state or raw 'sensor' readings", "ideal", "choice", choices=("ideal", "sensor")),
             "substeps": Field("RK4 steps per T; 0 = chosen from the fastest plant pole", 0, "integer", lo=0, hi=1000),
+            "steering_plant": Field("'derived' (Eq. 31) or 'printed': the yaw inertia for which the plant linearises to "
+                                    "the printed Eq. 39", "derived", "choice", choices=STEERING_PLANTS),
         },
         "plant_change": {"at": Field("time of the plant change, s", 0.0, "nonnegative", hi=MAX_DURATION)},
         "noise": {
@@ -124,7 +142,12 @@ def _scenario_fields() -> dict[str, dict[str, Field]]:
             "acc": Field("accelerometer noise, standard deviation in raw LSB", 0.0, "nonnegative", hi=32767.0),
             "seed": Field("seed of the sensor noise", 1, "integer", lo=0, hi=2**63 - 1),
         },
+        "floor": {
+            "mu_static": Field("static friction coefficient of the floor", None, "positive", hi=10.0),
+            "mu_kinetic": Field("kinetic friction coefficient of the floor", None, "positive", hi=10.0),
+        },
         "scoring": {
+            "rule": Field("normalisers of Eq. 70", DEFAULT_CWPEI_RULE, "choice", choices=CWPEI_RULES),
             "n_pitch": Field("CWPEI normaliser of the wheel and pitch errors, rad", 0.1, "positive", hi=1e6),
             "n_yaw": Field("CWPEI normaliser of the yaw error, rad", 1.0, "positive", hi=1e6),
         },
@@ -191,9 +214,13 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             raise ScenarioError(f"{source}: [{table}] unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(allowed))}")
     if "scenario" not in raw:
         raise ScenarioError(f"{source}: missing table [scenario]")
-    sc, ch, noise, scoring = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "scoring"))
+    sc, ch, noise, floor, scoring = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "floor", "scoring"))
     v = {k: _value("scenario", sc, k, source) for k in _TABLES["scenario"] if k != "T"}
     dist = raw.get("disturbance", {})
+    mu = {k: check_value(f"{source}: [floor] {k}", _TABLES["floor"][k], floor[k], ScenarioError) if k in floor else None
+          for k in ("mu_static", "mu_kinetic")}
+    if None not in mu.values() and mu["mu_kinetic"] > mu["mu_static"]:
+        raise ScenarioError(f"{source}: [floor] mu_kinetic = {mu['mu_kinetic']:g}: expected at most mu_static = {mu['mu_static']:g}")
     return Scenario(
         name=v["name"],
         description=v["description"],
@@ -213,6 +240,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         noise_seed=_value("noise", noise, "seed", source),
         n_pitch=_value("scoring", scoring, "n_pitch", source),
         n_yaw=_value("scoring", scoring, "n_yaw", source),
+        cwpei_rule=_value("scoring", scoring, "rule", source),
+        steering_plant=v["steering_plant"],
+        mu_static=mu["mu_static"],
+        mu_kinetic=mu["mu_kinetic"],
         source=source,
     )
 
