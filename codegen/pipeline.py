@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from twsbr.errors import SynthesisError, VerificationError
 from twsbr.plant.model import LinearModel, linear_model
 from twsbr.plant.robot import Robot
 
-from .synth import DESIGNS, Design
+from .synth import DESIGNS, SOLVERS, Design
 from .verify import Verdict, check
 
 ALL_CONTROLLERS = tuple(DESIGNS)
@@ -36,7 +38,7 @@ def _validate_names(names) -> tuple[str, ...]:
     return names
 
 
-def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthesis:
+def synthesize(robot: Robot, names=None, matrices: str | None = None, solvers: tuple[str, ...] | None = None) -> Synthesis:
     """Design and check controllers for a robot.
 
     Parameters
@@ -46,6 +48,8 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthes
         Controllers to design (default: all of :data:`ALL_CONTROLLERS`).
     matrices : {"derived", "printed"}, optional
         Override the robot file's ``[model] matrices``.
+    solvers : tuple of str, optional
+        The LMI solvers to try, in order (default: :data:`twsbr.codegen.synth.SOLVERS`).
 
     Raises
     ------
@@ -54,6 +58,26 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthes
         in ``Synthesis.failed`` instead, so one bad design does not hide the rest.
     """
     names = _validate_names(names)
+    if solvers:
+        import cvxpy
+
+        unknown = [s for s in solvers if s not in cvxpy.installed_solvers()]
+        if unknown:
+            raise SynthesisError(f"solver {unknown[0]!r} is not installed; expected one of {', '.join(cvxpy.installed_solvers())}")
+    token = SOLVERS.set(tuple(solvers)) if solvers else None
+    try:
+        return _synthesize(robot, names, matrices)
+    finally:
+        if token is not None:
+            SOLVERS.reset(token)
+
+
+# a design or its check that fails numerically on an unusual (valid) robot is a failed design,
+# reported as such, not a crash of the whole synthesis
+NUMERIC = (SynthesisError, np.linalg.LinAlgError, ValueError, ArithmeticError)
+
+
+def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> Synthesis:
     model = linear_model(robot.plant, robot.T, matrices or robot.matrices)
     wanted = list(names)
     if any(n in STEERING_CONTROLLERS for n in names):
@@ -66,8 +90,8 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthes
         spec = DESIGNS[name]
         try:
             d = spec.function(model, robot.design[spec.table])
-        except SynthesisError as exc:
-            failed[name] = str(exc)
+        except NUMERIC as exc:
+            failed[name] = str(exc) if isinstance(exc, SynthesisError) else f"{type(exc).__name__}: {exc}"
             return False
         cert = d.certificate
         if cert is not None and not cert.holds:
@@ -79,9 +103,16 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthes
         designs[name] = d
         return True
 
+    def checked(name: str, balance=None) -> None:
+        try:
+            checks[name] = check(designs[name], model, robot, balance)
+        except NUMERIC as exc:
+            del designs[name]
+            failed[name] = f"its check at T failed numerically: {type(exc).__name__}: {exc}"
+
     for name in [n for n in wanted if n in BALANCE_CONTROLLERS]:
         if design(name):
-            checks[name] = check(designs[name], model, robot)
+            checked(name)
     holder = next((n for n in STEERING_CHECK_BALANCE if n in checks and checks[n].stable_at_T), None)
     for name in [n for n in names if n in STEERING_CONTROLLERS]:
         if not design(name):
@@ -90,7 +121,7 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None) -> Synthes
             raise VerificationError(
                 f"cannot check {name}: none of {', '.join(STEERING_CHECK_BALANCE)} balances the robot at T"
             )
-        checks[name] = check(designs[name], model, robot, designs[holder].law)
+        checked(name, designs[holder].law)
     keep = [n for n in ALL_CONTROLLERS if n in names and n in designs]
     return Synthesis(
         robot,

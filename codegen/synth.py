@@ -11,6 +11,7 @@ docs/synthesis.md.
 
 from __future__ import annotations
 
+import contextvars
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -24,7 +25,8 @@ from twsbr.contract import Law, LmiCertificate
 from twsbr.errors import SynthesisError
 from twsbr.plant.model import LinearModel
 
-SOLVER = "CLARABEL"
+# the solvers an LMI is handed to, in order, until one returns a feasible solution (``synth --solver``)
+SOLVERS: contextvars.ContextVar[tuple[str, ...]] = contextvars.ContextVar("SOLVERS", default=("CLARABEL", "SCS"))
 
 
 @dataclass(frozen=True)
@@ -49,15 +51,22 @@ def _sym(expr):
 
 
 def _solve(problem: cp.Problem, what: str) -> None:
-    try:
-        with warnings.catch_warnings():
-            # "inaccurate" solutions are accepted only if the numpy certificate holds
-            warnings.simplefilter("ignore", UserWarning)
-            problem.solve(solver=SOLVER)
-    except cp.error.SolverError as exc:
-        raise SynthesisError(f"{what}: the solver failed ({exc})") from None
-    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-        raise SynthesisError(f"{what}: LMI problem is {problem.status}; expected a feasible solution")
+    """Solve with the first solver of :data:`SOLVERS` that returns a solution; "inaccurate"
+    ones are accepted because the certificate is recomputed in numpy and checked anyway."""
+    tried = []
+    for solver in SOLVERS.get():
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=solver)
+        except cp.error.SolverError as exc:
+            tried.append(f"{solver} failed ({str(exc).splitlines()[0]})")
+            continue
+        if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return
+        tried.append(f"{solver}: {problem.status}")
+    raise SynthesisError(f"{what}: no feasible solution ({'; '.join(tried)}); try other solvers with --solver "
+                         f"(installed: {', '.join(cp.installed_solvers())})")
 
 
 def _max_eig(M: np.ndarray) -> float:

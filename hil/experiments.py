@@ -29,7 +29,7 @@ from twsbr.plant.robot import Robot, replace_design
 from twsbr.plant.scenario import Scenario, load_scenario
 
 from .controllers import LinkController
-from .metrics import score, traction
+from .metrics import outcome, score, traction
 from .session import firmware_run, reference_run
 from .simavr import SimavrTarget
 from .targets import HostTarget
@@ -93,7 +93,8 @@ def _result(group: Group, sc: Scenario, run, via: str | None = None) -> Result:
     if sc.mu_static is not None:  # the plant after any change: a floor scenario asks what it demands
         plant = (sc.changed_plant(group.gains.plant) or (0.0, group.gains.plant))[1]
         m["floor"] = traction(run, plant, sc.mu_static, sc.mu_kinetic if sc.mu_kinetic is not None else sc.mu_static)
-    m["fell"] = bool(np.nanmax(np.abs(run.x[:, 1])) > group.gains.safety.tip_over) or m["diverged"]
+    m["outcome"] = outcome(run, m, group.gains.safety.tip_over)
+    m["fell"] = m["outcome"] == "fell"
     m["realtime_factor"] = sc.duration / run.wall_time if run.wall_time else None
     return Result(group.label, sc.name, group.balance, group.steering, m, run.t, run.x, run.v, run.s, run.ref, via=via)
 

@@ -25,7 +25,7 @@ from twsbr.plant.scenario import Scenario
 from twsbr.plant.sensors import SensorModel
 
 from .controllers import LinkController
-from .metrics import score
+from .metrics import faults_seen, outcome, score
 from .report import write_run
 from .targets import HostTarget
 
@@ -180,6 +180,8 @@ def hil_session(
     metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit, rule=sc.cwpei_rule)
     ref = None
     extra = {
+        "outcome": outcome(run, metrics, gains.safety.tip_over),
+        "faults": faults_seen(run),
         "scenario": sc.name,
         "controller": pair.balance.name,
         "steering": pair.steering.name if pair.steering else None,
