@@ -174,20 +174,21 @@ def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:
     return Image("cortex-m3", elf, None, flash, ram)
 
 
-def build_avr_program(gen_dir: Path, sources: list, out: Path, with_float: bool = True) -> Path:
+def build_avr_program(gen_dir: Path, sources: list, out: Path, with_float: bool = True,
+                      defines: tuple[str, ...] = ()) -> Path:
     """An AVR test or bench program linked with the generated controller (no runtime)."""
     gen_dir = Path(gen_dir)
     _check_generated(gen_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     srcs = [gen_dir / "twsbr_ctrl_q.c"] + ([gen_dir / "twsbr_ctrl_f.c"] if with_float else [])
-    cmd = [tool("avr-gcc"), *STRICT, *AVR_FLAGS, "-Wl,--gc-sections", *_includes(gen_dir), *map(str, srcs),
-           *map(str, sources), "-lm", "-o", str(out)]
+    cmd = [tool("avr-gcc"), *STRICT, *AVR_FLAGS, "-Wl,--gc-sections", *(f"-D{d}" for d in defines), *_includes(gen_dir),
+           *map(str, srcs), *map(str, sources), "-lm", "-o", str(out)]
     run(cmd, f"avr-gcc of {out.name}")
     return out
 
 
 def build_sim_tools(out_dir: Path) -> tuple[Path, Path]:
-    """Our libsimavr harness: the shared library (ctypes) and the command-line runner."""
+    """Our libsimavr harness and its virtual board: the shared library (ctypes) and the command-line runner."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sim = FIRMWARE / "sim"
@@ -195,6 +196,7 @@ def build_sim_tools(out_dir: Path) -> tuple[Path, Path]:
     exe = out_dir / "twsbr_sim"
     gcc = tool("gcc")
     flags = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", *SIMAVR_FLAGS]
-    run([gcc, *flags, "-shared", "-fPIC", str(sim / "twsbr_sim.c"), *SIMAVR_LIBS, "-o", str(lib)], "simavr harness library")
-    run([gcc, *flags, str(sim / "twsbr_sim.c"), str(sim / "twsbr_sim_main.c"), *SIMAVR_LIBS, "-o", str(exe)], "simavr runner")
+    srcs = [str(sim / "twsbr_sim.c"), str(sim / "twsbr_board.c")]
+    run([gcc, *flags, "-shared", "-fPIC", *srcs, *SIMAVR_LIBS, "-o", str(lib)], "simavr harness library")
+    run([gcc, *flags, *srcs, str(sim / "twsbr_sim_main.c"), *SIMAVR_LIBS, "-o", str(exe)], "simavr runner")
     return lib, exe

@@ -6,11 +6,18 @@ ctypes.  The link feeds the emulated USART0 and collects what the firmware
 transmits; after each exchange the emulation runs on to the end of the period,
 so emulated time is plant time: the firmware's Timer1 ticks, watchdog and
 ISR timing are those of the chip at 16 MHz.
+
+:class:`VirtualBoard` puts the board around the same image
+(``firmware/sim/twsbr_board.c``): an MPU-6050 on the TWI bus, quadrature
+encoders on port pins, the motor driver's inputs measured on the output pins,
+and optionally the UART on a pty.  The pins are data (:class:`BoardPins`).
 """
 
 from __future__ import annotations
 
 import ctypes
+import re
+from dataclasses import dataclass
 from pathlib import Path
 
 from twsbr.codegen.build import AVR_F_CPU, build_avr_firmware, build_sim_tools
@@ -27,6 +34,22 @@ class SimavrError(TwsbrError):
 
 def _load(lib_path: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(lib_path))
+    lib.twsbr_sim_error.restype = ctypes.c_char_p
+    lib.twsbr_sim_error.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_pty_open.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int]
+    lib.twsbr_sim_pty_dropped.restype = ctypes.c_uint32
+    lib.twsbr_sim_pty_dropped.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_board_imu.argtypes = [ctypes.c_void_p, ctypes.c_uint8]
+    lib.twsbr_sim_board_set_imu.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_int16)]
+    lib.twsbr_sim_board_imu_state.argtypes = [ctypes.c_void_p, ctypes.POINTER(_ImuState)]
+    lib.twsbr_sim_board_encoder.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char, ctypes.c_int, ctypes.c_char,
+                                            ctypes.c_int]
+    lib.twsbr_sim_board_output.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char, ctypes.c_int]
+    lib.twsbr_sim_board_edge_gap.restype = ctypes.c_uint64
+    lib.twsbr_sim_board_edge_gap.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_board_period.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_int32), ctypes.c_uint64]
+    lib.twsbr_sim_board_window.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint64),
+                                           ctypes.POINTER(ctypes.c_uint64)]
     lib.twsbr_sim_open.restype = ctypes.c_void_p
     lib.twsbr_sim_open.argtypes = [ctypes.c_char_p, ctypes.c_uint32]
     lib.twsbr_sim_feed.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int]
@@ -112,3 +135,261 @@ class SimavrTarget:
         if self.handle:
             self.lib.twsbr_sim_close(self.handle)
             self.handle = None
+
+
+# --- the virtual board ------------------------------------------------------------
+
+# driver kind -> its input pins (roles), in the order the harness numbers them
+DRIVERS: dict[str, tuple[str, ...]] = {
+    "pwm_dir": ("pwm", "dir"),  # PWM + direction, direction high = forward
+    "dual_pwm": ("in1", "in2"),  # L298N style: IN1 and IN2 each PWM, enable tied high
+    "pwm_in1_in2": ("pwm", "in1", "in2"),  # TB6612: PWM + IN1/IN2 direction
+}
+
+
+def _drive(driver: str, level: tuple[int, ...]) -> int:
+    """The motor voltage's sign (-1, 0, 1) for one state of the driver's inputs."""
+    if driver == "pwm_dir":
+        return level[0] * (1 if level[1] else -1)
+    if driver == "dual_pwm":
+        return level[0] - level[1]
+    return level[0] * (level[1] - level[2])  # TB6612: IN1 = IN2 brakes
+
+
+_PIN = re.compile(r"P([BCD])([0-7])")
+
+
+@dataclass(frozen=True)
+class Pin:
+    """An ATmega328P port pin, written as the datasheet does: ``"PD6"``."""
+
+    port: str
+    bit: int
+
+    @classmethod
+    def parse(cls, text: str) -> Pin:
+        m = _PIN.fullmatch(str(text))
+        if m is None:
+            raise SimavrError(f"pin {text!r}: expected a port pin such as 'PD6' (port B, C or D, bit 0-7)")
+        return cls(m.group(1), int(m.group(2)))
+
+    def __str__(self) -> str:
+        return f"P{self.port}{self.bit}"
+
+
+@dataclass(frozen=True)
+class WheelPins:
+    """One wheel: its motor driver's input pins (role -> pin) and its encoder's channels."""
+
+    driver: str
+    outputs: tuple[tuple[str, Pin], ...]
+    enc_a: Pin
+    enc_b: Pin
+
+
+@dataclass(frozen=True)
+class BoardPins:
+    """Where the board's parts are wired; :meth:`from_dict` reads the ``[board]`` table form."""
+
+    left: WheelPins
+    right: WheelPins
+    imu_address: int = 0x68
+
+    @classmethod
+    def from_dict(cls, table: dict) -> BoardPins:
+        """``{"imu_address": 0x68, "left": {"driver": "pwm_dir", "pwm": "PD6", "dir": "PD7",
+        "enc_a": "PD2", "enc_b": "PD4"}, "right": {...}}``; the roles are those of :data:`DRIVERS`."""
+        unknown = set(table) - {"imu_address", "left", "right"}
+        if unknown:
+            raise SimavrError(f"board: unknown keys {sorted(unknown)}; expected imu_address, left, right")
+        wheels = {}
+        for name in ("left", "right"):
+            if name not in table:
+                raise SimavrError(f"board: no [{name}] wheel; expected left and right")
+            w = dict(table[name])
+            driver = w.pop("driver", None)
+            if driver not in DRIVERS:
+                raise SimavrError(f"board.{name}.driver = {driver!r}: expected one of {', '.join(DRIVERS)}")
+            keys = DRIVERS[driver] + ("enc_a", "enc_b")
+            if set(w) != set(keys):
+                raise SimavrError(f"board.{name}: a {driver} wheel has the pins {', '.join(keys)}; "
+                                  f"got {', '.join(sorted(w))}")
+            wheels[name] = WheelPins(driver, tuple((r, Pin.parse(w[r])) for r in DRIVERS[driver]),
+                                     Pin.parse(w["enc_a"]), Pin.parse(w["enc_b"]))
+        used: dict[Pin, str] = {}
+        for name, wp in wheels.items():
+            for role, pin in wp.outputs + (("enc_a", wp.enc_a), ("enc_b", wp.enc_b)):
+                if pin in used:
+                    raise SimavrError(f"board: {pin} is both {used[pin]} and {name}.{role}")
+                used[pin] = f"{name}.{role}"
+        return cls(wheels["left"], wheels["right"], int(table.get("imu_address", 0x68)))
+
+
+# firmware/hal/avr/hal_avr.c on an Arduino Uno
+UNO_PINS = BoardPins.from_dict({
+    "imu_address": 0x68,
+    "left": {"driver": "pwm_dir", "pwm": "PD6", "dir": "PD7", "enc_a": "PD2", "enc_b": "PD4"},
+    "right": {"driver": "pwm_dir", "pwm": "PD5", "dir": "PB0", "enc_a": "PD3", "enc_b": "PC0"},
+})
+
+
+class _ImuState(ctypes.Structure):
+    _fields_ = [("pwr_mgmt_1", ctypes.c_uint8), ("gyro_config", ctypes.c_uint8), ("accel_config", ctypes.c_uint8),
+                ("acks", ctypes.c_uint32), ("nacks", ctypes.c_uint32), ("bytes_read", ctypes.c_uint32),
+                ("bytes_written", ctypes.c_uint32)]
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """The virtual MPU-6050's configuration registers as the firmware left them, and its bus counts."""
+
+    pwr_mgmt_1: int
+    gyro_config: int
+    accel_config: int
+    acks: int  # address phases the IMU acknowledged
+    nacks: int  # address phases nobody acknowledged (a wrong address)
+    bytes_read: int
+    bytes_written: int
+
+    @property
+    def sleeping(self) -> bool:
+        return bool(self.pwr_mgmt_1 & 0x40)
+
+    @property
+    def gyro_range_dps(self) -> int:
+        return 250 << ((self.gyro_config >> 3) & 3)
+
+    @property
+    def accel_range_g(self) -> int:
+        return 2 << ((self.accel_config >> 3) & 3)
+
+
+@dataclass(frozen=True)
+class BoardPeriod:
+    """One period of the board: ``pins[wheel][role]`` = fraction of the period the pin was high,
+    ``duty`` = the signed time-average of each motor's drive (-1..1: full reverse..full forward),
+    ``uart`` = what the firmware transmitted (empty when the UART is on the pty)."""
+
+    k: int
+    pins: dict[str, dict[str, float]]
+    duty: tuple[float, float]
+    uart: bytes
+
+
+class VirtualBoard:
+    """An AVR image on the virtual board, advanced one period of T at a time in emulated time.
+
+    ``lib`` is the harness library (:func:`twsbr.codegen.build.build_sim_tools`).  Each
+    :meth:`run_period` moves the encoders to the positions of :meth:`set_encoders`
+    (their edges spread over the period) and returns the output pins' averages over it.
+    """
+
+    def __init__(self, elf: Path, lib: Path, pins: BoardPins = UNO_PINS, T: float = 0.01, pty: bool = False,
+                 freq: int = AVR_F_CPU):
+        self.lib = _load(Path(lib))
+        self.pins = pins
+        self.freq = freq
+        self.period = int(round(T * freq))
+        self.h = self.lib.twsbr_sim_open(str(elf).encode(), freq)
+        if not self.h:
+            raise SimavrError(f"simavr could not load {elf}")
+        self._buf = ctypes.create_string_buffer(4096)
+        self._target = (ctypes.c_int32 * 2)(0, 0)
+        self._k = 0
+        self.pty_path: str | None = None
+        try:
+            self._check(self.lib.twsbr_sim_board_imu(self.h, pins.imu_address))
+            for w, wp in enumerate((pins.left, pins.right)):
+                self._check(self.lib.twsbr_sim_board_encoder(self.h, w, wp.enc_a.port.encode(), wp.enc_a.bit,
+                                                             wp.enc_b.port.encode(), wp.enc_b.bit))
+                for _, pin in wp.outputs:
+                    self._check(self.lib.twsbr_sim_board_output(self.h, w, pin.port.encode(), pin.bit))
+            if pty:
+                path = ctypes.create_string_buffer(64)
+                self._check(self.lib.twsbr_sim_pty_open(self.h, path, len(path)))
+                self.pty_path = path.value.decode()
+        except SimavrError:
+            self.close()
+            raise
+
+    def _check(self, rc: int) -> None:
+        if rc < 0:
+            raise SimavrError(self.lib.twsbr_sim_error(self.h).decode())
+
+    def _handle(self) -> int:
+        if not self.h:
+            raise SimavrError("the virtual board is closed")
+        return self.h
+
+    @property
+    def edge_limit(self) -> int:
+        """Most encoder edges one wheel can make in a period (TWSBR_SIM_EDGE_GAP_US apart)."""
+        return self.period // int(self.lib.twsbr_sim_board_edge_gap(self._handle()))
+
+    def cycle(self) -> int:
+        return int(self.lib.twsbr_sim_cycle(self._handle()))
+
+    @property
+    def pty_dropped(self) -> int:
+        """Firmware bytes lost in pty mode because no process read the pty."""
+        return int(self.lib.twsbr_sim_pty_dropped(self._handle()))
+
+    def set_imu(self, ax: int, ay: int, az: int, gx: int, gy: int, gz: int) -> None:
+        """Raw int16 readings (LSB at the range the firmware configured: :meth:`imu_config`)."""
+        raw = (ax, ay, az, gx, gy, gz)
+        if any(not -32768 <= int(v) <= 32767 for v in raw):
+            raise SimavrError(f"IMU readings {raw}: each must be an int16 (-32768..32767)")
+        self.lib.twsbr_sim_board_set_imu(self._handle(), (ctypes.c_int16 * 6)(*map(int, raw)))
+
+    def set_encoders(self, ticks_l: int, ticks_r: int) -> None:
+        """Absolute positions for the end of the next period, in quadrature edges (x4 counts,
+        4 per encoder line; + = channel A leads B); the firmware's decoding counts what it counts."""
+        for name, v in (("left", ticks_l), ("right", ticks_r)):
+            if not -(1 << 31) <= int(v) < (1 << 31):
+                raise SimavrError(f"{name} encoder position {v}: expected an int32")
+        self._target[0], self._target[1] = int(ticks_l), int(ticks_r)
+
+    def feed(self, data: bytes) -> None:
+        """Queue bytes for USART0 (also in pty mode, beside what the pty brings)."""
+        if self.lib.twsbr_sim_feed(self._handle(), data, len(data)) != len(data):
+            raise SimavrError(f"the USART0 input queue is full: {len(data)} bytes did not fit")
+
+    def run_period(self) -> BoardPeriod:
+        end = (self._k + 1) * self.period
+        self._check(self.lib.twsbr_sim_board_period(self._handle(), self._target, end))
+        out = b""
+        while self.cycle() < end:
+            n = self.lib.twsbr_sim_run(self.h, self._buf, len(self._buf), len(self._buf), end)
+            if n < 0:
+                raise SimavrError(f"the emulated AVR stopped in period {self._k} "
+                                  f"(simavr state {self.lib.twsbr_sim_state(self.h)}, cycle {self.cycle()})")
+            out += self._buf.raw[:n]
+        cycles, span = (ctypes.c_uint64 * 16)(), ctypes.c_uint64()
+        self._check(self.lib.twsbr_sim_board_window(self.h, cycles, ctypes.byref(span)))
+        pins, duty = {}, []
+        for w, (name, wp) in enumerate((("left", self.pins.left), ("right", self.pins.right))):
+            hist = cycles[8 * w: 8 * w + 8]
+            n = len(wp.outputs)
+            pins[name] = {role: sum(c for s, c in enumerate(hist) if s >> i & 1) / span.value
+                          for i, (role, _) in enumerate(wp.outputs)}
+            duty.append(sum(c * _drive(wp.driver, tuple(s >> i & 1 for i in range(n)))
+                            for s, c in enumerate(hist[: 1 << n])) / span.value)
+        self._k += 1
+        return BoardPeriod(self._k - 1, pins, (duty[0], duty[1]), out)
+
+    def imu_config(self) -> ImuConfig:
+        st = _ImuState()
+        self._check(self.lib.twsbr_sim_board_imu_state(self._handle(), ctypes.byref(st)))
+        return ImuConfig(st.pwr_mgmt_1, st.gyro_config, st.accel_config, st.acks, st.nacks, st.bytes_read,
+                         st.bytes_written)
+
+    def close(self) -> None:
+        if self.h:
+            self.lib.twsbr_sim_close(self.h)
+            self.h = None
+
+    def __enter__(self) -> VirtualBoard:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

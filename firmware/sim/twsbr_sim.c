@@ -1,27 +1,23 @@
-/* twsbr_sim.c - see twsbr_sim.h. */
+/* twsbr_sim.c - see twsbr_sim.h: the core, USART0 and its pty. */
+#define _XOPEN_SOURCE 600 /* posix_openpt, grantpt, unlockpt, ptsname */
+#define _DEFAULT_SOURCE   /* cfmakeraw */
 #include "twsbr_sim.h"
 
+#include <errno.h>
+#include <fcntl.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <termios.h>
+#include <unistd.h>
 
 #include "avr_uart.h"
 #include "sim_avr.h"
+#include "sim_cycle_timers.h"
 #include "sim_elf.h"
 #include "sim_irq.h"
-
-#define QSIZE 4096
-
-struct twsbr_sim {
-    avr_t *avr;
-    avr_irq_t *uart_in;
-    uint8_t in[QSIZE];
-    int in_head, in_tail;
-    uint8_t out[QSIZE];
-    int out_len;
-    int xon;
-};
+#include "twsbr_sim_priv.h"
 
 /* simavr's loader and core log to stdout; keep stdout for the UART only */
 static void quiet_log(avr_t *avr, const int level, const char *format, va_list ap)
@@ -32,18 +28,57 @@ static void quiet_log(avr_t *avr, const int level, const char *format, va_list a
     }
 }
 
+/* Emulated time advances without waiting on the host.  After this call simavr 1.6
+ * adds 1 + how_long to the cycle (measured), which would carry a run past its
+ * until_cycle up to the next timer: land on until_cycle instead.  The next run
+ * sleeps the rest, so the emulation is the same; only the runs end on time. */
 static void no_sleep(avr_t *avr, avr_cycle_count_t how_long)
 {
-    (void)avr; /* emulated time advances without waiting on the host */
-    (void)how_long;
+    const twsbr_sim_t *s = (const twsbr_sim_t *)avr->custom.data;
+    if (avr->cycle + 1u + how_long > s->run_until) {
+        avr->cycle = s->run_until - 1u - how_long; /* unsigned: wraps back to run_until */
+    }
+}
+
+int twsbr_sim_fail(twsbr_sim_t *s, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(s->err, sizeof s->err, fmt, ap);
+    va_end(ap);
+    return -1;
+}
+
+const char *twsbr_sim_error(const twsbr_sim_t *s)
+{
+    return s->err;
+}
+
+static int queue_free(const twsbr_sim_t *s)
+{
+    return (s->in_tail - s->in_head - 1 + TWSBR_SIM_QSIZE) % TWSBR_SIM_QSIZE;
 }
 
 static void push_input(twsbr_sim_t *s)
 {
     if (s->xon && s->in_head != s->in_tail) {
         const uint8_t b = s->in[s->in_tail];
-        s->in_tail = (s->in_tail + 1) % QSIZE;
+        s->in_tail = (s->in_tail + 1) % TWSBR_SIM_QSIZE;
         avr_raise_irq(s->uart_in, b);
+    }
+}
+
+/* In pty mode s->out holds what the pty has not taken yet. */
+static void pty_flush(twsbr_sim_t *s)
+{
+    ssize_t n;
+    if (s->out_len == 0) {
+        return;
+    }
+    n = write(s->pty_master, s->out, (size_t)s->out_len);
+    if (n > 0) {
+        memmove(s->out, s->out + n, (size_t)(s->out_len - n));
+        s->out_len -= (int)n;
     }
 }
 
@@ -51,9 +86,70 @@ static void on_output(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     twsbr_sim_t *s = (twsbr_sim_t *)param;
     (void)irq;
-    if (s->out_len < QSIZE) {
+    if (s->out_len < TWSBR_SIM_QSIZE) {
         s->out[s->out_len++] = (uint8_t)value;
+    } else if (s->pty_master >= 0) {
+        ++s->pty_dropped; /* the slave's reader is too slow: like a UART overrun on its side */
     }
+}
+
+/* The pty is polled in emulated time, so that the emulation never waits on the host. */
+static avr_cycle_count_t pty_poll(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    twsbr_sim_t *s = (twsbr_sim_t *)param;
+    uint8_t buf[256];
+    const int room = queue_free(s);
+    (void)avr;
+    pty_flush(s);
+    if (room > 0) {
+        const ssize_t n = read(s->pty_master, buf, (size_t)(room < (int)sizeof buf ? room : (int)sizeof buf));
+        if (n > 0) {
+            (void)twsbr_sim_feed(s, buf, (int)n);
+        }
+    }
+    return when + (avr_cycle_count_t)s->avr->frequency / 1000000u * TWSBR_SIM_PTY_POLL_US;
+}
+
+uint32_t twsbr_sim_pty_dropped(const twsbr_sim_t *s)
+{
+    return s->pty_dropped;
+}
+
+int twsbr_sim_pty_open(twsbr_sim_t *s, char *path, int len)
+{
+    struct termios tio;
+    const char *name;
+    if (s->pty_master >= 0) {
+        return twsbr_sim_fail(s, "the UART is already on the pty %s", s->pty_path);
+    }
+    s->pty_master = posix_openpt(O_RDWR | O_NOCTTY);
+    if (s->pty_master < 0 || grantpt(s->pty_master) != 0 || unlockpt(s->pty_master) != 0 ||
+        (name = ptsname(s->pty_master)) == NULL || strlen(name) >= sizeof s->pty_path) {
+        const int e = errno;
+        if (s->pty_master >= 0) {
+            close(s->pty_master);
+        }
+        s->pty_master = -1;
+        return twsbr_sim_fail(s, "cannot create a pty: %s", strerror(e));
+    }
+    strcpy(s->pty_path, name);
+    /* the harness keeps the slave open: a reader may come and go without the master seeing a hangup */
+    s->pty_slave = open(s->pty_path, O_RDWR | O_NOCTTY);
+    if (s->pty_slave < 0 || tcgetattr(s->pty_slave, &tio) != 0) {
+        const int e = errno;
+        if (s->pty_slave >= 0) {
+            close(s->pty_slave);
+        }
+        close(s->pty_master);
+        s->pty_master = s->pty_slave = -1;
+        return twsbr_sim_fail(s, "cannot open the pty slave %s: %s", s->pty_path, strerror(e));
+    }
+    cfmakeraw(&tio);
+    tcsetattr(s->pty_slave, TCSANOW, &tio);
+    fcntl(s->pty_master, F_SETFL, fcntl(s->pty_master, F_GETFL) | O_NONBLOCK);
+    snprintf(path, (size_t)len, "%s", s->pty_path);
+    avr_cycle_timer_register_usec(s->avr, TWSBR_SIM_PTY_POLL_US, pty_poll, s);
+    return 0;
 }
 
 static void on_xon(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -88,6 +184,7 @@ twsbr_sim_t *twsbr_sim_open(const char *elf, uint32_t freq)
     if (s == NULL) {
         return NULL;
     }
+    s->pty_master = s->pty_slave = -1;
     s->avr = avr_make_mcu_by_name("atmega328p");
     if (s->avr == NULL) {
         fprintf(stderr, "twsbr_sim: libsimavr has no atmega328p\n");
@@ -99,6 +196,7 @@ twsbr_sim_t *twsbr_sim_open(const char *elf, uint32_t freq)
     avr_load_firmware(s->avr, &fw);
     s->avr->frequency = freq;
     s->avr->sleep = no_sleep;
+    s->avr->custom.data = s; /* for no_sleep; custom.init/deinit stay unset */
     s->avr->log = 0;
     /* no poll-sleep: an empty UART poll must not stall the emulation */
     avr_ioctl(s->avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
@@ -115,7 +213,7 @@ int twsbr_sim_feed(twsbr_sim_t *s, const uint8_t *data, int n)
 {
     int i;
     for (i = 0; i < n; ++i) {
-        const int next = (s->in_head + 1) % QSIZE;
+        const int next = (s->in_head + 1) % TWSBR_SIM_QSIZE;
         if (next == s->in_tail) {
             break;
         }
@@ -129,12 +227,18 @@ int twsbr_sim_feed(twsbr_sim_t *s, const uint8_t *data, int n)
 int twsbr_sim_run(twsbr_sim_t *s, uint8_t *out, int max, int want, uint64_t until_cycle)
 {
     int n;
-    while (s->out_len < want && s->avr->cycle < until_cycle) {
+    s->run_until = until_cycle;
+    /* in pty mode s->out is the pty's backlog, not output for the caller: run to until_cycle */
+    while ((s->pty_master >= 0 || s->out_len < want) && s->avr->cycle < until_cycle) {
         const int st = avr_run(s->avr);
         if (st == cpu_Done || st == cpu_Crashed) {
             break;
         }
         push_input(s);
+    }
+    if (s->pty_master >= 0) {
+        pty_flush(s);
+        return (s->avr->state == cpu_Done || s->avr->state == cpu_Crashed) ? -1 : 0;
     }
     n = s->out_len < max ? s->out_len : max;
     memcpy(out, s->out, (size_t)n);
@@ -160,6 +264,13 @@ void twsbr_sim_close(twsbr_sim_t *s)
 {
     if (s != NULL) {
         avr_terminate(s->avr);
+        twsbr_board_free(s->board);
+        if (s->pty_master >= 0) {
+            close(s->pty_master);
+        }
+        if (s->pty_slave >= 0) {
+            close(s->pty_slave);
+        }
         free(s);
     }
 }
