@@ -16,7 +16,7 @@ $(VENV)/.twsbr-installed: pyproject.toml tools/bootstrap.sh
 	bash tools/bootstrap.sh
 
 run: setup                      ## the main job on the default robot
-	$(TWSBR) run --robot $(ROBOT) --build $(BUILD)
+	$(TWSBR) run --robot $(ROBOT) -o $(BUILD)
 
 synth: setup
 	$(TWSBR) synth --robot $(ROBOT) -o $(BUILD)/gains.json
@@ -27,10 +27,10 @@ audit: setup
 firmware: setup                 ## synth + render into firmware/generated/ + build host, AVR, Cortex-M3
 	$(TWSBR) synth --robot $(ROBOT) -o $(BUILD)/gains.json
 	$(TWSBR) render --gains $(BUILD)/gains.json -o $(GEN) --copy-gains
-	$(TWSBR) build --gen $(GEN) -o $(BUILD)/fw --target host,avr,arm,sim
+	$(TWSBR) build --sources $(GEN) -o $(BUILD)/fw --target host --target avr --target arm --target sim
 
 check-generated: setup          ## fail when firmware/generated/ is stale
-	$(TWSBR) check-generated --robot $(ROBOT) --gen $(GEN)
+	$(TWSBR) check-generated --robot $(ROBOT) --sources $(GEN)
 
 pil: setup                      ## experiment 1 on the AVR binary in simavr
 	$(TWSBR) pil --scenario scenarios/exp1.toml --gains $(GEN)/gains.json -o $(BUILD)/pil
@@ -39,7 +39,7 @@ target-report: setup            ## cycles per step and ISR, flash and RAM, fixed
 	$(TWSBR) target-report --gains $(GEN)/gains.json -o $(BUILD)/target-report.json
 
 flash: setup                    ## build the .hex and flash it: make flash PORT=/dev/ttyACM0
-	$(TWSBR) build --gen $(GEN) -o $(BUILD)/fw --target avr
+	$(TWSBR) build --sources $(GEN) -o $(BUILD)/fw --target avr
 	$(TWSBR) flash --hex $(BUILD)/fw/twsbr_fw_avr.hex --port $(PORT)
 
 bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr

@@ -88,10 +88,11 @@ def _includes(gen_dir: Path) -> list[str]:
     return [f"-I{gen_dir}", f"-I{FIRMWARE / 'include'}", f"-I{FIRMWARE / 'src'}"]
 
 
-def _check_generated(gen_dir: Path) -> None:
+def check_sources(gen_dir: Path) -> None:
+    """Raise :class:`BuildError` unless ``gen_dir`` holds every generated source."""
     for f in ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_proto.h", "twsbr_proto.c"):
-        if not (gen_dir / f).is_file():
-            raise BuildError(f"{gen_dir / f} is missing: run `twsbr render` (or `make firmware`) first")
+        if not (Path(gen_dir) / f).is_file():
+            raise BuildError(f"{Path(gen_dir) / f} is missing: run `twsbr render` (or `make firmware`) first")
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,7 @@ def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool =
                        defines: tuple[str, ...] = ()) -> Path:
     """Link ``sources`` with the generated controller (and the runtime) into a host executable."""
     gen_dir = Path(gen_dir)
-    _check_generated(gen_dir)
+    check_sources(gen_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_ctrl_f.c", gen_dir / "twsbr_proto.c"]
     if runtime:
@@ -141,7 +142,7 @@ def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_f
     ``use_float`` builds the float law instead of the fixed-point one (timing comparisons only).
     """
     gen_dir, out_dir = Path(gen_dir), Path(out_dir)
-    _check_generated(gen_dir)
+    check_sources(gen_dir)
     if link not in LINKS:
         raise BuildError(f"link {link!r}: expected one of {', '.join(LINKS)}")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -176,7 +177,7 @@ def _avr_stem(link: str, use_float: bool) -> str:
 def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:
     """The Cortex-M3 (LM3S6965) firmware, the second target."""
     gen_dir, out_dir = Path(gen_dir), Path(out_dir)
-    _check_generated(gen_dir)
+    check_sources(gen_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     hal = FIRMWARE / "hal/cortexm"
     elf = out_dir / "twsbr_fw_cm3.elf"
@@ -194,7 +195,7 @@ def build_avr_program(gen_dir: Path, sources: list, out: Path, with_float: bool 
                       defines: tuple[str, ...] = ()) -> Path:
     """An AVR test or bench program linked with the generated controller (no runtime)."""
     gen_dir = Path(gen_dir)
-    _check_generated(gen_dir)
+    check_sources(gen_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     srcs = [gen_dir / "twsbr_ctrl_q.c"] + ([gen_dir / "twsbr_ctrl_f.c"] if with_float else [])
     cmd = [tool("avr-gcc"), *STRICT, *AVR_FLAGS, "-Wl,--gc-sections", *(f"-D{d}" for d in defines), *_includes(gen_dir),
@@ -207,7 +208,7 @@ def build_sil_library(gen_dir: Path, out_dir: Path) -> Path:
     """The in-process firmware (SIL): controller, estimator and runtime as a shared library
     with the SIL entry points (firmware/sil/twsbr_sil.h), for ctypes."""
     gen_dir = Path(gen_dir)
-    _check_generated(gen_dir)
+    check_sources(gen_dir)
     out = Path(out_dir) / "libtwsbr_sil.so"
     out.parent.mkdir(parents=True, exist_ok=True)
     sil = FIRMWARE / "sil"

@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 from twsbr.contract import load_gains
+from twsbr.errors import GainsFileError
 from twsbr.plant.robot import load_robot
 
 from .gains import gains_of
@@ -51,13 +52,16 @@ def _compare(a, b, path: str, out: list[str]) -> None:
 
 def check_generated(robot_path, gen_dir: Path) -> list[str]:
     """Problems that make ``gen_dir`` stale (empty list: up to date)."""
+    robot = load_robot(robot_path)
     gen_dir = Path(gen_dir)
+    if not gen_dir.is_dir():
+        raise GainsFileError(f"{gen_dir} is not a directory of generated sources")
     committed = gen_dir / "gains.json"
     if not committed.is_file():
         return [f"{committed} is missing"]
     gains = load_gains(committed)
     problems: list[str] = []
-    fresh = gains_of(synthesize(load_robot(robot_path)))
+    fresh = gains_of(synthesize(robot))
     _compare(gains.document(), fresh.document(), "gains", problems)
     files = {**render_files(gains, quantise(gains, gains.pair(force=True))), **render_protocol_files()}
     for name, text in files.items():

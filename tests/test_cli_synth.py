@@ -45,7 +45,7 @@ def test_synth_writes_the_documented_contract(tmp_path, capsys):
     raw = out.read_bytes()
     assert canonical_bytes(json.loads(raw)) == raw
     printed = capsys.readouterr().out
-    assert "lqr" in printed and "not emittable at T without --force: lqr" in printed
+    assert "lqr" in printed and "not emittable without --force: lqr" in printed
 
 
 def test_synth_is_byte_reproducible(tmp_path):
@@ -57,7 +57,7 @@ def test_synth_is_byte_reproducible(tmp_path):
 
 def test_synth_refuses_a_controller_that_fails_at_T(tmp_path, capsys):
     out = tmp_path / "g.json"
-    assert main(["synth", "--controller", "lqr", "-o", str(out)]) == 2
+    assert main(["synth", "--controller", "lqr", "-o", str(out)]) == 1  # a verdict, not bad input
     err = capsys.readouterr().err
     assert "lqr: sampled-data spectral radius" in err and "--force" in err and "dlqr" in err
     assert not out.exists()  # nothing half-written
@@ -107,7 +107,7 @@ def test_audit_is_computed_not_copied(paper_robot):
 
 
 def test_audit_command(capsys, tmp_path):
-    assert main(["audit", "--json", str(tmp_path / "a.json")]) == 0
+    assert main(["audit", "-o", str(tmp_path / "a.json")]) == 0
     out = capsys.readouterr().out
     assert "Eq. 38" in out and "agrees" in out and "differs" in out
     rows = json.loads((tmp_path / "a.json").read_text())

@@ -269,7 +269,7 @@ def test_render_refuses_a_controller_that_fails_at_T(tmp_path, capsys):
     g = tmp_path / "g.json"
     assert main(["synth", "-o", str(g)]) == 0
     capsys.readouterr()
-    assert main(["render", "--gains", str(g), "--controller", "lqr", "-o", str(tmp_path / "gen")]) == 2
+    assert main(["render", "--gains", str(g), "--controller", "lqr", "-o", str(tmp_path / "gen")]) == 1
     assert "lqr fails at T" in capsys.readouterr().err
     assert not (tmp_path / "gen").exists()
 

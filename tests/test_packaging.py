@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -28,8 +29,9 @@ def _metrics(build: Path) -> dict:
 
 
 def test_wheel_installs_and_runs_the_main_job(tmp_path):
-    dist = tmp_path / "dist"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(dist), str(ROOT)],
+    dist, src = tmp_path / "dist", tmp_path / "src"  # built from a copy: setuptools leaves build/ in the tree
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "__pycache__", "docs"))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(dist), str(src)],
                    check=True, capture_output=True, cwd=tmp_path)
     wheel = next(dist.glob("twsbr-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
@@ -56,10 +58,10 @@ def test_wheel_installs_and_runs_the_main_job(tmp_path):
     work = tmp_path / "empty"
     work.mkdir()
     clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
-    proc = subprocess.run([str(env / "bin" / "twsbr"), "run", "--build", "out"], capture_output=True, text=True, cwd=work, env=clean)
+    proc = subprocess.run([str(env / "bin" / "twsbr"), "run", "-o", "out"], capture_output=True, text=True, cwd=work, env=clean)
     assert proc.returncode == 0, proc.stderr[-3000:]
     ours = tmp_path / "repo-run"
-    subprocess.run([sys.executable, "-m", "twsbr.cli", "run", "--robot", str(ROOT / "robots/paper.toml"), "--build", str(ours)],
+    subprocess.run([sys.executable, "-m", "twsbr.cli", "run", "--robot", str(ROOT / "robots/paper.toml"), "-o", str(ours)],
                    check=True, capture_output=True, cwd=ROOT)
     assert (work / "out/gains.json").read_bytes() == (ours / "gains.json").read_bytes()
     assert _metrics(work / "out") == _metrics(ours)

@@ -78,13 +78,13 @@ def test_changing_a_parameter_changes_the_table(nominal, tmp_path):
 
 
 def test_reproduce_command(tmp_path, capsys):
-    assert main(["reproduce", "-o", str(tmp_path), "--controllers", "lmi_smc", "--duration", "2", "--no-switching",
+    assert main(["reproduce", "-o", str(tmp_path), "--controller", "lmi_smc", "--duration", "2", "--no-switching",
                  "--no-fidelity"]) == 0
     assert "runs on host" in capsys.readouterr().out
     assert (tmp_path / "README.md").is_file()
     assert main(["reproduce", "-o", str(tmp_path / "x"), "--cwpei-rule", "largest"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "rule 'largest'" in err and not (tmp_path / "x").exists()
+    assert len(err.splitlines()) == 1 and "'largest'" in err and not (tmp_path / "x").exists()
 
 
 def _trajectory_max(r, columns, ref=None) -> float:

@@ -1,234 +1,356 @@
-"""The ``twsbr`` command line: parse arguments, call the library (:mod:`twsbr.api` and
-the stages it names), print.  Imports are deferred to each command, so that a command
-loads only what it uses."""
+"""The ``twsbr`` command line: parse arguments, call the library (:mod:`twsbr.api` and the
+stages it names), print.  Imports are deferred to each command, so that a command loads
+only what it uses.
+
+Exit status: 0 ok; 1 a check failed (a robot that did not balance, a controller that fails
+at T, a sweep below ``--min-balanced``, a diff with ``--exit-code``, stale generated files);
+2 bad usage or input (a one-line error naming what is wrong); 130 interrupted.
+
+Options mean the same in every command: ``--robot`` a robot file, ``--gains`` a gains
+file, ``--sources`` a directory of generated C, ``--scenario`` a scenario file,
+``-o/--output`` where the command writes, repeated options for lists (``--target host
+--target avr``), ``--json`` the result as JSON on stdout, ``-q``/``-v`` less or more
+text.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
 
 from . import __version__, resources
-from .errors import TwsbrError
+from .errors import CheckFailed, TwsbrError
 
+EXIT_OK, EXIT_CHECK, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_GAINS = Path("build/gains.json")
+MAX_RUNS = 1_000_000  # runs of one sweep
+MAX_SECONDS = 3600.0  # s of plant time of one run (twsbr.plant.scenario.MAX_DURATION)
+WIDTH = 100  # columns of the text output
 
 
-def _robot_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", type=Path, default=None, help="robot file (default: paper.toml, the paper's robot)")
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, like every other error of the tool."""
+
+    def error(self, message: str):
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _print_synthesis(syn, out=None) -> None:
+def _count(lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, found {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected an integer in [{lo}, {hi}], found {v}")
+        return v
+
+    return parse
+
+
+def _number(lo: float, hi: float, open_lo: bool = True):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, found {text!r}") from None
+        if not (lo < v if open_lo else lo <= v) or not v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a number in {'(' if open_lo else '['}{lo:g}, {hi:g}], found {text}")
+        return v
+
+    return parse
+
+
+class Out:
+    """What a command prints: its text (not with ``--quiet`` or ``--json``), its details
+    (with ``--verbose``), its result as JSON on stdout (with ``--json``)."""
+
+    def __init__(self, args):
+        self.json = getattr(args, "json", False)
+        self.quiet = args.quiet or self.json
+        self.verbose = args.verbose and not self.json
+
+    def say(self, text: str = "") -> None:
+        if not self.quiet:
+            print(text)
+
+    def more(self, text: str = "") -> None:
+        if self.verbose:
+            print(text)
+
+    def result(self, data) -> None:
+        if self.json:
+            print(json.dumps(data, indent=2, sort_keys=True, default=str))
+
+
+def _fit(text: str) -> str:
+    return text if len(text) <= WIDTH else text[: WIDTH - 3] + "..."
+
+
+# --------------------------------------------------------------------------
+# synthesis
+# --------------------------------------------------------------------------
+def _synthesis_table(syn) -> list[str]:
     from .codegen.pipeline import STEERING_CONTROLLERS
 
-    out = out or sys.stdout
     r = syn.robot
-    print(f"robot {r.name} ({r.source}), T = {r.T:g} s, design model: {syn.model.source}", file=out)
-    head = f"{'controller':14s} {'family':9s} {'design':10s} {'rho@T':>9s}  {'stable_at_T':11s} check"
-    print(head, file=out)
-    print("-" * len(head), file=out)
+    lines = [f"robot {r.name} ({r.source}), T = {r.T:g} s, design model: {syn.model.source}",
+             f"{'controller':14s} {'family':9s} {'design':10s} {'rho@T':>8s}  {'at T':5s} check"]
     for name, d in syn.designs.items():
         c = syn.checks[name]
-        kind = "discrete" if d.discrete else "continuous"
         note = ""
         if c.sim is not None and not c.sim.diverged:
             if name in STEERING_CONTROLLERS:
                 note = f"tracking error {c.sim.tracking_error:.2e} rad, peak {c.sim.peak_command:.2f} V"
             elif c.sim.settle_time is not None:
-                note = f"|psi| < {r.verify['psi_tol']:g} from {c.sim.settle_time:.2f} s, band |s| {c.sim.band_s:.1e}, peak {c.sim.peak_command:.2f} V"
+                note = f"|psi| < {r.verify['psi_tol']:g} from {c.sim.settle_time:.2f} s, peak {c.sim.peak_command:.2f} V"
         if c.reasons:
             note = "; ".join(c.reasons)
-        print(f"{name:14s} {d.family:9s} {kind:10s} {c.spectral_radius:9.4f}  {'yes' if c.stable_at_T else 'NO':11s} {note}", file=out)
+        kind = "discrete" if d.discrete else "continuous"
+        lines.append(_fit(f"{name:14s} {d.family:9s} {kind:10s} {c.spectral_radius:8.4f}  {'yes' if c.stable_at_T else 'NO':5s} {note}"))
     for name, why in syn.failed.items():
-        print(f"{name:14s} {'':9s} {'':10s} {'':>9s}  {'NO':11s} design failed: {why}", file=out)
+        lines.append(_fit(f"{name:14s} {'':9s} {'':10s} {'':>8s}  {'NO':5s} design failed: {why}"))
+    return lines
+
+
+def _synthesis_summary(syn) -> str:
     bad = [n for n, c in syn.checks.items() if not c.stable_at_T] + list(syn.failed)
-    if bad:
-        print(f"not emittable at T without --force: {', '.join(bad)}", file=out)
+    ok = len(syn.checks) - len(bad) + len(syn.failed)
+    return f"{len(syn.checks) + len(syn.failed)} controllers, {ok} work at T" + (
+        f"; not emittable without --force: {', '.join(bad)}" if bad else "")
 
 
-def cmd_synth(args) -> int:
+def _synthesis_result(syn, path, sha) -> dict:
+    return {"gains": str(path), "sha256": sha, "robot": syn.robot.source,
+            "controllers": {n: {"stable_at_T": c.stable_at_T, "spectral_radius": c.spectral_radius, "reasons": list(c.reasons)}
+                            for n, c in syn.checks.items()},
+            "failed": dict(syn.failed)}
+
+
+def cmd_synth(args, out: Out) -> int:
     from . import api
-    from .codegen.pipeline import require_stable
+    from .codegen.pipeline import require_stable, synthesize
 
     t0 = time.perf_counter()
-    syn = api.synthesize(api.load_robot(args.robot), args.controller or None, args.printed_model)
+    robot = api.load_robot(args.robot)
+    syn = synthesize(robot, args.controller or None, "printed" if args.printed_model else None, tuple(args.solver or ()))
     if args.controller:
         require_stable(syn, args.controller, force=args.force)
     path, sha = api.write_gains(api.gains_of(syn), args.output)
-    _print_synthesis(syn)
-    print(f"wrote {path} (sha256 {sha[:16]}...) in {time.perf_counter() - t0:.2f} s")
-    return 0
+    for line in _synthesis_table(syn):
+        out.say(line)
+    out.say(f"{_synthesis_summary(syn)}; wrote {path} (sha256 {sha[:16]}...) in {time.perf_counter() - t0:.2f} s")
+    out.result(_synthesis_result(syn, path, sha))
+    return EXIT_OK
 
 
-def cmd_audit(args) -> int:
+def cmd_audit(args, out: Out) -> int:
     from . import api
     from .codegen.audit import audit, format_audit
     from .fsutil import write_atomic
 
     rows = audit(api.load_robot(args.robot))
-    print(format_audit(rows))
-    if args.json:
-        write_atomic(args.json, api.audit_json(rows))
-        print(f"wrote {args.json}")
-    return 0
+    out.say(format_audit(rows))
+    if args.output:
+        write_atomic(args.output, api.audit_json(rows))
+        out.say(f"wrote {args.output}")
+    out.result([r.as_dict() for r in rows])
+    return EXIT_OK
 
 
-def cmd_render(args) -> int:
+# --------------------------------------------------------------------------
+# code generation
+# --------------------------------------------------------------------------
+def cmd_render(args, out: Out) -> int:
     from . import api
-    from .fsutil import write_atomic
+    from .fsutil import output_dir, write_atomic
 
     gains = api.load_gains(args.gains)
     pair = gains.pair(args.controller, args.steering, force=args.force)
-    sources = api.render(gains, api.fixed_point(gains, pair), args.output)
-    paths = list(sources.paths)
-    if args.copy_gains:
-        paths.append(write_atomic(Path(args.output) / "gains.json", Path(args.gains).read_bytes()))
+    fp = api.fixed_point(gains, pair)
+    with output_dir(args.output):
+        sources = api.render(gains, fp, args.output)
+        paths = list(sources.paths)
+        if args.copy_gains:
+            paths.append(write_atomic(Path(args.output) / "gains.json", gains.canonical_bytes()))
     for p in paths:
-        print(f"wrote {p}")
-    return 0
+        out.more(f"wrote {p}")
+    out.say(f"rendered {' + '.join(n for n in pair.names if n)} into {args.output} ({len(paths)} files, "
+            f"inputs sha256 {sources.inputs_sha256[:16]}...)")
+    out.result({"sources": str(sources.dir), "files": [str(p) for p in paths], "inputs_sha256": sources.inputs_sha256})
+    return EXIT_OK
 
 
-def cmd_diff(args) -> int:
+def cmd_diff(args, out: Out) -> int:
     from .codegen.diff import diff, read_source
 
     old, old_name = read_source(args.old)
     new, new_name = read_source(args.new)
-    print(f"--- {old_name}\n+++ {new_name}")
-    print("\n".join(diff(old, new)))
-    return 0
+    lines = diff(old, new)
+    out.say(f"--- {old_name}\n+++ {new_name}")
+    out.say("\n".join(lines))
+    out.result({"old": old_name, "new": new_name, "lines": lines})
+    return EXIT_OK
 
 
-def cmd_build(args) -> int:
-    import json
+BUILD_TARGETS = ("host", "avr", "avr-can", "arm", "sim")
 
+
+def cmd_build(args, out: Out) -> int:
     from .codegen import build
-    from .fsutil import write_atomic
+    from .fsutil import output_dir, write_atomic
 
-    out = Path(args.output)
     report = {}
-    for target in args.target.split(","):
-        if target == "host":
-            path = build.build_host_firmware(args.gen, out)
-            print(f"host       {path}")
-        elif target == "avr":
-            img = build.build_avr_firmware(args.gen, out, "serial")
-            report["avr"] = {"flash": img.flash, "ram": img.ram, "elf": img.elf.name, "hex": img.hex.name}
-            print(f"avr        {img.hex}  flash {img.flash} B of 32768, RAM {img.ram} B of 2048 (static)")
-        elif target == "avr-can":
-            img = build.build_avr_firmware(args.gen, out, "can")
-            report["avr-can"] = {"flash": img.flash, "ram": img.ram, "elf": img.elf.name, "hex": img.hex.name}
-            print(f"avr-can    {img.hex}  flash {img.flash} B, RAM {img.ram} B (static)")
-        elif target == "arm":
-            img = build.build_arm_firmware(args.gen, out)
-            report["cortex-m3"] = {"flash": img.flash, "ram": img.ram, "elf": img.elf.name}
-            print(f"cortex-m3  {img.elf}  flash {img.flash} B, RAM {img.ram} B (static)")
-        elif target == "sim":
-            lib, exe = build.build_sim_tools(out)
-            print(f"simavr     {lib} {exe}")
+    build.check_sources(args.sources)
+    with output_dir(args.output) as dst:
+        for target in args.target or ("host", "avr", "arm"):
+            if target == "host":
+                report["host"] = {"program": str(build.build_host_firmware(args.sources, dst))}
+            elif target in ("avr", "avr-can"):
+                img = build.build_avr_firmware(args.sources, dst, "can" if target == "avr-can" else "serial")
+                report[target] = {"flash": img.flash, "ram": img.ram, "elf": str(img.elf), "hex": str(img.hex)}
+            elif target == "arm":
+                img = build.build_arm_firmware(args.sources, dst)
+                report["cortex-m3"] = {"flash": img.flash, "ram": img.ram, "elf": str(img.elf)}
+            else:
+                lib, exe = build.build_sim_tools(dst)
+                report["sim"] = {"library": str(lib), "runner": str(exe)}
+        sizes = {k: v for k, v in report.items() if "flash" in v}
+        if sizes:
+            write_atomic(dst / "size.json", json.dumps(sizes, indent=2, sort_keys=True) + "\n")
+    for name, r in report.items():
+        if "flash" in r:
+            out.say(f"{name:10s} {r.get('hex') or r['elf']}: flash {r['flash']} B, RAM {r['ram']} B (static)")
         else:
-            raise TwsbrError(f"unknown target {target!r}; expected host, avr, avr-can, arm or sim")
-    if report:
-        write_atomic(out / "size.json", json.dumps(report, indent=2, sort_keys=True) + "\n")
-    return 0
+            out.say(f"{name:10s} {' '.join(r.values())}")
+    out.result(report)
+    return EXIT_OK
 
 
-def cmd_check_generated(args) -> int:
+def cmd_check_generated(args, out: Out) -> int:
     from .codegen.generated import check_generated
 
-    problems = check_generated(args.robot, Path(args.gen))
+    robot = args.robot or resources.robot("paper")
+    problems = check_generated(robot, Path(args.sources))
     if problems:
-        print("firmware/generated is stale:\n  " + "\n  ".join(problems), file=sys.stderr)
-        print("regenerate with `make firmware` and commit the result", file=sys.stderr)
-        return 1
-    print(f"{args.gen} is up to date with {args.robot or resources.robot('paper')}")
-    return 0
+        print(f"{args.sources} is stale:\n  " + "\n  ".join(problems), file=sys.stderr)
+        print(f"regenerate with `make firmware ROBOT={robot}` and commit the result", file=sys.stderr)
+        out.result({"stale": problems})
+        return EXIT_CHECK
+    out.say(f"{args.sources} is up to date with {robot}")
+    out.result({"stale": []})
+    return EXIT_OK
 
 
-def _print_session(ses, sc, args) -> None:
+# --------------------------------------------------------------------------
+# runs
+# --------------------------------------------------------------------------
+def _session_lines(ses, sc) -> list[str]:
     m = ses.metrics
-    print(f"{sc.name}: {m['controller']} on {m['target']} over {m['transport']} ({m['timing']}, {sc.mode} mode)")
-    print(f"  IATE {m['IATE']:.4g}  IAPE {m['IAPE']:.4g}  IASA {m['IASA']:.4g}  CWPEI {m['CWPEI_percent']:.2f} %")
     settle = m["settling_time_psi"]
-    print(f"  |psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "  |psi| never settled")
-    print(f"  peak {m['peak_voltage']:.2f} V, chattering (total variation v_l) {m['chattering']['total_variation_v_l']:.1f} V")
+    lines = [f"{sc.name}: {m['controller']} on {m['target']} over {m['transport']} ({m['timing']}, {sc.mode} mode): "
+             f"{m['outcome']}" + (f" (faults: {', '.join(m['faults'])})" if m["faults"] else ""),
+             f"  IATE {m['IATE']:.4g}  IAPE {m['IAPE']:.4g}  IASA {m['IASA']:.4g}  CWPEI {m['CWPEI_percent']:.2f} %",
+             f"  |psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "  |psi| never settled",
+             f"  peak {m['peak_voltage']:.2f} V, chattering (total variation v_l) {m['chattering']['total_variation_v_l']:.1f} V"]
     if "versus_python_double" in m:
-        print(f"  max |psi_hil - psi_python| = {m['versus_python_double']['max_abs_psi_diff']:.2e} rad")
+        lines.append(f"  max |psi_hil - psi_python| = {m['versus_python_double']['max_abs_psi_diff']:.2e} rad")
     if "realtime" in m:
         rt = m["realtime"]
-        print(f"  deadline misses {rt['deadline_misses']}, latency median {rt['latency_ms']['median']} ms, max {rt['latency_ms']['max']} ms")
-    print(f"  {m['realtime_factor']:.0f}x real time; wrote {', '.join(p.name for p in ses.paths)} in {args.output}")
+        lines.append(f"  deadline misses {rt['deadline_misses']}, latency median {rt['latency_ms']['median']} ms, "
+                     f"max {rt['latency_ms']['max']} ms")
+    return lines
 
 
-def cmd_hil(args) -> int:
+def _verdict(outcome: str, exit_zero: bool, what: str) -> int:
+    if outcome == "balanced" or exit_zero:
+        return EXIT_OK
+    print(f"twsbr {what}: the run ended {outcome!r}, not balanced (--exit-zero exits 0 anyway)", file=sys.stderr)
+    return EXIT_CHECK
+
+
+def cmd_hil(args, out: Out) -> int:
     from . import api
+    from .fsutil import output_dir
 
     gains = api.load_gains(args.gains)
     sc = api.load_scenario(args.scenario)
     pair = gains.pair(args.controller, args.steering, force=args.force)
-    ses = api.hil(gains, sc, pair, args.output, target=args.target, transport=args.transport, realtime=args.realtime,
-                  plot=not args.no_plot, endpoint=args.endpoint, port=args.port)
-    _print_session(ses, sc, args)
-    return 0
+    with output_dir(args.output):
+        ses = api.hil(gains, sc, pair, args.output, target=args.target, transport=args.transport, realtime=args.realtime,
+                      plot=not args.no_plot, endpoint=args.endpoint, port=args.port)
+    for line in _session_lines(ses, sc):
+        out.say(_fit(line))
+    m = ses.metrics
+    out.say(f"  {m['realtime_factor']:.0f}x real time; wrote {', '.join(p.name for p in ses.paths)} in {args.output}")
+    out.result(m)
+    return _verdict(m["outcome"], args.exit_zero, args.command)
 
 
-def cmd_pil(args) -> int:
-    args.target = "simavr"
-    args.transport = "serial"
-    args.realtime = False
-    args.endpoint = "pty"
-    args.port = None
-    return cmd_hil(args)
+def cmd_pil(args, out: Out) -> int:
+    args.target, args.transport, args.realtime, args.endpoint, args.port = "simavr", "serial", False, "pty", None
+    return cmd_hil(args, out)
 
 
-def cmd_target_report(args) -> int:
+def cmd_target_report(args, out: Out) -> int:
     from . import api
     from .hil.target_report import format_report, measure, write_report
 
     gains = api.load_gains(args.gains)
     pair = gains.pair(args.controller, args.steering, force=True)
-    report = measure(gains, api.load_scenario(args.scenario), pair, Path(args.work))
-    print(format_report(report))
+    sc = api.load_scenario(args.scenario)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="twsbr_target_report_") as work:
+        report = measure(gains, sc, pair, Path(work))
     path = write_report(report, Path(args.output))
-    print(f"wrote {path}")
-    return 0
+    out.say(format_report(report))
+    out.say(f"wrote {path}")
+    out.result(report)
+    return EXIT_OK
 
 
-def cmd_flash(args) -> int:
+def cmd_flash(args, out: Out) -> int:
     from .hil.board import flash
 
-    out = flash(Path(args.hex), args.port)
-    print(out.strip().splitlines()[-3] if out.strip() else "flashed")
-    print(f"flashed {args.hex} through {args.port}")
-    return 0
+    log = flash(Path(args.hex), args.port, args.baud)
+    out.more(log.strip())
+    out.say(f"flashed {args.hex} through {args.port or 'the default port'} at {args.baud} baud")
+    out.result({"hex": str(args.hex), "port": args.port, "baud": args.baud})
+    return EXIT_OK
 
 
-def cmd_reproduce(args) -> int:
+def cmd_reproduce(args, out: Out) -> int:
     from . import api
+    from .fsutil import output_dir
     from .hil.experiments import reproduction_plan, run_batch
-    from .hil.metrics import check_rule
     from .hil.reproduction import write_report
 
     robot = api.load_robot(args.robot)
     t0 = time.perf_counter()
-    rule = check_rule(args.cwpei_rule)
-    gains, groups = reproduction_plan(robot, args.target, args.controllers.split(",") if args.controllers else None,
-                                      args.duration, switching=not args.no_switching, fidelity=not args.no_fidelity)
-    results = run_batch(groups, args.workers)
-    seconds = time.perf_counter() - t0
-    path = write_report(robot, gains, results, Path(args.output), args.target, seconds, rule)
+    gains, groups = reproduction_plan(robot, args.target, args.controller, args.duration, switching=not args.no_switching,
+                                      fidelity=not args.no_fidelity)
+    with output_dir(args.output):
+        results = run_batch(groups, args.workers, progress=None if not out.quiet else False)
+        seconds = time.perf_counter() - t0
+        path = write_report(robot, gains, results, Path(args.output), args.target, seconds, args.cwpei_rule)
     voided = [f"{r.label}/{r.scenario}: {r.error}" for r in results if r.error]
-    print(f"{len(results)} runs on {args.target} in {seconds:.1f} s; wrote {path}")
+    out.say(f"{len(results)} runs on {args.target} in {seconds:.1f} s; wrote {path}")
     for v in voided:
-        print(f"  void run {v}")
-    return 0
+        print(_fit(f"twsbr reproduce: void run {v}"), file=sys.stderr)
+    out.result({"runs": len(results), "seconds": seconds, "report": str(path), "void": voided})
+    return EXIT_CHECK if voided else EXIT_OK
 
 
-def cmd_sweep(args) -> int:
+def cmd_sweep(args, out: Out) -> int:
     import dataclasses
     import tomllib
 
     from . import api
+    from .fsutil import output_dir
     from .hil.sweep import check_ranges, sweep
     from .hil.sweep_report import summarise, write_sweep
 
@@ -243,189 +365,276 @@ def cmd_sweep(args) -> int:
         sc = dataclasses.replace(sc, duration=args.duration)
     pair = gains.pair(args.controller, args.steering, force=args.force)
     balance, steering = pair.names
-    samples, names, _, seconds = sweep(gains, balance, steering, ranges, args.n, args.seed, sc, args.target, args.workers,
-                                       args.batch, args.dask)
-    summary = summarise(samples, seconds, balance, args.target, args.seed)
-    paths = write_sweep(Path(args.output), summary, samples, names, plot=not args.no_plot)
+    with output_dir(args.output):
+        samples, names, _, seconds = sweep(gains, balance, steering, ranges, args.n, args.seed, sc, args.target,
+                                           args.workers, args.batch, args.dask, progress=False if out.quiet else None)
+        summary = summarise(samples, seconds, balance, args.target, args.seed)
+        paths = write_sweep(Path(args.output), summary, samples, names, plot=not args.no_plot)
     o, c = summary["outcomes"], summary["cwpei_percent"]
     share = summary["balanced_share"]
-    print(f"{balance}: {summary['runs']} runs on {args.target}: {o['balanced']} balanced, {o['not settled']} not settled, "
-          f"{o['fell']} fell, {o['cut off']} cut off, {o['void']} void"
-          + (f" ({100 * share:.1f} % of the completed runs balanced)" if share is not None else ""))
+    out.say(f"{balance}: {summary['runs']} runs on {args.target}: {o['balanced']} balanced, {o['not settled']} not settled, "
+            f"{o['fell']} fell, {o['cut off']} cut off, {o['void']} void")
+    if share is not None:
+        out.say(f"  {100 * share:.1f} % of the completed runs balanced")
     if c["median"] is not None:
-        print(f"  CWPEI median {c['median']:.2f} %, 5-95 % [{c['p5']:.2f}, {c['p95']:.2f}] %, worst {c['max']:.2f} % "
-              f"(run {summary['worst_case']['run']})")
-    print(f"  {seconds:.1f} s: {summary['runs_per_second']:.1f} runs/s; wrote {', '.join(p.name for p in paths)} in {args.output}")
+        out.say(f"  CWPEI median {c['median']:.2f} %, 5-95 % [{c['p5']:.2f}, {c['p95']:.2f}] %, worst {c['max']:.2f} % "
+                f"(run {summary['worst_case']['run']})")
+    out.say(f"  {seconds:.1f} s: {summary['runs_per_second']:.1f} runs/s; wrote {', '.join(p.name for p in paths)} "
+            f"in {args.output}")
+    out.result(summary)
     if args.min_balanced is not None and (share is None or share < args.min_balanced):
         print(f"twsbr sweep: {0 if share is None else 100 * share:.1f} % balanced, below --min-balanced "
               f"{100 * args.min_balanced:.1f} %", file=sys.stderr)
-        return 1
-    return 0
+        return EXIT_CHECK
+    return EXIT_OK
 
 
-def cmd_run(args) -> int:
-    """The main job on one robot (:func:`twsbr.api.main_job`)."""
+def cmd_run(args, out: Out) -> int:
+    """The main job on one robot (:func:`twsbr.api.main_job`): a few lines per stage; the
+    full tables go to files in the output directory."""
     from . import api
     from .codegen.audit import format_audit
+    from .fsutil import output_dir, write_atomic
 
-    job = api.main_job(args.robot, args.build)
-    out = Path(args.build)
-    print("== synth")
-    _print_synthesis(job.synthesis)
-    print(f"wrote {job.gains_path} (sha256 {job.gains.sha256[:16]}...)")
-    print("\n== audit")
-    print(format_audit(job.audit))
-    print(f"wrote {out / 'audit.json'}")
+    api.load_robot(args.robot)  # a bad robot file is an error before anything is written
+    with output_dir(args.output) as dst:
+        job = api.main_job(args.robot, dst)
+        write_atomic(dst / "synth.txt", "\n".join(_synthesis_table(job.synthesis)) + "\n")
+        write_atomic(dst / "audit.txt", format_audit(job.audit) + "\n")
+    syn, m = job.synthesis, job.session.metrics
+    agree = sum(r.agrees for r in job.audit)
     bal, st = job.pair.names
-    print(f"\n== render {bal} + {st or 'no steering'} -> {job.sources.dir}")
-    print("== build")
-    print(f"host {job.host}\navr  {job.avr.hex}: flash {job.avr.flash} B, RAM {job.avr.ram} B\n"
-          f"cortex-m3 {job.arm.elf}: flash {job.arm.flash} B, RAM {job.arm.ram} B")
-    print("\n== HIL: exp1.toml on the host build over a pty")
-    m = job.session.metrics
     settle = m["settling_time_psi"]
-    print(f"IATE {m['IATE']:.4g}  IAPE {m['IAPE']:.4g}  IASA {m['IASA']:.4g}  CWPEI {m['CWPEI_percent']:.2f} %")
-    print(f"|psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "|psi| never settled")
-    print(f"peak {m['peak_voltage']:.2f} V; max |psi_hil - psi_python| = {m['versus_python_double']['max_abs_psi_diff']:.2e} rad")
-    print(f"wrote {', '.join(str(p) for p in job.session.paths)}")
-    return 0
+    for line in (
+        f"robot {syn.robot.name} ({syn.robot.source}), T = {syn.robot.T:g} s",
+        f"synth   {_synthesis_summary(syn)}",
+        f"        {job.gains_path} (sha256 {job.gains.sha256[:16]}...); table in {dst / 'synth.txt'}",
+        f"audit   {agree} of {len(job.audit)} rows agree with the paper; table in {dst / 'audit.txt'}",
+        f"render  {bal} + {st or 'no steering'} -> {job.sources.dir}",
+        f"build   host {job.host.name}; avr {job.avr.flash} B flash, {job.avr.ram} B RAM; "
+        f"cortex-m3 {job.arm.flash} B flash",
+        f"hil     exp1 on the host build over a pty: {m['outcome']}, CWPEI {m['CWPEI_percent']:.2f} %, peak "
+        f"{m['peak_voltage']:.2f} V",
+        "        " + (f"|psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "|psi| never settled")
+        + f"; vs the Python double-precision loop {m['versus_python_double']['max_abs_psi_diff']:.1e} rad",
+        f"        wrote {', '.join(p.name for p in job.session.paths)} in {job.session.paths[0].parent}",
+    ):
+        out.say(_fit(line))
+    for line in _synthesis_table(syn):
+        out.more(line)
+    out.result({"gains": str(job.gains_path), "sha256": job.gains.sha256, "pair": list(job.pair.names),
+                "audit_agree": agree, "audit_rows": len(job.audit), "avr": {"flash": job.avr.flash, "ram": job.avr.ram},
+                "cortex_m3": {"flash": job.arm.flash, "ram": job.arm.ram}, "exp1": m})
+    return _verdict(m["outcome"], False, args.command)
+
+
+def cmd_completion(args, out: Out) -> int:
+    import shtab
+
+    print(shtab.complete(build_parser(), args.shell))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------
+# the parser
+# --------------------------------------------------------------------------
+def _common() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument("-v", "--verbose", action="store_true", help="print the details too (full tables, every file)")
+    return p
+
+
+def _json(p) -> None:
+    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout (and nothing else there)")
+
+
+def _robot(p) -> None:
+    p.add_argument("--robot", type=Path, default=None, help="robot file (default: the bundled robots/paper.toml)")
+
+
+def _gains(p, default=DEFAULT_GAINS) -> None:
+    p.add_argument("--gains", type=Path, default=default, help=f"gains file (default {default})")
+
+
+def _pair(p) -> None:
+    p.add_argument("--controller", help="balance controller (default: the gains' [firmware] balance)")
+    p.add_argument("--steering", help="steering controller, or 'none' (default: the gains' [firmware] steering)")
+
+
+def _scenario(p, required: bool = True) -> None:
+    if required:
+        p.add_argument("--scenario", type=Path, required=True, help="scenario file (scenarios/*.toml)")
+    else:
+        p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"), help="scenario file (default exp1)")
+
+
+def _hil_options(p) -> None:
+    _scenario(p)
+    _gains(p)
+    _pair(p)
+    p.add_argument("--force", action="store_true", help="run a controller that fails at T")
+    p.add_argument("--no-plot", action="store_true", help="write no PNG")
+    p.add_argument("--exit-zero", action="store_true", help="exit 0 even when the robot does not balance")
+    _json(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="twsbr", description="LMI-SMC TWSBR controller synthesis, C generation and HIL")
+    parser = _Parser(prog="twsbr", description="LMI-SMC of a two-wheeled self-balancing robot: synthesis, fixed-point C, HIL")
     parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    common = [_common()]
 
-    p = sub.add_parser("synth", help="design and check every controller; write gains.json")
-    _robot_arg(p)
-    p.add_argument("-o", "--output", type=Path, default=DEFAULT_GAINS, help="gains file (default build/gains.json)")
-    p.add_argument("--controller", action="append", help="design only this controller (repeatable); refuses one that fails at T")
+    p = sub.add_parser("synth", parents=common, help="design and check every controller; write gains.json")
+    _robot(p)
+    p.add_argument("-o", "--output", type=Path, default=DEFAULT_GAINS, help=f"gains file to write (default {DEFAULT_GAINS})")
+    p.add_argument("--controller", action="append", help="design only this controller (repeat for more); refused if it fails at T")
     p.add_argument("--printed-model", action="store_true", help="design on the paper's printed Eq. 38/39 matrices")
     p.add_argument("--force", action="store_true", help="write a requested controller even if it fails at T")
+    p.add_argument("--solver", action="append",
+                   help="LMI solver to try (repeat for a fallback order; default CLARABEL, then SCS)")
+    _json(p)
     p.set_defaults(func=cmd_synth)
 
-    p = sub.add_parser("audit", help="the paper's printed numbers beside ours, with verdicts")
-    _robot_arg(p)
-    p.add_argument("--json", type=Path, help="also write the rows as JSON")
+    p = sub.add_parser("audit", parents=common, help="the paper's printed numbers beside ours, with verdicts")
+    _robot(p)
+    p.add_argument("-o", "--output", type=Path, help="also write the rows to this JSON file")
+    _json(p)
     p.set_defaults(func=cmd_audit)
 
-    p = sub.add_parser("render", help="render fixed-point and float C for a controller pair from gains.json")
-    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS, help="gains file (default build/gains.json)")
-    p.add_argument("--controller", help="balance controller (default: the robot file's [firmware] balance)")
-    p.add_argument("--steering", help="steering controller, or 'none' (default: [firmware] steering)")
-    p.add_argument("-o", "--output", type=Path, default=Path("firmware/generated"), help="output directory")
-    p.add_argument("--copy-gains", action="store_true", help="also copy gains.json next to the sources (the committed input record)")
-    p.add_argument("--force", action="store_true", help="render controllers that fail at T")
+    p = sub.add_parser("render", parents=common, help="fixed-point and float C of a controller pair from gains.json")
+    _gains(p)
+    _pair(p)
+    p.add_argument("-o", "--output", type=Path, default=Path("firmware/generated"),
+                   help="directory of the generated sources (default firmware/generated)")
+    p.add_argument("--copy-gains", action="store_true", help="also write gains.json next to the sources (the committed input)")
+    p.add_argument("--force", action="store_true", help="render a controller that fails at T")
+    _json(p)
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("diff", help="changed gains between two gains.json files or git revisions, with the closed-loop effect")
+    p = sub.add_parser("diff", parents=common, help="what changed between two gains files or git revisions, and its effect")
     p.add_argument("old", help="gains.json path, or a git revision (REV or REV:path; default path firmware/generated/gains.json)")
     p.add_argument("new", help="as OLD")
+    _json(p)
     p.set_defaults(func=cmd_diff)
 
-    p = sub.add_parser("build", help="compile the generated C for host, AVR and Cortex-M3; size report")
-    p.add_argument("--gen", type=Path, default=Path("firmware/generated"), help="generated sources (default firmware/generated)")
-    p.add_argument("-o", "--output", type=Path, default=Path("build/fw"), help="output directory (default build/fw)")
-    p.add_argument("--target", default="host,avr,arm", help="comma list of host, avr, avr-can, arm, sim (default host,avr,arm)")
+    p = sub.add_parser("build", parents=common, help="compile the generated C for the host, the AVR, a Cortex-M3; sizes")
+    p.add_argument("--sources", type=Path, default=Path("firmware/generated"),
+                   help="directory of the generated sources (default firmware/generated)")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/fw"), help="directory of the images (default build/fw)")
+    p.add_argument("--target", action="append", choices=BUILD_TARGETS,
+                   help="what to build (repeat for more; default host, avr and arm)")
+    _json(p)
     p.set_defaults(func=cmd_build)
 
-    p = sub.add_parser("check-generated", help="fail if firmware/generated is stale against the robot file and templates")
-    _robot_arg(p)
-    p.add_argument("--gen", type=Path, default=Path("firmware/generated"))
+    p = sub.add_parser("check-generated", parents=common, help="exit 1 if the generated sources are stale")
+    _robot(p)
+    p.add_argument("--sources", type=Path, default=Path("firmware/generated"),
+                   help="directory of the committed generated sources (default firmware/generated)")
+    _json(p)
     p.set_defaults(func=cmd_check_generated)
 
-    p = sub.add_parser("hil", help="run a scenario through the firmware on a target against the nonlinear plant")
-    p.add_argument("--scenario", type=Path, required=True, help="scenario TOML (scenarios/)")
-    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS)
-    p.add_argument("--controller", help="balance controller (default: gains' [firmware] balance)")
-    p.add_argument("--steering", help="steering controller or 'none' (default: [firmware] steering)")
+    p = sub.add_parser("hil", parents=common, help="a scenario through the firmware on a target against the nonlinear plant")
+    _hil_options(p)
     p.add_argument("--target", default="host", choices=("host", "sil", "simavr", "board"),
                    help="host build over a pty or TCP (default), sil (in-process library), simavr (the AVR binary), board")
-    p.add_argument("--transport", default="serial", choices=("serial", "can"))
-    p.add_argument("--endpoint", default="pty", choices=("pty", "tcp"), help="host target: pty or socket:// (default pty)")
-    p.add_argument("--port", help="board target: serial port, e.g. /dev/ttyACM0")
+    p.add_argument("--transport", default="serial", choices=("serial", "can"), help="framed serial (default) or slcan CAN")
+    p.add_argument("--endpoint", default="pty", choices=("pty", "tcp"), help="host target: a pty (default) or socket://")
+    p.add_argument("--port", help="board target: its serial port, e.g. /dev/ttyACM0")
     p.add_argument("--realtime", action="store_true", help="real-time mode instead of lockstep")
-    p.add_argument("--force", action="store_true", help="run controllers that fail at T")
-    p.add_argument("--no-plot", action="store_true", help="write no PNG")
-    p.add_argument("-o", "--output", type=Path, default=Path("build/hil"), help="output directory")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/hil"), help="output directory (default build/hil)")
     p.set_defaults(func=cmd_hil)
 
-    p = sub.add_parser("pil", help="processor in the loop: hil --target simavr (the AVR binary in simavr)")
-    p.add_argument("--scenario", type=Path, required=True)
-    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS)
-    p.add_argument("--controller")
-    p.add_argument("--steering")
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--no-plot", action="store_true", help="write no PNG")
-    p.add_argument("-o", "--output", type=Path, default=Path("build/pil"))
+    p = sub.add_parser("pil", parents=common, help="processor in the loop: hil --target simavr (the AVR binary in simavr)")
+    _hil_options(p)
+    p.add_argument("-o", "--output", type=Path, default=Path("build/pil"), help="output directory (default build/pil)")
     p.set_defaults(func=cmd_pil)
 
-    p = sub.add_parser("target-report", help="cycles per step and ISR, share of the period, flash and RAM (fixed vs float, simavr)")
-    p.add_argument("--gains", type=Path, default=Path("firmware/generated/gains.json"))
-    p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"))
-    p.add_argument("--controller")
-    p.add_argument("--steering")
-    p.add_argument("--work", type=Path, default=Path("build/target-report"))
-    p.add_argument("-o", "--output", type=Path, default=Path("build/target-report.json"))
+    p = sub.add_parser("target-report", parents=common,
+                       help="cycles per step and ISR, share of the period, flash and RAM (fixed vs float, simavr)")
+    _gains(p, Path("firmware/generated/gains.json"))
+    _scenario(p, required=False)
+    _pair(p)
+    p.add_argument("-o", "--output", type=Path, default=Path("build/target-report.json"),
+                   help="report file (default build/target-report.json)")
+    _json(p)
     p.set_defaults(func=cmd_target_report)
 
-    p = sub.add_parser("flash", help="flash the AVR .hex to a board with avrdude (-c arduino -p m328p)")
-    p.add_argument("--hex", type=Path, default=Path("build/fw/twsbr_fw_avr.hex"))
-    p.add_argument("--port", default=None, help="serial port (default /dev/ttyACM0)")
+    p = sub.add_parser("flash", parents=common, help="flash the AVR image to a board with avrdude (-c arduino -p m328p)")
+    p.add_argument("--hex", type=Path, default=Path("build/fw/twsbr_fw_avr.hex"), help="image (default build/fw/twsbr_fw_avr.hex)")
+    p.add_argument("--port", default=None, help="the board's serial port (default /dev/ttyACM0)")
+    p.add_argument("--baud", type=_count(300, 4_000_000), default=115200,
+                   help="bootloader baud rate (default 115200; old Nano bootloaders use 57600)")
+    _json(p)
     p.set_defaults(func=cmd_flash)
 
-    p = sub.add_parser("reproduce", help="the paper's results section through the firmware: Table 3, Per, figures, errata")
-    _robot_arg(p)
+    p = sub.add_parser("reproduce", parents=common, help="the paper's results section through the firmware: Table 3, Per, figures")
+    _robot(p)
     p.add_argument("-o", "--output", type=Path, default=Path("docs/reproduction"), help="report directory (default docs/reproduction)")
-    p.add_argument("--target", default="host", choices=("host", "simavr"), help="host firmware (default) or the AVR binary in simavr")
-    p.add_argument("--controllers", help="comma list of balance controllers (default: all of Table 3 and the discrete variants)")
-    p.add_argument("--duration", type=float, help="shorten every run to this many seconds (default: the scenarios' 10 s)")
+    p.add_argument("--target", default="host", choices=("host", "simavr"), help="the host build (default) or the AVR binary in simavr")
+    p.add_argument("--controller", action="append", help="balance controller (repeat for more; default all of Table 3 and variants)")
+    p.add_argument("--duration", type=_number(0, MAX_SECONDS), help="shorten every run to this many seconds")
     p.add_argument("--no-switching", action="store_true", help="skip the switching-function runs of Fig. 3")
     p.add_argument("--no-fidelity", action="store_true",
                    help="skip the runs behind the gap analysis (paper's P scale, printed gains, Eq. 39 steering, section 5)")
-    p.add_argument("--cwpei-rule", default="per-run",
-                   help="normalisers of Eq. 70 for the headline Table 3 and Per: per-run (default) or fixed; the report shows both")
-    p.add_argument("--workers", type=int, help="parallel runs (default: one per free core pair for host, per core for simavr)")
+    p.add_argument("--cwpei-rule", default="per-run", choices=("per-run", "fixed"),
+                   help="normalisers of Eq. 70 for the headline Table 3 and Per (default per-run); the report shows both")
+    p.add_argument("--workers", type=_count(1, 256), help="parallel runs (default: one per core)")
+    _json(p)
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("sweep", help="Monte Carlo over parameter uncertainty, batched through the generated C")
-    p.add_argument("--gains", type=Path, default=DEFAULT_GAINS, help="gains file (default build/gains.json)")
-    p.add_argument("--controller", help="balance controller (default: gains' [firmware] balance)")
-    p.add_argument("--steering", help="steering controller or 'none' (default: gains' [firmware] steering)")
+    p = sub.add_parser("sweep", parents=common, help="Monte Carlo over parameter uncertainty, batched through the generated C")
+    _gains(p)
+    _pair(p)
     p.add_argument("--force", action="store_true", help="sweep a controller that fails at T")
     p.add_argument("--ranges", type=Path, default=resources.robot("paper_uncertainty"),
                    help="TOML of relative ranges per plant parameter (default robots/paper_uncertainty.toml)")
-    p.add_argument("-n", type=int, default=100, help="number of runs (default 100)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the parameter draws (default 1)")
-    p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"),
-                   help="scenario each run plays (default scenarios/exp1.toml)")
-    p.add_argument("--duration", type=float, help="run length override, s")
+    p.add_argument("-n", type=_count(1, MAX_RUNS), default=100, help="number of runs (default 100)")
+    p.add_argument("--seed", type=_count(0, 2**63 - 1), default=1, help="seed of the parameter draws (default 1)")
+    _scenario(p, required=False)
+    p.add_argument("--duration", type=_number(0, MAX_SECONDS), help="run length instead of the scenario's, s")
     p.add_argument("--target", default="sil", choices=("sil", "python", "host", "simavr"),
                    help="sil: the generated C in-process, batched (default); python: the double-precision law, batched; "
                         "host: the host build over a pty; simavr: the AVR binary")
-    p.add_argument("--workers", type=int, help="worker processes (default: one per core)")
-    p.add_argument("--batch", type=int, help="runs per batch (default: the runs shared out over the workers, at most 512)")
+    p.add_argument("--workers", type=_count(1, 256), help="worker processes (default: one per core)")
+    p.add_argument("--batch", type=_count(1, 100_000), help="runs per batch (default: shared out over the workers, at most 512)")
     p.add_argument("--dask", help="scheduler address of a Dask cluster (optional extra twsbr[dask])")
-    p.add_argument("--min-balanced", type=float, help="exit 1 when the balanced share of the completed runs is below this fraction")
+    p.add_argument("--min-balanced", type=_number(0, 1, open_lo=False),
+                   help="exit 1 when the balanced share of the completed runs is below this fraction")
     p.add_argument("--no-plot", action="store_true", help="do not draw the CWPEI histogram")
     p.add_argument("-o", "--output", type=Path, default=Path("build/sweep"), help="output directory (default build/sweep)")
+    _json(p)
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("run", help="the main job: synth, audit, render, build, host HIL of experiment 1, score, plots")
-    _robot_arg(p)
-    p.add_argument("--build", type=Path, default=Path("build"), help="output directory (default build/)")
+    p = sub.add_parser("run", parents=common, help="the main job: synth, audit, render, build, HIL of experiment 1, scores")
+    _robot(p)
+    p.add_argument("-o", "--output", type=Path, default=Path("build"), help="output directory (default build/)")
+    _json(p)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("completion", parents=common, help="print a shell completion script: twsbr completion bash > ~/.twsbr.bash")
+    p.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell")
+    p.set_defaults(func=cmd_completion)
     return parser
 
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # usage errors, --help, --version: argparse's exit status, returned
+        return exc.code if isinstance(exc.code, int) else EXIT_INPUT
+    try:
+        return args.func(args, Out(args))
+    except CheckFailed as exc:
+        print(f"twsbr {args.command}: {exc}", file=sys.stderr)
+        return EXIT_CHECK
     except TwsbrError as exc:
         print(f"twsbr {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print(f"twsbr {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
 from . import __version__
-from .errors import GainsFileError, QuantisationError, SelectionError
+from .errors import GainsFileError, QuantisationError, SelectionError, VerificationError
 from .qformat import BALANCE_STATE, STEERING_STATE, signals_for
 
 SCHEMA = "twsbr-gains/1"
@@ -657,8 +657,9 @@ class Gains:
         Raises
         ------
         SelectionError
-            For an unknown controller, one of the wrong subsystem, or (unless ``force``)
-            one that fails at T, naming why it fails.
+            For an unknown controller or one of the wrong subsystem.
+        VerificationError
+            Unless ``force``, for a controller that fails at T, naming why it fails.
         """
         b = balance or self.firmware.balance
         s = steering or self.firmware.steering
@@ -671,7 +672,7 @@ class Gains:
             if c.subsystem != want:
                 raise SelectionError(f"{name!r} is a {c.subsystem} controller; expected a {want} controller")
             if not c.stable_at_T and not force:
-                raise SelectionError(f"{name} fails at T = {self.T:g} s ({'; '.join(c.check.reasons)}); "
+                raise VerificationError(f"{name} fails at T = {self.T:g} s ({'; '.join(c.check.reasons)}); "
                                      "refusing it (--force uses it anyway)")
             chosen.append(c)
         return Pair(chosen[0], chosen[1])

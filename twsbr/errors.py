@@ -1,13 +1,18 @@
 """The project's exception hierarchy.
 
-Every error the tool raises on bad input derives from :class:`TwsbrError`, so a
-command-line front end can print it as one line and exit non-zero, while library
-users can catch the precise kind.
+Every error the tool raises on purpose derives from :class:`TwsbrError`, so a
+command-line front end can print it as one line and exit non-zero (2: bad input),
+while library users can catch the precise kind.  :class:`CheckFailed` and its
+subclasses are verdicts, not input errors: a check the tool makes failed (exit 1).
 """
 
 
 class TwsbrError(Exception):
     """Base class of every error raised on purpose by twsbr."""
+
+
+class CheckFailed(TwsbrError):
+    """A verdict: something the tool checked does not hold (a controller that fails at T)."""
 
 
 class RobotFileError(TwsbrError, ValueError):
@@ -18,7 +23,7 @@ class SynthesisError(TwsbrError):
     """An LMI is infeasible or a design step cannot produce a controller."""
 
 
-class VerificationError(TwsbrError):
+class VerificationError(CheckFailed):
     """A controller fails its check at the sample period T."""
 
 
