@@ -10,10 +10,9 @@ process pool.
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 import tempfile
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,7 +28,8 @@ from twsbr.plant.robot import Robot, replace_design
 from twsbr.plant.scenario import Scenario, load_scenario
 
 from .controllers import LinkController
-from .metrics import outcome, score, traction
+from .metrics import outcome, score
+from .pool import default_workers, process_pool, traction
 from .session import firmware_run, reference_run
 from .simavr import SimavrTarget
 from .targets import HostTarget
@@ -135,20 +135,14 @@ def run_group(group: Group) -> list[Result]:
         return out
 
 
-def default_workers(target: str) -> int:
-    """One run per core (lockstep runs do not care how busy the machine is: a host run is two
-    processes, but only one of them computes at a time)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
 def run_batch(groups: list[Group], workers: int | None = None, progress: bool | None = None) -> list[Result]:
     """All groups on a process pool; a progress bar on a terminal."""
-    workers = workers or (default_workers(groups[0].target) if groups else 1)
+    workers = workers or default_workers()  # lockstep does not mind a busy machine: one run per core
     total = sum(len(g.scenarios) for g in groups)
     bar = sys.stderr.isatty() if progress is None else progress
     results: list[Result] = []
     done = 0
-    with ProcessPoolExecutor(max_workers=min(workers, len(groups))) as pool:
+    with process_pool(min(workers, len(groups))) as pool:
         futures = [pool.submit(run_group, g) for g in groups]
         for fut in as_completed(futures):
             results += fut.result()

@@ -17,12 +17,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import multiprocessing
-import os
 import sys
 import tempfile
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +34,7 @@ from twsbr.plant.loop import LawController, run_batch
 from twsbr.plant.scenario import Scenario
 
 from .metrics import outcome, score
+from .pool import context, default_workers, process_pool
 from .session import firmware_controller, firmware_run, period, substeps_of
 
 TARGETS = ("sil", "python", "host", "simavr")
@@ -166,10 +165,6 @@ def run_chunk(chunk: Chunk) -> list[Sample]:
     return out
 
 
-def default_workers() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
 class _Reporter:
     """Progress with an ETA: a bar on a terminal (tqdm), a line every few seconds otherwise."""
 
@@ -265,11 +260,9 @@ def _prebuild(target: str, gen: Path) -> None:
 
 
 def _on_pool(chunks: list[Chunk], workers: int, reporter: _Reporter) -> list[Sample]:
-    ctx = multiprocessing.get_context("fork") if hasattr(os, "fork") else multiprocessing.get_context()
-    counter = ctx.Value("q", 0)
+    counter = context().Value("q", 0)
     out: list[Sample] = []
-    with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx, initializer=_share_progress,
-                             initargs=(counter,)) as pool:
+    with process_pool(min(workers, len(chunks)), _share_progress, (counter,)) as pool:
         pending = {pool.submit(run_chunk, c) for c in chunks}
         while pending:
             finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
