@@ -4,54 +4,50 @@ The committed directory holds the rendered C and the gains.json it came from.
 Stale means either of:
 
 * the robot file (or the synthesis code) now gives different gains than the
-  committed gains.json: compared number by number with a relative tolerance,
-  since another machine's BLAS may move the last digits of an LMI solution;
+  committed gains.json: compared number by number with the tolerance ``twsbr
+  diff`` uses (:func:`twsbr.codegen.diff.changes`), since another machine's BLAS
+  may move the last digits of an LMI solution;
 * rendering the committed gains.json with the current templates does not give
   the committed files byte for byte.
 """
 
 from __future__ import annotations
 
-import math
+from itertools import islice
 from pathlib import Path
 
 from twsbr.contract import load_gains
 from twsbr.errors import GainsFileError
 from twsbr.plant.robot import load_robot
 
+from .diff import MISSING, changes
 from .gains import gains_of
 from .pipeline import synthesize
 from .quantise import quantise
 from .render import render_files, render_protocol_files
 
-RTOL = 1e-6
-ATOL = 1e-9
+MAX_DRIFT = 20  # differing values listed; more only say how many
 
 
-def _compare(a, b, path: str, out: list[str]) -> None:
-    if len(out) > 20:
-        return
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b)):
-            if k not in a or k not in b:
-                out.append(f"{path}.{k}: {'added' if k not in a else 'removed'}")
-            else:
-                _compare(a[k], b[k], f"{path}.{k}", out)
-    elif isinstance(a, list) and isinstance(b, list):
-        if len(a) != len(b):
-            out.append(f"{path}: length {len(a)} -> {len(b)}")
-        else:
-            for i, (x, y) in enumerate(zip(a, b)):
-                _compare(x, y, f"{path}[{i}]", out)
-    elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
-        if not math.isclose(a, b, rel_tol=RTOL, abs_tol=ATOL):
-            out.append(f"{path}: {a} -> {b}")
-    elif a != b:
-        out.append(f"{path}: {a!r} -> {b!r}")
+def _drift(committed: dict, fresh: dict) -> list[str]:
+    """How the freshly synthesised document differs from the committed one, beyond the shared tolerance."""
+    found = changes(committed, fresh, "gains")
+    out = [f"{path}: " + ("added" if a is MISSING else "removed" if b is MISSING else f"{a!r} -> {b!r}")
+           for path, a, b in islice(found, MAX_DRIFT)]
+    more = sum(1 for _ in found)
+    return out + ([f"... and {more} more values"] if more else [])
 
 
 def check_generated(robot_path, gen_dir: Path) -> list[str]:
-    """Problems that make ``gen_dir`` stale (empty list: up to date)."""
+    """Problems that make ``gen_dir`` stale (empty list: up to date).
+
+    Raises
+    ------
+    RobotFileError
+        If the robot file cannot be read or is invalid.
+    GainsFileError
+        If ``gen_dir`` is not a directory or its gains.json is invalid.
+    """
     robot = load_robot(robot_path)
     gen_dir = Path(gen_dir)
     if not gen_dir.is_dir():
@@ -60,9 +56,7 @@ def check_generated(robot_path, gen_dir: Path) -> list[str]:
     if not committed.is_file():
         return [f"{committed} is missing"]
     gains = load_gains(committed)
-    problems: list[str] = []
-    fresh = gains_of(synthesize(robot))
-    _compare(gains.document(), fresh.document(), "gains", problems)
+    problems = _drift(gains.document(), gains_of(synthesize(robot)).document())
     files = {**render_files(gains, quantise(gains, gains.pair(force=True))), **render_protocol_files()}
     for name, text in files.items():
         path = gen_dir / name

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from . import __version__, resources
-from .errors import CheckFailed, TwsbrError
+from .errors import CheckFailed, TwsbrError, UsageError
 
 EXIT_OK, EXIT_CHECK, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_GAINS = Path("build/gains.json")
@@ -185,18 +185,21 @@ def cmd_render(args, out: Out) -> int:
 
 
 def cmd_diff(args, out: Out) -> int:
-    from .codegen.diff import diff, read_source
+    from .codegen.diff import RTOL, diff, format_diff, read_source
 
-    old, old_name = read_source(args.old)
-    new, new_name = read_source(args.new)
-    lines = diff(old, new)
-    out.say(f"--- {old_name}\n+++ {new_name}")
-    out.say("\n".join(lines))
-    out.result({"old": old_name, "new": new_name, "lines": lines})
-    return EXIT_OK
+    if args.json and args.format not in (None, "json"):
+        raise UsageError(f"--json and --format {args.format} ask for two forms; give one")
+    form = "json" if args.json else args.format or "text"
+    d = diff(read_source(args.old)[0], read_source(args.new)[0], rtol=RTOL if args.rtol is None else args.rtol)
+    if form == "json":  # the asked-for result on stdout, like --json of every command
+        print(format_diff(d, form))
+    else:
+        out.say(format_diff(d, form))
+    return EXIT_CHECK if args.exit_code and d.changed else EXIT_OK
 
 
 BUILD_TARGETS = ("host", "avr", "avr-can", "arm", "sim")
+DIFF_FORMATS = ("text", "markdown", "json")  # twsbr.codegen.diff.FORMATS, not imported: every command would load jinja2
 
 
 def cmd_build(args, out: Out) -> int:
@@ -512,9 +515,15 @@ def build_parser() -> argparse.ArgumentParser:
     _json(p)
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("diff", parents=common, help="what changed between two gains files or git revisions, and its effect")
+    p = sub.add_parser("diff", parents=common,
+                       help="everything that changes what is flashed between two gains files or git revisions (docs/review.md)")
     p.add_argument("old", help="gains.json path, or a git revision (REV or REV:path; default path firmware/generated/gains.json)")
     p.add_argument("new", help="as OLD")
+    p.add_argument("--format", choices=DIFF_FORMATS, help="text (default: summary, then details), markdown (a table "
+                   "per section, for a pull request comment) or json (schema twsbr-diff/1)")
+    p.add_argument("--rtol", type=_number(0, 1, open_lo=False),
+                   help="relative tolerance within which values are equal (default: check-generated's, 1e-6)")
+    p.add_argument("--exit-code", action="store_true", help="exit 1 when anything beyond the tolerance changed")
     _json(p)
     p.set_defaults(func=cmd_diff)
 

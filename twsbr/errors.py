@@ -39,5 +39,9 @@ class SelectionError(TwsbrError, ValueError):
     """A requested controller is not in gains.json, is of the wrong kind, or fails at T."""
 
 
+class UsageError(TwsbrError, ValueError):
+    """A command or function is asked for what it does not offer (an unknown output form, contradictory options)."""
+
+
 class ScoringError(TwsbrError, ValueError):
     """A score is asked for under a rule the metrics do not define."""
