@@ -3,13 +3,17 @@
  * the ATmega328P, fixed point and float, read from Timer1 at clk/1 around the
  * call.  Run in simavr (cycle-accurate) by `make bench`; prints one line per
  * variant: "<variant> min <c> max <c> n <count>" with the timer-read overhead
- * already subtracted, then stops the core (cli; sleep).
+ * already subtracted, then stops the core (cli; sleep).  Then the estimator: one
+ * period of twsbr_est_update() from raw readings, and the estimator and the fixed-point
+ * law together (what a standalone robot runs every period), as "estimator" and
+ * "estimator+law" lines.
  */
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/sleep.h>
 
 #include "twsbr_ctrl.h"
+#include "twsbr_est.h"
 #include "twsbr_params.h"
 
 #define N_STATES 8
@@ -115,6 +119,40 @@ int main(void)
         hi = dt > hi ? dt : hi;
     }
     report("float", lo, hi);
+    {
+        /* readings of a robot rocking around upright: encoders moving, gyro and accelerometer varying */
+        static const twsbr_raw_t raw0 = {100, 104, 12, 800, 16300};
+        twsbr_est_t e;
+        twsbr_state_q_t x;
+        twsbr_raw_t raw = raw0;
+        const twsbr_ref_q_t r = {0, 0, 0};
+        uint16_t lo2 = 0xFFFFu, hi2 = 0;
+        lo = 0xFFFFu;
+        hi = 0;
+        twsbr_est_start(&e, &raw, 10, 820);
+        for (i = 0; i < 8u; ++i) { /* the runner stops after 10 ms of emulated silence */
+            raw.enc_l = (int16_t)(raw.enc_l + (int16_t)(i & 7u) - 3);
+            raw.enc_r = (int16_t)(raw.enc_r + (int16_t)(i & 3u) - 1);
+            raw.gyro_y = (int16_t)(raw.gyro_y + (int16_t)((i * 37u) & 63u) - 31);
+            raw.acc_x = (int16_t)(raw.acc_x + (int16_t)((i * 91u) & 255u) - 127);
+            t0 = TCNT1;
+            twsbr_est_update(&e, &raw, &x);
+            t1 = TCNT1;
+            dt = (uint16_t)(t1 - t0 - overhead);
+            lo = dt < lo ? dt : lo;
+            hi = dt > hi ? dt : hi;
+            t0 = TCNT1;
+            twsbr_est_update(&e, &raw, &x);
+            twsbr_ctrl_step_q(&x, &r, &out);
+            twsbr_est_applied(&e, out.duty_l, out.duty_r);
+            t1 = TCNT1;
+            dt = (uint16_t)(t1 - t0 - overhead);
+            lo2 = dt < lo2 ? dt : lo2;
+            hi2 = dt > hi2 ? dt : hi2;
+        }
+        report("estimator", lo, hi);
+        report("estimator+law", lo2, hi2);
+    }
     cli();
     sleep_enable();
     sleep_cpu();

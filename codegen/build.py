@@ -43,7 +43,9 @@ SIMAVR_FLAGS = ["-I/usr/include/simavr", "-I/usr/include/simavr/parts"]
 SIMAVR_LIBS = ["-lsimavr", "-lsimavrparts", "-lelf"]
 LINKS = {"serial": 0, "can": 1}
 
-RUNTIME_SOURCES = ("src/twsbr_runtime.c", "src/twsbr_estimator.c", "src/twsbr_link.c")
+RUNTIME_SOURCES = ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_link.c")
+GENERATED_SOURCES = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_est.h", "twsbr_est.c",
+                     "twsbr_proto.h", "twsbr_proto.c")
 # which law the runtime's twsbr_ctrl_step() is: the generated source and its adapter
 CTRL_VARIANTS = {
     "fixed": ("twsbr_ctrl_q.c", "src/twsbr_variant_fixed.c"),
@@ -90,7 +92,7 @@ def _includes(gen_dir: Path) -> list[str]:
 
 def check_sources(gen_dir: Path) -> None:
     """Raise :class:`BuildError` unless ``gen_dir`` holds every generated source."""
-    for f in ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_proto.h", "twsbr_proto.c"):
+    for f in GENERATED_SOURCES:
         if not (Path(gen_dir) / f).is_file():
             raise BuildError(f"{Path(gen_dir) / f} is missing: run `twsbr render` (or `make firmware`) first")
 
@@ -119,7 +121,7 @@ def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool =
     gen_dir = Path(gen_dir)
     check_sources(gen_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
-    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_ctrl_f.c", gen_dir / "twsbr_proto.c"]
+    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_ctrl_f.c", gen_dir / "twsbr_est.c", gen_dir / "twsbr_proto.c"]
     if runtime:
         srcs += [FIRMWARE / s for s in RUNTIME_SOURCES]
     cmd = [tool("gcc"), *STRICT, *HOST_EXTRA, "-O2", *(SANITIZE if sanitize else []), *(f"-D{d}" for d in defines),
@@ -150,9 +152,11 @@ def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_f
     base = [cc, *STRICT, *AVR_FLAGS, f"-DTWSBR_LINK_KIND={LINKS[link]}", *_includes(gen_dir)]
     objs = []
     law, adapter = CTRL_VARIANTS["float" if use_float else "fixed"]
-    ctrl = out_dir / (Path(law).stem + ".o")
-    run(base + ["-c", str(gen_dir / law), "-o", str(ctrl)], "avr-gcc of the controller")
-    objs.append(ctrl)
+    # the controller and the estimator are cycle-critical: no size optimisations
+    for src, what in ((gen_dir / law, "the controller"), (gen_dir / "twsbr_est.c", "the estimator")):
+        o = out_dir / (src.stem + ".o")
+        run(base + ["-c", str(src), "-o", str(o)], f"avr-gcc of {what}")
+        objs.append(o)
     rest = [gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES), FIRMWARE / adapter, FIRMWARE / "src/main.c",
             FIRMWARE / "hal/avr/hal_avr.c"]
     if link == "can":
@@ -181,7 +185,7 @@ def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:
     out_dir.mkdir(parents=True, exist_ok=True)
     hal = FIRMWARE / "hal/cortexm"
     elf = out_dir / "twsbr_fw_cm3.elf"
-    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES),
+    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_est.c", gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES),
             FIRMWARE / CTRL_VARIANTS["fixed"][1], FIRMWARE / "src/main.c", hal / "hal_lm3s.c", hal / "startup_lm3s.c"]
     cmd = [tool("arm-none-eabi-gcc"), *STRICT, *ARM_FLAGS, "-DTWSBR_LINK_KIND=0", *_includes(gen_dir), *map(str, srcs),
            "-nostartfiles", f"-T{hal / 'lm3s6965.ld'}", "-Wl,--gc-sections", "--specs=nano.specs", "--specs=nosys.specs",
@@ -197,7 +201,7 @@ def build_avr_program(gen_dir: Path, sources: list, out: Path, with_float: bool 
     gen_dir = Path(gen_dir)
     check_sources(gen_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
-    srcs = [gen_dir / "twsbr_ctrl_q.c"] + ([gen_dir / "twsbr_ctrl_f.c"] if with_float else [])
+    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_est.c"] + ([gen_dir / "twsbr_ctrl_f.c"] if with_float else [])
     cmd = [tool("avr-gcc"), *STRICT, *AVR_FLAGS, "-Wl,--gc-sections", *(f"-D{d}" for d in defines), *_includes(gen_dir),
            *map(str, srcs), *map(str, sources), "-lm", "-o", str(out)]
     run(cmd, f"avr-gcc of {out.name}")
@@ -212,8 +216,8 @@ def build_sil_library(gen_dir: Path, out_dir: Path) -> Path:
     out = Path(out_dir) / "libtwsbr_sil.so"
     out.parent.mkdir(parents=True, exist_ok=True)
     sil = FIRMWARE / "sil"
-    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_proto.c", FIRMWARE / "src/twsbr_runtime.c",
-            FIRMWARE / "src/twsbr_estimator.c", FIRMWARE / CTRL_VARIANTS["fixed"][1], sil / "twsbr_sil.c", sil / "hal_sil.c"]
+    srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_est.c", gen_dir / "twsbr_proto.c", FIRMWARE / "src/twsbr_runtime.c",
+            FIRMWARE / "src/twsbr_calib.c", FIRMWARE / CTRL_VARIANTS["fixed"][1], sil / "twsbr_sil.c", sil / "hal_sil.c"]
     cmd = [tool("gcc"), *STRICT, *HOST_EXTRA, "-O2", "-shared", "-fPIC", f"-DTWSBR_LINK_KIND={LINKS['serial']}",
            *_includes(gen_dir), f"-I{sil}", *map(str, srcs), "-o", str(out)]
     run(cmd, "SIL library")

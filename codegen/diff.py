@@ -48,7 +48,7 @@ PROVENANCE = ("schema", "generator", "robot")  # where a file came from; nothing
 DERIVED = {"model": tuple(Model.SHAPES)}  # block -> keys that follow from the rest of the file
 CONTROLLER_BLOCKS = ("controllers", "failed")
 CLOSED_LOOP = ("eigenvalues", "eigenvalues_T", "spectral_radius", "stable_at_T")
-EVIDENCE = ("check", "lmi")  # how a verdict was reached; only check.reasons is reported
+EVIDENCE = ("check", "sensor_check", "lmi")  # how a verdict was reached; only the reasons of a changed verdict are reported
 SUMMARY_ITEMS = 3  # items named per summary line before "and N more"
 COLUMN = 16  # widest value the text form's columns are sized for
 MARKER = "<!-- twsbr-diff -->"  # the markdown form's first line: a CI job finds its own comment by it
@@ -226,15 +226,30 @@ def constants(header: str) -> dict[str, int]:
     return out
 
 
+_TABLE = re.compile(r"^static const u?int\d+_t (\w+)\[\d*\][^=]*=\s*\{([^}]*)\};", re.M | re.S)
+
+
+def tables(source: str) -> dict[str, int]:
+    """The integer tables of a generated source (the estimator's constants), element by element:
+    ``name[i]`` -> value."""
+    out = {}
+    for m in _TABLE.finditer(source):
+        body = re.sub(r"/\*.*?\*/", "", m.group(2), flags=re.S)
+        for i, item in enumerate(v for v in (x.strip() for x in body.split(",")) if v):
+            out[f"{m.group(1)}[{i}]"] = int(item, 0)
+    return out
+
+
 def firmware(gains: Gains) -> Firmware:
     """The constants a file's [firmware] pair renders to (forced like ``check-generated``: the
-    verdict is reported on its own)."""
+    verdict is reported on its own): the ``#define``s of twsbr_params.h and the estimator's."""
     try:
         pair = gains.pair(force=True)
-        header = render_files(gains, quantise(gains, pair))["twsbr_params.h"]
+        files = render_files(gains, quantise(gains, pair))
     except TwsbrError as exc:
         return Firmware(None, {}, str(exc))
-    return Firmware(pair.names, constants(header), None)
+    est = files["twsbr_est.c"]
+    return Firmware(pair.names, {**constants(files["twsbr_params.h"]), **constants(est), **tables(est)}, None)
 
 
 @dataclass(frozen=True)
@@ -330,7 +345,7 @@ class Diff:
 
 
 def _is_gain(row: Row) -> bool:
-    return row.key not in CLOSED_LOOP and row.key != "check.reasons"
+    return row.key not in CLOSED_LOOP and not row.key.startswith(("check.", "sensor_check."))
 
 
 def _block(doc: dict, key: str) -> Any:
@@ -361,6 +376,14 @@ def _controller_rows(a: dict, b: dict, rtol: float, atol: float) -> list[Row]:
     loop += [Row(k, a[k], b[k]) for k in ("spectral_radius", "stable_at_T") if not close(a[k], b[k], rtol, atol)]
     if a["stable_at_T"] != b["stable_at_T"]:  # reasons quote numbers: with the same verdict they only echo the rows above
         loop.append(Row("check.reasons", a["check"]["reasons"], b["check"]["reasons"]))
+    sa, sb = a["sensor_check"], b["sensor_check"]  # the loop through the estimator
+    if sa["spectral_radius"] is not None and sb["spectral_radius"] is not None:
+        moved = not close(sa["spectral_radius"], sb["spectral_radius"], rtol, atol)
+        # the loop through a Kalman filter has the law's eigenvalues and the filter's: often the same radius
+        if moved and not any(_same_quantity(sa["spectral_radius"], sb["spectral_radius"], r, rtol, atol) for r in loop):
+            loop.append(Row("sensor_check.spectral_radius", sa["spectral_radius"], sb["spectral_radius"]))
+    if sa["works"] != sb["works"]:
+        loop += [Row("sensor_check.works", sa["works"], sb["works"]), Row("sensor_check.reasons", sa["reasons"], sb["reasons"])]
     design: list[Row] = []
     skip = ("law",) + CLOSED_LOOP + EVIDENCE
     for p, x, y in changes({k: v for k, v in a.items() if k not in skip}, {k: v for k, v in b.items() if k not in skip},
@@ -430,7 +453,7 @@ def _value(v: Any, key: str = "", digits: int = 6) -> str:
         return f"{v:.{digits}g}"
     if key in ("eigenvalues", "eigenvalues_T"):
         return ", ".join(f"{re_:.4g}{im:+.4g}j" if im else f"{re_:.4g}" for re_, im in v)
-    if key == "check.reasons":
+    if key in ("check.reasons", "sensor_check.reasons"):
         return "; ".join(v) or "(none)"
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_value(x) for x in v) + "]"

@@ -33,6 +33,7 @@ def _controller_entry(syn: Synthesis, name: str) -> dict:
                 "equivalent_spectral_radius": c.equivalent_spectral_radius,
                 "sim": c.sim.as_dict() if c.sim else None,
             },
+            "sensor_check": syn.sensor_checks[name].as_dict(),
         }
     )
     if d.subsystem == "steering":
@@ -57,6 +58,7 @@ def gains_document(syn: Synthesis) -> dict:
         "firmware": r.firmware.as_dict(),
         "safety": r.safety.as_dict(),
         "sensors": r.sensors.as_dict(),
+        "estimator": syn.estimator.document(),
         "model": {"source": m.source, **{k: getattr(m, k) for k in ("A1", "B1", "A2", "B2", "A1d", "B1d", "A2d", "B2d")}},
         "controllers": {n: _controller_entry(syn, n) for n in syn.designs},
         "failed": dict(syn.failed),

@@ -10,8 +10,11 @@ from twsbr.errors import SynthesisError, VerificationError
 from twsbr.plant.model import LinearModel, linear_model
 from twsbr.plant.robot import Robot
 
+from twsbr.contract import Estimator, SensorCheck
+
+from .observer import design_estimator
 from .synth import DESIGNS, SOLVERS, Design
-from .verify import Verdict, check
+from .verify import Verdict, check, sensor_check
 
 ALL_CONTROLLERS = tuple(DESIGNS)
 STEERING_CONTROLLERS = tuple(n for n, spec in DESIGNS.items() if spec.subsystem == "steering")
@@ -28,6 +31,8 @@ class Synthesis:
     checks: dict[str, Verdict]
     failed: dict[str, str]  # controllers whose design step itself failed, and why
     steering_check_balance: str | None  # name of the balance law used for steering checks
+    estimator: Estimator
+    sensor_checks: dict[str, SensorCheck]  # every design through the estimator, in sensor mode
 
 
 def _validate_names(names) -> tuple[str, ...]:
@@ -79,6 +84,10 @@ NUMERIC = (SynthesisError, np.linalg.LinAlgError, ValueError, ArithmeticError)
 
 def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> Synthesis:
     model = linear_model(robot.plant, robot.T, matrices or robot.matrices)
+    try:
+        estimator = design_estimator(robot)
+    except SynthesisError as exc:
+        raise SynthesisError(f"{robot.source}: {exc}") from None
     wanted = list(names)
     if any(n in STEERING_CONTROLLERS for n in names):
         wanted += [n for n in STEERING_CHECK_BALANCE if n not in wanted]
@@ -123,6 +132,14 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
             )
         checked(name, designs[holder].law)
     keep = [n for n in ALL_CONTROLLERS if n in names and n in designs]
+    sensor = {}
+    for n in keep:
+        law = designs[n].law
+        try:
+            sensor[n] = sensor_check(robot, estimator, law, designs[holder].law if designs[n].subsystem == "steering" else None)
+        except NUMERIC as exc:
+            sensor[n] = SensorCheck(estimator.kind, None, False, (f"its sensor-mode check failed numerically: "
+                                                                   f"{type(exc).__name__}: {exc}",), None)
     return Synthesis(
         robot,
         model,
@@ -130,6 +147,8 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
         {n: checks[n] for n in keep},
         {n: failed[n] for n in ALL_CONTROLLERS if n in names and n in failed},
         holder if any(n in STEERING_CONTROLLERS for n in names) else None,
+        estimator,
+        sensor,
     )
 
 

@@ -78,7 +78,7 @@ SCHEMA: tuple[Message, ...] = (
 )
 
 # status bits (telemetry.status, heartbeat_fw.status)
-STATUS = {"armed": 0x01, "mode_realtime": 0x02, "mode_standalone": 0x04, "state_fresh": 0x08}
+STATUS = {"armed": 0x01, "mode_realtime": 0x02, "mode_standalone": 0x04, "state_fresh": 0x08, "calibrated": 0x10}
 # fault bits (telemetry.faults, heartbeat_fw.faults); latched until re-arm
 FAULTS = {"link_loss": 0x01, "tip_over": 0x02, "saturated": 0x04, "overrun": 0x08, "arm_refused": 0x10}
 MODES = {"lockstep": 0, "realtime": 1, "standalone": 2}

@@ -31,6 +31,8 @@ from twsbr.contract import Gains, Law, Pair
 from twsbr.errors import QuantisationError
 from twsbr.qformat import BALANCE_STATE, INT16_MAX, QSignal, frac_for, signals_for
 
+from .estimator import QEstimator, quantise_estimator
+
 INT32_MAX = 2**31 - 1
 SW_FRAC = 14  # finest switching-function output format: Q14, so +-1.0 fits int16
 SW_MIN_FRAC = 12  # coarsest allowed
@@ -110,6 +112,7 @@ class FixedPoint:
     error_bound: float  # proven |fixed-point - exact| of each wheel's duty before rounding, LSB (< 1)
     mix_bound: int  # |round(acc_bal)| + |round(acc_st)| in Q(duty_frac) LSB for any input: <= 32767 mixes in int16
     tanh_lut: tuple[int, ...]  # Q15 values of tanh at the LUT knots (empty unless used)
+    estimator: "QEstimator"  # raw sensors -> these signals (codegen/estimator.py)
 
 
 def _law_terms(law: Law, scale: float) -> tuple[list[tuple[str, float]], list[tuple[str, float]]]:
@@ -306,6 +309,7 @@ def quantise(gains: Gains, pair: Pair) -> FixedPoint:
     uses_tanh = any(q.switching == "tanh" for q in qlaws.values())
     bal_sigma = qlaws["balance"].sigma
     sigma_out = max(0, bal_sigma.acc_frac - 16) if bal_sigma else 0
+    estimator = quantise_estimator(gains, signals, duty_frac, act.duty_limit * 2**duty_frac)
     return FixedPoint(
         balance_name=pair.balance.name,
         steering_name=pair.steering.name if pair.steering else None,
@@ -319,4 +323,5 @@ def quantise(gains: Gains, pair: Pair) -> FixedPoint:
         error_bound=total,
         mix_bound=_mix_bound(signals, qlaws, duty_frac),
         tanh_lut=_tanh_lut() if uses_tanh else (),
+        estimator=estimator,
     )

@@ -21,11 +21,11 @@ from twsbr.contract import Controller, Gains
 from twsbr.fsutil import write_atomic
 from twsbr.qformat import INPUTS
 
-from .estimator import estimator_scales
+from .estimator import STATE_GUARD, QFilter
 from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
 TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
-CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c")
+CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_est.h", "twsbr_est.c")
 
 UNITS = {
     "theta": "rad",
@@ -148,6 +148,89 @@ def _law_context(tag: str, law: QLaw, fp: FixedPoint, entry: Controller) -> dict
     return ctx
 
 
+FILTER_UNITS = {"theta_minus_enc": "rad", "psi": "rad", "dtheta": "rad/s", "dpsi": "rad/s", "gyro_bias": "rad/s",
+                "phi_minus_enc": "rad", "dphi": "rad/s"}
+
+
+def _filter_context(f: QFilter, tag: str, var: str, v: str, name: str) -> dict:
+    """A filter's tables: per row, its terms grouped by accumulator (a state term's low half
+    two accumulators finer than its high half), as indices into the inputs ``v[]``:
+    the states' high halves, their low halves, then the integer inputs."""
+    n = len(f.states)
+    src_index = {f"hi{j}": j for j in range(n)} | {f"lo{j}": n + j for j in range(n)}
+    src_index |= {inp.name: 2 * n + k for k, inp in enumerate(f.inputs)}
+    rows, counts, offset = [], [], 0
+    for i, row in enumerate(f.rows):
+        groups: dict[int, list] = {g: [] for g in range(4)}
+        for t in row.terms:
+            groups[t.group].append((t.q, src_index[t.source]))
+            if t.source.startswith("hi"):
+                groups[t.group + 2].append((t.q, src_index["lo" + t.source[2:]]))
+        terms = [t for g in range(4) for t in groups[g]]
+        rows.append({
+            "state": row.state, "index": str(i), "a": str(row.shift), "bound": str(row.acc_bound),
+            "q": [str(q) for q, _ in terms], "src": [str(s) for _, s in terms],
+            "offset": str(offset), "count_offset": str(4 * i),
+            "op": "rshift" if row.shift > 0 else ("shl" if row.shift < 0 else "add"), "amount": str(abs(row.shift)),
+        })
+        counts += [str(len(groups[g])) for g in range(4)]
+        offset += len(terms)
+    states = [{"name": s, "q": str(h + STATE_GUARD), "bound": _f(b, 4), "unit": FILTER_UNITS[s]}
+              for s, h, b in zip(f.states, f.hi_frac, f.state_bound)]
+    sources = [f"hi({s})" for s in f.states] + [f"lo({s})" for s in f.states] + [inp.name for inp in f.inputs]
+    return {"name": name, "tag": tag, "var": var, "v": v, "n": str(n), "rows": rows, "states": states,
+            "n_terms": str(offset), "counts": counts, "n_counts": str(len(counts)), "n_sources": str(len(sources)),
+            "sources_doc": ", ".join(sources), "states_doc": ", ".join(f"{s['name']} Q{s['q']}" for s in states)}
+
+
+def _estimator_context(gains: Gains, fp: FixedPoint) -> dict:
+    """The estimator's template context (codegen/estimator.py), every number formatted."""
+    e = fp.estimator
+    c = e.counters
+    ctx = {
+        "kalman": e.kind == "kalman",
+        "kind_doc": ("steady-state Kalman filter designed from the model, with a gyro-bias state" if e.kind == "kalman"
+                     else "complementary filter (the baseline), calibrated gyro bias"),
+        "step_lim": str(c.step_lim), "dstep_lim": str(c.dstep_lim), "sum_lim": str(c.sum_lim), "dif_lim": str(c.dif_lim),
+        "theta_m": str(c.theta.m), "theta_s": str(c.theta.s), "theta_frac": str(fp.signals["theta"].frac),
+        "phi_m": str(c.phi.m), "phi_s": str(c.phi.s), "phi_frac": str(fp.signals["phi"].frac),
+    }
+    if e.kind == "kalman":
+        ctx["macs"] = str(e.macs)
+        ctx["bal"] = _filter_context(e.balance, "bal", "z", "v", "balance")
+        ctx["st"] = _filter_context(e.steering, "st", "zs", "vs", "steering")
+        outs = []
+        for f, var in ((e.balance, "z"), (e.steering, "zs")):
+            for o in f.outputs:
+                plus = None
+                if o.state == "theta":
+                    plus = f"twsbr_scale(e->sum, (int16_t){c.theta.m}, {c.theta.s}u)"
+                elif o.state == "phi":
+                    plus = f"twsbr_scale(e->dif, (int16_t){c.phi.m}, {c.phi.s}u)"
+                extra = (c.theta.error if o.state == "theta" else c.phi.error if o.state == "phi" else 0.0)
+                outs.append({"name": o.state, "NAME": o.state.upper(), "var": var, "index": str(o.index), "shift": str(o.shift),
+                             "plus": plus, "error": _f(o.error_lsb + extra, 3)})
+        ctx["outputs"] = outs
+        starts = []
+        for i, sc in enumerate(e.balance.start):
+            if sc is None:
+                continue
+            mean = "acc_mean" if e.balance.states[i] == "psi" else "gyro_mean"
+            starts.append({"index": str(i), "mean": mean, "m": str(sc.m), "s": str(sc.s), "shift_right": sc.s >= 1,
+                           "mul": str(2 ** max(0, -sc.s)) + "L", "doc": f"{e.balance.states[i]} from the calibration's {mean}"})
+        ctx["starts"] = starts
+    else:
+        k = e.complementary
+        ctx.update({
+            "scales": [{"NAME": sc.name.upper(), "m": str(sc.m), "s": str(sc.s), "what": sc.what, "gain": _f(sc.gain)}
+                       for sc in k["scales"]],
+            "psi_hi_frac": str(k["psi_hi_frac"]), "psi_extra": str(k["psi_extra"]), "rate_b": str(k["rate_b"]),
+            "cf_c": str(k["cf_c"]), "psi_hi_lim": str(k["psi_hi_lim"]), "psi_hi_bound": str(k["psi_hi_bound"]),
+            "diff_bound": str(k["diff_bound"]), "rate_tau": _f(gains.sensors.rate_tau), "filter_tau": _f(gains.sensors.filter_tau),
+        })
+    return ctx
+
+
 def selection_bytes(gains: Gains, balance: str, steering: str | None) -> bytes:
     """The canonical inputs of a render: gains.json bytes plus the controller selection."""
     sel = json.dumps({"balance": balance, "steering": steering, "gains_sha256": gains.sha256}, sort_keys=True)
@@ -173,7 +256,6 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
             }
         )
     bal = gains.controller(fp.balance_name)
-    est = estimator_scales(gains, fp)
     psi = fp.signals["psi"]
     ctx = {
         "version": __version__,
@@ -215,25 +297,15 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
             "arm_max": _f(gains.safety.arm_max_pitch),
             "link_timeout": str(gains.safety.link_timeout),
         },
-        "est": {
-            "scales": [
-                {"NAME": sc.name.upper(), "m": str(sc.m), "s": str(sc.s), "x_max": str(sc.x_max), "what": sc.what, "gain": _f(sc.gain)}
-                for sc in est["scales"]
-            ],
-            "sum_lim": str(est["sum_lim"]),
-            "dif_lim": str(est["dif_lim"]),
-            "step_lim": str(est["step_lim"]),
-            "dstep_lim": str(est["dstep_lim"]),
-            "psi_hi_frac": str(est["psi_hi_frac"]),
-            "psi_extra": str(est["psi_extra"]),
-            "rate_b": str(est["rate_b"]),
-            "cf_c": str(est["cf_c"]),
-            "psi_hi_lim": str(est["psi_hi_lim"]),
-            "psi_hi_bound": str(est["psi_hi_bound"]),
-            "diff_bound": str(est["diff_bound"]),
-            "cpr": str(gains.sensors.encoder_cpr),
-            "rate_tau": _f(gains.sensors.rate_tau),
-            "filter_tau": _f(gains.sensors.filter_tau),
+        "est": _estimator_context(gains, fp),
+        "cal": {
+            "log2": str(fp.estimator.cal_log2),
+            "n": str(2**fp.estimator.cal_log2),
+            "time": _f(2**fp.estimator.cal_log2 * gains.T),
+            "gyro_range": str(fp.estimator.cal_gyro_range),
+            "acc_range": str(fp.estimator.cal_acc_range),
+            "still_rate": _f(gains.estimator.settings.still_rate),
+            "still_acc": _f(gains.estimator.settings.still_acc),
         },
     }
     if fp.steering is not None:

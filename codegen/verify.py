@@ -19,6 +19,13 @@ Sliding-mode laws are nonlinear, so two conditions (docs/verification.md):
    ``[sin t, cos t]`` with the final-half error below ``phi_tol``.
 
 ``stable_at_T`` is true only when every condition of the controller's kind holds.
+
+Sensor mode (:func:`sensor_check`): what a robot runs is sensors -> estimator -> law.
+The sampled loop of plant, estimator and law (state: the plant's, the estimator's
+memory, the last input) must have spectral radius < 1, and the nonlinear run from raw
+readings (the robot's sensor noise, a constant gyro bias, the boot calibration with
+the robot held at its initial pose) must meet the same criterion as the ideal run,
+with ``[verify] sensor_psi_tol`` for the balance.
 """
 
 from __future__ import annotations
@@ -27,12 +34,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twsbr.contract import Law, SimSummary
+from typing import NamedTuple
+
+from twsbr.contract import Actuator, Envelope, Estimator, Law, Plant, SensorCheck, Sensors, SimSummary
+from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.loop import LawController, Run, run_loop
 from twsbr.plant.model import LinearModel
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import Scenario
+from twsbr.plant.sensors import SensorModel
 
+from .observer import balance_measurements, complementary_forms, standard_form
 from .synth import Design
 
 SETTLE_HOLD = 1.0  # s the balance law must stay inside psi_tol after settling
@@ -193,3 +205,112 @@ def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering
             + f"nonlinear sampled tracking of sin t with error < {PHI_TOL} rad over the last {STEER_DURATION / 2:g} s"
         )
     return Verdict(criterion, ev, evT, rho, rho_eq, rep, not reasons, tuple(reasons))
+
+
+# --------------------------------------------------------------------------
+# Sensor mode
+# --------------------------------------------------------------------------
+class Setup(NamedTuple):
+    """What the estimator's reference needs, as gains.json names it (a Gains is one too)."""
+
+    plant: Plant
+    sensors: Sensors
+    envelope: Envelope
+    actuator: Actuator
+    T: float
+    estimator: Estimator
+
+
+def setup_of(robot: Robot, estimator: Estimator) -> Setup:
+    return Setup(robot.plant, robot.sensors, robot.envelope, robot.actuator, robot.T, estimator)
+
+
+def estimator_forms(setup) -> tuple[tuple, tuple]:
+    """Balance and steering ``(M, N, L)`` of the estimator's kind (standard form)."""
+    est = setup.estimator
+    if est.kind == "kalman":
+        return standard_form(est.balance), standard_form(est.steering)
+    return complementary_forms(setup)
+
+
+def loop_through_estimator(Ad, bd, C, D, form, K) -> np.ndarray:
+    """The sampled loop of plant, current-form estimator and law ``u = -K xh``.
+
+    State ``[x[k], xh[k-1], u[k-1]]``: ``xh[k] = M xh[k-1] + L (C x[k] + D u[k-1]) + N u[k-1]``,
+    ``u[k] = -K S xh[k]`` (S: the estimate of the plant's state; a bias state is not fed back),
+    ``x[k+1] = Ad x[k] + bd u[k]``.
+    """
+    M, N, L = form
+    n, m = Ad.shape[0], M.shape[0]
+    S = np.eye(m)[:n]
+    H = np.hstack([L @ C, M, N + L @ D])  # xh[k] as a row block over the loop state
+    U = -K @ S @ H
+    top = np.hstack([Ad, np.zeros((n, m + 1))]) + bd @ U
+    return np.vstack([top, H, U])
+
+
+def sensor_scenario(robot: Robot, subsystem: str) -> Scenario:
+    v = robot.verify
+    if subsystem == "balance":
+        return Scenario("verify-balance-sensor", "the sensor-mode balance check of synth", v["duration"] + SETTLE_HOLD,
+                        tuple(v["x0"]) + (0.0, 0.0), "zero", "sensor", v["substeps"])
+    return Scenario("verify-steering-sensor", "the sensor-mode steering check of synth", STEER_DURATION, (0.0,) * 6, "sine",
+                    "sensor", v["substeps"])
+
+
+def sensor_model(setup, seed: int = 1) -> SensorModel:
+    """The robot's noise and the check's gyro bias, in raw LSB."""
+    s = setup.sensors
+    return SensorModel(setup.plant, s, s.gyro_sigma * s.gyro_lsb_per_rad_s, s.acc_sigma * s.acc_lsb_per_g, seed,
+                       setup.estimator.settings.check_gyro_bias * s.gyro_lsb_per_rad_s)
+
+
+def sensor_run(robot: Robot, setup, balance: Law, steering: Law | None, subsystem: str) -> Run:
+    sc = sensor_scenario(robot, subsystem)
+    ctl = EstimatorController(setup, balance, steering)
+    return run_loop(robot.plant, sc, ctl, robot.T, robot.verify["substeps"], sensor_model(setup))
+
+
+def sensor_check(robot: Robot, estimator: Estimator, law: Law, balance_for_steering: Law | None = None) -> SensorCheck:
+    """One controller at T in sensor mode, through the robot's estimator (module docstring).
+
+    Raises
+    ------
+    ValueError
+        For a steering law without ``balance_for_steering``.
+    """
+    from twsbr.plant.model import linear_model
+
+    setup = setup_of(robot, estimator)
+    model = linear_model(robot.plant, robot.T, "derived")  # the robot, whatever model the law was designed on
+    bal_form, str_form = estimator_forms(setup)
+    reasons: list[str] = []
+    v = robot.verify
+    K = local_gain(law)
+    if law.subsystem == "balance":
+        C, D = balance_measurements(robot.plant, model)
+        loop = loop_through_estimator(model.A1d, model.b1d, C, D, bal_form, K)
+    else:
+        if balance_for_steering is None:
+            raise ValueError("a steering check needs the balance law that holds the robot up")
+        loop = loop_through_estimator(model.A2d, model.b2d, np.array([[1.0, 0.0]]), np.zeros((1, 1)), str_form, K)
+    rho = float(np.max(np.abs(np.linalg.eigvals(loop))))
+    if law.switching != "sgn" and rho >= 1:
+        reasons.append(f"the loop through the {estimator.kind} estimator has sampled-data spectral radius {rho:.4f} >= 1")
+    if law.subsystem == "balance":
+        traj = sensor_run(robot, setup, law, None, "balance")
+        rep = report(traj, robot.actuator.limit, v["sensor_psi_tol"], tracking=False)
+        if rep.diverged or rep.ultimate_bound[1] is None or not np.isfinite(rep.ultimate_bound[1]):
+            reasons.append("the sensor-mode nonlinear run diverged")
+        elif rep.settle_time is None or rep.settle_time > v["duration"]:
+            reasons.append(f"in sensor mode |psi| did not stay below {v['sensor_psi_tol']:g} rad within {v['duration']:g} s "
+                           f"(ultimate |psi| {rep.ultimate_bound[1]:.2e} rad)")
+    else:
+        traj = sensor_run(robot, setup, balance_for_steering, law, "steering")
+        rep = report(traj, robot.actuator.limit, v["psi_tol"], tracking=True)
+        if rep.diverged:
+            reasons.append("the sensor-mode nonlinear tracking run diverged")
+        elif rep.tracking_error is None or rep.tracking_error > PHI_TOL:
+            reasons.append(f"in sensor mode the tracking error {rep.tracking_error:.3g} rad > {PHI_TOL} rad over the last "
+                           f"{STEER_DURATION / 2:g} s")
+    return SensorCheck(estimator.kind, rho, not reasons, tuple(reasons), rep)

@@ -105,6 +105,7 @@ class LinkController:
         self.link_timeout = gains.safety.link_timeout
         self.T = gains.T
         self.end_period = getattr(link, "end_period", None)  # emulated targets: lockstep in emulated time
+        self.hold = 1 << gains.estimator.calibration_log2  # sensor mode: the firmware's boot calibration
         self.cycle0 = 0
         self.deadline_misses = 0
         self._pending: Command | None = None  # lockstep: the command whose telemetry is still in flight
@@ -116,13 +117,21 @@ class LinkController:
     def _frames(self, obs: Observation) -> list[tuple[str, dict]]:
         return ([self.sampler.reference(obs.ref)] if self.with_reference else []) + self.sampler.sample(obs)
 
-    def start(self, obs: Observation) -> None:
-        """Hello: mode, a first sample (the firmware needs a fresh one to arm), arm."""
+    def start(self, obs: Observation, held=()) -> None:
+        """Hello: mode, then a first sample (the firmware needs a fresh one to arm) or, in
+        sensor mode, the readings of the robot held still for its calibration, then arm.
+        Each is answered (in real time: the firmware's next tick takes the next one)."""
         s = self.sampler
-        self.link.send([("mode", {"mode": 1 if self.realtime else 0}), s.reference(obs.ref)] + s.sample(obs))
-        if not self.realtime:
-            expect(self.link, "command", f"the firmware on {self.target}, its first sample")
-            expect(self.link, "telemetry", f"the firmware on {self.target}, its first sample")
+        first = [s.sample(obs._replace(raw=raw)) for raw in held] or [s.sample(obs)]
+        self.link.send([("mode", {"mode": 1 if self.realtime else 0}), s.reference(obs.ref)] + first[0])
+        for k, frames in enumerate(first):
+            if k:
+                self.link.send(frames)
+            if self.realtime:
+                expect(self.link, "command", f"the firmware on {self.target}, its calibration", 2 * self.T + 0.05)
+            else:
+                expect(self.link, "command", f"the firmware on {self.target}, sample {k} before the run")
+                expect(self.link, "telemetry", f"the firmware on {self.target}, sample {k} before the run")
         self.link.send([("arm", {"arm": 1})])
         self.cycle0 = self.link.cycle() if self.end_period else 0
 

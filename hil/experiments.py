@@ -28,12 +28,13 @@ from twsbr.plant.robot import Robot, replace_design
 from twsbr.plant.scenario import Scenario, load_scenario
 
 from .controllers import LinkController
-from .metrics import outcome, score
-from .pool import default_workers, process_pool, traction
+from .metrics import outcome, score, traction
+from .pool import default_workers, process_pool
 from .session import firmware_run, reference_run
 from .simavr import SimavrTarget
 from .targets import HostTarget
 CONDITIONS = ("exp1", "exp2", "exp3_H", "exp3_M")  # Table 3's rows: 1, 2, 3-H, 3-M
+SENSOR = "_sensor"  # the same experiment from raw readings through the firmware's estimator (Table 3's sensor column)
 BALANCE = ("pp", "pp_d", "lqr", "dlqr", "lmi_smc", "lmi_smc_d", "lmi_hinf", "lmi_hinf_d")
 # the steering law scored with each balance family (Table 3's IASA column)
 STEERING_OF = {"pp": "steering_pp", "pp_d": "steering_pp", "lqr": "steering_lqr", "dlqr": "steering_lqr",
@@ -172,16 +173,17 @@ def _printed_gains(robot: Robot) -> tuple[Gains, list[str]]:
     from twsbr.codegen.gains import gains_of
     from twsbr.codegen.pipeline import synthesize
     from twsbr.codegen.synth import Design, _linear_law
-    from twsbr.codegen.verify import check
+    from twsbr.codegen.verify import check, sensor_check
 
     syn = synthesize(robot, ["lmi_smc", "steering", "steering_hinf", "steering_pp", "steering_lqr"])
-    designs, checks = dict(syn.designs), dict(syn.checks)
+    designs, checks, sensor = dict(syn.designs), dict(syn.checks), dict(syn.sensor_checks)
     names = []
     for name, (K, convention) in printed_gain_laws(syn.model).items():
         d = Design(name, name, "balance", False, {"K": list(K), "printed": convention}, _linear_law("balance", K))
         designs[name], checks[name] = d, check(d, syn.model, robot)
+        sensor[name] = sensor_check(robot, syn.estimator, d.law)
         names.append(name)
-    return gains_of(dataclasses.replace(syn, designs=designs, checks=checks)), names
+    return gains_of(dataclasses.replace(syn, designs=designs, checks=checks, sensor_checks=sensor)), names
 
 
 def _scenario(name: str, duration: float | None) -> Scenario:
@@ -197,9 +199,11 @@ def reproduction_plan(robot: Robot, target: str = "host", controllers=None, dura
     gains = _gains(robot)
     controllers = tuple(controllers or BALANCE)
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
-    groups = [Group(b, gains, b, "steering", conds, target, force=True) for b in controllers]
+    sensed = tuple(_scenario(c + SENSOR, duration) for c in CONDITIONS)
+    groups = [Group(b, gains, b, "steering", conds + sensed, target, force=True) for b in controllers]
     steer = sorted({STEERING_OF[b] for b in controllers})
-    track = (_scenario("steering", duration),) + (tuple(_scenario(c, duration) for c in STEERING_CHANGED) if fidelity else ())
+    track = (_scenario("steering", duration), _scenario("steering" + SENSOR, duration))
+    track += tuple(_scenario(c, duration) for c in STEERING_CHANGED) if fidelity else ()
     groups += [Group(f"steering/{s}", gains, "lmi_smc", s, track, target, force=True) for s in steer]
     if switching:
         for sw in SWITCHING_FUNCTIONS:

@@ -26,7 +26,7 @@ from twsbr.plant.model import linear_model
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import load_scenario
 
-from .experiments import BALANCE, CONDITIONS, SECTION5, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS, Result
+from .experiments import BALANCE, CONDITIONS, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS, Result
 from .metrics import DEFAULT_RULE, RULES, WEIGHTS, check_rule, cwpei, normalisers, per
 from .report import png_bytes
 
@@ -72,6 +72,8 @@ def table3(results: list[Result], rule: str = DEFAULT_RULE, labels=None) -> list
     for b, steering in labels.items():
         steer = idx.get((f"steering/{steering}", "steering"))
         ms = steer.metrics if steer is not None else {}
+        steer_s = idx.get((f"steering/{steering}", "steering" + SENSOR))
+        ms_s = steer_s.metrics if steer_s is not None else {}
         paper_name = VARIANTS.get(b, (b,))[0]
         for cond in CONDITIONS:
             r = idx.get((b, cond))
@@ -90,6 +92,17 @@ def table3(results: list[Result], rule: str = DEFAULT_RULE, labels=None) -> list
                             "N1": m["max_abs_balance_error"], "N3": n3_run, "CWPEI_by_rule": by_rule, "CWPEI": by_rule[rule],
                             "peak_voltage": m["peak_voltage"], "time_at_limit": m["time_at_limit"],
                             "tv_u1": m["chattering"]["total_variation_u1"], "settling": m["settling_time_psi"]})
+            rs = idx.get((b, cond + SENSOR))  # the same run from raw readings, through the estimator
+            if rs is not None:
+                msr = rs.metrics
+                if msr and not msr.get("fell", True):
+                    n = msr["normalisers"]
+                    n1, n3 = normalisers(rule, msr["max_abs_balance_error"], ms_s.get("max_abs_yaw_error", float("nan")),
+                                         n["n_pitch"], n["n_yaw"])
+                    row["sensor"] = {"CWPEI": cwpei(msr["IATE"], msr["IAPE"], ms_s.get("IASA", float("nan")), msr["duration"],
+                                                    n1, n3), "outcome": msr["outcome"]}
+                else:
+                    row["sensor"] = {"CWPEI": None, "outcome": "void" if rs.error else msr.get("outcome", "void")}
             pr = paper.TABLE3.get((PAPER_ROW[cond], paper_name))
             if pr and b not in VARIANTS:
                 row["paper"] = dict(zip(("IATE", "IAPE", "IASA", "CWPEI"), pr))
@@ -470,6 +483,8 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
                 "CWPEI": {k: _f(r["CWPEI_by_rule"][k], 4) for k in RULES} if "CWPEI_by_rule" in r else None,
                 "settling": _f(r.get("settling")), "tv_u1": _f(r.get("tv_u1"), 4), "peak": _f(r.get("peak_voltage"), 4),
                 "paper": {k: _f(v, 4) for k, v in r["paper"].items()} if "paper" in r else None,
+                "sensor": (r["sensor"]["outcome"] if r["sensor"]["CWPEI"] is None else _f(r["sensor"]["CWPEI"], 4) + " %")
+                if "sensor" in r else "",
                 "error": r["error"], "via": r["via"]}
 
     def fmt_per(p):

@@ -20,6 +20,7 @@ from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
 from twsbr.contract import Gains, Pair
 from twsbr.errors import TwsbrError
+from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.loop import LawController, Run, auto_substeps, run_loop
 from twsbr.plant.scenario import Scenario
 from twsbr.plant.sensors import SensorModel
@@ -94,18 +95,31 @@ def substeps_of(gains: Gains, sc: Scenario) -> int:
     return sc.substeps or auto_substeps(gains.plant, period(gains, sc))
 
 
+def sensor_model(gains: Gains, sc: Scenario, plant=None) -> SensorModel | None:
+    """The scenario's sensors (sensor mode): noise, seed and gyro bias in raw LSB."""
+    if sc.mode != "sensor":
+        return None
+    return SensorModel(plant or gains.plant, gains.sensors, sc.noise_gyro, sc.noise_acc, sc.noise_seed, sc.gyro_bias,
+                       sc.gyro_drift * period(gains, sc))
+
+
 def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
-    """The scenario with the double-precision law in Python (no firmware, ideal state)."""
-    ctrl = LawController(pair.balance.law, pair.steering.law if pair.steering else None, gains.actuator, pair.names)
-    return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc))
+    """The scenario with the double-precision law in Python (no firmware): on the true state,
+    or in sensor mode through the double-precision estimator and calibration, on the same
+    readings the firmware gets."""
+    steering = pair.steering.law if pair.steering else None
+    if sc.mode == "sensor":
+        ctrl = EstimatorController(gains, pair.balance.law, steering, pair.names)
+    else:
+        ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names)
+    return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc), sensor_model(gains, sc))
 
 
 def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None, plant=None) -> Run:
     """The scenario with a firmware behind ``controller`` (a link or in-process), on the gains'
     plant or on ``plant`` (a sweep's draw)."""
     plant = plant or gains.plant
-    sensors = SensorModel(plant, gains.sensors, sc.noise_gyro, sc.noise_acc, sc.noise_seed) if sc.mode == "sensor" else None
-    return run_loop(plant, sc, controller, period(gains, sc), substeps_of(gains, sc), sensors, on_step)
+    return run_loop(plant, sc, controller, period(gains, sc), substeps_of(gains, sc), sensor_model(gains, sc, plant), on_step)
 
 
 @contextmanager
@@ -193,7 +207,7 @@ def hil_session(
         "realtime_factor": sc.duration / run.wall_time if run.wall_time > 0 else None,
         "link_counters": run.link,
     }
-    if compare and sc.mode == "ideal" and not realtime:
+    if compare and not realtime:
         ref = reference_run(gains, sc, pair)
         ok = np.all(np.isfinite(run.x), axis=1) & np.all(np.isfinite(ref.x), axis=1)
         extra["versus_python_double"] = {

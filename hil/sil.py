@@ -80,6 +80,7 @@ class SilController:
         self.q_ref = [q[s] for s in REFERENCE]
         self._scale = np.array([[s] for s, _ in self.q_state])  # (6, 1): the batch's quantiser at once
         self._lim = np.array([[lim] for _, lim in self.q_state], dtype=float)
+        self.hold = 1 << gains.estimator.calibration_log2  # sensor mode: the firmware's boot calibration
         self.volts_per_step = gains.actuator.supply_voltage / gains.actuator.pwm_top
         self.duty_unit = 2.0**-fp.duty_frac
         self.sigma_scale = fp.balance.Delta / 2.0**fp.sigma_out_frac if fp.balance.sigma is not None else 0.0
@@ -167,8 +168,12 @@ class SilController:
         return self.out[:, 0, :], self.out[:, 1, :]
 
     # the Controller protocol ---------------------------------------------
-    def start(self, obs: Observation) -> None:
-        self._answer(self._exchange([("mode", [0]), self._reference(obs)] + self._sample(obs)), "the first sample")
+    def start(self, obs: Observation, held=()) -> None:
+        """Mode, a first sample or the calibration's held readings (each answered), arm."""
+        first = [self._sample(obs._replace(raw=raw)) for raw in held] or [self._sample(obs)]
+        self._answer(self._exchange([("mode", [0]), self._reference(obs)] + first[0]), "the first sample")
+        for k, frames in enumerate(first[1:], 1):
+            self._answer(self._exchange(frames), f"held sample {k}")
         self._exchange([("arm", [1])])
 
     def _step_state(self, x) -> list | None:

@@ -8,7 +8,8 @@ controllers of :mod:`twsbr.hil.controllers`) and the sweeps.  One divergence
 rule, one record (:class:`Run`).
 
 The controller sees the state at ``t_k`` (or, in sensor mode, the raw readings of
-:class:`~twsbr.plant.sensors.SensorModel`) and answers a :class:`Command`; its
+:class:`~twsbr.plant.sensors.SensorModel`, after readings of the robot held still at its
+initial pose for the controller's calibration) and answers a :class:`Command`; its
 voltages are a zero-order hold over ``[t_k, t_k + T)``, integrated with
 ``substeps`` RK4 steps; the disturbances may vary inside the period (they are
 evaluated at the RK4 stage times).
@@ -141,9 +142,11 @@ class Controller(Protocol):
     target: str
     transport: str
     realtime: bool
+    hold: int  # sensor mode: readings of the robot held still it wants before the run (its calibration)
 
-    def start(self, obs: Observation) -> None:
-        """Before the first period (a firmware: mode, a first sample, arm)."""
+    def start(self, obs: Observation, held=()) -> None:
+        """Before the first period (a firmware: mode, the calibration's ``held`` readings in
+        sensor mode or a first sample, arm)."""
 
     def step(self, obs: Observation) -> Command:
         """The command of period ``obs.k``."""
@@ -156,7 +159,7 @@ class LawController:
     """The double-precision law of :mod:`twsbr.plant.laws` on the true state: the
     reference the firmware is compared with, and what ``synth`` checks."""
 
-    target, transport, realtime = "python", "none", False
+    target, transport, realtime, hold = "python", "none", False, 0
 
     def __init__(self, balance: Law, steering: Law | None, actuator: Actuator, names: tuple[str, str | None] = ("", None)):
         self.law_b, self.law_s = balance, steering
@@ -164,7 +167,7 @@ class LawController:
         self.per_volt = actuator.pwm_top / actuator.supply_voltage
         self.balance, self.steering = names
 
-    def start(self, obs: Observation) -> None:
+    def start(self, obs: Observation, held=()) -> None:
         pass
 
     def step(self, obs: Observation) -> Command:
@@ -346,7 +349,9 @@ def _loop(ops, plants, scenario, controller, T, substeps, sensors, on_step) -> l
         return Observation(k, tk, x, r, raw)
 
     t_wall = time.perf_counter()
-    controller.start(observe(0, x, v))
+    # sensor mode: the robot is held still at its initial pose while the controller calibrates
+    held = sensors.held(scenario.x0, controller.hold) if sensors is not None and controller.hold else ()
+    controller.start(observe(0, x, v), held)
     last = None
     for k in range(steps):
         cmd = cmds[k] = controller.step(observe(k, x, v))

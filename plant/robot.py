@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from twsbr import resources
-from twsbr.contract import (ACTUATOR, ENVELOPE, FIRMWARE, PLANT, SAFETY, SENSORS, T_FIELD, Actuator, Envelope, Field,
+from twsbr.contract import (ACTUATOR, CALIBRATION_LOG2_MAX, ENVELOPE, ESTIMATOR, FIRMWARE, PLANT, SAFETY, SENSORS, T_FIELD,
+                            Actuator, Envelope, EstimatorSettings, Field,
                             SWITCHING_FUNCTIONS, FrozenMap, Plant, Safety, Selection, Sensors, check_value,
                             safety_problems)
 from twsbr.errors import RobotFileError
@@ -113,6 +114,8 @@ VERIFY: dict[str, Field] = {
     "duration": Field("length of the sampled nonlinear check, s", 5.0, "positive", hi=120.0),
     "psi_tol": Field("|psi| the balance law must reach within duration, rad", 1e-3, "positive", hi=1.0),
     "substeps": Field("RK4 sub-steps per period T", 10, "integer", lo=1, hi=1000),
+    "sensor_psi_tol": Field("sensor-mode check: |psi| the pair must keep over the run's last second, rad", 5e-3, "positive",
+                            hi=1.0),
 }
 
 TABLES: dict[str, dict[str, Field]] = {
@@ -132,6 +135,7 @@ TABLES: dict[str, dict[str, Field]] = {
     "firmware": FIRMWARE,
     "safety": SAFETY,
     "sensors": SENSORS,
+    "estimator": ESTIMATOR,
     "verify": VERIFY,
 }
 
@@ -154,6 +158,7 @@ class Robot:
     firmware: Selection
     safety: Safety
     sensors: Sensors
+    estimator: EstimatorSettings
     verify: Mapping[str, Any]
     source: str  # path of the file, for messages
     sha256: str  # of the file bytes
@@ -227,6 +232,11 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         raise RobotFileError(f"{source}: [verify] duration = {ver['duration']:g} s at T = {T:g} s with substeps = "
                              f"{ver['substeps']} is {work:.3g} RK4 steps per controller: expected at most "
                              f"{MAX_VERIFY_RK4_STEPS:.0e} (shorten the check or use fewer substeps)")
+    estimator = EstimatorSettings(**tables["estimator"])
+    if estimator.calibration_log2(T) > CALIBRATION_LOG2_MAX:
+        raise RobotFileError(f"{source}: [estimator] calibration_time = {estimator.calibration_time:g} s is "
+                             f"2^{estimator.calibration_log2(T)} periods at T = {T:g} s: expected at most "
+                             f"2^{CALIBRATION_LOG2_MAX} = {2**CALIBRATION_LOG2_MAX * T:g} s")
     return Robot(
         name=tables["robot"]["name"],
         description=tables["robot"]["description"],
@@ -239,6 +249,7 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         firmware=Selection(**tables["firmware"]),
         safety=safety,
         sensors=Sensors(**tables["sensors"]),
+        estimator=estimator,
         verify=FrozenMap(ver),
         source=source,
         sha256=hashlib.sha256(text.encode()).hexdigest(),

@@ -27,6 +27,8 @@
     gyro = 2.0
     acc = 8.0
     seed = 1
+    gyro_bias = 262.0                     # at boot, raw LSB (2 deg/s on an MPU-6050 at +-250 deg/s)
+    gyro_drift = 0.0                      # raw LSB/s after boot
 
     [floor]                               # optional: Coulomb friction of the floor; the plant
     mu_static = 0.5                       # rolls without slipping, the score says how much
@@ -87,6 +89,8 @@ class Scenario:
     noise_gyro: float = 0.0
     noise_acc: float = 0.0
     noise_seed: int = 1
+    gyro_bias: float = 0.0  # raw LSB at boot
+    gyro_drift: float = 0.0  # raw LSB/s
     n_pitch: float = 0.1
     n_yaw: float = 1.0
     cwpei_rule: str = DEFAULT_CWPEI_RULE
@@ -141,6 +145,10 @@ def _scenario_fields() -> dict[str, dict[str, Field]]:
             "gyro": Field("gyro noise, standard deviation in raw LSB", 0.0, "nonnegative", hi=32767.0),
             "acc": Field("accelerometer noise, standard deviation in raw LSB", 0.0, "nonnegative", hi=32767.0),
             "seed": Field("seed of the sensor noise", 1, "integer", lo=0, hi=2**63 - 1),
+            "gyro_bias": Field("gyro bias at boot in raw LSB (the boot calibration measures it)", 0.0, "number",
+                               lo=-32767.0, hi=32767.0),
+            "gyro_drift": Field("drift of the gyro bias after boot, raw LSB/s (the estimator's bias state tracks it)", 0.0,
+                                "number", lo=-1000.0, hi=1000.0),
         },
         "floor": {
             "mu_static": Field("static friction coefficient of the floor", None, "positive", hi=10.0),
@@ -238,6 +246,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         noise_gyro=_value("noise", noise, "gyro", source),
         noise_acc=_value("noise", noise, "acc", source),
         noise_seed=_value("noise", noise, "seed", source),
+        gyro_bias=_value("noise", noise, "gyro_bias", source),
+        gyro_drift=_value("noise", noise, "gyro_drift", source),
         n_pitch=_value("scoring", scoring, "n_pitch", source),
         n_yaw=_value("scoring", scoring, "n_yaw", source),
         cwpei_rule=_value("scoring", scoring, "rule", source),

@@ -134,13 +134,18 @@ def test_a_safety_only_change_is_a_changed_emitted_symbol(base, tip_over_05, tmp
 
 def test_a_sensors_only_change_moves_only_the_estimator(base, encoder_2048):
     d = diff(base, encoder_2048)
-    assert set(d.blocks) == {"sensors"} and not d.controllers
+    # the encoder's resolution is the estimator's measurement noise: its filters are redesigned
+    assert set(d.blocks) == {"sensors", "estimator"} and not d.controllers
     (row,) = d.blocks["sensors"]
     assert (row.key, row.old, row.new) == ("encoder_cpr", 1320, 2048)
     assert row.relative == pytest.approx((2048 - 1320) / 1320)
+    assert all(r.key.startswith(("noise.theta_enc", "noise.phi_enc", "balance.", "steering.")) for r in d.blocks["estimator"])
     emitted = _rows(d.emitted)
-    assert (emitted["TWSBR_EST_CPR"].old, emitted["TWSBR_EST_CPR"].new) == (1320, 2048)
-    assert all(k.startswith("TWSBR_EST_") for k in emitted)  # the control laws' constants are untouched
+    assert (emitted["TWSBR_EST_STEP_LIM"].old, emitted["TWSBR_EST_STEP_LIM"].new) == (
+        base_step_lim := math.ceil(60.0 * 0.01 * 1320 / math.pi) + 1, math.ceil(60.0 * 0.01 * 2048 / math.pi) + 1)
+    assert base_step_lim < emitted["TWSBR_EST_STEP_LIM"].new
+    # the control laws' constants are untouched: only the estimator's (its file's symbols and tables)
+    assert all(k.startswith(("TWSBR_EST_", "twsbr_bal_", "twsbr_st_")) for k in emitted)
     assert d.changed
 
 
@@ -204,7 +209,9 @@ def test_a_body_mass_change_is_a_short_summary_and_no_row_twice(base, heavier):
     verdicts_moved = [n for n, c in base.controllers.items() if c.stable_at_T != heavier.controllers[n].stable_at_T]
     text = format_diff(d)
     summary = _summary(text)
-    assert len(summary) == len(d.summary()) <= 3 + len(verdicts_moved), summary
+    # one line per changed block (the plant, and the estimator designed from it), the controllers, the constants
+    assert set(d.blocks) == {"plant", "estimator"}
+    assert len(summary) == len(d.summary()) <= 4 + len(verdicts_moved), summary
     assert _rows(d.blocks["plant"])["M"].relative == pytest.approx(0.14)
     assert not re.search(r"[+-]0(\.0*)?%", text)  # no "(+0.00%)" rows
     for c in d.controllers.values():

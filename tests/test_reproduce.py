@@ -21,7 +21,7 @@ from twsbr.errors import ScoringError
 from twsbr.plant.model import linear_model, make_derivative, printed_yaw_inertia
 from twsbr.plant.robot import default_robot, parse_robot, replace_design
 from twsbr.hil.experiments import STEERING_OF, Group, _printed_gains, reproduction_plan, run_batch, run_group
-from twsbr.hil.metrics import cwpei as metrics_cwpei
+from twsbr.hil.metrics import normalisers, cwpei as metrics_cwpei
 from twsbr.hil.metrics import traction
 from twsbr.hil.sweep import sweep
 from twsbr.hil.reproduction import cwpei, table3, write_report
@@ -60,7 +60,13 @@ def test_report_is_written_from_the_runs(nominal):
     assert r["CWPEI"] == pytest.approx(cwpei(r["IATE"], r["IAPE"], r["IASA"], r["duration"], r["N1"], r["N3"]))
     cells = _row(text, "lmi_smc", "exp1")
     assert float(cells[2]) == pytest.approx(r["IATE"], rel=1e-2)
-    assert cells[9] == "0.301"  # the paper's printed IATE beside ours
+    assert cells[10] == "0.301"  # the paper's printed IATE beside ours
+    # the sensor column: Eq. 70 of the same experiment from raw readings, with the sensor-mode steering run's IASA
+    idx = {(x.label, x.scenario): x for x in results}
+    ms, st = idx[("lmi_smc", "exp1_sensor")].metrics, idx[("steering/steering", "steering_sensor")].metrics
+    n1, n3 = normalisers("per-run", ms["max_abs_balance_error"], st["max_abs_yaw_error"], 0.1, 1.0)
+    assert r["sensor"]["CWPEI"] == pytest.approx(cwpei(ms["IATE"], ms["IAPE"], st["IASA"], ms["duration"], n1, n3))
+    assert cells[9] == f"{r['sensor']['CWPEI']:.4g} %" and r["sensor"]["outcome"] == "balanced"
     for fig in ("fig4_exp1.png", "fig8_lmi_smc.png", "fig12_steering.png", "fig14_cwpei.png"):
         assert (readme.parent / fig).read_bytes()[:4] == b"\x89PNG"
     data = json.loads((readme.parent / "results.json").read_text())
@@ -73,8 +79,8 @@ def test_changing_a_parameter_changes_the_table(nominal, tmp_path):
     _, results2, readme2 = _reduced(heavier, tmp_path)
     a = _row(readme.read_text(), "lmi_smc", "exp1")
     b = _row(readme2.read_text(), "lmi_smc", "exp1")
-    assert a[2:9] != b[2:9]
-    assert a[9:13] == b[9:13]  # the paper's columns do not move
+    assert a[2:10] != b[2:10]  # ours, ideal state and sensor mode
+    assert a[10:14] == b[10:14]  # the paper's columns do not move
 
 
 def test_reproduce_command(tmp_path, capsys):

@@ -8,32 +8,74 @@ from pathlib import Path
 
 import pytest
 
-from twsbr.codegen.build import FIRMWARE, build_host_program
+from twsbr.codegen.build import build_host_program
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "firmware/generated"
 
 
+def _est_hold(gen: Path, out: Path) -> Path:
+    return build_host_program(gen, [ROOT / "tests/c/est_hold.c"], out, sanitize=True)
+
+
 @pytest.fixture(scope="module")
 def est_hold(tmp_path_factory):
-    out = tmp_path_factory.mktemp("est") / "est_hold"
-    return build_host_program(GEN, [FIRMWARE / "src/twsbr_estimator.c", ROOT / "tests/c/est_hold.c"], out, sanitize=True)
+    """est_hold of the shipped firmware (the Kalman filter) and of the complementary baseline."""
+    from twsbr.api import gains_of, synthesize
+    from twsbr.codegen.quantise import quantise
+    from twsbr.codegen.render import render
+    from twsbr.plant.robot import parse_robot
+
+    tmp = tmp_path_factory.mktemp("est")
+    text = (ROOT / "robots/paper.toml").read_text() + '\n[estimator]\nkind = "complementary"\n'
+    cf = gains_of(synthesize(parse_robot(text, "paper_cf.toml"), ["lmi_smc", "steering"]))
+    gen = render(cf, quantise(cf, cf.pair(force=True)), tmp / "gen_cf").dir  # the baseline fails sensor mode: forced
+    return {"kalman": _est_hold(GEN, tmp / "est_hold_kf"), "complementary": _est_hold(gen, tmp / "est_hold_cf")}
 
 
-@pytest.mark.parametrize("gyro, acc_x", [(32767, 32767), (-32768, -32768), (32767, -32768), (-32768, 16384)])
-def test_the_estimator_survives_any_sensor_input_held_forever(est_hold, gyro, acc_x):
+HELD = [(32767, 32767), (-32768, -32768), (32767, -32768), (-32768, 16384)]
+
+
+@pytest.mark.parametrize("gyro, acc_x", HELD)
+def test_the_complementary_filter_survives_any_sensor_input_held_forever(est_hold, gyro, acc_x):
     """Saturated sensors for 10^5 periods (1000 s at 10 ms), under ASan + UBSan: no overflow, and
     the pitch estimate never wraps to the other side (it used to flip every ~216 s)."""
     from twsbr.contract import load_gains
     from twsbr.qformat import signals_for
 
     lim = signals_for(load_gains(GEN / "gains.json").envelope)["psi"].limit_q
-    proc = subprocess.run([str(est_hold), "100000", "0", "0", str(gyro), str(acc_x), "0"], capture_output=True, text=True)
+    # held from a calibration on a still robot (zero bias, level): the gyro reads a huge rate
+    proc = subprocess.run([str(est_hold["complementary"]), "100000", "0", "0", str(gyro), str(acc_x), "0"],
+                          capture_output=True, text=True)
     assert proc.returncode == 0 and not proc.stderr, proc.stderr[-2000:]
     lo, hi, last = map(int, proc.stdout.split()[1:])  # over the last 500 s
-    # the gyro (0.1 rad a period) outweighs the accelerometer's pull (T/filter_tau of the gap):
-    # the estimate sits against the envelope on the gyro's side, all the time
-    assert lo == hi == last == (lim if gyro > 0 else -lim)
+    # the gyro's reading less the calibrated bias is 0 here: the estimate follows the accelerometer
+    assert lo == hi == last == max(-lim, min(lim, round(acc_x / 16384.0 * 2**15)))
+
+
+@pytest.mark.parametrize("gyro, acc_x", HELD)
+def test_the_kalman_filter_survives_any_sensor_input_held_forever(est_hold, gyro, acc_x):
+    """The same for the shipped filter: no clamp inside, its state bounds proven for any
+    input; under ASan + UBSan it runs 10^5 periods and ends where its exact reference does."""
+    import numpy as np
+
+    from twsbr.codegen.estimator import ExactKalman
+    from twsbr.codegen.quantise import quantise
+    from twsbr.contract import load_gains
+
+    doc = load_gains(GEN / "gains.json")
+    fp = quantise(doc, doc.pair())
+    proc = subprocess.run([str(est_hold["kalman"]), "100000", "0", "0", str(gyro), str(acc_x), "0"], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr[-2000:]
+    lo, hi, last = map(int, proc.stdout.split()[1:])
+    ref = ExactKalman(fp.estimator, fp.signals)
+    raw = {"enc_l": 0, "enc_r": 0, "gyro_y": gyro, "acc_x": acc_x, "acc_z": 0}
+    ref.start(raw, gyro, acc_x)
+    for _ in range(5000):  # the filter settles in a few hundred periods (spectral radius < 0.98)
+        out = ref.period(raw, 0, 0)
+    assert np.isfinite(out["psi"])
+    assert max(abs(lo - out["psi"]), abs(hi - out["psi"])) <= ref.bounds["psi"]
 
 
 def test_past_the_tip_over_limit_the_motors_are_never_driven():

@@ -98,34 +98,41 @@ def _synthesis_table(syn) -> list[str]:
 
     r = syn.robot
     lines = [f"robot {r.name} ({r.source}), T = {r.T:g} s, design model: {syn.model.source}",
-             f"{'controller':14s} {'family':9s} {'design':10s} {'rho@T':>8s}  {'at T':5s} check"]
+             f"estimator: {syn.estimator.kind}" + (
+                 f", error dies out with spectral radius {syn.estimator.balance.spectral_radius:.4f} (balance), "
+                 f"{syn.estimator.steering.spectral_radius:.4f} (steering)" if syn.estimator.balance else ""),
+             f"{'controller':14s} {'family':9s} {'design':10s} {'rho@T':>8s}  {'ideal':5s} {'rho+est':>8s}  {'sensor':6s} check"]
     for name, d in syn.designs.items():
         c = syn.checks[name]
+        sc = syn.sensor_checks[name]
         note = ""
         if c.sim is not None and not c.sim.diverged:
             if name in STEERING_CONTROLLERS:
                 note = f"tracking error {c.sim.tracking_error:.2e} rad, peak {c.sim.peak_command:.2f} V"
             elif c.sim.settle_time is not None:
                 note = f"|psi| < {r.verify['psi_tol']:g} from {c.sim.settle_time:.2f} s, peak {c.sim.peak_command:.2f} V"
-        if c.reasons:
-            note = "; ".join(c.reasons)
+        if c.reasons or sc.reasons:
+            note = "; ".join(c.reasons + tuple(w for w in sc.reasons if w not in c.reasons))
         kind = "discrete" if d.discrete else "continuous"
-        lines.append(_fit(f"{name:14s} {d.family:9s} {kind:10s} {c.spectral_radius:8.4f}  {'yes' if c.stable_at_T else 'NO':5s} {note}"))
+        rho_est = f"{sc.spectral_radius:8.4f}" if sc.spectral_radius is not None else f"{'-':>8s}"
+        lines.append(_fit(f"{name:14s} {d.family:9s} {kind:10s} {c.spectral_radius:8.4f}  {'yes' if c.stable_at_T else 'NO':5s} "
+                          f"{rho_est}  {'yes' if sc.works else 'NO':6s} {note}"))
     for name, why in syn.failed.items():
-        lines.append(_fit(f"{name:14s} {'':9s} {'':10s} {'':>8s}  {'NO':5s} design failed: {why}"))
+        lines.append(_fit(f"{name:14s} {'':9s} {'':10s} {'':>8s}  {'NO':5s} {'':>8s}  {'NO':6s} design failed: {why}"))
     return lines
 
 
 def _synthesis_summary(syn) -> str:
-    bad = [n for n, c in syn.checks.items() if not c.stable_at_T] + list(syn.failed)
+    bad = [n for n, c in syn.checks.items() if not (c.stable_at_T and syn.sensor_checks[n].works)] + list(syn.failed)
     ok = len(syn.checks) - len(bad) + len(syn.failed)
-    return f"{len(syn.checks) + len(syn.failed)} controllers, {ok} work at T" + (
+    return f"{len(syn.checks) + len(syn.failed)} controllers, {ok} work at T in both modes" + (
         f"; not emittable without --force: {', '.join(bad)}" if bad else "")
 
 
 def _synthesis_result(syn, path, sha) -> dict:
-    return {"gains": str(path), "sha256": sha, "robot": syn.robot.source,
-            "controllers": {n: {"stable_at_T": c.stable_at_T, "spectral_radius": c.spectral_radius, "reasons": list(c.reasons)}
+    return {"gains": str(path), "sha256": sha, "robot": syn.robot.source, "estimator": syn.estimator.kind,
+            "controllers": {n: {"stable_at_T": c.stable_at_T, "spectral_radius": c.spectral_radius, "reasons": list(c.reasons),
+                                "sensor_mode": syn.sensor_checks[n].as_dict()}
                             for n, c in syn.checks.items()},
             "failed": dict(syn.failed)}
 

@@ -228,8 +228,28 @@ SENSORS: dict[str, Field] = {
     "encoder_cpr": Field("encoder ticks per wheel revolution (after the gearbox)", 1320, "integer", lo=1, hi=1_000_000),
     "gyro_lsb_per_rad_s": Field("gyro scale, LSB per rad/s (MPU-6050 at +-250 deg/s: 7505.75)", 7505.747, "positive", hi=1e7),
     "acc_lsb_per_g": Field("accelerometer scale, LSB per g (MPU-6050 at +-2 g: 16384)", 16384.0, "positive", hi=1e7),
-    "filter_tau": Field("complementary filter time constant for psi, s", 0.5, "positive", hi=1e3),
-    "rate_tau": Field("low-pass time constant of the encoder rates, s", 0.03, "positive", hi=1e3),
+    "gyro_noise_density": Field("gyro rate-noise density, rad/s/sqrt(Hz) (MPU-6050: 0.005 deg/s/sqrt(Hz))", 8.727e-5,
+                                "positive", hi=1.0),
+    "acc_noise_density": Field("accelerometer noise density, g/sqrt(Hz) (MPU-6050: 400 ug/sqrt(Hz))", 400e-6, "positive", hi=1.0),
+    "bandwidth": Field("noise bandwidth of the IMU's digital low-pass, Hz (MPU-6050 DLPF_CFG = 3: 44)", 44.0, "positive",
+                       lo=0.1, hi=1e4),
+    "gyro_bias_walk": Field("gyro bias random walk, rad/s/sqrt(s) (drift the bias state tracks)", 2e-4, "positive", hi=1.0),
+    "filter_tau": Field("complementary filter (the baseline estimator): time constant for psi, s", 0.5, "positive", hi=1e3),
+    "rate_tau": Field("complementary filter: low-pass time constant of the encoder rates, s", 0.03, "positive", hi=1e3),
+}
+ESTIMATOR_KINDS = ("kalman", "complementary")
+CALIBRATION_LOG2_MAX = 12  # 4096 samples: the firmware's int32 sums of int16 readings cannot overflow
+ESTIMATOR: dict[str, Field] = {
+    "kind": Field("'kalman': steady-state Kalman filter designed from the model; 'complementary': the baseline filter",
+                  "kalman", "choice", choices=ESTIMATOR_KINDS),
+    "input_noise": Field("process noise: standard deviation of the unmodelled input per wheel pair, V of u1 and u2", 1.0,
+                         "positive", lo=1e-6, hi=1e3),
+    "calibration_time": Field("gyro-bias calibration at boot, averaged while still, s (rounded up to 2^k periods)", 1.0,
+                              "positive", hi=30.0),
+    "still_rate": Field("largest gyro excursion (max - min) while calibrating, rad/s; more restarts the calibration", 0.05,
+                        "positive", hi=100.0),
+    "still_acc": Field("largest accelerometer excursion (max - min) while calibrating, g", 0.05, "positive", hi=4.0),
+    "check_gyro_bias": Field("constant gyro bias of the sensor-mode check at T, rad/s", 0.035, "nonnegative", hi=10.0),
 }
 T_FIELD = Field("controller sample period, s", 0.01, "positive", lo=5e-4, hi=0.1)
 
@@ -372,14 +392,98 @@ class Safety:
 
 @dataclass(frozen=True)
 class Sensors:
+    """The robot's sensors: encoders and an MPU-6050-like IMU (docs/sensors.md)."""
+
     encoder_cpr: int
     gyro_lsb_per_rad_s: float
     acc_lsb_per_g: float
+    gyro_noise_density: float
+    acc_noise_density: float
+    bandwidth: float
+    gyro_bias_walk: float
     filter_tau: float
     rate_tau: float
 
+    @property
+    def gyro_sigma(self) -> float:
+        """Gyro noise per sample, rad/s (white over the low-pass's bandwidth)."""
+        return self.gyro_noise_density * math.sqrt(self.bandwidth)
+
+    @property
+    def acc_sigma(self) -> float:
+        """Accelerometer noise per sample, g."""
+        return self.acc_noise_density * math.sqrt(self.bandwidth)
+
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The robot file's [estimator] table."""
+
+    kind: str
+    input_noise: float
+    calibration_time: float
+    still_rate: float
+    still_acc: float
+    check_gyro_bias: float
+
+    def calibration_log2(self, T: float) -> int:
+        """log2 of the calibration's sample count: the fewest 2^k periods covering calibration_time."""
+        return max(0, math.ceil(math.log2(max(1.0, self.calibration_time / T - 1e-9))))
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class Filter:
+    """One steady-state Kalman filter in the form the firmware runs::
+
+        z[k] = M z[k-1] + G v[k],   v[k] = [u[k-1], encoder increment, (gyro, acc_x)]
+
+    ``z[0]`` is the estimate minus the encoders' angle (the filter is invariant to the
+    wheels' absolute angle, so only increments enter); the other states are estimates.
+    Units: SI (rad, rad/s, V, m/s^2 for the accelerometer's specific force).
+    """
+
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    M: tuple[tuple[float, ...], ...]
+    G: tuple[tuple[float, ...], ...]
+    error_std: tuple[float, ...]  # steady-state a-posteriori standard deviation of each state's error
+    spectral_radius: float  # of M: how fast an estimation error dies out
+
+    def document(self) -> dict:
+        return {"states": list(self.states), "inputs": list(self.inputs), "M": [list(r) for r in self.M],
+                "G": [list(r) for r in self.G], "error_std": list(self.error_std), "spectral_radius": self.spectral_radius}
+
+
+BALANCE_FILTER_STATES = ("theta_minus_enc", "psi", "dtheta", "dpsi", "gyro_bias")
+BALANCE_FILTER_INPUTS = ("u1", "dtheta_enc", "gyro", "acc_x")
+STEERING_FILTER_STATES = ("phi_minus_enc", "dphi")
+STEERING_FILTER_INPUTS = ("u2", "dphi_enc")
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """gains.json's estimator block: settings, noise model, the designed filters (Kalman)."""
+
+    settings: EstimatorSettings
+    calibration_log2: int
+    noise: Mapping[str, float]  # per-sample standard deviations the design assumed
+    balance: Filter | None  # None for the complementary filter
+    steering: Filter | None
+
+    @property
+    def kind(self) -> str:
+        return self.settings.kind
+
+    def document(self) -> dict:
+        return {**self.settings.as_dict(), "calibration_log2": self.calibration_log2, "noise": dict(self.noise),
+                "balance": self.balance.document() if self.balance else None,
+                "steering": self.steering.document() if self.steering else None}
 
 
 def safety_problems(envelope: Envelope, safety: Safety) -> list[tuple[str, str]]:
@@ -491,6 +595,26 @@ class Check:
 
 
 @dataclass(frozen=True)
+class SensorCheck:
+    """The controller at T in sensor mode: law + estimator + plant (docs/verification.md).
+
+    ``spectral_radius`` is the sampled loop's through the estimator (plant, estimator
+    memory, last input); ``sim`` the nonlinear run from raw readings with the robot's
+    noise and a gyro bias, after the boot calibration.
+    """
+
+    estimator: str  # the estimator's kind
+    spectral_radius: float | None
+    works: bool
+    reasons: tuple[str, ...]
+    sim: SimSummary | None
+
+    def as_dict(self) -> dict:
+        return {"estimator": self.estimator, "spectral_radius": self.spectral_radius, "works": self.works,
+                "reasons": list(self.reasons), "sim": self.sim.as_dict() if self.sim else None}
+
+
+@dataclass(frozen=True)
 class LmiCertificate:
     """An LMI recomputed in numpy from the solver's solution (never the solver's own claim)."""
 
@@ -507,7 +631,7 @@ class LmiCertificate:
 
 
 COMMON_KEYS = ("family", "subsystem", "discrete", "law", "eigenvalues", "eigenvalues_T", "spectral_radius",
-               "stable_at_T", "check", "lmi")
+               "stable_at_T", "check", "sensor_check", "lmi")
 
 
 @dataclass(frozen=True)
@@ -528,6 +652,7 @@ class Controller:
     spectral_radius: float
     stable_at_T: bool
     check: Check
+    sensor: SensorCheck
     lmi: LmiCertificate | None
     design: Mapping[str, Any] = field(default_factory=lambda: FrozenMap({}))
 
@@ -538,7 +663,7 @@ class Controller:
             "eigenvalues": [[z.real, z.imag] for z in self.eigenvalues],
             "eigenvalues_T": [[z.real, z.imag] for z in self.eigenvalues_T],
             "spectral_radius": self.spectral_radius, "stable_at_T": self.stable_at_T,
-            "check": self.check.as_dict(self.subsystem),
+            "check": self.check.as_dict(self.subsystem), "sensor_check": self.sensor.as_dict(),
         })
         if self.lmi is not None:
             d["lmi"] = self.lmi.as_dict()
@@ -602,6 +727,7 @@ class Gains:
     firmware: Selection
     safety: Safety
     sensors: Sensors
+    estimator: Estimator
     model: Model
     controllers: Mapping[str, Controller]
     failed: Mapping[str, str]
@@ -621,6 +747,7 @@ class Gains:
             "firmware": self.firmware.as_dict(),
             "safety": self.safety.as_dict(),
             "sensors": self.sensors.as_dict(),
+            "estimator": self.estimator.document(),
             "model": self.model.document(),
             "controllers": {n: c.document() for n, c in self.controllers.items()},
             "failed": dict(self.failed),
@@ -652,7 +779,8 @@ class Gains:
         """The controller pair to emit or run: the named ones, or the file's [firmware] selection.
 
         ``steering = "none"`` means no steering law.  This is the one place a pair is chosen
-        and a controller that fails at T is refused.
+        and a controller that fails at T is refused: in ideal-state mode or in sensor mode
+        (through the estimator, which is what a robot runs).
 
         Raises
         ------
@@ -674,6 +802,9 @@ class Gains:
             if not c.stable_at_T and not force:
                 raise VerificationError(f"{name} fails at T = {self.T:g} s ({'; '.join(c.check.reasons)}); "
                                      "refusing it (--force uses it anyway)")
+            if not c.sensor.works and not force:
+                raise VerificationError(f"{name} fails at T = {self.T:g} s in sensor mode, through the {c.sensor.estimator} "
+                                     f"estimator ({'; '.join(c.sensor.reasons)}); refusing it (--force uses it anyway)")
             chosen.append(c)
         return Pair(chosen[0], chosen[1])
 
@@ -839,6 +970,7 @@ def _controller(r: _Reader, name: str, raw: Any) -> Controller:
                   r.number(ch["equivalent_spectral_radius"], f"{path}.check.equivalent_spectral_radius", nullable=True),
                   _sim(r, ch["sim"], f"{path}.check.sim"),
                   (r.text(ch["balance_law"], f"{path}.check.balance_law") if ch.get("balance_law") is not None else None))
+    sensor = _sensor_check(r, d.get("sensor_check"), f"{path}.sensor_check")
     lmi = None
     if "lmi" in d:
         lm = r.table(d["lmi"], f"{path}.lmi", ("inequality", "max_eig", "P_min_eig"), "part of the LMI certificate")
@@ -847,7 +979,60 @@ def _controller(r: _Reader, name: str, raw: Any) -> Controller:
     design = {k: r.design(v, f"{path}.{k}") for k, v in d.items() if k not in COMMON_KEYS}
     return Controller(name, d["family"], d["subsystem"], r.boolean(d["discrete"], f"{path}.discrete"), law,
                       r.complexes(d["eigenvalues"], f"{path}.eigenvalues"), r.complexes(d["eigenvalues_T"], f"{path}.eigenvalues_T"),
-                      rho, r.boolean(d["stable_at_T"], f"{path}.stable_at_T"), check, lmi, FrozenMap(design))
+                      rho, r.boolean(d["stable_at_T"], f"{path}.stable_at_T"), check, sensor, lmi, FrozenMap(design))
+
+
+def _sensor_check(r: _Reader, raw: Any, path: str) -> SensorCheck:
+    if raw is None:
+        raise r.fail(path, "the controller's check in sensor mode", missing=True)
+    d = r.table(raw, path, ("estimator", "spectral_radius", "works", "reasons", "sim"), "part of the sensor-mode check")
+    if d["estimator"] not in ESTIMATOR_KINDS:
+        raise r.fail(f"{path}.estimator", "one of " + ", ".join(ESTIMATOR_KINDS), d["estimator"])
+    reasons = d["reasons"]
+    if not isinstance(reasons, list) or not all(isinstance(x, str) for x in reasons):
+        raise r.fail(f"{path}.reasons", "a list of strings", reasons)
+    works = r.boolean(d["works"], f"{path}.works")
+    if works and reasons:
+        raise r.fail(f"{path}.works", "false when there are reasons it fails", works)
+    return SensorCheck(d["estimator"], r.number(d["spectral_radius"], f"{path}.spectral_radius", nullable=True), works,
+                       tuple(reasons), _sim(r, d["sim"], f"{path}.sim"))
+
+
+def _filter(r: _Reader, raw: Any, path: str, states: tuple[str, ...], inputs: tuple[str, ...]) -> Filter:
+    d = r.table(raw, path, ("states", "inputs", "M", "G", "error_std", "spectral_radius"), "part of a filter")
+    for key, want in (("states", states), ("inputs", inputs)):
+        if d[key] != list(want):
+            raise r.fail(f"{path}.{key}", repr(list(want)), d[key])
+    n, m = len(states), len(inputs)
+    rho = r.number(d["spectral_radius"], f"{path}.spectral_radius")
+    if not 0 <= rho < 1:
+        raise r.fail(f"{path}.spectral_radius", "a value in [0, 1): a filter whose error dies out", rho)
+    return Filter(states, inputs, r.matrix(d["M"], f"{path}.M", n, n), r.matrix(d["G"], f"{path}.G", n, m),
+                  r.vector(d["error_std"], f"{path}.error_std", n), rho)
+
+
+def _estimator(r: _Reader, doc: dict, T: float) -> Estimator:
+    settings = EstimatorSettings(**r.block(doc, "estimator", ESTIMATOR))
+    d = r.table(doc["estimator"], "estimator", ("calibration_log2", "noise", "balance", "steering"), "part of the estimator block")
+    log2 = settings.calibration_log2(T)
+    if d["calibration_log2"] != log2:
+        raise r.fail("estimator.calibration_log2", f"{log2}, ceil(log2(calibration_time / T))", d["calibration_log2"])
+    if log2 > CALIBRATION_LOG2_MAX:
+        raise r.fail("estimator.calibration_time", f"at most 2^{CALIBRATION_LOG2_MAX} periods (T = {T:g} s)",
+                     settings.calibration_time)
+    noise = r.table(d["noise"], "estimator.noise")
+    noise = {k: r.number(v, f"estimator.noise.{k}") for k, v in noise.items()}
+    kalman = settings.kind == "kalman"
+    filters = []
+    for key, states, inputs in (("balance", BALANCE_FILTER_STATES, BALANCE_FILTER_INPUTS),
+                                ("steering", STEERING_FILTER_STATES, STEERING_FILTER_INPUTS)):
+        if kalman:
+            filters.append(_filter(r, d[key], f"estimator.{key}", states, inputs))
+        elif d[key] is not None:
+            raise r.fail(f"estimator.{key}", "null: the complementary filter has no designed matrices", d[key])
+        else:
+            filters.append(None)
+    return Estimator(settings, log2, FrozenMap(noise), *filters)
 
 
 def _reject_constant(name: str):
@@ -855,7 +1040,7 @@ def _reject_constant(name: str):
 
 
 TOP_KEYS = ("schema", "generator", "robot", "T", "convention", "plant", "actuator", "envelope", "firmware", "safety",
-            "sensors", "model", "controllers", "failed")
+            "sensors", "estimator", "model", "controllers", "failed")
 
 
 def parse_gains(text: str, source: str = "<string>") -> Gains:
@@ -897,6 +1082,7 @@ def parse_gains(text: str, source: str = "<string>") -> Gains:
     for key, message in safety_problems(envelope, safety):
         raise GainsFileError(f"{source}: safety.{key}: {message}")
     sensors = Sensors(**r.block(doc, "sensors", SENSORS))
+    estimator = _estimator(r, doc, T)
     md = r.table(doc["model"], "model", ("source",) + tuple(Model.SHAPES), "a model matrix")
     if md["source"] not in ("derived", "printed"):
         raise r.fail("model.source", "'derived' or 'printed'", md["source"])
@@ -908,7 +1094,7 @@ def parse_gains(text: str, source: str = "<string>") -> Gains:
         r.text(why, f"failed.{name}")
     convention = r.table(doc["convention"], "convention")
     return Gains(r.text(doc["generator"], "generator"), robot, T, FrozenMap(convention), plant, actuator, envelope,
-                 firmware, safety, sensors, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
+                 firmware, safety, sensors, estimator, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
 
 
 def load_gains(path: str | Path) -> Gains:

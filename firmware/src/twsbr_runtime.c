@@ -8,9 +8,14 @@
  *   standalone  step on every timer tick from the HAL's own sensors through the
  *               estimator and drive the motors; the link carries telemetry only.
  *
+ * Sensors: raw readings (a HIL raw sample, or the HAL's own in standalone) first feed the
+ * boot calibration (twsbr_calib.c: the robot held still), then the estimator, which starts
+ * from it; the estimator is told the duties the motors got each period.
+ *
  * Safety: motors (or commanded duties) are zero unless armed; arming needs a
- * fresh sample and |psi| below TWSBR_ARM_MAX_PITCH_Q (an arm payload other than
- * 0 or 1 is refused); |psi| beyond TWSBR_TIP_OVER_Q cuts the motors and disarms;
+ * fresh sample, a completed calibration when the state comes from sensors, and
+ * |psi| below TWSBR_ARM_MAX_PITCH_Q (an arm payload other than 0 or 1 is
+ * refused); |psi| beyond TWSBR_TIP_OVER_Q cuts the motors and disarms;
  * TWSBR_LINK_TIMEOUT periods without a sample in a HIL mode cut the motors and
  * disarm (link loss).  Every fault is latched until the next accepted arm command.
  *
@@ -44,6 +49,7 @@ static uint8_t status_bits(const twsbr_rt_t *rt)
     } else if (rt->mode == TWSBR_MODE_STANDALONE) {
         s |= TWSBR_STATUS_MODE_STANDALONE;
     }
+    s |= rt->cal.done ? TWSBR_STATUS_CALIBRATED : 0u;
     return (uint8_t)(s | (rt->fresh ? TWSBR_STATUS_STATE_FRESH : 0u));
 }
 
@@ -88,10 +94,23 @@ static void step(twsbr_rt_t *rt)
     if (!rt->armed) {
         out.duty_l = out.duty_r = 0;
     }
+    twsbr_est_applied(&rt->est, out.duty_l, out.duty_r);
     /* duties in Q(TWSBR_DUTY_FRAC): the HAL dithers the PWM inside the period so that
      * the motors see the law's value, not the nearest of 256 steps */
     hal_motors(rt->mode == TWSBR_MODE_STANDALONE ? out.duty_l : 0, rt->mode == TWSBR_MODE_STANDALONE ? out.duty_r : 0);
     report(rt, out.duty_l, out.duty_r, out.sigma, out.flags);
+}
+
+/* raw readings -> rt->x: the calibration until it completes (the state stays zero: the
+ * robot cannot be armed), then the estimator */
+static void sense(twsbr_rt_t *rt, const twsbr_raw_t *raw)
+{
+    if (rt->cal.done) {
+        twsbr_est_update(&rt->est, raw, &rt->x);
+    } else if (twsbr_cal_feed(&rt->cal, raw)) {
+        twsbr_est_start(&rt->est, raw, rt->cal.gyro_mean, rt->cal.acc_mean);
+    }
+    rt->sensed = 1;
 }
 
 static void sample_complete(twsbr_rt_t *rt, uint8_t seq)
@@ -138,12 +157,19 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             rt->x.dpsi = m->u.state_b.dpsi;
             rt->x.phi = m->u.state_b.phi;
             rt->x.dphi = m->u.state_b.dphi;
+            rt->sensed = 0;
             sample_complete(rt, m->seq);
         }
         break;
     case TWSBR_MSG_RAW_B:
         if (follows && rt->pend_id == TWSBR_MSG_RAW_A && rt->mode != TWSBR_MODE_STANDALONE) {
-            twsbr_est_update(&rt->est, rt->pend[0], rt->pend[1], rt->pend[2], m->u.raw_b.acc_x, m->u.raw_b.acc_z, &rt->x);
+            twsbr_raw_t raw;
+            raw.enc_l = rt->pend[0];
+            raw.enc_r = rt->pend[1];
+            raw.gyro_y = rt->pend[2];
+            raw.acc_x = m->u.raw_b.acc_x;
+            raw.acc_z = m->u.raw_b.acc_z;
+            sense(rt, &raw);
             sample_complete(rt, m->seq);
         }
         break;
@@ -155,7 +181,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
     case TWSBR_MSG_ARM:
         if (m->u.arm.arm == 0u) {
             disarm(rt, 0);
-        } else if (m->u.arm.arm == 1u && rt->fresh && rt->x.psi <= TWSBR_ARM_MAX_PITCH_Q
+        } else if (m->u.arm.arm == 1u && rt->fresh && (!rt->sensed || rt->cal.done) && rt->x.psi <= TWSBR_ARM_MAX_PITCH_Q
                    && rt->x.psi >= (int16_t)-TWSBR_ARM_MAX_PITCH_Q) {
             rt->faults = 0;
             rt->armed = 1;
@@ -168,7 +194,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             disarm(rt, 0);
             rt->mode = m->u.mode.mode;
             rt->fresh = 0;
-            twsbr_est_init(&rt->est);
+            twsbr_cal_init(&rt->cal); /* a new session calibrates afresh */
         }
         break;
     case TWSBR_MSG_ADVANCE:
@@ -187,9 +213,9 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
 void twsbr_rt_tick(twsbr_rt_t *rt)
 {
     if (rt->mode == TWSBR_MODE_STANDALONE) {
-        int16_t el, er, g, ax, az;
-        hal_sensors(&el, &er, &g, &ax, &az);
-        twsbr_est_update(&rt->est, el, er, g, ax, az, &rt->x);
+        twsbr_raw_t raw;
+        hal_sensors(&raw.enc_l, &raw.enc_r, &raw.gyro_y, &raw.acc_x, &raw.acc_z);
+        sense(rt, &raw);
         rt->fresh = 1;
         step(rt);
         return;
@@ -219,7 +245,7 @@ void twsbr_rt_init(twsbr_rt_t *rt)
 {
     memset(rt, 0, sizeof *rt);
     twsbr_parser_init(&rt->rx);
-    twsbr_est_init(&rt->est);
+    twsbr_cal_init(&rt->cal);
     rt->mode = TWSBR_MODE_LOCKSTEP;
     rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
 }

@@ -12,17 +12,20 @@
 #include <stdint.h>
 
 #include "twsbr_ctrl.h"
-#include "twsbr_estimator.h"
+#include "twsbr_calib.h"
+#include "twsbr_est.h"
 #include "twsbr_proto.h"
 
 typedef struct {
     twsbr_parser_t rx;
     twsbr_est_t est;
+    twsbr_cal_t cal; /* the boot calibration; the estimator runs once it is done */
     twsbr_state_q_t x;
     twsbr_ref_q_t r;
     int16_t pend[3]; /* first half of a sample (state_a or raw_a) */
     uint8_t pend_id, pend_seq, have_pend;
     uint8_t mode, armed, faults, fresh;
+    uint8_t sensed; /* the last sample was raw readings (the state is the estimator's) */
     uint8_t tx_seq, ack;
     uint8_t stale; /* periods without a sample: the link's periods in lockstep, the timer's otherwise */
     uint16_t beat; /* timer periods to the next heartbeat while no sample arrives */

@@ -1,0 +1,25 @@
+/* twsbr_calib.h - the boot calibration: gyro bias and pitch, averaged while the robot is still. */
+#ifndef TWSBR_CALIB_H
+#define TWSBR_CALIB_H
+
+#include <stdint.h>
+
+#include "twsbr_est.h"
+
+typedef struct {
+    int32_t gyro_sum, acc_sum;      /* over the readings since the last (re)start */
+    int16_t gyro_lo, gyro_hi;       /* their range */
+    int16_t acc_lo, acc_hi;
+    int16_t enc_l, enc_r;           /* the counters at the start: any tick is motion */
+    uint16_t n;                     /* readings averaged so far */
+    int16_t gyro_mean, acc_mean;    /* the result, once n = 2^TWSBR_CAL_LOG2 */
+    uint8_t done;
+} twsbr_cal_t;
+
+void twsbr_cal_init(twsbr_cal_t *c);
+
+/* One reading.  Returns 1 on the reading that completes the calibration (and on every one
+ * after); a reading that moved restarts it from that reading. */
+uint8_t twsbr_cal_feed(twsbr_cal_t *c, const twsbr_raw_t *r);
+
+#endif /* TWSBR_CALIB_H */

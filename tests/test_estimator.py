@@ -1,0 +1,290 @@
+"""The estimator in the loop (issue 13): designed from the model, exact in fixed point within
+its proven bound, calibrated at boot, and what sensor-mode verdicts and runs rest on."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twsbr.cli import main
+from twsbr.codegen.build import build_host_program
+from twsbr.codegen.estimator import ExactKalman
+from twsbr.codegen.gains import gains_of
+from twsbr.codegen.observer import balance_measurements, noise_model, standard_form
+from twsbr.codegen.pipeline import synthesize
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.codegen.verify import loop_through_estimator, local_gain
+from twsbr.errors import VerificationError
+from twsbr.hil.metrics import score
+from twsbr.hil.session import firmware_controller, firmware_run, reference_run
+from twsbr.plant.model import linear_model
+from twsbr.plant.robot import load_robot, parse_robot
+from twsbr.plant.scenario import load_scenario
+from twsbr.qformat import STATE
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = ROOT / "scenarios"
+EVAL = ROOT / "tests/c/est_eval.c"
+ROBOTS = ("paper", "hoverboard", "heavy")
+N_PERIODS = 100_000
+
+
+@pytest.fixture(scope="module")
+def robots(paper_gains, hoverboard_gains):
+    heavy = gains_of(synthesize(load_robot(ROOT / "robots/heavy.toml")))
+    return {"paper": paper_gains, "hoverboard": hoverboard_gains, "heavy": heavy}
+
+
+# --------------------------------------------------------------------------
+# The design
+# --------------------------------------------------------------------------
+def test_the_filter_is_unbiased_and_reaches_its_own_error_covariance(paper_robot, paper_gains):
+    """On the linear ZOH model with the noise the design assumed (the robot held up by a law on
+    the estimate; the filter knows the commanded input, not the unmodelled one added to it):
+    from a wrong start (pitch off by 0.05 rad, the gyro bias unknown) the estimate converges,
+    and in steady state each state's error has the standard deviation the Riccati solution
+    predicts."""
+    g = paper_gains
+    model = linear_model(g.plant, g.T, "derived")
+    M, N, L = standard_form(g.estimator.balance)
+    C, D = balance_measurements(g.plant, model)
+    noise = noise_model(paper_robot)
+    K = local_gain(g.controller("dlqr").law)[0]
+    rng = np.random.default_rng(5)
+    n = 40_000
+    x = np.zeros(4)
+    b = 0.03  # rad/s
+    xh = np.array([0.0, 0.05, 0.0, 0.0, 0.0])
+    u_prev, errs = 0.0, []
+    sig = np.array([noise["theta_enc"], noise["gyro"], noise["acc_x"]])
+    for k in range(n):
+        y = C @ x + D[:, 0] * u_prev + np.array([0.0, b, 0.0]) + sig * rng.standard_normal(3)
+        xh = M @ xh + N[:, 0] * u_prev + L @ y
+        errs.append(np.append(xh[:4] - x, xh[4] - b))
+        u = float(-K @ xh[:4])  # commanded: the filter's N u[k-1] knows it
+        x = model.A1d @ x + model.b1d[:, 0] * (u + noise["input"] * rng.standard_normal())  # plus the unmodelled input
+        b += noise["gyro_bias_walk"] * rng.standard_normal()
+        u_prev = u
+    e = np.array(errs)
+    assert np.all(np.abs(e[1000:1100, 1]) < 0.01)  # converged from the 0.05 rad error
+    steady = e[2000:]
+    assert np.all(np.abs(steady.mean(axis=0)) < 3 * steady.std(axis=0) / math.sqrt(len(steady) / 200) + 1e-9)
+    ratio = steady.std(axis=0) / np.array(g.estimator.balance.error_std)
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_loop_through_the_kalman_filter_has_the_laws_and_the_filters_eigenvalues(robots, name):
+    """Separation: the sampled loop of plant, estimator and law has exactly the eigenvalues of
+    Ad - bd K and of the filter's M (and the held input's 0), so the sensor-mode spectral
+    radius ``synth`` reports is that of the slower of the two."""
+    g = robots[name]
+    model = linear_model(g.plant, g.T, "derived")
+    C, D = balance_measurements(g.plant, model)
+    c = g.controller(g.firmware.balance)
+    K = local_gain(c.law)
+    form = standard_form(g.estimator.balance)
+    ev = np.linalg.eigvals(loop_through_estimator(model.A1d, model.b1d, C, D, form, K))
+    want = np.concatenate([np.linalg.eigvals(model.A1d - model.b1d @ K), np.linalg.eigvals(form[0]), [0.0]])
+    assert np.allclose(np.sort_complex(np.round(ev, 9)), np.sort_complex(np.round(want, 9)), atol=1e-6)
+    assert c.sensor.spectral_radius == pytest.approx(max(abs(want)), rel=1e-9)
+
+
+# --------------------------------------------------------------------------
+# Fixed point: C against the exact reference
+# --------------------------------------------------------------------------
+def _sequence(fp, rng) -> np.ndarray:
+    """10^5 periods in thirds: a robot near upright, anything in range, extremes held; a restart
+    from a random calibration every 5000 periods."""
+    c = fp.estimator.counters
+    dq = fp.duty_limit * 2**fp.duty_frac
+    recs, enc = [], [0, 0]
+    for k in range(N_PERIODS):
+        if k % 5000 == 0:
+            gm, am = (int(v) for v in rng.integers(-32768, 32768, 2)) if k % 10000 else (
+                int(rng.integers(-300, 300)), int(rng.integers(-2000, 2000)))
+            recs.append([0, enc[0], enc[1], 0, 0, 0, gm, am])
+        mode = (k // 1000) % 3
+        if mode == 0:
+            enc = [e + int(rng.integers(-5, 6)) for e in enc]
+            gy, ax = int(np.clip(rng.normal(0, 500), -32768, 32767)), int(np.clip(rng.normal(0, 2000), -32768, 32767))
+        elif mode == 1:
+            enc = [e + int(rng.integers(-c.step_lim, c.step_lim + 1)) for e in enc]
+            gy, ax = (int(v) for v in rng.integers(-32768, 32768, 2))
+        else:
+            s = 1 if (k // 250) % 2 else -1
+            enc = [enc[0] + s * c.step_lim, enc[1] - s * c.step_lim]
+            gy, ax = (32767, -32768) if s > 0 else (-32768, 32767)
+        enc = [((e + 32768) & 0xFFFF) - 32768 for e in enc]
+        dl, dr = (int(v) for v in rng.integers(-dq, dq + 1, 2))
+        recs.append([1, enc[0], enc[1], gy, ax, int(rng.integers(-32768, 32768)), dl, dr])
+    return np.array(recs, dtype=np.int16)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_estimators_c_matches_its_exact_reference_within_its_stated_bound(robots, name, tmp_path):
+    """10^5 periods under ASan + UBSan (any report aborts): every output within the bound the
+    generator proved (and wrote into twsbr_est.c) of the same filter in exact arithmetic."""
+    g = robots[name]
+    fp = quantise(g, g.pair())
+    gen = render(g, fp, tmp_path / "gen").dir
+    exe = build_host_program(gen, [EVAL], tmp_path / "est_eval", sanitize=True)
+    recs = _sequence(fp, np.random.default_rng(ROBOTS.index(name)))
+    proc = subprocess.run([str(exe)], input=recs.tobytes(), capture_output=True)
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr.decode()[-2000:]
+    got = np.frombuffer(proc.stdout, dtype=np.int16).reshape(-1, 6)
+    ref = ExactKalman(fp.estimator, fp.signals)
+    want = []
+    for r in recs.tolist():
+        raw = dict(zip(("enc_l", "enc_r", "gyro_y", "acc_x", "acc_z"), r[1:6]))
+        if r[0] == 0:
+            ref.start(raw, r[6], r[7])
+        else:
+            out = ref.period(raw, r[6], r[7])
+            want.append([out[n] for n in STATE])
+    err = np.abs(got - np.array(want)).max(axis=0)
+    bounds = np.array([ref.bounds[n] for n in STATE])
+    assert len(got) == N_PERIODS and np.all(err <= bounds), dict(zip(STATE, err))
+    assert np.all(bounds < 1.25)  # the filter is exact to about its output rounding
+    text = (gen / "twsbr_est.c").read_text()
+    assert all(f"{n} {ref.bounds[n]:.3g}" in text for n in STATE)  # the C states the bound it was tested against
+
+
+# --------------------------------------------------------------------------
+# Calibration and arming
+# --------------------------------------------------------------------------
+def _raw(enc=(0, 0), gyro=262, acc=1638):
+    return {"enc_l": enc[0], "enc_r": enc[1], "gyro_y": gyro, "acc_x": acc, "acc_z": 16300}
+
+
+def test_arming_waits_for_a_still_calibration(paper_gains):
+    """The in-process firmware refuses to arm while the robot moves (an encoder tick, or a gyro
+    swing beyond still_rate, restarts the calibration); after 2^k still readings it says
+    calibrated and arms, and its first estimate carries the calibrated bias and pitch."""
+    from twsbr.codegen.protocol import FAULTS, STATUS
+    from twsbr.hil.sil import SilController, SilLibrary
+
+    g = paper_gains
+    fp = quantise(g, g.pair())
+    gen = render(g, fp, ROOT / "build" / "test_estimator_gen").dir
+    sil = SilController(SilLibrary(gen), g, fp)
+    n = 1 << g.estimator.calibration_log2
+
+    def sample(raw):
+        rows = sil._exchange([("raw_a", [raw["enc_l"], raw["enc_r"], raw["gyro_y"]]), ("raw_b", [raw["acc_x"], raw["acc_z"]])])
+        return sil._answer(rows, "a held sample")[1]  # telemetry: id seq ack sigma status faults isr
+
+    sil._exchange([("mode", [0])])
+    for k in range(n):  # moving: a wheel creeps one tick every 10 periods
+        tel = sample(_raw(enc=(k // 10, 0)))
+    assert not tel[4] & STATUS["calibrated"]
+    sil._exchange([("arm", [1])])
+    assert sample(_raw(enc=(n, 0)))[5] & FAULTS["arm_refused"]
+    swing = 10 * g.sensors.gyro_lsb_per_rad_s * g.estimator.settings.still_rate
+    for k in range(n - 1):  # still, but for one gyro swing in the middle: starts again from it
+        tel = sample(_raw(enc=(n, 0), gyro=262 + (int(swing) if k == n // 2 else 0)))
+    assert not tel[4] & STATUS["calibrated"]
+    for _ in range(n):
+        tel = sample(_raw(enc=(n, 0)))
+    assert tel[4] & STATUS["calibrated"]
+    sil._exchange([("arm", [1])])
+    tel = sample(_raw(enc=(n, 0)))
+    assert tel[4] & STATUS["armed"] and not tel[5] & FAULTS["arm_refused"]
+
+
+def test_the_bias_state_tracks_a_drifting_gyro(paper_gains):
+    """A gyro whose bias drifts by 4 LSB/s (0.03 rad/s over a minute) after the boot
+    calibration: the Kalman filter's bias state follows and the robot stays upright; the
+    complementary filter, which only has the calibrated bias, leans by the drift times its
+    time constant."""
+    g = paper_gains
+    sc = dataclasses.replace(load_scenario(SCEN / "exp1_sensor.toml"), duration=60.0, gyro_drift=4.0, name="drift")
+    fp = quantise(g, g.pair())
+    gen = render(g, fp, ROOT / "build" / "test_estimator_gen").dir
+    with firmware_controller("sil", g, fp, gen, sc) as ctrl:
+        run = firmware_run(g, sc, ctrl)
+    last = run.x[-1000:, 1]
+    assert np.max(np.abs(last)) < 5e-3 and abs(last.mean()) < 1e-3
+    drift = 4.0 * 60 / g.sensors.gyro_lsb_per_rad_s  # rad/s of bias the calibration never saw
+    assert drift * g.sensors.filter_tau > 10 * abs(last.mean())  # what the baseline's pitch error would be
+
+
+# --------------------------------------------------------------------------
+# Sensor mode: the acceptance runs
+# --------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ROBOTS)
+def test_sensor_mode_balances_with_noise_and_bias_close_to_the_ideal_state(robots, name):
+    """Experiment 1 from raw readings (MPU-6050 noise, a 2 deg/s gyro bias, boot calibration)
+    through the firmware's own estimator, in-process: |psi| < 5e-3 rad over the last 5 s and
+    CWPEI at most 1.5 times that of the same pair on the ideal state."""
+    g = robots[name]
+    fp = quantise(g, g.pair())
+    gen = render(g, fp, ROOT / "build" / f"test_estimator_{name}").dir
+    out = {}
+    for sc in (load_scenario(SCEN / "exp1_sensor.toml"), load_scenario(SCEN / "exp1.toml")):
+        with firmware_controller("sil", g, fp, gen, sc) as ctrl:
+            run = firmware_run(g, sc, ctrl)
+        out[sc.mode] = (run, score(run, sc.n_pitch, sc.n_yaw, g.actuator.limit, rule=sc.cwpei_rule))
+    run, m = out["sensor"]
+    assert not run.diverged and np.max(np.abs(run.x[-501:, 1])) < 5e-3
+    assert m["CWPEI_percent"] <= 1.5 * out["ideal"][1]["CWPEI_percent"]
+
+
+# Why these tolerances: both loops read the same quantised encoders (theta moves in steps of
+# pi / cpr).  Near rest the robot rocks within a few ticks, and a difference far below a tick
+# (the law's and the estimator's roundings, 1e-4 rad of pitch as on the ideal state) decides
+# in which period a tick is read; from then on the two runs rock out of phase within that
+# band.  So they agree as closely as on the ideal state while the robot moves (the first half
+# second) and within the quantisation band after (measured on the three robots and four
+# scenarios: at most 2e-3 rad and 10 ticks; docs/sensors.md has the table).
+TRANSIENT_PSI = 5e-4  # rad over the first half second
+BAND_PSI = 4e-3  # rad over the run
+BAND_THETA_TICKS = 16  # encoder ticks of theta over the run
+
+
+def test_sensor_mode_hil_matches_the_double_precision_loop(paper_gains, tmp_path):
+    """The host build over a pty in sensor mode against the Python loop with the
+    double-precision calibration, estimator and law, on the same readings."""
+    g = paper_gains
+    sc = load_scenario(SCEN / "exp1_sensor.toml")
+    pair = g.pair()
+    fp = quantise(g, pair)
+    gen = render(g, fp, tmp_path / "gen").dir
+    with firmware_controller("host", g, fp, gen, sc) as ctrl:
+        run = firmware_run(g, sc, ctrl)
+    ref = reference_run(g, sc, pair)
+    d = np.abs(run.x - ref.x)
+    assert np.max(d[:51, 1]) < TRANSIENT_PSI
+    assert np.max(d[:, 1]) < BAND_PSI
+    assert np.max(d[:, 0]) < BAND_THETA_TICKS * math.pi / g.sensors.encoder_cpr
+
+
+# --------------------------------------------------------------------------
+# Refusal
+# --------------------------------------------------------------------------
+COARSE = (ROOT / "robots/paper.toml").read_text() + "\n[sensors]\nencoder_cpr = 16   # a hall sensor on a direct-drive wheel\n"
+
+
+def test_a_robot_whose_estimator_cannot_work_at_T_is_refused_naming_why(tmp_path, capsys):
+    """16 encoder counts a wheel revolution: the ideal-state loop works, but through the
+    estimator the robot rocks a tick wide and its pitch never settles; synth says so, the
+    pair is refused for rendering without --force, and --force still renders it."""
+    syn = synthesize(parse_robot(COARSE, "coarse.toml"), ["lmi_smc", "steering"])
+    g = gains_of(syn)
+    c = g.controller("lmi_smc")
+    assert c.stable_at_T and not c.sensor.works
+    assert any("in sensor mode |psi| did not stay below" in r for r in c.sensor.reasons)
+    with pytest.raises(VerificationError, match="sensor mode, through the kalman estimator"):
+        g.pair()
+    path = tmp_path / "gains.json"
+    path.write_bytes(g.canonical_bytes())
+    assert main(["render", "--gains", str(path), "-o", str(tmp_path / "gen")]) == 1
+    assert "in sensor mode" in capsys.readouterr().err
+    assert main(["render", "--gains", str(path), "-o", str(tmp_path / "gen"), "--force"]) == 0
+    assert (tmp_path / "gen" / "twsbr_est.c").is_file()
