@@ -3,7 +3,9 @@
 For every controller pair that works at T it renders the C, builds
 bench/avr_step_bench.c for the ATmega328P, runs it in our libsimavr harness
 (cycle-accurate; Timer1 at clk/1 read around the call) and reports the fixed-point
-and float cycles, their ratio, and the whole firmware's flash and RAM (avr-size).
+and float cycles of the law, their ratio, the estimator's period and the estimator
+and law together (what a standalone robot runs every period), and the whole HIL
+firmware's flash and RAM (avr-size).
 Writes bench/out/step_cycles.json and prints a table.
 
     python bench/bench_step.py [--gains build/gains.json]
@@ -34,7 +36,7 @@ def measure(doc, balance, steering, work: Path, runner: Path) -> dict:
     elf = build_avr_program(gen, [ROOT / "bench/avr_step_bench.c"], work / f"bench_{balance}_{steering}.elf")
     out = subprocess.run([str(runner), str(elf), "1"], capture_output=True, text=True, check=True).stdout
     res = {}
-    for variant, lo, hi in re.findall(r"(fixed|float) min (\d+) max (\d+)", out):
+    for variant, lo, hi in re.findall(r"^([a-z+]+) min (\d+) max (\d+)", out, re.M):
         res[variant] = {"min": int(lo), "max": int(hi)}
     img = build_avr_firmware(gen, work / f"fw_{balance}_{steering}")
     res["ratio"] = res["float"]["min"] / res["fixed"]["max"]
@@ -56,13 +58,16 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         _, runner = build_sim_tools(work / "sim")
-        print(f"{'balance':11s} {'steering':11s} {'fixed':>11s} {'float':>11s} {'ratio':>6s} {'flash':>6s} {'RAM':>4s}")
+        print(f"{'balance':11s} {'steering':11s} {'fixed':>11s} {'float':>11s} {'ratio':>6s} {'estimator':>11s} "
+              f"{'est+law':>11s} {'flash':>6s} {'RAM':>4s}")
         for b in balance:
             for s in steering:
                 r = measure(doc, b, s, work, runner)
                 results[f"{b}+{s}"] = r
+                e, el = r["estimator"], r["estimator+law"]
                 print(f"{b:11s} {s:11s} {r['fixed']['min']:5d}-{r['fixed']['max']:<5d} {r['float']['min']:5d}-{r['float']['max']:<5d} "
-                      f"{r['ratio']:6.1f} {r['firmware_flash']:6d} {r['firmware_ram']:4d}")
+                      f"{r['ratio']:6.1f} {e['min']:5d}-{e['max']:<5d} {el['min']:5d}-{el['max']:<5d} "
+                      f"{r['firmware_flash']:6d} {r['firmware_ram']:4d}")
     write_atomic(args.output, json.dumps({"robot": doc.robot.name, "cpu": "ATmega328P @ 16 MHz (simavr)", "results": results}, indent=2, sort_keys=True) + "\n")
     print(f"wrote {args.output}")
     return 0

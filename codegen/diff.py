@@ -226,15 +226,21 @@ def constants(header: str) -> dict[str, int]:
     return out
 
 
-_TABLE = re.compile(r"^static const u?int\d+_t (\w+)\[\d*\][^=]*=\s*\{([^}]*)\};", re.M | re.S)
+_TABLE = re.compile(r"^static const \w+ (\w+)\[\d*\][^=]*=\s*\{(.*?)\n\};", re.M | re.S)
+_PAIR = re.compile(r"\{\s*(-?\d+)\s*,\s*(-?\d+)\s*\}")
 
 
 def tables(source: str) -> dict[str, int]:
-    """The integer tables of a generated source (the estimator's constants), element by element:
-    ``name[i]`` -> value."""
+    """The integer tables of a generated source (the estimator's terms), element by element:
+    ``name[i]`` -> value, or ``name[i].at`` / ``name[i].q`` for a table of {offset, constant}."""
     out = {}
     for m in _TABLE.finditer(source):
         body = re.sub(r"/\*.*?\*/", "", m.group(2), flags=re.S)
+        pairs = _PAIR.findall(body)
+        if pairs:
+            for i, (at, q) in enumerate(pairs):
+                out[f"{m.group(1)}[{i}].at"], out[f"{m.group(1)}[{i}].q"] = int(at), int(q)
+            continue
         for i, item in enumerate(v for v in (x.strip() for x in body.split(",")) if v):
             out[f"{m.group(1)}[{i}]"] = int(item, 0)
     return out

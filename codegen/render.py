@@ -159,7 +159,7 @@ def _filter_context(f: QFilter, tag: str, var: str, v: str, name: str) -> dict:
     n = len(f.states)
     src_index = {f"hi{j}": j for j in range(n)} | {f"lo{j}": n + j for j in range(n)}
     src_index |= {inp.name: 2 * n + k for k, inp in enumerate(f.inputs)}
-    rows, counts, offset = [], [], 0
+    rows, offset = [], 0
     for i, row in enumerate(f.rows):
         groups: dict[int, list] = {g: [] for g in range(4)}
         for t in row.terms:
@@ -167,19 +167,22 @@ def _filter_context(f: QFilter, tag: str, var: str, v: str, name: str) -> dict:
             if t.source.startswith("hi"):
                 groups[t.group + 2].append((t.q, src_index["lo" + t.source[2:]]))
         terms = [t for g in range(4) for t in groups[g]]
+        spans, at = [], offset
+        for g in range(4):
+            if groups[g]:
+                spans.append({"shift": str(8 * g), "offset": str(at), "n": str(len(groups[g]))})
+            at += len(groups[g])
         rows.append({
             "state": row.state, "index": str(i), "a": str(row.shift), "bound": str(row.acc_bound),
-            "q": [str(q) for q, _ in terms], "src": [str(s) for _, s in terms],
-            "offset": str(offset), "count_offset": str(4 * i),
+            "terms": [f"{{{2 * src}, {q}}}" for q, src in terms], "groups": spans,
             "op": "rshift" if row.shift > 0 else ("shl" if row.shift < 0 else "add"), "amount": str(abs(row.shift)),
         })
-        counts += [str(len(groups[g])) for g in range(4)]
         offset += len(terms)
     states = [{"name": s, "q": str(h + STATE_GUARD), "bound": _f(b, 4), "unit": FILTER_UNITS[s]}
               for s, h, b in zip(f.states, f.hi_frac, f.state_bound)]
     sources = [f"hi({s})" for s in f.states] + [f"lo({s})" for s in f.states] + [inp.name for inp in f.inputs]
     return {"name": name, "tag": tag, "var": var, "v": v, "n": str(n), "rows": rows, "states": states,
-            "n_terms": str(offset), "counts": counts, "n_counts": str(len(counts)), "n_sources": str(len(sources)),
+            "n_terms": str(offset), "n_sources": str(len(sources)),
             "sources_doc": ", ".join(sources), "states_doc": ", ".join(f"{s['name']} Q{s['q']}" for s in states)}
 
 

@@ -35,8 +35,8 @@ static int16_t twsbr_add_sat(int16_t a, int16_t b, int16_t lim)
     return twsbr_sat_i32_i16((int32_t)a + b, lim);
 }
 
-/* round(x * m / 2^s), s >= 1 */
-static int32_t twsbr_scale(int16_t x, int16_t m, uint8_t s)
+/* round(x * m / 2^s), s >= 1 (inlined: the shift is a constant, not a loop) */
+TWSBR_INLINE int32_t twsbr_scale(int16_t x, int16_t m, uint8_t s)
 {
     return twsbr_rshift_round_q31(twsbr_mul_q(x, m), s);
 }
@@ -92,54 +92,46 @@ static int32_t twsbr_add_shl(int32_t z, int32_t acc, uint8_t k)
     return (u >= 0x80000000u) ? (int32_t)-(int32_t)(0xFFFFFFFFu - u) - 1 : (int32_t)u;
 }
 
-/* sum of n terms q[t] * v[src[t]] (the tables in flash on AVR) */
-static int32_t twsbr_dot(const int16_t *v, const int16_t *q, const uint8_t *src, uint8_t n)
+/* One term of a row: the constant q times the input at byte offset `at` of v[] (a byte
+ * offset, so that the loop adds it to the pointer as it is). */
+typedef struct {
+    uint8_t at;
+    int16_t q;
+} twsbr_term_t;
+
+/* sum of n >= 1 terms (the tables in flash on AVR) */
+static int32_t twsbr_dot(const int16_t *v, const twsbr_term_t *t, uint8_t n)
 {
+    const uint8_t *base = (const uint8_t *)v;
     int32_t acc = 0;
-    uint8_t t;
-    for (t = 0; t < n; ++t) {
-        acc = twsbr_mac_q(acc, v[TWSBR_ROM_U8(&src[t])], (int16_t)TWSBR_ROM_U16(&q[t]));
-    }
+    do {
+        const int16_t *x = (const int16_t *)(const void *)(base + TWSBR_ROM_U8(&t->at));
+        acc = twsbr_mac_q(acc, *x, (int16_t)TWSBR_ROM_U16((const uint16_t *)(const void *)&t->q));
+        ++t;
+    } while (--n);
     return acc;
 }
 
-/* One row's accumulator in Q(a): its four partial sums, in Q(a), Q(a + 8), Q(a + 16) and
- * Q(a + 24), the finer ones rounded into Q(a).  n[g] terms each, consecutive in the tables. */
-static int32_t twsbr_row(const int16_t *v, const int16_t *q, const uint8_t *src, const uint8_t *n)
-{
-    int32_t acc = twsbr_dot(v, q, src, n[0]);
-    uint8_t t = n[0];
-    acc += twsbr_rshift_round_q31(twsbr_dot(v, q + t, src + t, n[1]), 8u);
-    t = (uint8_t)(t + n[1]);
-    acc += twsbr_rshift_round_q31(twsbr_dot(v, q + t, src + t, n[2]), 16u);
-    t = (uint8_t)(t + n[2]);
-    return acc + twsbr_rshift_round_q31(twsbr_dot(v, q + t, src + t, n[3]), 24u);
-}
-
-/* balance filter: the inputs v[] are hi(theta_minus_enc), hi(psi), hi(dtheta), hi(dpsi), hi(gyro_bias), lo(theta_minus_enc), lo(psi), lo(dtheta), lo(dpsi), lo(gyro_bias), u_bal, step, gyro_y, acc_x */
-static const int16_t twsbr_bal_q[70] TWSBR_ROM = {
-    -974, 1155, -17591, 7746, 17916, 8925, -2435, -974, 1155, 20578, 30074, 7746, 17916, 8925, /* theta_minus_enc, a = -3, |acc| <= 78987456 */
-    -7474, -1197, 2542, -1349, 18215, 368, -18906, 1951, 2738, -7474, -1197, 2542, -1349, -18906, /* psi, a = 2, |acc| <= 431124699 */
-    -6165, 7196, -987, 15813, 7871, 15025, -2148, 1311, 1395, -6165, 7196, -987, 15813, 7871, /* dtheta, a = 1, |acc| <= 1320653064 */
-    -266, -16384, -8192, 649, 2235, -766, -10892, -229, 177, -266, -16384, -8192, -766, -10892, /* dpsi, a = -2, |acc| <= 888954959 */
-    5054, 809, -12318, 14909, 12832, 6303, -1714, -1720, -2492, 5054, 809, 14909, 12832, 6303, /* gyro_bias, a = 1, |acc| <= 200174643 */
-};
-static const uint8_t twsbr_bal_src[70] TWSBR_ROM = {
-    0, 2, 11, 1, 3, 4, 12, 5, 7, 10, 13, 6, 8, 9,
-    0, 2, 3, 4, 11, 12, 1, 10, 13, 5, 7, 8, 9, 6,
-    0, 1, 2, 3, 4, 11, 12, 10, 13, 5, 6, 7, 8, 9,
-    0, 3, 4, 11, 12, 1, 2, 10, 13, 5, 8, 9, 6, 7,
-    0, 2, 11, 1, 3, 4, 10, 12, 13, 5, 7, 6, 8, 9,
+/* balance filter: {byte offset in v[], constant} per term; v[] is hi(theta_minus_enc), hi(psi), hi(dtheta), hi(dpsi), hi(gyro_bias), lo(theta_minus_enc), lo(psi), lo(dtheta), lo(dpsi), lo(gyro_bias), u_bal, step, gyro_y, acc_x */
+static const twsbr_term_t twsbr_bal_terms[70] TWSBR_ROM = {
+    /* theta_minus_enc, a = -3, |acc| <= 78987456 */
+    {0, -974}, {4, 1155}, {22, -17591}, {2, 7746}, {6, 17916}, {8, 8925}, {24, -2435}, {10, -974}, {14, 1155}, {20, 20578}, {26, 30074}, {12, 7746}, {16, 17916}, {18, 8925},
+    /* psi, a = 2, |acc| <= 431124699 */
+    {0, -7474}, {4, -1197}, {6, 2542}, {8, -1349}, {22, 18215}, {24, 368}, {2, -18906}, {20, 1951}, {26, 2738}, {10, -7474}, {14, -1197}, {16, 2542}, {18, -1349}, {12, -18906},
+    /* dtheta, a = 1, |acc| <= 1320653064 */
+    {0, -6165}, {2, 7196}, {4, -987}, {6, 15813}, {8, 7871}, {22, 15025}, {24, -2148}, {20, 1311}, {26, 1395}, {10, -6165}, {12, 7196}, {14, -987}, {16, 15813}, {18, 7871},
+    /* dpsi, a = -2, |acc| <= 888954959 */
+    {0, -266}, {6, -16384}, {8, -8192}, {22, 649}, {24, 2235}, {2, -766}, {4, -10892}, {20, -229}, {26, 177}, {10, -266}, {16, -16384}, {18, -8192}, {12, -766}, {14, -10892},
+    /* gyro_bias, a = 1, |acc| <= 200174643 */
+    {0, 5054}, {4, 809}, {22, -12318}, {2, 14909}, {6, 12832}, {8, 6303}, {20, -1714}, {24, -1720}, {26, -2492}, {10, 5054}, {14, 809}, {12, 14909}, {16, 12832}, {18, 6303},
 };
 
-/* steering filter: the inputs v[] are hi(phi_minus_enc), hi(dphi), lo(phi_minus_enc), lo(dphi), u_str, dstep */
-static const int16_t twsbr_st_q[12] TWSBR_ROM = {
-    -206, -20934, 32330, 18507, -206, 32330, /* phi_minus_enc, a = -8, |acc| <= 13821257 */
-    -162, 200, 26497, -16058, -162, -16058, /* dphi, a = -8, |acc| <= 11518578 */
-};
-static const uint8_t twsbr_st_src[12] TWSBR_ROM = {
-    0, 5, 1, 4, 2, 3,
-    1, 4, 5, 0, 3, 2,
+/* steering filter: {byte offset in v[], constant} per term; v[] is hi(phi_minus_enc), hi(dphi), lo(phi_minus_enc), lo(dphi), u_str, dstep */
+static const twsbr_term_t twsbr_st_terms[12] TWSBR_ROM = {
+    /* phi_minus_enc, a = -8, |acc| <= 13821257 */
+    {0, -206}, {10, -20934}, {2, 32330}, {8, 18507}, {4, -206}, {6, 32330},
+    /* dphi, a = -8, |acc| <= 11518578 */
+    {2, -162}, {8, 200}, {10, 26497}, {0, -16058}, {6, -162}, {4, -16058},
 };
 
 void twsbr_est_start(twsbr_est_t *e, const twsbr_raw_t *r, int16_t gyro_mean, int16_t acc_mean)
@@ -170,8 +162,6 @@ void twsbr_est_update(twsbr_est_t *e, const twsbr_raw_t *r, twsbr_state_q_t *x)
     int16_t v[14], vs[6];
     int32_t acc;
     uint8_t i;
-    static const uint8_t bal_n[20] = { 3, 4, 4, 3, 6, 3, 4, 1, 7, 2, 5, 0, 5, 4, 3, 2, 3, 6, 2, 3 }; /* terms per row and accumulator */
-    static const uint8_t st_n[8] = { 2, 2, 1, 1, 3, 1, 1, 1 }; /* terms per row and accumulator */
     v[5 * 2] = e->u_bal;
     v[5 * 2 + 2] = r->gyro_y;
     v[5 * 2 + 3] = r->acc_x;
@@ -186,19 +176,46 @@ void twsbr_est_update(twsbr_est_t *e, const twsbr_raw_t *r, twsbr_state_q_t *x)
         vs[i] = twsbr_hi16(e->zs[i]);
         vs[2 + i] = twsbr_lo16(e->zs[i]);
     }
-    acc = twsbr_row(v, twsbr_bal_q + 0, twsbr_bal_src + 0, bal_n + 0); /* theta_minus_enc */
+    /* theta_minus_enc: its accumulators Q(a + 8 g), the finer ones rounded into Q(a) */
+    acc = twsbr_dot(v, twsbr_bal_terms + 0, 3u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 3, 4u), 8u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 7, 4u), 16u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 11, 3u), 24u);
     e->z[0] = twsbr_add_shl(e->z[0], acc, 3u);
-    acc = twsbr_row(v, twsbr_bal_q + 14, twsbr_bal_src + 14, bal_n + 4); /* psi */
+    /* psi: its accumulators Q(a + 8 g), the finer ones rounded into Q(a) */
+    acc = twsbr_dot(v, twsbr_bal_terms + 14, 6u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 20, 3u), 8u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 23, 4u), 16u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 27, 1u), 24u);
     e->z[1] += twsbr_rshift_round_q31(acc, 2u);
-    acc = twsbr_row(v, twsbr_bal_q + 28, twsbr_bal_src + 28, bal_n + 8); /* dtheta */
+    /* dtheta: its accumulators Q(a + 8 g), the finer ones rounded into Q(a) */
+    acc = twsbr_dot(v, twsbr_bal_terms + 28, 7u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 35, 2u), 8u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 37, 5u), 16u);
     e->z[2] += twsbr_rshift_round_q31(acc, 1u);
-    acc = twsbr_row(v, twsbr_bal_q + 42, twsbr_bal_src + 42, bal_n + 12); /* dpsi */
+    /* dpsi: its accumulators Q(a + 8 g), the finer ones rounded into Q(a) */
+    acc = twsbr_dot(v, twsbr_bal_terms + 42, 5u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 47, 4u), 8u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 51, 3u), 16u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 54, 2u), 24u);
     e->z[3] = twsbr_add_shl(e->z[3], acc, 2u);
-    acc = twsbr_row(v, twsbr_bal_q + 56, twsbr_bal_src + 56, bal_n + 16); /* gyro_bias */
+    /* gyro_bias: its accumulators Q(a + 8 g), the finer ones rounded into Q(a) */
+    acc = twsbr_dot(v, twsbr_bal_terms + 56, 3u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 59, 6u), 8u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 65, 2u), 16u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(v, twsbr_bal_terms + 67, 3u), 24u);
     e->z[4] += twsbr_rshift_round_q31(acc, 1u);
-    acc = twsbr_row(vs, twsbr_st_q + 0, twsbr_st_src + 0, st_n + 0); /* phi_minus_enc */
+    /* phi_minus_enc: its accumulators Q(a + 8 g), the finer ones rounded into Q(a) */
+    acc = twsbr_dot(vs, twsbr_st_terms + 0, 2u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(vs, twsbr_st_terms + 2, 2u), 8u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(vs, twsbr_st_terms + 4, 1u), 16u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(vs, twsbr_st_terms + 5, 1u), 24u);
     e->zs[0] = twsbr_add_shl(e->zs[0], acc, 8u);
-    acc = twsbr_row(vs, twsbr_st_q + 6, twsbr_st_src + 6, st_n + 4); /* dphi */
+    /* dphi: its accumulators Q(a + 8 g), the finer ones rounded into Q(a) */
+    acc = twsbr_dot(vs, twsbr_st_terms + 6, 3u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(vs, twsbr_st_terms + 9, 1u), 8u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(vs, twsbr_st_terms + 10, 1u), 16u);
+    acc += twsbr_rshift_round_q31(twsbr_dot(vs, twsbr_st_terms + 11, 1u), 24u);
     e->zs[1] = twsbr_add_shl(e->zs[1], acc, 8u);
     x->theta = twsbr_sat_i32_i16(twsbr_scale(e->sum, (int16_t)19965, 14u) + twsbr_rshift_round_q31(e->z[0], 17u), TWSBR_LIM_THETA);
     x->psi = twsbr_sat_i32_i16(twsbr_rshift_round_q31(e->z[1], 12u), TWSBR_LIM_PSI);
