@@ -121,6 +121,8 @@ def _sequence(fp, rng) -> np.ndarray:
             s = 1 if (k // 250) % 2 else -1
             enc = [enc[0] + s * c.step_lim, enc[1] - s * c.step_lim]
             gy, ax = (32767, -32768) if s > 0 else (-32768, 32767)
+        if k % 97 == 0:  # both wheels half a counter turn at once: each difference is -2^15
+            enc = [e + 32768 for e in enc]
         enc = [((e + 32768) & 0xFFFF) - 32768 for e in enc]
         dl, dr = (int(v) for v in rng.integers(-dq, dq + 1, 2))
         recs.append([1, enc[0], enc[1], gy, ax, int(rng.integers(-32768, 32768)), dl, dr])

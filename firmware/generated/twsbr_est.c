@@ -49,7 +49,7 @@ static void twsbr_est_count(twsbr_est_t *e, const twsbr_raw_t *r, int16_t *step,
     e->prev_l = r->enc_l;
     e->prev_r = r->enc_r;
     *step = twsbr_add_sat(dl, dr, TWSBR_EST_STEP_LIM);
-    *dstep = twsbr_add_sat(dr, (int16_t)-dl, TWSBR_EST_DSTEP_LIM);
+    *dstep = twsbr_sat_i32_i16((int32_t)dr - dl, TWSBR_EST_DSTEP_LIM); /* in int32: -dl need not fit int16 */
     e->sum = twsbr_add_sat(e->sum, *step, TWSBR_EST_SUM_LIM);
     e->dif = twsbr_add_sat(e->dif, *dstep, TWSBR_EST_DIF_LIM);
 }
