@@ -234,6 +234,16 @@ def _estimator_context(gains: Gains, fp: FixedPoint) -> dict:
     return ctx
 
 
+def regenerate_hint(gains: Gains) -> str:
+    """The command that regenerates these files for this robot: for a bundled robot file
+    (the same bytes), `make firmware` naming it; for another, synth on it and render."""
+    bundled = resources.data_dir("robots") / gains.robot.file
+    if bundled.is_file() and hashlib.sha256(bundled.read_bytes()).hexdigest() == gains.robot.sha256:
+        return f"`make firmware ROBOT=robots/{gains.robot.file}`"
+    return (f"`twsbr synth --robot PATH/{gains.robot.file} -o gains.json` then "
+            f"`twsbr render --gains gains.json -o DIR`")
+
+
 def selection_bytes(gains: Gains, balance: str, steering: str | None) -> bytes:
     """The canonical inputs of a render: gains.json bytes plus the controller selection."""
     sel = json.dumps({"balance": balance, "steering": steering, "gains_sha256": gains.sha256}, sort_keys=True)
@@ -262,6 +272,7 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
     psi = fp.signals["psi"]
     ctx = {
         "version": __version__,
+        "regenerate": regenerate_hint(gains),
         "inputs_sha256": inputs_sha,
         "gains_sha256": gains.sha256,
         "robot": gains.robot.name,

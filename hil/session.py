@@ -200,7 +200,7 @@ def hil_session(
         "controller": pair.balance.name,
         "steering": pair.steering.name if pair.steering else None,
         "target": target,
-        "transport": transport,
+        "transport": run.transport,  # what the run went over (in-process for sil), not the option
         "mode": sc.mode,
         "timing": "realtime" if realtime else "lockstep",
         "wall_time_s": run.wall_time,

@@ -209,6 +209,19 @@ def test_regeneration_is_byte_identical_and_committed_files_are_current(paper_ga
     assert check_generated(ROOT / "robots/paper.toml", ROOT / "firmware/generated") == []
 
 
+def test_the_regeneration_hint_names_this_robots_command(paper_gains):
+    """The header says how to regenerate the files for the robot they came from: `make
+    firmware` with the bundled file only when it is that file, byte for byte."""
+    header = render_files(paper_gains, _fp(paper_gains, "lmi_smc", "steering"))["twsbr_params.h"]
+    assert "Regenerate with `make firmware ROBOT=robots/paper.toml`" in header
+    text = (ROOT / "robots/paper.toml").read_text().replace("M = 0.703", "M = 0.71")
+    for name in ("paper.toml", "my_robot.toml"):  # the paper's name but other bytes, and another robot
+        mine = gains_of(synthesize(parse_robot(text, f"/home/me/{name}"), ["lmi_smc", "steering"]))
+        header = render_files(mine, _fp(mine, "lmi_smc", "steering"))["twsbr_params.h"]
+        assert "make firmware" not in header
+        assert f"`twsbr synth --robot PATH/{name} -o gains.json` then `twsbr render --gains gains.json -o DIR`" in header
+
+
 def test_stale_generated_files_are_detected(tmp_path):
     gen = tmp_path / "gen"
     gen.mkdir()

@@ -39,7 +39,8 @@ def test_wheel_installs_and_runs_the_main_job(tmp_path):
     for data in ("twsbr/templates/twsbr_ctrl_q.c.j2", "twsbr/templates/reproduction/README.md.j2",
                  "twsbr/firmware/src/twsbr_runtime.c", "twsbr/firmware/hal/avr/hal_avr.c", "twsbr/firmware/include/twsbr_q.h",
                  "twsbr/firmware/hal/cortexm/lm3s6965.ld", "twsbr/firmware/sil/twsbr_sil.c", "twsbr/robots/paper.toml",
-                 "twsbr/scenarios/exp1.toml",
+                 "twsbr/scenarios/exp1.toml", "twsbr/scenarios/exp1_sensor.toml", "twsbr/robots/heavy.toml",
+                 "twsbr/templates/twsbr_est.c.j2", "twsbr/firmware/src/twsbr_calib.c",
                  "twsbr/plant/loop.py", "twsbr/hil/session.py", "twsbr/codegen/render.py"):
         assert data in names, f"{data} is not in the wheel"
 
@@ -60,10 +61,14 @@ def test_wheel_installs_and_runs_the_main_job(tmp_path):
     clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     proc = subprocess.run([str(env / "bin" / "twsbr"), "run", "-o", "out"], capture_output=True, text=True, cwd=work, env=clean)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.splitlines()  # a summary: a few lines per stage, the tables in files
+    assert len(lines) < 40 and max(map(len, lines)) < 100, proc.stdout
+    assert (work / "out/synth.txt").is_file() and (work / "out/audit.txt").is_file()
     ours = tmp_path / "repo-run"
     subprocess.run([sys.executable, "-m", "twsbr.cli", "run", "--robot", str(ROOT / "robots/paper.toml"), "-o", str(ours)],
                    check=True, capture_output=True, cwd=ROOT)
     assert (work / "out/gains.json").read_bytes() == (ours / "gains.json").read_bytes()
     assert _metrics(work / "out") == _metrics(ours)
-    for made in ("audit.json", "firmware/twsbr_ctrl_q.c", "fw/twsbr_fw_avr.hex", "fw/twsbr_fw_cm3.elf", "hil/exp1/balance.png"):
+    for made in ("audit.json", "firmware/twsbr_ctrl_q.c", "firmware/twsbr_est.c", "fw/twsbr_fw_avr.hex", "fw/twsbr_fw_cm3.elf",
+                 "hil/exp1/balance.png", "hil/exp1_sensor/metrics.json"):
         assert (work / "out" / made).is_file(), made

@@ -98,12 +98,14 @@ class MainJob:
     host: Path
     avr: object
     arm: object
-    session: object
+    session: object  # experiment 1 on the ideal state
+    sensor_session: object  # experiment 1 from raw readings through the firmware's estimator
 
 
 def main_job(robot_path: str | Path | None = None, build_dir: str | Path = "build") -> MainJob:
     """The main job: synthesis, audit, fixed-point C of the default pair, builds for the host,
-    the ATmega328P and a Cortex-M3, experiment 1 through the host build, scores and plots.
+    the ATmega328P and a Cortex-M3, experiment 1 through the host build on the ideal state
+    and from raw sensor readings (noise, gyro bias, the boot calibration), scores and plots.
 
     Raises
     ------
@@ -124,7 +126,8 @@ def main_job(robot_path: str | Path | None = None, build_dir: str | Path = "buil
     sources = render(gains, fp, out / "firmware")
     host, avr, arm = (build(sources, out / "fw", t) for t in ("host", "avr", "arm"))
     session = hil(gains, load_scenario(resources.scenario("exp1")), pair, out / "hil" / "exp1")
-    return MainJob(syn, gains, gains_path, rows, pair, fp, sources, host, avr, arm, session)
+    sensed = hil(gains, load_scenario(resources.scenario("exp1_sensor")), pair, out / "hil" / "exp1_sensor")
+    return MainJob(syn, gains, gains_path, rows, pair, fp, sources, host, avr, arm, session, sensed)
 
 
 def audit_json(rows) -> str:

@@ -28,7 +28,7 @@ EXIT_OK, EXIT_CHECK, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_GAINS = Path("build/gains.json")
 MAX_RUNS = 1_000_000  # runs of one sweep
 MAX_SECONDS = 3600.0  # s of plant time of one run (twsbr.plant.scenario.MAX_DURATION)
-WIDTH = 100  # columns of the text output
+WIDTH = 99  # columns of the summary lines: under 100
 
 
 class _Parser(argparse.ArgumentParser):
@@ -411,7 +411,8 @@ def cmd_run(args, out: Out) -> int:
         job = api.main_job(args.robot, dst)
         write_atomic(dst / "synth.txt", "\n".join(_synthesis_table(job.synthesis)) + "\n")
         write_atomic(dst / "audit.txt", format_audit(job.audit) + "\n")
-    syn, m = job.synthesis, job.session.metrics
+    syn, m, ms = job.synthesis, job.session.metrics, job.sensor_session.metrics
+    last5 = float(abs(job.sensor_session.run.x[-int(round(5.0 / syn.robot.T)) - 1:, 1]).max())
     agree = sum(r.agrees for r in job.audit)
     bal, st = job.pair.names
     settle = m["settling_time_psi"]
@@ -428,14 +429,18 @@ def cmd_run(args, out: Out) -> int:
         "        " + (f"|psi| < {m['psi_tol']:g} rad from {settle:.2f} s" if settle is not None else "|psi| never settled")
         + f"; vs the Python double-precision loop {m['versus_python_double']['max_abs_psi_diff']:.1e} rad",
         f"        wrote {', '.join(p.name for p in job.session.paths)} in {job.session.paths[0].parent}",
+        f"hil     exp1_sensor, from raw readings through the {job.gains.estimator.kind} estimator: {ms['outcome']}, "
+        f"CWPEI {ms['CWPEI_percent']:.2f} %",
+        f"        max |psi| over the last 5 s {last5:.1e} rad; in {job.sensor_session.paths[0].parent}",
     ):
         out.say(_fit(line))
     for line in _synthesis_table(syn):
         out.more(line)
     out.result({"gains": str(job.gains_path), "sha256": job.gains.sha256, "pair": list(job.pair.names),
                 "audit_agree": agree, "audit_rows": len(job.audit), "avr": {"flash": job.avr.flash, "ram": job.avr.ram},
-                "cortex_m3": {"flash": job.arm.flash, "ram": job.arm.ram}, "exp1": m})
-    return _verdict(m["outcome"], False, args.command)
+                "cortex_m3": {"flash": job.arm.flash, "ram": job.arm.ram}, "exp1": m, "exp1_sensor": ms})
+    worst = next((o for o in (m["outcome"], ms["outcome"]) if o != "balanced"), "balanced")
+    return _verdict(worst, False, args.command)
 
 
 def cmd_completion(args, out: Out) -> int:

@@ -4,7 +4,7 @@
  * Inputs sha256: 943cef9f98812c417a9d0c413de7cbc3f9f1b7846448f94736d51216002015a6
  *   = canonical gains.json (sha256 0d47a6e08c4e07590befc4cff6a27c59248cac58bc0b440d7d8420295c286469)
  *     of robot "paper" (paper.toml) + selection: balance lmi_smc, steering steering.
- * Regenerate with `make firmware`; change the robot file or the templates instead.
+ * Regenerate with `make firmware ROBOT=robots/paper.toml`; change the robot file or the templates instead.
  */
 #ifndef TWSBR_CTRL_H
 #define TWSBR_CTRL_H
