@@ -9,7 +9,10 @@ GEN    := firmware/generated
 
 PORT   ?= /dev/ttyACM0
 
-.PHONY: setup run synth audit firmware check-generated pil target-report flash bench test clean
+FUZZ_SECONDS ?= 600
+FUZZ_MERGE   ?=
+
+.PHONY: setup run synth audit firmware check-generated pil target-report flash bench test fuzz clean
 
 setup: $(VENV)/.twsbr-installed
 $(VENV)/.twsbr-installed: pyproject.toml tools/bootstrap.sh
@@ -49,6 +52,9 @@ bench: setup                    ## benchmarks (not tests): AVR cycles per step i
 
 test: setup                     ## the test suite
 	$(PY) -m pytest -q
+
+fuzz: setup                     ## each libFuzzer target FUZZ_SECONDS (600) s; FUZZ_MERGE=1 merges new inputs into the corpus
+	$(PY) tools/fuzz.py run --seconds $(FUZZ_SECONDS) $(if $(filter 1,$(FUZZ_MERGE)),--merge)
 
 clean:
 	rm -rf $(BUILD)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import platform
 import re
 import shutil
 import subprocess
@@ -32,6 +33,9 @@ FIRMWARE = resources.firmware()
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wshadow"]
 HOST_EXTRA = ["-Wconversion", "-Wno-sign-conversion"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+# libFuzzer targets (tests/fuzz/): clang, whose libFuzzer comes with its sanitizer runtimes
+FUZZ_CC = "clang-14"
+FUZZ_FLAGS = ["-O1", "-fsanitize=fuzzer", *SANITIZE]
 AVR_MCU = "atmega328p"
 AVR_F_CPU = 16_000_000
 # -mrelax: the linker turns call/jmp into rcall/rjmp where in reach (2 bytes and 1 cycle less each)
@@ -84,8 +88,8 @@ def run(cmd: list[str], what: str) -> str:
     return proc.stdout
 
 
-def _includes(gen_dir: Path) -> list[str]:
-    return [f"-I{gen_dir}", f"-I{FIRMWARE / 'include'}", f"-I{FIRMWARE / 'src'}"]
+def _includes(gen_dir: Path, firmware: Path = FIRMWARE) -> list[str]:
+    return [f"-I{gen_dir}", f"-I{firmware / 'include'}", f"-I{firmware / 'src'}"]
 
 
 def _check_generated(gen_dir: Path) -> None:
@@ -125,6 +129,31 @@ def build_host_program(gen_dir: Path, sources: list, out: Path, sanitize: bool =
            *_includes(gen_dir)]
     cmd += [str(s) for s in srcs] + [str(s) for s in sources] + ["-lm", "-o", str(out)]
     run(cmd, f"host build of {out.name}")
+    return out
+
+
+def build_fuzz_target(gen_dir: Path, sources: list, out: Path, defines: tuple[str, ...] = (),
+                      firmware: Path = FIRMWARE) -> Path:
+    """A libFuzzer target: ``sources`` (a harness and the firmware sources it drives) built with
+    clang, libFuzzer, ASan and UBSan under the strict flags.  ``firmware`` is the tree whose
+    headers are used (a scratch copy, to check that a harness catches a planted bug).
+
+    Raises
+    ------
+    BuildError
+        If clang or its fuzzer runtime is not installed (names the Debian package).
+    """
+    gen_dir = Path(gen_dir)
+    _check_generated(gen_dir)
+    cc = tool(FUZZ_CC)
+    runtime = Path(run([cc, "--print-runtime-dir"], f"{FUZZ_CC} --print-runtime-dir").strip())
+    if not (runtime / f"libclang_rt.fuzzer-{platform.machine()}.a").is_file():
+        raise BuildError(f"{FUZZ_CC} has no libFuzzer runtime in {runtime}: install the Debian package libclang-rt-14-dev "
+                         "(tools/bootstrap.sh does)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [cc, *STRICT, *HOST_EXTRA, *FUZZ_FLAGS, *(f"-D{d}" for d in defines), *_includes(gen_dir, Path(firmware)),
+           *map(str, sources), "-o", str(out)]
+    run(cmd, f"fuzz target {out.name}")
     return out
 
 

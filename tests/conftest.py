@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from twsbr.codegen.gains import gains_of
 from twsbr.codegen.pipeline import synthesize
@@ -12,6 +13,11 @@ from twsbr.plant.robot import load_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = ROOT / "robots"
+
+# hypothesis: the same examples on every run, a bounded number of them, and nothing timed
+settings.register_profile("twsbr", derandomize=True, max_examples=300, database=None, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("twsbr")
 
 
 @pytest.fixture(scope="session")

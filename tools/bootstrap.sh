@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # Install everything twsbr needs on a fresh Debian/Ubuntu machine: the AVR, ARM and
-# simavr toolchains from apt (when missing) and the Python package into .venv/.
+# simavr toolchains and clang for the fuzz targets from apt (when missing) and the Python
+# package into .venv/.
 # Safe to run again: it only installs what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# the fuzz targets (tests/fuzz/): clang-14; libclang-rt-14-dev has the libFuzzer, ASan and UBSan
+# runtimes -fsanitize=fuzzer links (libfuzzer-14-dev is not needed: it only ships a standalone
+# libFuzzer.a); llvm puts llvm-symbolizer on the PATH for the sanitizers' stack traces
 APT_PACKAGES=(gcc make gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1
-              libelf-dev avrdude gcc-arm-none-eabi libnewlib-arm-none-eabi)
+              libelf-dev avrdude gcc-arm-none-eabi libnewlib-arm-none-eabi
+              clang-14 libclang-rt-14-dev llvm)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

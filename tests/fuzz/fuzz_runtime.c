@@ -1,0 +1,351 @@
+/*
+ * fuzz_runtime.c - libFuzzer target: the firmware runtime (twsbr_runtime.c with the
+ * fixed-point law and the estimator) driven by arbitrary events.
+ *
+ * Input: records, each starting with a kind byte k; k % 10 selects:
+ *   0     a timer tick: 10 more bytes, the raw sensors hal_sensors() returns during it
+ *         (enc_l, enc_r, gyro_y, acc_x, acc_z, int16 little-endian);
+ *   1..9  a message of the host side (fuzz_ids[]): 7 more bytes, the seq as the difference
+ *         to the previous message's seq (any seq; 1 is the next), then 6 payload bytes
+ *         (int16 fields little-endian in schema order; a u8 field is the first byte).
+ * A record cut short by the end of the input is dropped.  Messages go straight to
+ * twsbr_rt_message(), as if the parser had accepted them (any seq, any order).
+ *
+ * The harness keeps a model of what the rules of twsbr_runtime.c's header comment and
+ * docs/protocol.md say, never of the code: the mode (of the last valid mode message), the
+ * latest sample (a state_b or raw_b that follows its first half with the next seq outside
+ * standalone, or a standalone tick) and its pitch (from state_a, or the estimate the
+ * firmware made of raw readings), the periods without a sample since (advance periods in
+ * lockstep, ticks in real time), and the latched faults.  Asserted after every event:
+ *  - a command's duties are zero if the firmware was disarmed before the event, is
+ *    disarmed after it, or reports itself disarmed in the telemetry that follows;
+ *  - |duty| <= TWSBR_DUTY_LIMIT_Q, in commands and at the motors; the motors run only
+ *    armed and standalone (in the HIL modes the plant is simulated), and are off while
+ *    disarmed;
+ *  - after a step (a command) on a sample with |psi| > TWSBR_TIP_OVER_Q the firmware is
+ *    disarmed and the step's duties are zero; lockstep answers every sample with a command
+ *    acking its seq, standalone steps on every tick;
+ *  - arming succeeds only on arm = 1 with a sample fewer than TWSBR_LINK_TIMEOUT periods
+ *    old and |psi| <= TWSBR_ARM_MAX_PITCH_Q; arm = 0 and a valid mode message disarm;
+ *  - link loss is reported only after TWSBR_LINK_TIMEOUT periods without a sample, and
+ *    the firmware is never armed in a HIL mode after that many;
+ *  - a fault bit (but saturated, which is not latched) set in the firmware or reported
+ *    stays set, in the firmware and in every report, until an arm that may succeed does.
+ */
+#include <string.h>
+
+#include "fuzz.h"
+#include "twsbr_hal.h"
+#include "twsbr_params.h"
+#include "twsbr_runtime.h"
+
+#define FUZZ_OUTBOX 16u
+#define FUZZ_TICK_LEN 11u
+#define FUZZ_MSG_LEN 8u
+
+/* the host messages in the order of codegen/protocol.py's SCHEMA (tools/fuzz.py writes the seeds so) */
+static const uint8_t fuzz_ids[] = {TWSBR_MSG_STATE_A, TWSBR_MSG_STATE_B, TWSBR_MSG_RAW_A, TWSBR_MSG_RAW_B, TWSBR_MSG_REFERENCE,
+                                   TWSBR_MSG_ARM, TWSBR_MSG_MODE, TWSBR_MSG_HEARTBEAT_HOST, TWSBR_MSG_ADVANCE};
+#define FUZZ_KINDS (1u + sizeof fuzz_ids)
+
+typedef struct {
+    uint8_t mode;
+    uint8_t have_sample;
+    int16_t psi;    /* of the latest sample */
+    uint32_t stale; /* periods without a sample since it */
+    uint8_t have_prev, prev_id, prev_seq;
+    int16_t prev_psi; /* of the previous message, if it was state_a */
+    uint8_t faults;   /* latched */
+} fuzz_model_t;
+
+typedef struct {
+    uint8_t is_msg, id, seq, arg; /* arg: the first payload byte */
+    uint8_t sample;               /* the event completed a sample */
+    uint8_t armed_before, latched_before;
+} fuzz_event_t;
+
+static twsbr_rt_t fuzz_rt;
+static fuzz_model_t fuzz_model;
+static twsbr_msg_t fuzz_out[FUZZ_OUTBOX];
+static uint8_t fuzz_n_out;
+static uint8_t fuzz_armed_before;
+static int16_t fuzz_sensor[5];
+static int16_t fuzz_motor[2];
+
+static int32_t fuzz_abs(int16_t v)
+{
+    return v < 0 ? -(int32_t)v : (int32_t)v;
+}
+
+void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m)
+{
+    FUZZ_CHECK(rt == &fuzz_rt, "messages are sent for the runtime instance that makes them");
+    FUZZ_CHECK(fuzz_n_out < FUZZ_OUTBOX, "a bounded number of messages per event");
+    fuzz_out[fuzz_n_out++] = *m;
+}
+
+/* the HAL: no hardware; the motors are checked when driven, the sensors come from the input */
+void hal_init(int argc, char **argv)
+{
+    (void)argc;
+    (void)argv;
+}
+
+uint8_t hal_tick(void)
+{
+    return 0;
+}
+
+void hal_idle(void)
+{
+}
+
+uint16_t hal_cycles_now(void)
+{
+    return 0;
+}
+
+uint16_t hal_cycles_since(uint16_t start)
+{
+    (void)start;
+    return 0;
+}
+
+uint16_t hal_isr_cycles_max(void)
+{
+    return 0;
+}
+
+int16_t hal_link_read(void)
+{
+    return -1;
+}
+
+void hal_link_write(const uint8_t *p, uint8_t n)
+{
+    (void)p;
+    (void)n;
+}
+
+void hal_motors(int16_t duty_l, int16_t duty_r)
+{
+    FUZZ_CHECK(fuzz_abs(duty_l) <= TWSBR_DUTY_LIMIT_Q && fuzz_abs(duty_r) <= TWSBR_DUTY_LIMIT_Q,
+               "|motor duty| <= TWSBR_DUTY_LIMIT_Q");
+    if (duty_l != 0 || duty_r != 0) {
+        FUZZ_CHECK(fuzz_armed_before && fuzz_rt.armed, "the motors run only while armed");
+        FUZZ_CHECK(fuzz_model.mode == TWSBR_MODE_STANDALONE, "the motors run only standalone");
+    }
+    fuzz_motor[0] = duty_l;
+    fuzz_motor[1] = duty_r;
+}
+
+void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x, int16_t *acc_z)
+{
+    *enc_l = fuzz_sensor[0];
+    *enc_r = fuzz_sensor[1];
+    *gyro_y = fuzz_sensor[2];
+    *acc_x = fuzz_sensor[3];
+    *acc_z = fuzz_sensor[4];
+}
+
+static void fuzz_sample(int16_t psi)
+{
+    fuzz_model.have_sample = 1;
+    fuzz_model.psi = psi;
+    fuzz_model.stale = 0;
+}
+
+static void fuzz_tick(fuzz_event_t *e, const uint8_t *p)
+{
+    unsigned k;
+    for (k = 0; k < 5u; ++k) {
+        fuzz_sensor[k] = (int16_t)fuzz_rd16(&p[2u * k]);
+    }
+    twsbr_rt_tick(&fuzz_rt);
+    if (fuzz_model.mode == TWSBR_MODE_STANDALONE) {
+        e->sample = 1;
+        fuzz_sample(fuzz_rt.x.psi); /* the firmware's estimate from this tick's sensors */
+    } else if (fuzz_model.mode == TWSBR_MODE_REALTIME) {
+        ++fuzz_model.stale;
+    }
+}
+
+static void fuzz_message(fuzz_event_t *e, const uint8_t *p)
+{
+    fuzz_model_t *md = &fuzz_model;
+    twsbr_msg_t m;
+    const int16_t a = (int16_t)fuzz_rd16(p), b = (int16_t)fuzz_rd16(p + 2), c = (int16_t)fuzz_rd16(p + 4);
+    const uint8_t follows = md->have_prev && (uint8_t)(md->prev_seq + 1u) == e->seq;
+    memset(&m, 0, sizeof m);
+    m.id = e->id;
+    m.seq = e->seq;
+    switch (e->id) {
+    case TWSBR_MSG_STATE_A:
+        m.u.state_a.theta = a;
+        m.u.state_a.psi = b;
+        m.u.state_a.dtheta = c;
+        break;
+    case TWSBR_MSG_STATE_B:
+        m.u.state_b.dpsi = a;
+        m.u.state_b.phi = b;
+        m.u.state_b.dphi = c;
+        break;
+    case TWSBR_MSG_RAW_A:
+        m.u.raw_a.enc_l = a;
+        m.u.raw_a.enc_r = b;
+        m.u.raw_a.gyro_y = c;
+        break;
+    case TWSBR_MSG_RAW_B:
+        m.u.raw_b.acc_x = a;
+        m.u.raw_b.acc_z = b;
+        break;
+    case TWSBR_MSG_REFERENCE:
+        m.u.reference.phi_r = a;
+        m.u.reference.dphi_r = b;
+        m.u.reference.ddphi_r = c;
+        break;
+    case TWSBR_MSG_ARM:
+        m.u.arm.arm = e->arg;
+        break;
+    case TWSBR_MSG_MODE:
+        m.u.mode.mode = e->arg;
+        break;
+    case TWSBR_MSG_HEARTBEAT_HOST:
+        m.u.heartbeat_host.status = e->arg;
+        break;
+    default: /* TWSBR_MSG_ADVANCE */
+        m.u.advance.periods = e->arg;
+        break;
+    }
+    twsbr_rt_message(&fuzz_rt, &m);
+    if (follows && md->mode != TWSBR_MODE_STANDALONE) {
+        if (e->id == TWSBR_MSG_STATE_B && md->prev_id == TWSBR_MSG_STATE_A) {
+            e->sample = 1;
+            fuzz_sample(md->prev_psi);
+        } else if (e->id == TWSBR_MSG_RAW_B && md->prev_id == TWSBR_MSG_RAW_A) {
+            e->sample = 1;
+            fuzz_sample(fuzz_rt.x.psi); /* the firmware's estimate from the raw readings */
+        }
+    }
+    if (e->id == TWSBR_MSG_ADVANCE && md->mode == TWSBR_MODE_LOCKSTEP) {
+        md->stale += e->arg;
+    }
+    if (e->id == TWSBR_MSG_MODE && e->arg <= TWSBR_MODE_STANDALONE) {
+        md->mode = e->arg;
+    }
+    md->have_prev = 1;
+    md->prev_id = e->id;
+    md->prev_seq = e->seq;
+    md->prev_psi = b;
+}
+
+static void fuzz_check_event(const fuzz_event_t *e)
+{
+    const fuzz_model_t *md = &fuzz_model;
+    const twsbr_rt_t *rt = &fuzz_rt;
+    const uint8_t fresh = md->have_sample && md->stale < TWSBR_LINK_TIMEOUT;
+    const uint8_t tipped = md->have_sample && fuzz_abs(md->psi) > TWSBR_TIP_OVER_Q;
+    const uint8_t arm1 = e->is_msg && e->id == TWSBR_MSG_ARM && e->arg == 1u;
+    const uint8_t may_arm = arm1 && fresh && fuzz_abs(md->psi) <= TWSBR_ARM_MAX_PITCH_Q;
+    const uint8_t cleared_ok = may_arm && rt->armed;
+    uint8_t commands = 0, acked = 0, reported = 0, k;
+    for (k = 0; k < fuzz_n_out; ++k) {
+        const twsbr_msg_t *o = &fuzz_out[k];
+        uint8_t faults;
+        if (o->id == TWSBR_MSG_COMMAND) {
+            const uint8_t says_disarmed = (uint8_t)(k + 1u < fuzz_n_out && fuzz_out[k + 1u].id == TWSBR_MSG_TELEMETRY
+                                                    && !(fuzz_out[k + 1u].u.telemetry.status & TWSBR_STATUS_ARMED));
+            const uint8_t zero = o->u.command.duty_l == 0 && o->u.command.duty_r == 0;
+            ++commands;
+            acked = (uint8_t)(acked || o->u.command.ack == e->seq);
+            FUZZ_CHECK(fuzz_abs(o->u.command.duty_l) <= TWSBR_DUTY_LIMIT_Q
+                           && fuzz_abs(o->u.command.duty_r) <= TWSBR_DUTY_LIMIT_Q,
+                       "|command duty| <= TWSBR_DUTY_LIMIT_Q");
+            FUZZ_CHECK(zero || e->armed_before, "a command's duties are zero if disarmed before the event");
+            FUZZ_CHECK(zero || rt->armed, "a command's duties are zero if disarmed after the event");
+            FUZZ_CHECK(zero || !says_disarmed, "a command's duties are zero if its telemetry says disarmed");
+            FUZZ_CHECK(zero || !tipped, "a step on a sample beyond the tip-over limit has zero duties");
+            continue;
+        }
+        if (o->id == TWSBR_MSG_TELEMETRY) {
+            faults = (uint8_t)(o->u.telemetry.faults & ~TWSBR_FAULT_SATURATED);
+        } else if (o->id == TWSBR_MSG_HEARTBEAT_FW) {
+            faults = o->u.heartbeat_fw.faults;
+        } else {
+            continue;
+        }
+        FUZZ_CHECK(cleared_ok || (faults & e->latched_before) == e->latched_before,
+                   "every report carries the latched faults");
+        reported |= faults;
+    }
+    if (commands && tipped) {
+        FUZZ_CHECK(!rt->armed, "a step on a sample beyond the tip-over limit disarms");
+    }
+    if (e->sample && md->mode == TWSBR_MODE_LOCKSTEP) {
+        FUZZ_CHECK(acked, "lockstep answers every sample with a command acking its seq");
+    }
+    if (e->sample && md->mode == TWSBR_MODE_STANDALONE) {
+        FUZZ_CHECK(commands != 0u, "standalone steps on every tick");
+    }
+    if (!e->armed_before && rt->armed) {
+        FUZZ_CHECK(arm1, "only arm = 1 arms");
+        FUZZ_CHECK(fresh, "arming needs a sample fewer than TWSBR_LINK_TIMEOUT periods old");
+        FUZZ_CHECK(fuzz_abs(md->psi) <= TWSBR_ARM_MAX_PITCH_Q, "arming needs |psi| <= TWSBR_ARM_MAX_PITCH_Q");
+    }
+    if (e->is_msg && e->id == TWSBR_MSG_ARM && e->arg == 0u) {
+        FUZZ_CHECK(!rt->armed, "arm = 0 disarms");
+    }
+    if (e->is_msg && e->id == TWSBR_MSG_MODE && e->arg <= TWSBR_MODE_STANDALONE) {
+        FUZZ_CHECK(!rt->armed, "a mode message disarms");
+    }
+    if (!rt->armed) {
+        FUZZ_CHECK(fuzz_motor[0] == 0 && fuzz_motor[1] == 0, "the motors are off while disarmed");
+    }
+    if ((uint8_t)((rt->faults | reported) & ~e->latched_before) & TWSBR_FAULT_LINK_LOSS) {
+        FUZZ_CHECK(md->stale >= TWSBR_LINK_TIMEOUT, "no link loss before TWSBR_LINK_TIMEOUT periods without a sample");
+    }
+    if (rt->armed && md->mode != TWSBR_MODE_STANDALONE) {
+        FUZZ_CHECK(md->stale < TWSBR_LINK_TIMEOUT, "TWSBR_LINK_TIMEOUT periods without a sample disarm");
+    }
+    FUZZ_CHECK(cleared_ok || (rt->faults & e->latched_before) == e->latched_before,
+               "a fault stays latched until an accepted arm");
+    fuzz_model.faults = cleared_ok ? rt->faults : (uint8_t)(e->latched_before | rt->faults | reported);
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    size_t i = 0;
+    uint8_t seq = 0;
+    twsbr_rt_init(&fuzz_rt);
+    memset(&fuzz_model, 0, sizeof fuzz_model);
+    fuzz_model.mode = TWSBR_MODE_LOCKSTEP;
+    fuzz_motor[0] = fuzz_motor[1] = 0;
+    while (i < size) {
+        const uint8_t kind = (uint8_t)(data[i] % FUZZ_KINDS);
+        fuzz_event_t e;
+        memset(&e, 0, sizeof e);
+        e.armed_before = fuzz_armed_before = fuzz_rt.armed;
+        e.latched_before = fuzz_model.faults;
+        fuzz_n_out = 0;
+        if (kind == 0u) {
+            if (i + FUZZ_TICK_LEN > size) {
+                break;
+            }
+            fuzz_tick(&e, &data[i + 1u]);
+            i += FUZZ_TICK_LEN;
+        } else {
+            if (i + FUZZ_MSG_LEN > size) {
+                break;
+            }
+            seq = (uint8_t)(seq + data[i + 1u]);
+            e.is_msg = 1;
+            e.id = fuzz_ids[kind - 1u];
+            e.seq = seq;
+            e.arg = data[i + 2u];
+            fuzz_message(&e, &data[i + 2u]);
+            i += FUZZ_MSG_LEN;
+        }
+        fuzz_check_event(&e);
+    }
+    return 0;
+}

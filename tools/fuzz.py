@@ -1,0 +1,279 @@
+"""Build and run the libFuzzer targets of tests/fuzz/ (docs/fuzzing.md).
+
+    python tools/fuzz.py run [--seconds S] [--merge] [TARGET ...]   # make fuzz
+    python tools/fuzz.py check [TARGET ...]   # the short run and the replay of tests/test_fuzz.py
+    python tools/fuzz.py seeds                # rewrite the seed corpus from the schema
+
+``run`` fuzzes each target for S seconds on a working copy of its corpus (build/fuzz/corpus/),
+crashes go to build/fuzz/crashes/, and ``--merge`` merges what adds coverage back into
+tests/fuzz/corpus/.  ``--firmware`` and ``--gen`` build against another tree, a scratch copy
+with a planted bug, to see a harness catch it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from twsbr.codegen.build import FIRMWARE, BuildError, build_fuzz_target
+from twsbr.codegen.protocol import SCHEMA
+
+ROOT = Path(__file__).resolve().parent.parent
+FUZZ = ROOT / "tests/fuzz"
+GEN = ROOT / "firmware/generated"
+BUILD = ROOT / "build/fuzz"
+
+
+@dataclass(frozen=True)
+class Target:
+    harness: str  # under tests/fuzz/
+    firmware: tuple[str, ...] = ()  # under firmware/
+    generated: tuple[str, ...] = ()  # under the generated directory
+    defines: tuple[str, ...] = ()
+    check_runs: int = 100_000  # executions of the test suite's short run (a few seconds here)
+
+
+TARGETS = {
+    # the firmware side's codec, with every message's encoder for the re-encoding checks
+    "fuzz_parser": Target("fuzz_parser.c", generated=("twsbr_proto.c",), defines=("TWSBR_PROTO_ALL",)),
+    "fuzz_can": Target("fuzz_can.c", generated=("twsbr_proto.c",), defines=("TWSBR_PROTO_ALL",), check_runs=200_000),
+    # the runtime as flashed: fixed-point law, estimator, serial link
+    "fuzz_runtime": Target("fuzz_runtime.c", ("src/twsbr_runtime.c", "src/twsbr_estimator.c", "src/twsbr_variant_fixed.c"),
+                           ("twsbr_ctrl_q.c", "twsbr_proto.c"), ("TWSBR_LINK_KIND=0",), check_runs=200_000),
+    # long holds of one reading: about a thousand inputs a second
+    "fuzz_estimator": Target("fuzz_estimator.c", ("src/twsbr_estimator.c",), check_runs=5_000),
+}
+
+
+def corpus_dir(name: str) -> Path:
+    return FUZZ / "corpus" / name
+
+
+def regressions_dir(name: str) -> Path:
+    """Minimised inputs of crashes found (and fixed): replayed by the tests."""
+    return FUZZ / "regressions" / name
+
+
+def _files(d: Path) -> list[Path]:
+    return sorted(p for p in d.iterdir() if p.is_file()) if d.is_dir() else []
+
+
+def corpus_files(name: str) -> list[Path]:
+    return _files(corpus_dir(name))
+
+
+def regression_files(name: str) -> list[Path]:
+    return _files(regressions_dir(name))
+
+
+def build(name: str, out_dir: Path, firmware: Path = FIRMWARE, gen: Path = GEN) -> Path:
+    """Build target ``name`` into ``out_dir`` (BuildError names a missing package)."""
+    t = TARGETS[name]
+    firmware, gen = Path(firmware), Path(gen)
+    sources = [FUZZ / t.harness, *(firmware / s for s in t.firmware), *(gen / s for s in t.generated)]
+    return build_fuzz_target(gen, sources, Path(out_dir) / name, t.defines, firmware)
+
+
+def short_run(binary: Path, name: str, work: Path) -> subprocess.CompletedProcess:
+    """The test suite's run: the committed corpus, then mutations from seed 1 up to the
+    target's ``check_runs`` executions.  New inputs go to ``work`` (libFuzzer writes into its
+    first corpus directory), never into the committed corpus."""
+    new = Path(work) / "new"
+    shutil.rmtree(work, ignore_errors=True)
+    new.mkdir(parents=True)
+    cmd = [str(binary), "-seed=1", f"-runs={TARGETS[name].check_runs}", f"-artifact_prefix={work}/", str(new),
+           str(corpus_dir(name))]
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+def explain(log: str) -> str:
+    """What a failed run says: the broken invariant or the sanitizer's report, and the input."""
+    keep = re.compile(r"invariant violated|runtime error:|ERROR: |SUMMARY: |Test unit written to|^Running: ")
+    return "\n".join(line for line in log.splitlines() if keep.search(line)) or log[-3000:]
+
+
+def replay(binary: Path, inputs: list[Path]) -> subprocess.CompletedProcess:
+    """Run the target once on each input."""
+    return subprocess.run([str(binary), *map(str, inputs)], capture_output=True, text=True)
+
+
+# --------------------------------------------------------------------------
+# make fuzz
+# --------------------------------------------------------------------------
+_STATUS = re.compile(r"^#(\d+)\s+\w+\s+cov: (\d+) ft: (\d+) corp: (\d+)/(\S+)", re.M)
+
+
+def _stat(log: str, key: str) -> str:
+    m = re.search(rf"^stat::{key}:\s+(\d+)", log, re.M)
+    return m.group(1) if m else "?"
+
+
+def fuzz(binary: Path, name: str, seconds: int, merge: bool) -> dict:
+    """Fuzz one target for ``seconds``; its figures, and the crash input if it found one."""
+    work, crashes = BUILD / "corpus" / name, BUILD / "crashes" / name
+    work.mkdir(parents=True, exist_ok=True)
+    crashes.mkdir(parents=True, exist_ok=True)
+    log_path = BUILD / f"{name}.log"
+    print(f"{name}: {seconds} s, log in {log_path.relative_to(ROOT)}", flush=True)
+    dirs = [work, corpus_dir(name)] + ([regressions_dir(name)] if regressions_dir(name).is_dir() else [])
+    cmd = [str(binary), f"-max_total_time={seconds}", "-print_final_stats=1", f"-artifact_prefix={crashes}/", *map(str, dirs)]
+    with open(log_path, "w") as log:
+        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT).returncode
+    text = log_path.read_text(errors="replace")
+    status = _STATUS.findall(text)
+    execs, cov, ft, units, size = status[-1] if status else ("?",) * 5
+    crash = re.findall(r"Test unit written to (\S+)", text)
+    if merge and rc == 0:
+        subprocess.run([str(binary), "-merge=1", str(corpus_dir(name)), str(work)], capture_output=True, check=True)
+    return {"target": name, "execs": execs if rc else _stat(text, "number_of_executed_units"),
+            "exec/s": _stat(text, "average_exec_per_sec"), "cov": cov, "ft": ft, "corpus": f"{units} ({size})",
+            "crash": crash[0] if crash else ("none" if rc == 0 else f"exit {rc}, see {log_path}")}
+
+
+# --------------------------------------------------------------------------
+# the seed corpus: valid frames of every message, the edge frames, event scripts
+# --------------------------------------------------------------------------
+def _seeds() -> dict[str, dict[str, bytes]]:
+    from twsbr.hil.protocol import encode, payload, to_can
+
+    host = [m for m in SCHEMA if m.direction == "host"]
+
+    def values(m, v):
+        return {f: {"u8": v & 0xFF, "u16": v & 0xFFFF, "i16": v}[t] for f, t in m.fields}
+
+    def serial(*frames, fix=True):
+        return bytes((1 if fix else 0,)) + b"".join(frames)
+
+    parser = {f"msg-{m.name}": serial(encode(m.name, 1, **values(m, 1234))) for m in SCHEMA}
+    parser.update({
+        "edge-zero-payloads": serial(*(encode(m.name, k + 1, **values(m, 0)) for k, m in enumerate(host))),
+        "edge-extreme-payloads": serial(*(encode(m.name, k + 1, **values(m, -1)) for k, m in enumerate(host))),
+        "edge-replay": serial(encode("arm", 5, arm=0), encode("arm", 5, arm=0)),
+        "edge-window": serial(encode("arm", 10, arm=0), encode("arm", 137, arm=0), encode("arm", 9, arm=0)),
+        "edge-hello": serial(encode("arm", 100, arm=0), encode("mode", 0, mode=0), encode("arm", 1, arm=0)),
+        "edge-truncated": serial(encode("arm", 1, arm=1)[:7] + b"\0", encode("arm", 2, arm=1)),
+        "edge-overlong": serial(b"\x55" * 20 + b"\0", encode("arm", 1, arm=1)),
+        "edge-delimiters": serial(b"\0\0\0", encode("arm", 1, arm=1), b"\0\0"),
+        "edge-bad-crc": serial(encode("arm", 1, arm=1)[:10] + b"\x7f\x7f\x4f\0", fix=False),
+    })
+
+    def rec(arb, data, dlc=None):
+        return struct.pack("<HB", arb, len(data) if dlc is None else dlc) + data.ljust(8, b"\0")[:8]
+
+    can = {f"msg-{m.name}": rec(*to_can(m.name, 1, **values(m, 1234))) for m in SCHEMA}
+    arm = to_can("arm", 1, arm=1)
+    can.update({
+        "edge-dlc": b"".join(rec(arm[0], arm[1], d) for d in (0, 1, 3, 8, 9, 255)) + rec(*arm),
+        "edge-ids": b"".join(rec(i, arm[1]) for i in (0x0FF, 0x100, 0x17F, 0x180, 0x7FF, 0xFFFF)),
+        "edge-replay": rec(*to_can("arm", 5, arm=0)) * 2,
+        "edge-window": b"".join(rec(*to_can("arm", s, arm=0)) for s in (10, 137, 9)),
+        "edge-hello": b"".join(rec(*to_can(n, s, **v)) for n, s, v in
+                               (("arm", 100, {"arm": 0}), ("mode", 0, {"mode": 0}), ("arm", 1, {"arm": 0}))),
+    })
+
+    kinds = {m.name: k + 1 for k, m in enumerate(host)}  # fuzz_runtime.c: kind 0 a tick, 1.. the host messages in order
+
+    def msg(name, **v):
+        return bytes((kinds[name], 1)) + payload(name, v).ljust(6, b"\0")
+
+    def tick(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384):
+        return b"\0" + struct.pack("<5h", enc_l, enc_r, gyro, acc_x, acc_z)
+
+    def state(psi=0, theta=0, dtheta=0, dpsi=0, phi=0, dphi=0):
+        return msg("state_a", theta=theta, psi=psi, dtheta=dtheta) + msg("state_b", dpsi=dpsi, phi=phi, dphi=dphi)
+
+    def raw(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384):
+        return msg("raw_a", enc_l=enc_l, enc_r=enc_r, gyro_y=gyro) + msg("raw_b", acc_x=acc_x, acc_z=acc_z)
+
+    hello = msg("mode", mode=0) + msg("reference", phi_r=0, dphi_r=0, ddphi_r=0)
+    runtime = {
+        "lockstep-balance": hello + state(500) + msg("arm", arm=1) + b"".join(
+            state(500 - 50 * k, theta=20 * k, dpsi=-300) for k in range(20)) + msg("arm", arm=0),
+        "lockstep-tip-over": hello + state() + msg("arm", arm=1) + b"".join(state(2000 * k) for k in range(14))
+        + msg("arm", arm=1) + state() + msg("arm", arm=1),
+        "lockstep-link-loss": hello + state() + msg("arm", arm=1) + msg("advance", periods=1) + state()
+        + msg("advance", periods=2) + msg("arm", arm=1) + state() + msg("arm", arm=1),
+        "lockstep-raw": hello + b"".join(raw(10 * k, 12 * k, 200, -100) for k in range(5)) + msg("arm", arm=1)
+        + b"".join(raw(10 * k, 12 * k, 200, -100) for k in range(5, 30)),
+        "realtime": msg("mode", mode=1) + state() + msg("arm", arm=1) + tick() + state(100) + tick() + tick() + tick()
+        + msg("heartbeat_host", status=0) + state() + msg("arm", arm=1) + tick(),
+        "standalone": msg("mode", mode=2) + tick() + msg("arm", arm=1) + b"".join(
+            tick(5 * k, 5 * k, 300, 2000) for k in range(20)) + b"".join(tick(0, 0, 32767, 16000) for _ in range(20))
+        + msg("arm", arm=1),
+        "arm-refused": hello + msg("arm", arm=1) + state(12000) + msg("arm", arm=1) + state() + msg("arm", arm=2)
+        + msg("arm", arm=1) + msg("mode", mode=3) + msg("mode", mode=1) + msg("arm", arm=1),
+        "pairs-broken": hello + msg("state_a", theta=0, psi=0, dtheta=0) + bytes((kinds["state_b"], 2)) + bytes(6)
+        + msg("raw_a", enc_l=0, enc_r=0, gyro_y=0) + msg("state_b", dpsi=0, phi=0, dphi=0)
+        + msg("state_a", theta=0, psi=0, dtheta=0) + tick() + msg("state_b", dpsi=0, phi=0, dphi=0)
+        + msg("mode", mode=2) + state(),
+    }
+
+    def reading(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384, hold=0):
+        return struct.pack("<5hB", enc_l, enc_r, gyro, acc_x, acc_z, hold)
+
+    estimator = {
+        "still": reading(hold=255),
+        "gyro-max-held": reading(gyro=32767, hold=255),
+        "gyro-min-acc-max-held": reading(gyro=-32768, acc_x=32767, hold=255),
+        "encoders-wrap": b"".join(reading((1000 * k) % 65536 - 32768, (-900 * k) % 65536 - 32768) for k in range(80)),
+        "encoders-equal": b"".join(reading(300 * k, 300 * k, 50, 100) for k in range(40)),
+        "encoders-opposite": b"".join(reading(200 * k, -200 * k, -50, -100) for k in range(40)),
+        "first-reading": reading(12345, -23456, 1000, -2000, 15000),
+    }
+    return {"fuzz_parser": parser, "fuzz_can": can, "fuzz_runtime": runtime, "fuzz_estimator": estimator}
+
+
+def write_seeds() -> None:
+    for name, seeds in _seeds().items():
+        d = corpus_dir(name)
+        d.mkdir(parents=True, exist_ok=True)
+        for stem, data in seeds.items():
+            (d / stem).write_bytes(data)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("command", choices=("run", "check", "seeds"))
+    ap.add_argument("targets", nargs="*", help=f"default: all of {', '.join(TARGETS)}")
+    ap.add_argument("--seconds", type=int, default=600, help="run: per target")
+    ap.add_argument("--merge", action="store_true", help="run: merge new inputs into tests/fuzz/corpus/")
+    ap.add_argument("--firmware", type=Path, default=FIRMWARE, help="firmware tree to build (default: this one)")
+    ap.add_argument("--gen", type=Path, default=GEN, help="generated sources to build (default: firmware/generated)")
+    args = ap.parse_args(argv)
+    if args.command == "seeds":
+        write_seeds()
+        return 0
+    names = args.targets or list(TARGETS)
+    unknown = sorted(set(names) - set(TARGETS))
+    if unknown:
+        ap.error(f"unknown target {', '.join(unknown)}; expected {', '.join(TARGETS)}")
+    try:
+        binaries = {n: build(n, BUILD / "bin", args.firmware, args.gen) for n in names}
+    except BuildError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    failed = False
+    for n in names:
+        if args.command == "check":
+            proc = short_run(binaries[n], n, BUILD / "check" / n)
+            again = replay(binaries[n], regression_files(n)) if regression_files(n) else None
+            ok = proc.returncode == 0 and (again is None or again.returncode == 0)
+            print(f"{n}: {'ok' if ok else 'FAILED'}")
+            if not ok:
+                print(explain(again.stderr if proc.returncode == 0 else proc.stderr), file=sys.stderr)
+        else:
+            r = fuzz(binaries[n], n, args.seconds, args.merge)
+            ok = r["crash"] == "none"
+            print("  ".join(f"{k} {v}" for k, v in r.items()), flush=True)
+        failed |= not ok
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
