@@ -81,7 +81,7 @@ void twsbr_est_update(twsbr_est_t *e, int16_t enc_l, int16_t enc_r, int16_t gyro
     e->prev_l = enc_l;
     e->prev_r = enc_r;
     step = twsbr_add_sat(dl, dr, TWSBR_EST_STEP_LIM);
-    dstep = twsbr_add_sat(dr, (int16_t)-dl, TWSBR_EST_DSTEP_LIM);
+    dstep = twsbr_sat((int32_t)dr - dl, TWSBR_EST_DSTEP_LIM); /* in int32: -dl does not fit int16 for dl = -2^15 */
     e->sum = twsbr_add_sat(e->sum, step, TWSBR_EST_SUM_LIM);
     e->dif = twsbr_add_sat(e->dif, dstep, TWSBR_EST_DIF_LIM);
     e->dtheta = twsbr_lowpass(e->dtheta, twsbr_scale(step, TWSBR_EST_DTHETA_M, TWSBR_EST_DTHETA_S), TWSBR_EST_RATE_B);
