@@ -180,8 +180,9 @@ def _filter_context(f: QFilter, tag: str, var: str, v: str, name: str) -> dict:
         offset += len(terms)
     states = [{"name": s, "q": str(h + STATE_GUARD), "bound": _f(b, 4), "unit": FILTER_UNITS[s]}
               for s, h, b in zip(f.states, f.hi_frac, f.state_bound)]
+    z_max = [f"{math.ceil(b * 2.0 ** (h + STATE_GUARD))}L" for h, b in zip(f.hi_frac, f.state_bound)]
     sources = [f"hi({s})" for s in f.states] + [f"lo({s})" for s in f.states] + [inp.name for inp in f.inputs]
-    return {"name": name, "tag": tag, "var": var, "v": v, "n": str(n), "rows": rows, "states": states,
+    return {"name": name, "tag": tag, "var": var, "v": v, "n": str(n), "rows": rows, "states": states, "z_max": z_max,
             "n_terms": str(offset), "n_sources": str(len(sources)),
             "sources_doc": ", ".join(sources), "states_doc": ", ".join(f"{s['name']} Q{s['q']}" for s in states)}
 

@@ -18,10 +18,6 @@
  * accumulated and clamped to the envelope's angles (21010 and 12413 ticks).
  * theta_enc = sum * 19965 / 2^14 (Q9), phi_enc = dif * 27036 / 2^15 (Q10).
  */
-#define TWSBR_EST_STEP_LIM ((int16_t)254)
-#define TWSBR_EST_DSTEP_LIM ((int16_t)126)
-#define TWSBR_EST_SUM_LIM ((int16_t)21010)
-#define TWSBR_EST_DIF_LIM ((int16_t)12413)
 
 /* wrapping difference of two int16 counters, as the int16 it is modulo 2^16 */
 static int16_t twsbr_count_delta(int16_t now, int16_t before)

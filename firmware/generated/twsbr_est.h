@@ -25,6 +25,15 @@
  * feeds forward.
  */
 
+#define TWSBR_EST_KALMAN 1
+/* proven bounds of the filters' int32 states (codegen/estimator.py), for checks and tests */
+#define TWSBR_EST_Z_MAX { 1567064279L, 1121362317L, 1329677989L, 1265662113L, 1945533275L }
+#define TWSBR_EST_ZS_MAX { 1670912975L, 1832395560L }
+#define TWSBR_EST_STEP_LIM ((int16_t)254) /* per-period ticks_l + ticks_r, clamped */
+#define TWSBR_EST_DSTEP_LIM ((int16_t)126) /* per-period ticks_r - ticks_l, clamped */
+#define TWSBR_EST_SUM_LIM ((int16_t)21010) /* ticks_l + ticks_r since the start, clamped */
+#define TWSBR_EST_DIF_LIM ((int16_t)12413) /* ticks_r - ticks_l since the start, clamped */
+
 /* One period's raw readings, as the HAL delivers them */
 typedef struct {
     int16_t enc_l, enc_r; /* encoder counters, wrapping */
