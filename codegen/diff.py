@@ -248,14 +248,16 @@ def tables(source: str) -> dict[str, int]:
 
 def firmware(gains: Gains) -> Firmware:
     """The constants a file's [firmware] pair renders to (forced like ``check-generated``: the
-    verdict is reported on its own): the ``#define``s of twsbr_params.h and the estimator's."""
+    verdict is reported on its own): the ``#define``s of twsbr_params.h and the estimator's files,
+    and the estimator's tables."""
     try:
         pair = gains.pair(force=True)
         files = render_files(gains, quantise(gains, pair))
     except TwsbrError as exc:
         return Firmware(None, {}, str(exc))
     est = files["twsbr_est.c"]
-    return Firmware(pair.names, {**constants(files["twsbr_params.h"]), **constants(est), **tables(est)}, None)
+    defines = {k: v for name in ("twsbr_params.h", "twsbr_est.h", "twsbr_est.c") for k, v in constants(files[name]).items()}
+    return Firmware(pair.names, {**defines, **tables(est)}, None)
 
 
 @dataclass(frozen=True)
