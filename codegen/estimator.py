@@ -36,6 +36,7 @@ the outputs (rounded to the law's Q-formats, clamped to the envelope) by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -175,7 +176,7 @@ class QFilter:
     error_bound: tuple[float, ...]  # proven |z_C - z_exact| (SI)
     outputs: tuple[QOutput, ...]
     spectral_radius: float  # of M_q
-    start: tuple[tuple[int, Scale] | None, ...]  # per state: the calibration mean it starts from (index into means)
+    start: tuple[Scale | None, ...] = ()  # per state: calibration mean -> its int32 start value (None: starts at 0)
 
     @property
     def macs(self) -> int:
@@ -273,7 +274,7 @@ def _realised(rows: list[QRow], n: int, inputs: tuple[QInput, ...]) -> tuple[np.
 
 
 def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray,
-                    outputs: dict[int, QSignal], start: tuple) -> QFilter:
+                    outputs: dict[int, QSignal]) -> QFilter:
     """Formats and constants of one filter, iterated until the bounds hold with the realised constants.
 
     Raises
@@ -313,7 +314,7 @@ def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: n
                                     f"{sig.name} in Q{sig.frac}")
         outs.append(QOutput(sig.name, i, shift, float(err[i] * 2.0**sig.frac + 0.5)))
     return QFilter(tag, f.states, tuple(h), inputs, tuple(rows), tuple(map(tuple, Mq)), tuple(map(tuple, Gq)),
-                   tuple(bound), tuple(err), tuple(outs), rho, start)
+                   tuple(bound), tuple(err), tuple(outs), rho)
 
 
 def _start_scale(name: str, gain: float) -> Scale:
@@ -373,12 +374,12 @@ def quantise_estimator(gains: Gains, signals: dict[str, QSignal], duty_frac: int
     )
     psi0_max, bias0_max = 32768 / sens.acc_lsb_per_g, 32768 / sens.gyro_lsb_per_rad_s
     bal = quantise_filter("bal", est.balance, b_inputs, np.array([0.0, psi0_max, 0.0, 0.0, bias0_max]),
-                          {0: signals["theta"], 1: signals["psi"], 2: signals["dtheta"], 3: signals["dpsi"]}, ())
-    st = quantise_filter("st", est.steering, s_inputs, np.zeros(2), {0: signals["phi"], 1: signals["dphi"]}, ())
+                          {0: signals["theta"], 1: signals["psi"], 2: signals["dtheta"], 3: signals["dpsi"]})
+    st = quantise_filter("st", est.steering, s_inputs, np.zeros(2), {0: signals["phi"], 1: signals["dphi"]})
     h = bal.hi_frac
-    start = (None, _start_scale("psi", 2.0 ** (h[1] + STATE_GUARD) / sens.acc_lsb_per_g), None, None,
-             _start_scale("gyro_bias", 2.0 ** (h[4] + STATE_GUARD) / sens.gyro_lsb_per_rad_s))
-    bal = QFilter(**{**bal.__dict__, "start": start})
+    bal = dataclasses.replace(bal, start=(None, _start_scale("psi", 2.0 ** (h[1] + STATE_GUARD) / sens.acc_lsb_per_g),
+                                          None, None,
+                                          _start_scale("gyro_bias", 2.0 ** (h[4] + STATE_GUARD) / sens.gyro_lsb_per_rad_s)))
     return QEstimator("kalman", cnt, est.calibration_log2, gyro_range, acc_range, bal, st, None)
 
 

@@ -501,6 +501,7 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
         "weights": " / ".join(str(w) for w in WEIGHTS),
         "rule": rule,
         "rules": list(RULES),
+        "estimator": "a steady-state Kalman filter, docs/sensors.md" if gains.estimator.kind == "kalman" else "complementary filter",
         "other_rule": next(k for k in RULES if k != rule),
         "facts": _assumption_facts(robot, gains),
         "gaps": gaps,

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from twsbr.contract import Actuator, Estimator, Gains, Law, Plant, Sensors
+from twsbr.contract import Estimator, Gains, Law, Sensors
 
 from .laws import balance_u1, sliding_variable, steering_u2
 from .loop import Command, Observation
