@@ -211,3 +211,20 @@ def test_an_output_directory_is_one_commands_at_a_time(tmp_path, capsys):
                    "--target", "sil", "--no-plot", "-o", str(tmp_path / "out")])
         assert rc == 2 and f"is being written by another twsbr (pid {os.getpid()})" in capsys.readouterr().err
     assert not list((tmp_path / "out").iterdir())  # nothing of the refused run, and the lock is gone
+
+
+def test_a_reader_that_stops_early_is_not_an_error(tmp_path, hoverboard_gains):
+    """`twsbr diff ... | head -1` with more output than a pipe holds: the pipe closes under the
+    command, which stops quietly."""
+    import subprocess
+    import sys
+
+    other = tmp_path / "hoverboard.json"
+    other.write_bytes(hoverboard_gains.canonical_bytes())
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "twsbr.cli", "diff", str(root / "firmware/generated/gains.json"), str(other),
+                             "--format", "json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    assert proc.stdout.read(100)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait() == 0 and "Traceback" not in err, err

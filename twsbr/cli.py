@@ -16,6 +16,7 @@ text.
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import sys
 import time
@@ -656,6 +657,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"twsbr {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader (`| head`) stopped reading: not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when Python flushes at exit
+        return EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover
