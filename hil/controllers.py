@@ -127,13 +127,22 @@ class LinkController:
         for k, frames in enumerate(first):
             if k:
                 self.link.send(frames)
-            if self.realtime:
-                expect(self.link, "command", f"the firmware on {self.target}, its calibration", 2 * self.T + 0.05)
+            if self.realtime:  # the firmware's next tick takes the sample; its telemetry may come first
+                self._next_command(f"the firmware on {self.target}, its calibration")
             else:
                 expect(self.link, "command", f"the firmware on {self.target}, sample {k} before the run")
                 expect(self.link, "telemetry", f"the firmware on {self.target}, sample {k} before the run")
         self.link.send([("arm", {"arm": 1})])
         self.cycle0 = self.link.cycle() if self.end_period else 0
+
+    def _next_command(self, what: str) -> Frame:
+        """Real time: the next command frame, whatever comes before it."""
+        while True:
+            got = self.link.receive(1, 2 * self.T + 0.05)
+            if not got:
+                raise LinkError(f"{what}: no command from the firmware for {2 * self.T + 0.05:.3f} s")
+            if got[0].name == "command":
+                return got[0]
 
     def _command(self, cmd: Frame) -> Command:
         d_l, d_r = cmd["duty_l"] * self.duty_unit, cmd["duty_r"] * self.duty_unit
@@ -167,13 +176,7 @@ class LinkController:
         T = self.T
         seq = self.link.send(self._frames(obs))[-1]
         sent_at = time.perf_counter()
-        frame = None
-        while frame is None:
-            got = self.link.receive(1, 2 * T + 0.05)
-            if not got:
-                raise LinkError(f"step {obs.k}: no command from the firmware for {2 * T + 0.05:.3f} s")
-            if got[0].name == "command":
-                frame = got[0]
+        frame = self._next_command(f"step {obs.k}")
         tel = (self.link.receive(1, T) or [None])[0]
         c = self._command(frame)
         if frame["ack"] == seq:

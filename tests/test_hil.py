@@ -100,6 +100,18 @@ def test_sensor_mode_runs_the_firmware_estimator(doc, pair, tmp_path):
     assert np.all(np.isfinite(x)) and np.max(np.abs(x[-100:, 1])) < 5e-3  # balanced on estimated states
 
 
+def test_realtime_mode_calibrates_from_raw_readings(doc, pair):
+    """Real time in sensor mode (what a board does): the held readings go one per firmware tick,
+    the firmware reports itself calibrated before the run and arms."""
+    import dataclasses
+
+    sc = dataclasses.replace(load_scenario(SCEN / "exp1_sensor.toml"), duration=1.0)
+    ses = hil_session(doc, sc, pair, None, realtime=True, compare=False)
+    status = ses.run.status[:10]
+    assert np.all(status & STATUS["calibrated"]) and np.all(status & STATUS["armed"])
+    assert not np.any(ses.run.faults & FAULTS["arm_refused"])
+
+
 def test_realtime_mode_reports_deadlines_and_latency(doc, pair):
     sc = parse_scenario('[scenario]\nname = "rt"\nduration = 1.0\nx0 = [0, 0.05, 0, 0, 0, 0]\n')
     ses = hil_session(doc, sc, pair, None, realtime=True, compare=False)
