@@ -44,7 +44,7 @@ import numpy as np
 
 from twsbr.contract import Filter, Gains
 from twsbr.errors import QuantisationError
-from twsbr.plant.estimators import still_limits
+from twsbr.plant.estimators import still_limits, wrap_delta
 from twsbr.qformat import STATE, QSignal
 
 PSI_EXTRA = 8  # complementary filter: psi is integrated with 8 more fractional bits than its output
@@ -441,10 +441,6 @@ def _sat(v: float, lim: int) -> float:
     return -lim if v < -lim else lim if v > lim else v
 
 
-def _delta16(now: int, before: int) -> int:
-    return ((now - before + 32768) & 0xFFFF) - 32768
-
-
 class ExactKalman:
     """The realised (quantised) Kalman filters of a :class:`QEstimator` in double precision,
     over the same integer inputs as the C (counters, clamps, calibration start and duty
@@ -482,7 +478,7 @@ class ExactKalman:
     def period(self, raw, duty_l: int, duty_r: int) -> dict[str, float]:
         c = self.c
         u_bal, u_str = _rshift_round(duty_l + duty_r, 1), _rshift_round(duty_r - duty_l, 1)
-        dl, dr = _delta16(raw["enc_l"], self.prev[0]), _delta16(raw["enc_r"], self.prev[1])
+        dl, dr = wrap_delta(raw["enc_l"], self.prev[0]), wrap_delta(raw["enc_r"], self.prev[1])
         self.prev = (raw["enc_l"], raw["enc_r"])
         step, dstep = int(_sat(dl + dr, c.step_lim)), int(_sat(dr - dl, c.dstep_lim))
         self.sum = int(_sat(self.sum + step, c.sum_lim))

@@ -46,7 +46,6 @@ class Calibration:
     def __init__(self, log2: int, gyro_range: int, acc_range: int):
         self.log2, self.gyro_range, self.acc_range = log2, gyro_range, acc_range
         self.done = False
-        self.restarts = 0
         self._first = None
 
     def _restart(self, raw) -> None:
@@ -66,7 +65,6 @@ class Calibration:
             lo_g, hi_g = min(self._g[0], g), max(self._g[1], g)
             lo_a, hi_a = min(self._a[0], a), max(self._a[1], a)
             if (raw["enc_l"], raw["enc_r"]) != self._first or hi_g - lo_g > self.gyro_range or hi_a - lo_a > self.acc_range:
-                self.restarts += 1
                 self._restart(raw)
             else:
                 self._g, self._a = [lo_g, hi_g], [lo_a, hi_a]
