@@ -33,11 +33,17 @@ STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wshadow"]
 HOST_EXTRA = ["-Wconversion", "-Wno-sign-conversion"]
 SANITIZE = ["-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
 AVR_MCU = "atmega328p"
-AVR_F_CPU = 16_000_000
+AVR_F_CPU = 16_000_000  # the default board's clock; a build uses its board's (twsbr_board.h)
 # -mrelax: the linker turns call/jmp into rcall/rjmp where in reach (2 bytes and 1 cycle less each)
-AVR_FLAGS = [f"-mmcu={AVR_MCU}", f"-DF_CPU={AVR_F_CPU}UL", "-Os", "-mrelax", "-ffunction-sections", "-fdata-sections"]
-# the runtime (not the controller: it is cycle-critical) gets the size optimisations
+AVR_FLAGS = [f"-mmcu={AVR_MCU}", "-Os", "-mrelax", "-ffunction-sections", "-fdata-sections"]
+# the runtime (not the controller in the HIL profile: it is cycle-critical there) gets the size optimisations
 AVR_SIZE_FLAGS = ["-mcall-prologues", "-flto"]
+# Build profiles (docs/board.md): name -> TWSBR_PROFILE and whether the link code goes in.  The
+# standalone profiles compile every object, the law and the estimator too, for size.
+PROFILES = {"hil": 0, "standalone": 1, "standalone+telemetry": 2}
+# the messages the standalone+telemetry firmware sends or takes: the parser knows no others
+TELEMETRY_MESSAGES = ("reference", "arm", "mode", "heartbeat_host", "drive", "command", "telemetry", "estimate_a",
+                      "estimate_b", "sensors_a", "sensors_b")
 ARM_FLAGS = ["-mcpu=cortex-m3", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
 SIMAVR_FLAGS = ["-I/usr/include/simavr", "-I/usr/include/simavr/parts"]
 SIMAVR_LIBS = ["-lsimavr", "-lsimavrparts", "-lelf"]
@@ -45,7 +51,7 @@ LINKS = {"serial": 0, "can": 1}
 
 RUNTIME_SOURCES = ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_link.c")
 GENERATED_SOURCES = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_est.h", "twsbr_est.c",
-                     "twsbr_proto.h", "twsbr_proto.c")
+                     "twsbr_board.h", "twsbr_proto.h", "twsbr_proto.c")
 # which law the runtime's twsbr_ctrl_step() is: the generated source and its adapter
 CTRL_VARIANTS = {
     "fixed": ("twsbr_ctrl_q.c", "src/twsbr_variant_fixed.c"),
@@ -138,44 +144,92 @@ def build_host_firmware(gen_dir: Path, out_dir: Path, sanitize: bool = False) ->
     return build_host_program(gen_dir, sources, Path(out_dir) / name, sanitize, runtime=True)
 
 
-def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_float: bool = False) -> Image:
-    """The ATmega328P firmware: .elf, .hex and its flash/RAM use (avr-size).
+def board_f_cpu(gen_dir: Path) -> int:
+    """The clock of the board the sources were rendered for (``TWSBR_F_CPU`` of twsbr_board.h).
+
+    Raises
+    ------
+    BuildError
+        If the header is missing or names no clock.
+    """
+    path = Path(gen_dir) / "twsbr_board.h"
+    try:
+        m = re.search(r"^#define TWSBR_F_CPU (\d+)UL", path.read_text(encoding="utf-8"), re.M)
+    except OSError:
+        m = None
+    if m is None:
+        raise BuildError(f"{path} names no TWSBR_F_CPU: run `twsbr render` (or `make firmware`) first")
+    return int(m.group(1))
+
+
+def check_profile(profile: str, link: str = "serial") -> None:
+    """Raise :class:`BuildError` for an unknown profile, or one that cannot have this link."""
+    if profile not in PROFILES:
+        raise BuildError(f"profile {profile!r}: expected one of {', '.join(PROFILES)}")
+    if link not in LINKS:
+        raise BuildError(f"link {link!r}: expected one of {', '.join(LINKS)}")
+    if link == "can" and profile != "hil":
+        raise BuildError(f"profile {profile!r} over CAN: the standalone profiles speak the serial link only (or none)")
+
+
+def avr_sources(gen_dir: Path, profile: str = "hil", link: str = "serial", use_float: bool = False) -> list[Path]:
+    """Every C source of an AVR image of ``profile``: the generated ones first."""
+    gen_dir = Path(gen_dir)
+    law, adapter = CTRL_VARIANTS["float" if use_float else "fixed"]
+    srcs = [gen_dir / law, gen_dir / "twsbr_est.c"]
+    if profile != "standalone":
+        srcs.append(gen_dir / "twsbr_proto.c")
+    srcs += [FIRMWARE / s for s in RUNTIME_SOURCES if profile != "standalone" or not s.endswith("twsbr_link.c")]
+    srcs += [FIRMWARE / adapter, FIRMWARE / "src/main.c", FIRMWARE / "hal/avr/hal_avr.c"]
+    if link == "can":
+        srcs.append(FIRMWARE / "hal/avr/hal_mcp2515.c")
+    return srcs
+
+
+def avr_defines(gen_dir: Path, profile: str = "hil", link: str = "serial") -> list[str]:
+    """The -D flags of an AVR build: the board's clock, the link, the profile."""
+    size = ["-DTWSBR_SIZE_FIRST"] if profile != "hil" else []
+    if profile == "standalone+telemetry":
+        size += ["-DTWSBR_PROTO_SUBSET", *(f"-DTWSBR_PROTO_WANT_{m.upper()}" for m in TELEMETRY_MESSAGES)]
+    return [f"-DF_CPU={board_f_cpu(gen_dir)}UL", f"-DTWSBR_LINK_KIND={LINKS[link]}", f"-DTWSBR_PROFILE={PROFILES[profile]}",
+            *size]
+
+
+def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_float: bool = False,
+                       profile: str = "hil") -> Image:
+    """The ATmega328P firmware of a build profile: .elf, .hex and its flash/RAM use (avr-size).
 
     ``use_float`` builds the float law instead of the fixed-point one (timing comparisons only).
+    ``profile`` is one of :data:`PROFILES`: ``hil`` (the lockstep HIL firmware; the law and the
+    estimator without size optimisations, they are cycle-critical there), ``standalone``
+    (no link code) or ``standalone+telemetry``, both compiled for size as one LTO unit.
     """
     gen_dir, out_dir = Path(gen_dir), Path(out_dir)
     check_sources(gen_dir)
-    if link not in LINKS:
-        raise BuildError(f"link {link!r}: expected one of {', '.join(LINKS)}")
+    check_profile(profile, link)
     out_dir.mkdir(parents=True, exist_ok=True)
     cc = tool("avr-gcc")
-    base = [cc, *STRICT, *AVR_FLAGS, f"-DTWSBR_LINK_KIND={LINKS[link]}", *_includes(gen_dir)]
+    base = [cc, *STRICT, *AVR_FLAGS, *avr_defines(gen_dir, profile, link), *_includes(gen_dir)]
     objs = []
-    law, adapter = CTRL_VARIANTS["float" if use_float else "fixed"]
-    # the controller and the estimator are cycle-critical: no size optimisations
-    for src, what in ((gen_dir / law, "the controller"), (gen_dir / "twsbr_est.c", "the estimator")):
+    srcs = avr_sources(gen_dir, profile, link, use_float)
+    for k, src in enumerate(srcs):
         o = out_dir / (src.stem + ".o")
-        run(base + ["-c", str(src), "-o", str(o)], f"avr-gcc of {what}")
+        # HIL: the controller and the estimator (the first two) are cycle-critical: no size optimisations
+        size = AVR_SIZE_FLAGS if (profile != "hil" or k >= 2) else []
+        run(base + size + ["-c", str(src), "-o", str(o)], f"avr-gcc of {src.name} ({profile})")
         objs.append(o)
-    rest = [gen_dir / "twsbr_proto.c", *(FIRMWARE / s for s in RUNTIME_SOURCES), FIRMWARE / adapter, FIRMWARE / "src/main.c",
-            FIRMWARE / "hal/avr/hal_avr.c"]
-    if link == "can":
-        rest.append(FIRMWARE / "hal/avr/hal_mcp2515.c")
-    for src in rest:
-        o = out_dir / (src.stem + ".o")
-        run(base + AVR_SIZE_FLAGS + ["-c", str(src), "-o", str(o)], f"avr-gcc of {src.name}")
-        objs.append(o)
-    stem = _avr_stem(link, use_float)
+    stem = _avr_stem(link, use_float, profile)
     elf = out_dir / f"{stem}.elf"
-    run(base + AVR_SIZE_FLAGS + ["-Wl,--gc-sections", *map(str, objs), "-lm", "-o", str(elf)], "avr-gcc link")
+    run(base + AVR_SIZE_FLAGS + ["-Wl,--gc-sections", *map(str, objs), "-lm", "-o", str(elf)], f"avr-gcc link ({profile})")
     hexf = out_dir / f"{stem}.hex"
     run([tool("avr-objcopy"), "-O", "ihex", "-R", ".eeprom", str(elf), str(hexf)], "avr-objcopy")
     flash, ram = _size("avr-size", elf)
     return Image(stem.removeprefix("twsbr_fw_").replace("_", "-"), elf, hexf, flash, ram)
 
 
-def _avr_stem(link: str, use_float: bool) -> str:
-    return "twsbr_fw_avr" + ("_can" if link == "can" else "") + ("_float" if use_float else "")
+def _avr_stem(link: str, use_float: bool, profile: str = "hil") -> str:
+    tag = {"hil": "", "standalone": "_standalone", "standalone+telemetry": "_telemetry"}[profile]
+    return "twsbr_fw_avr" + tag + ("_can" if link == "can" else "") + ("_float" if use_float else "")
 
 
 def build_arm_firmware(gen_dir: Path, out_dir: Path) -> Image:
@@ -202,7 +256,8 @@ def build_avr_program(gen_dir: Path, sources: list, out: Path, with_float: bool 
     check_sources(gen_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_est.c"] + ([gen_dir / "twsbr_ctrl_f.c"] if with_float else [])
-    cmd = [tool("avr-gcc"), *STRICT, *AVR_FLAGS, "-Wl,--gc-sections", *(f"-D{d}" for d in defines), *_includes(gen_dir),
+    cmd = [tool("avr-gcc"), *STRICT, *AVR_FLAGS, f"-DF_CPU={board_f_cpu(gen_dir)}UL", "-Wl,--gc-sections",
+           *(f"-D{d}" for d in defines), *_includes(gen_dir),
            *map(str, srcs), *map(str, sources), "-lm", "-o", str(out)]
     run(cmd, f"avr-gcc of {out.name}")
     return out
@@ -298,10 +353,12 @@ def sil_library(gen_dir: Path) -> Path:
     return cached("sil", gen_dir, "gcc", lambda d: build_sil_library(gen_dir, d), "libtwsbr_sil.so")
 
 
-def avr_firmware(gen_dir: Path, link: str = "serial", use_float: bool = False) -> Image:
+def avr_firmware(gen_dir: Path, link: str = "serial", use_float: bool = False, profile: str = "hil") -> Image:
     """:func:`build_avr_firmware`, cached."""
-    stem = _avr_stem(link, use_float)
-    elf = cached(stem, gen_dir, "avr-gcc", lambda d: build_avr_firmware(gen_dir, d, link, use_float), f"{stem}.elf")
+    check_profile(profile, link)
+    stem = _avr_stem(link, use_float, profile)
+    elf = cached(stem, gen_dir, "avr-gcc", lambda d: build_avr_firmware(gen_dir, d, link, use_float, profile),
+                 f"{stem}.elf")
     flash, ram = _size("avr-size", elf)
     return Image(stem.removeprefix("twsbr_fw_").replace("_", "-"), elf, elf.with_suffix(".hex"), flash, ram)
 

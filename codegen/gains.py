@@ -59,6 +59,7 @@ def gains_document(syn: Synthesis) -> dict:
         "safety": r.safety.as_dict(),
         "sensors": r.sensors.as_dict(),
         "estimator": syn.estimator.document(),
+        "board": r.board.as_dict(),
         "model": {"source": m.source, **{k: getattr(m, k) for k in ("A1", "B1", "A2", "B2", "A1d", "B1d", "A2d", "B2d")}},
         "controllers": {n: _controller_entry(syn, n) for n in syn.designs},
         "failed": dict(syn.failed),

@@ -65,23 +65,34 @@ SCHEMA: tuple[Message, ...] = (
             "steering reference (Q-formats of twsbr_params.h), held until the next one"),
     Message("arm", 0x06, "host", (("arm", "u8"),), "1 arms (if no fault and |psi| small), 0 disarms; any other value is refused"),
     Message("mode", 0x07, "host", (("mode", "u8"),),
-            "0 lockstep, 1 real-time, 2 standalone; disarms; the harness's hello: restarts the sequence window", hello=True),
+            "0 lockstep, 1 real-time, 2 standalone, 3 check (board-check); disarms; the harness's hello: restarts the sequence window", hello=True),
     Message("heartbeat_host", 0x08, "host", (("status", "u8"),), "keeps the link alive without data"),
     Message("advance", 0x09, "host", (("periods", "u8"),),
             "lockstep: this many periods pass without a sample; the link-loss watchdog counts them"),
+    Message("drive", 0x0A, "host", (("duty_l", "i16"), ("duty_r", "i16"), ("periods", "u8")),
+            "check mode: open-loop wheel duties (Q(TWSBR_DUTY_FRAC) PWM steps) for this many periods, then off"),
     Message("command", 0x10, "fw", (("ack", "u8"), ("duty_l", "i16"), ("duty_r", "i16"), ("cycles", "u16")),
             "wheel duties of the step answering sensor sample ack; cycles the step took"),
     Message("telemetry", 0x11, "fw", (("ack", "u8"), ("sigma", "i16"), ("status", "u8"), ("faults", "u8"), ("isr_cycles", "u16")),
             "sliding variable (s/Delta), status and fault bits, timer-ISR cycles"),
     Message("heartbeat_fw", 0x12, "fw", (("status", "u8"), ("faults", "u8"), ("rx_bad", "u16")),
             "sent when no sample arrives; rx_bad counts rejected frames"),
+    Message("estimate_a", 0x13, "fw", (("theta", "i16"), ("psi", "i16"), ("dtheta", "i16")),
+            "standalone+telemetry: the estimator's state the step used (Q-formats of twsbr_params.h)"),
+    Message("estimate_b", 0x14, "fw", (("dpsi", "i16"), ("phi", "i16"), ("dphi", "i16")),
+            "standalone+telemetry: the rest of it"),
+    Message("sensors_a", 0x15, "fw", (("enc_l", "i16"), ("enc_r", "i16"), ("gyro_y", "i16")),
+            "check mode: the HAL's readings of the period: encoder counters and the pitch-rate gyro"),
+    Message("sensors_b", 0x16, "fw", (("acc_x", "i16"), ("acc_z", "i16"), ("gyro_z", "i16")),
+            "check mode: accelerometer and the yaw-rate gyro (about the body's up axis)"),
 )
 
 # status bits (telemetry.status, heartbeat_fw.status)
-STATUS = {"armed": 0x01, "mode_realtime": 0x02, "mode_standalone": 0x04, "state_fresh": 0x08, "calibrated": 0x10}
+STATUS = {"armed": 0x01, "mode_realtime": 0x02, "mode_standalone": 0x04, "state_fresh": 0x08, "calibrated": 0x10,
+          "mode_check": 0x20, "auto_arm": 0x40}
 # fault bits (telemetry.faults, heartbeat_fw.faults); latched until re-arm
-FAULTS = {"link_loss": 0x01, "tip_over": 0x02, "saturated": 0x04, "overrun": 0x08, "arm_refused": 0x10}
-MODES = {"lockstep": 0, "realtime": 1, "standalone": 2}
+FAULTS = {"link_loss": 0x01, "tip_over": 0x02, "saturated": 0x04, "overrun": 0x08, "arm_refused": 0x10, "sensor": 0x20}
+MODES = {"lockstep": 0, "realtime": 1, "standalone": 2, "check": 3}
 
 
 def _check_schema() -> None:

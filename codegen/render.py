@@ -21,11 +21,13 @@ from twsbr.contract import Controller, Gains
 from twsbr.fsutil import write_atomic
 from twsbr.qformat import INPUTS
 
+from .board import board_context
 from .estimator import STATE_GUARD, QFilter
 from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
 TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
-CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_est.h", "twsbr_est.c")
+CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_est.h", "twsbr_est.c",
+                      "twsbr_board.h")
 
 UNITS = {
     "theta": "rad",
@@ -312,6 +314,7 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
         st = gains.controller(fp.steering_name)
         ctx["steering"] = _law_context("st", fp.steering, fp, st)
         ctx["steering_stable"] = "yes" if st.stable_at_T else "NO (rendered with --force)"
+    ctx["b"] = board_context(gains, fp)  # the [board] table: twsbr_board.h
     return ctx
 
 
@@ -364,7 +367,6 @@ def protocol_context() -> dict:
         "cobs_len": pr.COBS_LEN,
         "wire_len": pr.WIRE_LEN,
         "can_base": pr.CAN_BASE_ID,
-        "crc_poly": f"0x{pr.CRC_POLY_REFLECTED:04X}",
         "status": [(k.upper(), v) for k, v in pr.STATUS.items()],
         "faults": [(k.upper(), v) for k, v in pr.FAULTS.items()],
         "modes": [(k.upper(), v) for k, v in pr.MODES.items()],

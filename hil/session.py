@@ -61,6 +61,10 @@ def firmware_controller(target: str, gains: Gains, fp, gen: Path, sc: Scenario, 
                         realtime: bool = False, **target_kwargs):
     """The firmware on ``target`` as a controller of the closed loop, started; stopped on exit."""
     with_reference = sc.reference != "zero"
+    profile = target_kwargs.pop("profile", None) or "hil"
+    if profile != "hil":
+        yield from _board_controller(target, gains, fp, gen, sc, profile, realtime, target_kwargs.pop("wiring", None))
+        return
     if target == "sil":
         from .sil import SilController, SilLibrary
 
@@ -75,6 +79,35 @@ def firmware_controller(target: str, gains: Gains, fp, gen: Path, sc: Scenario, 
     finally:
         link.close()
         tgt.stop()
+
+
+def _board_controller(target: str, gains: Gains, fp, gen: Path, sc: Scenario, profile: str, realtime: bool, wiring):
+    """A standalone image on the virtual board (hil/boardsim.py): its own sensors, its own motors."""
+    from twsbr.codegen.build import avr_firmware, sim_tools
+
+    from .boardsim import BoardController, Wiring, open_board
+
+    if target != "simavr":
+        raise TwsbrError(f"image {profile!r} runs on the virtual board in simavr: use --target simavr (or twsbr pil)")
+    if realtime:
+        raise TwsbrError(f"image {profile!r} on the virtual board runs in emulated time only: no --realtime")
+    if sc.mode != "sensor":
+        raise TwsbrError(f"scenario {sc.name}: the {profile} image reads its own sensors; expected a sensor-mode "
+                         "scenario (mode = \"sensor\", scenarios/*_sensor.toml)")
+    if sc.reference != "zero":
+        raise TwsbrError(f"scenario {sc.name}: the {profile} image has no steering reference input; expected "
+                         "reference = \"zero\"")
+    img = avr_firmware(gen, profile=profile)
+    lib, _ = sim_tools()
+    vb = open_board(gains, img.elf, lib)
+    try:
+        yield BoardController(gains, vb, fp_names(fp), wiring or Wiring())
+    finally:
+        vb.close()
+
+
+def fp_names(fp) -> tuple[str, str | None]:
+    return fp.balance_name, fp.steering_name
 
 
 def period(gains: Gains, sc: Scenario) -> float:

@@ -26,6 +26,7 @@ from twsbr.errors import TwsbrError
 from .transport import FramedLink, LinkError
 
 CPU_DONE, CPU_CRASHED = 7, 8  # simavr's cpu_Done, cpu_Crashed
+GROUPS = 3  # TWSBR_SIM_GROUPS: measured pin groups (left wheel, right wheel, status)
 
 
 class SimavrError(TwsbrError):
@@ -139,7 +140,7 @@ class SimavrTarget:
 # --- the virtual board ------------------------------------------------------------
 
 # driver kind -> its input pins (roles), in the order the harness numbers them
-DRIVERS: dict[str, tuple[str, ...]] = {
+DRIVERS: dict[str, tuple[str, ...]] = {  # twsbr.board.DRIVERS
     "pwm_dir": ("pwm", "dir"),  # PWM + direction, direction high = forward
     "dual_pwm": ("in1", "in2"),  # L298N style: IN1 and IN2 each PWM, enable tied high
     "pwm_in1_in2": ("pwm", "in1", "in2"),  # TB6612: PWM + IN1/IN2 direction
@@ -188,11 +189,21 @@ class WheelPins:
 
 @dataclass(frozen=True)
 class BoardPins:
-    """Where the board's parts are wired; :meth:`from_dict` reads the ``[board]`` table form."""
+    """Where the board's parts are wired: :meth:`from_board` reads a robot file's ``[board]``,
+    :meth:`from_dict` a nested table form.  ``led`` is a status pin measured beside the wheels."""
 
     left: WheelPins
     right: WheelPins
     imu_address: int = 0x68
+    led: Pin | None = None
+
+    @classmethod
+    def from_board(cls, board) -> BoardPins:
+        """The pins of a :class:`twsbr.board.Board` (validated: every pin resolved)."""
+        wheels = [WheelPins(board.driver, tuple((r, Pin.parse(p)) for r, p in board.wheel_pins(w)),
+                            Pin.parse(getattr(board, f"{w}_enc_a")), Pin.parse(getattr(board, f"{w}_enc_b")))
+                  for w in ("left", "right")]
+        return cls(wheels[0], wheels[1], board.imu_address, None if board.led == "none" else Pin.parse(board.led))
 
     @classmethod
     def from_dict(cls, table: dict) -> BoardPins:
@@ -267,12 +278,14 @@ class ImuConfig:
 class BoardPeriod:
     """One period of the board: ``pins[wheel][role]`` = fraction of the period the pin was high,
     ``duty`` = the signed time-average of each motor's drive (-1..1: full reverse..full forward),
-    ``uart`` = what the firmware transmitted (empty when the UART is on the pty)."""
+    ``uart`` = what the firmware transmitted (empty when the UART is on the pty), ``led`` = the
+    fraction of the period the status pin was high (None without one)."""
 
     k: int
     pins: dict[str, dict[str, float]]
     duty: tuple[float, float]
     uart: bytes
+    led: float | None = None
 
 
 class VirtualBoard:
@@ -303,6 +316,8 @@ class VirtualBoard:
                                                              wp.enc_b.port.encode(), wp.enc_b.bit))
                 for _, pin in wp.outputs:
                     self._check(self.lib.twsbr_sim_board_output(self.h, w, pin.port.encode(), pin.bit))
+            if pins.led is not None:
+                self._check(self.lib.twsbr_sim_board_output(self.h, 2, pins.led.port.encode(), pins.led.bit))
             if pty:
                 path = ctypes.create_string_buffer(64)
                 self._check(self.lib.twsbr_sim_pty_open(self.h, path, len(path)))
@@ -363,7 +378,7 @@ class VirtualBoard:
                 raise SimavrError(f"the emulated AVR stopped in period {self._k} "
                                   f"(simavr state {self.lib.twsbr_sim_state(self.h)}, cycle {self.cycle()})")
             out += self._buf.raw[:n]
-        cycles, span = (ctypes.c_uint64 * 16)(), ctypes.c_uint64()
+        cycles, span = (ctypes.c_uint64 * (8 * GROUPS))(), ctypes.c_uint64()
         self._check(self.lib.twsbr_sim_board_window(self.h, cycles, ctypes.byref(span)))
         pins, duty = {}, []
         for w, (name, wp) in enumerate((("left", self.pins.left), ("right", self.pins.right))):
@@ -374,7 +389,8 @@ class VirtualBoard:
             duty.append(sum(c * _drive(wp.driver, tuple(s >> i & 1 for i in range(n)))
                             for s, c in enumerate(hist[: 1 << n])) / span.value)
         self._k += 1
-        return BoardPeriod(self._k - 1, pins, (duty[0], duty[1]), out)
+        led = None if self.pins.led is None else cycles[17] / span.value  # group 2, state 1: the pin high
+        return BoardPeriod(self._k - 1, pins, (duty[0], duty[1]), out, led)
 
     def imu_config(self) -> ImuConfig:
         st = _ImuState()

@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from twsbr import resources
-from twsbr.contract import (ACTUATOR, CALIBRATION_LOG2_MAX, ENVELOPE, ESTIMATOR, FIRMWARE, PLANT, SAFETY, SENSORS, T_FIELD,
+from twsbr.board import Board, board_problems, resolve
+from twsbr.contract import (ACTUATOR, BOARD, CALIBRATION_LOG2_MAX, ENVELOPE, ESTIMATOR, FIRMWARE, PLANT, SAFETY, SENSORS, T_FIELD,
                             Actuator, Envelope, EstimatorSettings, Field,
                             SWITCHING_FUNCTIONS, FrozenMap, Plant, Safety, Selection, Sensors, check_value,
                             safety_problems)
@@ -137,6 +138,7 @@ TABLES: dict[str, dict[str, Field]] = {
     "sensors": SENSORS,
     "estimator": ESTIMATOR,
     "verify": VERIFY,
+    "board": BOARD,
 }
 
 
@@ -160,6 +162,7 @@ class Robot:
     sensors: Sensors
     estimator: EstimatorSettings
     verify: Mapping[str, Any]
+    board: Board
     source: str  # path of the file, for messages
     sha256: str  # of the file bytes
 
@@ -237,6 +240,10 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         raise RobotFileError(f"{source}: [estimator] calibration_time = {estimator.calibration_time:g} s is "
                              f"2^{estimator.calibration_log2(T)} periods at T = {T:g} s: expected at most "
                              f"2^{CALIBRATION_LOG2_MAX} = {2**CALIBRATION_LOG2_MAX * T:g} s")
+    sensors = Sensors(**tables["sensors"])
+    board = Board(**resolve(tables["board"]))
+    for key, message in board_problems(board, T, safety.arm_max_pitch, sensors.gyro_lsb_per_rad_s, sensors.acc_lsb_per_g):
+        raise RobotFileError(f"{source}: [board] {message}")
     return Robot(
         name=tables["robot"]["name"],
         description=tables["robot"]["description"],
@@ -248,9 +255,10 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         envelope=envelope,
         firmware=Selection(**tables["firmware"]),
         safety=safety,
-        sensors=Sensors(**tables["sensors"]),
+        sensors=sensors,
         estimator=estimator,
         verify=FrozenMap(ver),
+        board=board,
         source=source,
         sha256=hashlib.sha256(text.encode()).hexdigest(),
     )

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
 from . import __version__
+from .board import AXES, DECODINGS, DRIVERS, Board, board_problems, resolve
 from .errors import GainsFileError, QuantisationError, SelectionError, VerificationError
 from .qformat import BALANCE_STATE, STEERING_STATE, signals_for
 
@@ -130,7 +131,7 @@ def check_value(where: str, field_: Field, value: Any, error: type[Exception]) -
             raise fail("true or false")
         return value
     if rule == "choice":
-        if value not in field_.choices:
+        if value not in field_.choices or (isinstance(value, bool) and not any(isinstance(c, bool) for c in field_.choices)):
             raise fail("one of " + ", ".join(repr(c) for c in field_.choices))
         return value
     if rule in ("number", "positive", "nonnegative"):
@@ -252,6 +253,42 @@ ESTIMATOR: dict[str, Field] = {
     "check_gyro_bias": Field("constant gyro bias of the sensor-mode check at T, rad/s", 0.035, "nonnegative", hi=10.0),
 }
 T_FIELD = Field("controller sample period, s", 0.01, "positive", lo=5e-4, hi=0.1)
+
+def _pin(what: str, default: str = "") -> Field:
+    return Field(what + " ('': the driver's default, docs/board.md)", default, "text")
+
+
+BOARD: dict[str, Field] = {
+    "f_cpu": Field("CPU clock, Hz (16 MHz: Uno, Nano; 8 MHz: 3.3 V Pro Mini)", 16_000_000, "integer", lo=1_000_000,
+                   hi=20_000_000),
+    "driver": Field("motor driver inputs: 'pwm_dir' (PWM + direction), 'dual_pwm' (L298N style IN1/IN2 PWM), "
+                    "'pwm_in1_in2' (TB6612 style PWM + IN1 + IN2)", "pwm_dir", "choice", choices=tuple(DRIVERS)),
+    **{f"{w}_{r}": _pin(f"{w} motor's {r} input pin") for w in ("left", "right") for r in ("pwm", "dir", "in1", "in2")},
+    "left_motor": Field("+1, or -1 when a positive duty turns the left wheel backward as wired", 1, "choice",
+                        choices=(1, -1)),
+    "right_motor": Field("+1, or -1 when a positive duty turns the right wheel backward as wired", 1, "choice",
+                         choices=(1, -1)),
+    **{f"{w}_enc_{c}": _pin(f"{w} encoder's channel {c.upper()} pin") for w in ("left", "right") for c in "ab"},
+    "left_encoder": Field("+1, or -1 when the left encoder counts backward as the wheel turns forward", 1, "choice",
+                          choices=(1, -1)),
+    "right_encoder": Field("+1, or -1 when the right encoder counts backward as the wheel turns forward", 1, "choice",
+                           choices=(1, -1)),
+    "encoder_decoding": Field("quadrature decoding: counts per cycle of 4 edges, 'x1', 'x2' or 'x4' ([sensors] "
+                              "encoder_cpr counts the decoded ticks)", "x2", "choice", choices=tuple(DECODINGS)),
+    "imu_address": Field("MPU-6050 7-bit TWI address: 0x68 (AD0 low) or 0x69", 0x68, "integer", lo=0, hi=127),
+    "imu_gyro": Field("the MPU-6050 gyro axis, signed, that is the pitch rate (positive leaning forward)", "+y", "choice",
+                      choices=AXES),
+    "imu_acc_x": Field("the MPU-6050 accelerometer axis, signed, pointing backwards (perpendicular to the body's up)",
+                       "-x", "choice", choices=AXES),
+    "imu_acc_z": Field("the MPU-6050 accelerometer axis, signed, pointing up along the body", "+z", "choice", choices=AXES),
+    "baud": Field("UART rate of the link, baud", 1_000_000, "integer", lo=300, hi=2_000_000),
+    "can_crystal": Field("MCP2515 crystal, Hz (avr-can build)", 16_000_000, "choice", choices=(16_000_000, 8_000_000)),
+    "can_bitrate": Field("CAN bit rate, bit/s (avr-can build)", 1_000_000, "choice",
+                         choices=(1_000_000, 500_000, 250_000, 125_000)),
+    "led": Field("status LED pin, or 'none' ('': D13, PB5)", "", "text"),
+    "arm_pitch": Field("standalone: the firmware arms itself when a calibration (the robot held still) ends with the "
+                       "accelerometer's pitch within this, rad", 0.15, "positive", hi=1.5),
+}
 
 
 # --------------------------------------------------------------------------
@@ -728,6 +765,7 @@ class Gains:
     safety: Safety
     sensors: Sensors
     estimator: Estimator
+    board: Board
     model: Model
     controllers: Mapping[str, Controller]
     failed: Mapping[str, str]
@@ -748,6 +786,7 @@ class Gains:
             "safety": self.safety.as_dict(),
             "sensors": self.sensors.as_dict(),
             "estimator": self.estimator.document(),
+            "board": self.board.as_dict(),
             "model": self.model.document(),
             "controllers": {n: c.document() for n, c in self.controllers.items()},
             "failed": dict(self.failed),
@@ -1040,7 +1079,7 @@ def _reject_constant(name: str):
 
 
 TOP_KEYS = ("schema", "generator", "robot", "T", "convention", "plant", "actuator", "envelope", "firmware", "safety",
-            "sensors", "estimator", "model", "controllers", "failed")
+            "sensors", "estimator", "board", "model", "controllers", "failed")
 
 
 def parse_gains(text: str, source: str = "<string>") -> Gains:
@@ -1083,6 +1122,9 @@ def parse_gains(text: str, source: str = "<string>") -> Gains:
         raise GainsFileError(f"{source}: safety.{key}: {message}")
     sensors = Sensors(**r.block(doc, "sensors", SENSORS))
     estimator = _estimator(r, doc, T)
+    board = Board(**resolve(r.block(doc, "board", BOARD)))
+    for key, message in board_problems(board, T, safety.arm_max_pitch, sensors.gyro_lsb_per_rad_s, sensors.acc_lsb_per_g):
+        raise GainsFileError(f"{source}: board.{key}: {message}")
     md = r.table(doc["model"], "model", ("source",) + tuple(Model.SHAPES), "a model matrix")
     if md["source"] not in ("derived", "printed"):
         raise r.fail("model.source", "'derived' or 'printed'", md["source"])
@@ -1094,7 +1136,7 @@ def parse_gains(text: str, source: str = "<string>") -> Gains:
         r.text(why, f"failed.{name}")
     convention = r.table(doc["convention"], "convention")
     return Gains(r.text(doc["generator"], "generator"), robot, T, FrozenMap(convention), plant, actuator, envelope,
-                 firmware, safety, sensors, estimator, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
+                 firmware, safety, sensors, estimator, board, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
 
 
 def load_gains(path: str | Path) -> Gains:

@@ -14,6 +14,18 @@
 #define TWSBR_LINK_SERIAL 0u
 #define TWSBR_LINK_CAN 1u
 
+/* Build profiles (-DTWSBR_PROFILE=n; codegen/build.py PROFILES, docs/board.md):
+ *   hil         the HIL firmware: lockstep, real-time and standalone modes over the link
+ *   standalone  sensors -> estimator -> law -> PWM; arms itself; no link code at all
+ *   telemetry   standalone+telemetry: standalone, plus telemetry out and commands in */
+#define TWSBR_PROFILE_HIL 0
+#define TWSBR_PROFILE_STANDALONE 1
+#define TWSBR_PROFILE_TELEMETRY 2
+#if !defined(TWSBR_PROFILE)
+#define TWSBR_PROFILE TWSBR_PROFILE_HIL
+#endif
+#define TWSBR_HAS_LINK (TWSBR_PROFILE != TWSBR_PROFILE_STANDALONE)
+
 /* Set the hardware up; a HAL that is configured on the command line (hal/host) reads
  * main's arguments, the others ignore them. */
 void hal_init(int argc, char **argv);
@@ -75,5 +87,12 @@ void hal_motors(int16_t duty_l, int16_t duty_r);
 /* Raw sensors for standalone running: wrapping encoder counters, MPU-6050 style
  * pitch-rate gyro and accelerometer (docs/sensors.md has the conventions). */
 void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x, int16_t *acc_z);
+
+/* The boards of the standalone profiles (hal/avr) also have: 1 if the last hal_sensors()
+ * could not read the IMU (its readings are the last good ones); the yaw-rate gyro of that
+ * reading (the axis along the body's up, for board-check); the status LED. */
+uint8_t hal_sensor_fault(void);
+int16_t hal_yaw_rate(void);
+void hal_led(uint8_t on);
 
 #endif /* TWSBR_HAL_H */

@@ -12,8 +12,13 @@
 
 #include <stdint.h>
 
-/* The kernels are tiny and on the hot path: force inlining (-Os would call them). */
-#if defined(__GNUC__)
+/* The kernels are tiny and on the hot path: force inlining (-Os would call them).  A build
+ * for size (the standalone profiles, -DTWSBR_SIZE_FIRST) makes each one function, defined weak
+ * in every unit that includes this header, of which the linker keeps one: the results are the
+ * same, bit for bit; only where the code goes changes. */
+#if defined(__GNUC__) && defined(TWSBR_SIZE_FIRST)
+#define TWSBR_INLINE __attribute__((weak, noinline)) /* one copy for the whole image: the linker keeps one */
+#elif defined(__GNUC__)
 #define TWSBR_INLINE static inline __attribute__((always_inline))
 #else
 #define TWSBR_INLINE static inline

@@ -121,16 +121,16 @@ struct twsbr_board {
     twsbr_enc_t enc[2];
     twsbr_port_t ports[3];
     twsbr_timer_t timers[TWSBR_N_TIMERS];
-    twsbr_out_t out[2][3];
-    int n_out[2];
+    twsbr_out_t out[TWSBR_SIM_GROUPS][3];
+    int n_out[TWSBR_SIM_GROUPS];
     uint64_t mark; /* the outputs are integrated up to this cycle */
-    uint64_t win_start, win_end, hist[16]; /* win_end 0: no period running */
-    uint64_t closed_hist[16], closed_span;
+    uint64_t win_start, win_end, hist[8 * TWSBR_SIM_GROUPS]; /* win_end 0: no period running */
+    uint64_t closed_hist[8 * TWSBR_SIM_GROUPS], closed_span;
     int closed;
     char fault[TWSBR_SIM_ERR_LEN]; /* first unmodelled use of a measured pin */
 };
 
-static const char *const twsbr_wheel_names[2] = {"left", "right"};
+static const char *const twsbr_wheel_names[TWSBR_SIM_GROUPS] = {"left", "right", "status"};
 
 /* Keep the first unmodelled use of a measured pin: "PD6 is OC0A and ..." */
 static void twsbr_fault(twsbr_board_t *b, const twsbr_out_t *o, const char *fmt, ...)
@@ -196,19 +196,20 @@ static void twsbr_integrate_to(twsbr_board_t *b, uint64_t until)
 {
     while (b->mark < until) {
         uint64_t next = until;
-        unsigned state[2] = {0, 0};
+        unsigned state[TWSBR_SIM_GROUPS] = {0, 0, 0};
         size_t k;
         int w, i;
         for (k = 0; k < TWSBR_N_TIMERS; ++k) {
             twsbr_timer_advance(&b->timers[k], b->mark);
         }
-        for (w = 0; w < 2; ++w) {
+        for (w = 0; w < TWSBR_SIM_GROUPS; ++w) {
             for (i = 0; i < b->n_out[w]; ++i) {
                 state[w] |= twsbr_out_level(b, &b->out[w][i], b->mark, &next) << i;
             }
         }
-        b->hist[state[0]] += next - b->mark;
-        b->hist[8 + state[1]] += next - b->mark;
+        for (w = 0; w < TWSBR_SIM_GROUPS; ++w) {
+            b->hist[8 * w + (int)state[w]] += next - b->mark;
+        }
         b->mark = next;
     }
 }
@@ -312,7 +313,7 @@ static void twsbr_on_tcnt(struct avr_irq_t *irq, uint32_t value, void *param)
     (void)irq;
     (void)value;
     twsbr_integrate_now(b);
-    for (w = 0; w < 2; ++w) {
+    for (w = 0; w < TWSBR_SIM_GROUPS; ++w) {
         for (i = 0; i < b->n_out[w]; ++i) {
             if (b->out[w][i].timer == tm && tm->div != 0u) {
                 twsbr_fault(b, &b->out[w][i], "TCNT%c was written in fast PWM: the board follows a free-running count only",
@@ -626,8 +627,8 @@ int twsbr_sim_board_output(twsbr_sim_t *s, int wheel, char port, int bit)
     if (b == NULL) {
         return twsbr_sim_fail(s, "out of memory");
     }
-    if (wheel != 0 && wheel != 1) {
-        return twsbr_sim_fail(s, "wheel %d: expected 0 (left) or 1 (right)", wheel);
+    if (wheel < 0 || wheel >= TWSBR_SIM_GROUPS) {
+        return twsbr_sim_fail(s, "wheel %d: expected 0 (left), 1 (right) or 2 (status pins)", wheel);
     }
     if (twsbr_check_pin(s, "output", port, bit)) {
         return -1;
@@ -636,7 +637,7 @@ int twsbr_sim_board_output(twsbr_sim_t *s, int wheel, char port, int bit)
         return twsbr_sim_fail(s, "the %s wheel has 3 output pins already (PWM + IN1 + IN2 is the most a driver takes)",
                               twsbr_wheel_names[wheel]);
     }
-    for (w = 0; w < 2; ++w) {
+    for (w = 0; w < TWSBR_SIM_GROUPS; ++w) {
         for (i = 0; i < b->n_out[w]; ++i) {
             if (TWSBR_PORTS[b->out[w][i].port] == port && b->out[w][i].bit == bit) {
                 return twsbr_sim_fail(s, "P%c%d is measured for the %s wheel already", port, bit, twsbr_wheel_names[w]);
@@ -713,7 +714,7 @@ int twsbr_sim_board_period(twsbr_sim_t *s, const int32_t target[2], uint64_t end
     return 0;
 }
 
-int twsbr_sim_board_window(twsbr_sim_t *s, uint64_t cycles[16], uint64_t *span)
+int twsbr_sim_board_window(twsbr_sim_t *s, uint64_t cycles[8 * TWSBR_SIM_GROUPS], uint64_t *span)
 {
     twsbr_board_t *b = s->board;
     if (b != NULL) {

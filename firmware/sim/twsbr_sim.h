@@ -79,8 +79,11 @@ int twsbr_sim_board_encoder(twsbr_sim_t *s, int wheel, char port_a, int bit_a, c
 /* That gap in emulated cycles. */
 uint64_t twsbr_sim_board_edge_gap(const twsbr_sim_t *s);
 
-/* An output pin of wheel's motor driver, measured; returns its index in the
- * wheel's pin state (bit i of the state = pin i high), at most 3 pins per wheel. */
+/* Groups of measured output pins: the two wheels' driver inputs and the status pins (an LED). */
+#define TWSBR_SIM_GROUPS 3
+
+/* An output pin of wheel's motor driver (wheel 0, 1) or a status pin (2), measured; returns
+ * its index in the group's pin state (bit i of the state = pin i high), at most 3 pins per group. */
 int twsbr_sim_board_output(twsbr_sim_t *s, int wheel, char port, int bit);
 
 /* Start a period that ends at end_cycle: the encoders move to the absolute
@@ -89,10 +92,10 @@ int twsbr_sim_board_output(twsbr_sim_t *s, int wheel, char port, int bit);
  * -1 if an encoder would need edges closer than TWSBR_SIM_EDGE_GAP_US. */
 int twsbr_sim_board_period(twsbr_sim_t *s, const int32_t target[2], uint64_t end_cycle);
 
-/* The last closed window: cycles[wheel * 8 + state] = emulated cycles spent in each
- * state of the wheel's output pins; *span = the window's length in cycles.
+/* The last closed window: cycles[group * 8 + state] = emulated cycles spent in each
+ * state of the group's output pins; *span = the window's length in cycles.
  * -1 if no window closed since the last call, or the firmware drove a measured
  * pin in a way the board does not model (the message says which and how). */
-int twsbr_sim_board_window(twsbr_sim_t *s, uint64_t cycles[16], uint64_t *span);
+int twsbr_sim_board_window(twsbr_sim_t *s, uint64_t cycles[8 * TWSBR_SIM_GROUPS], uint64_t *span);
 
 #endif /* TWSBR_SIM_H */

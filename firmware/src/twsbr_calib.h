@@ -6,13 +6,16 @@
 
 #include "twsbr_est.h"
 
+/* The two averaged readings, by index: the gyro's pitch rate and the accelerometer's acc_x. */
+#define TWSBR_CAL_GYRO 0
+#define TWSBR_CAL_ACC 1
+
 typedef struct {
-    int32_t gyro_sum, acc_sum;      /* over the readings since the last (re)start */
-    int16_t gyro_lo, gyro_hi;       /* their range */
-    int16_t acc_lo, acc_hi;
-    int16_t enc_l, enc_r;           /* the counters at the start: any tick is motion */
-    uint16_t n;                     /* readings averaged so far */
-    int16_t gyro_mean, acc_mean;    /* the result, once n = 2^TWSBR_CAL_LOG2 */
+    int32_t sum[2];      /* gyro_y, acc_x over the readings since the last (re)start */
+    int16_t lo[2], hi[2]; /* their range */
+    int16_t enc[2];      /* the counters at the start: any tick is motion */
+    uint16_t n;          /* readings averaged so far */
+    int16_t mean[2];     /* the result, once n = 2^TWSBR_CAL_LOG2: gyro_mean, acc_mean */
     uint8_t done;
 } twsbr_cal_t;
 

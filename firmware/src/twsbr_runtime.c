@@ -7,6 +7,20 @@
  *   realtime    step on every timer tick with the latest sample; answer each tick.
  *   standalone  step on every timer tick from the HAL's own sensors through the
  *               estimator and drive the motors; the link carries telemetry only.
+ *   check       (standalone+telemetry) the motors follow drive messages open loop, the HAL's
+ *               raw readings go out every period: what board-check needs; never armed.
+ *
+ * Profiles (twsbr_hal.h): the HIL firmware boots in lockstep and offers every mode; the
+ * standalone one boots in standalone mode and has no link at all; standalone+telemetry
+ * boots in standalone mode, reports every period and takes arm, disarm, reference, mode
+ * (standalone or check) and drive commands.  Both standalone profiles arm themselves: the
+ * boot calibration is the wait for a robot held still, and when it ends with the robot
+ * upright (|acc_x| <= TWSBR_ARM_ACC) the estimator starts from it and the law drives;
+ * otherwise it calibrates again.  A tip-over (or an IMU that stops answering) disarms and
+ * starts a new calibration, so the robot arms again once it is held upright and still.
+ * A disarm command holds the arming off; an arm command allows it again from a new
+ * calibration (the estimator must start from the robot held still: a model-based filter
+ * running while a hand holds the robot away from balance drifts).
  *
  * Sensors: raw readings (a HIL raw sample, or the HAL's own in standalone) first feed the
  * boot calibration (twsbr_calib.c: the robot held still), then the estimator, which starts
@@ -15,9 +29,10 @@
  * Safety: motors (or commanded duties) are zero unless armed; arming needs a
  * fresh sample, a completed calibration when the state comes from sensors, and
  * |psi| below TWSBR_ARM_MAX_PITCH_Q (an arm payload other than 0 or 1 is
- * refused); |psi| beyond TWSBR_TIP_OVER_Q cuts the motors and disarms;
+ * refused); |psi| beyond TWSBR_TIP_OVER_Q cuts the motors and disarms; an IMU that
+ * stops answering (standalone) disarms and refuses arming until it answers again;
  * TWSBR_LINK_TIMEOUT periods without a sample in a HIL mode cut the motors and
- * disarm (link loss).  Every fault is latched until the next accepted arm command.
+ * disarm (link loss).  Every fault is latched until the next arm.
  *
  * Time: in lockstep the firmware's periods are the link's: a sample, or an advance
  * message for periods without one.  So a harness that stalls (a busy host, a
@@ -31,33 +46,49 @@
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
 
+#if TWSBR_PROFILE != TWSBR_PROFILE_HIL
+#include "twsbr_board.h" /* the automatic arming's thresholds */
+#define TWSBR_AUTO_ARM 1
+#else
+#define TWSBR_AUTO_ARM 0
+#endif
+
 /* The controller variant linked in (src/twsbr_variant_*.c): the fixed-point law, or the
  * float one for timing comparisons, behind one entry point. */
 void twsbr_ctrl_step(const twsbr_state_q_t *x, const twsbr_ref_q_t *r, twsbr_out_t *out);
 
-static void send(twsbr_rt_t *rt, twsbr_msg_t *m)
-{
-    m->seq = rt->tx_seq++;
-    twsbr_link_send(rt, m);
-}
-
+#if TWSBR_HAS_LINK
 static uint8_t status_bits(const twsbr_rt_t *rt)
 {
     uint8_t s = rt->armed ? TWSBR_STATUS_ARMED : 0u;
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     if (rt->mode == TWSBR_MODE_REALTIME) {
         s |= TWSBR_STATUS_MODE_REALTIME;
-    } else if (rt->mode == TWSBR_MODE_STANDALONE) {
+    } else
+#endif
+    if (rt->mode == TWSBR_MODE_STANDALONE) {
         s |= TWSBR_STATUS_MODE_STANDALONE;
+    } else if (rt->mode == TWSBR_MODE_CHECK) {
+        s |= TWSBR_STATUS_MODE_CHECK;
     }
     s |= rt->cal.done ? TWSBR_STATUS_CALIBRATED : 0u;
+    s |= rt->auto_arm ? TWSBR_STATUS_AUTO_ARM : 0u;
     return (uint8_t)(s | (rt->fresh ? TWSBR_STATUS_STATE_FRESH : 0u));
 }
+#endif
 
 static void disarm(twsbr_rt_t *rt, uint8_t fault)
 {
     rt->armed = 0;
     rt->faults |= fault;
     hal_motors(0, 0);
+}
+
+#if TWSBR_HAS_LINK
+static void send(twsbr_rt_t *rt, twsbr_msg_t *m)
+{
+    m->seq = rt->tx_seq++;
+    twsbr_link_send(rt, m);
 }
 
 static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma, uint8_t flags)
@@ -77,20 +108,40 @@ static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma
     m.u.telemetry.isr_cycles = hal_isr_cycles_max();
     send(rt, &m);
 }
+#endif
+
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+/* three int16 fields of a fw message, after its id */
+static void send3(twsbr_rt_t *rt, uint8_t id, int16_t a, int16_t b, int16_t c)
+{
+    twsbr_msg_t m;
+    m.id = id;
+    m.u.estimate_a.theta = a; /* every three-int16 message has this layout */
+    m.u.estimate_a.psi = b;
+    m.u.estimate_a.dtheta = c;
+    send(rt, &m);
+}
+#endif
 
 /* One controller step on rt->x: safety, the generated law, outputs. */
 static void step(twsbr_rt_t *rt)
 {
     twsbr_out_t out;
+#if TWSBR_HAS_LINK
     uint16_t t0;
+#endif
     if (rt->x.psi > TWSBR_TIP_OVER_Q || rt->x.psi < (int16_t)-TWSBR_TIP_OVER_Q) {
         if (rt->armed) {
             disarm(rt, TWSBR_FAULT_TIP_OVER);
         }
     }
+#if TWSBR_HAS_LINK
     t0 = hal_cycles_now();
+#endif
     twsbr_ctrl_step(&rt->x, &rt->r, &out);
+#if TWSBR_HAS_LINK
     rt->step_cycles = hal_cycles_since(t0);
+#endif
     if (!rt->armed) {
         out.duty_l = out.duty_r = 0;
     }
@@ -98,7 +149,15 @@ static void step(twsbr_rt_t *rt)
     /* duties in Q(TWSBR_DUTY_FRAC): the HAL dithers the PWM inside the period so that
      * the motors see the law's value, not the nearest of 256 steps */
     hal_motors(rt->mode == TWSBR_MODE_STANDALONE ? out.duty_l : 0, rt->mode == TWSBR_MODE_STANDALONE ? out.duty_r : 0);
+#if TWSBR_HAS_LINK
     report(rt, out.duty_l, out.duty_r, out.sigma, out.flags);
+#else
+    (void)out.sigma;
+#endif
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    send3(rt, TWSBR_MSG_ESTIMATE_A, rt->x.theta, rt->x.psi, rt->x.dtheta);
+    send3(rt, TWSBR_MSG_ESTIMATE_B, rt->x.dpsi, rt->x.phi, rt->x.dphi);
+#endif
 }
 
 /* raw readings -> rt->x: the calibration until it completes (the state stays zero: the
@@ -108,11 +167,76 @@ static void sense(twsbr_rt_t *rt, const twsbr_raw_t *raw)
     if (rt->cal.done) {
         twsbr_est_update(&rt->est, raw, &rt->x);
     } else if (twsbr_cal_feed(&rt->cal, raw)) {
-        twsbr_est_start(&rt->est, raw, rt->cal.gyro_mean, rt->cal.acc_mean);
+#if TWSBR_AUTO_ARM
+        if (rt->auto_arm && rt->mode == TWSBR_MODE_STANDALONE) {
+            if (rt->cal.mean[TWSBR_CAL_ACC] > TWSBR_ARM_ACC || rt->cal.mean[TWSBR_CAL_ACC] < (int16_t)-TWSBR_ARM_ACC) {
+                twsbr_cal_init(&rt->cal); /* still, but not upright: wait for the hand */
+                rt->sensed = 1;
+                return;
+            }
+            rt->faults = 0;
+            rt->armed = 1;
+        }
+#endif
+        twsbr_est_start(&rt->est, raw, rt->cal.mean[TWSBR_CAL_GYRO], rt->cal.mean[TWSBR_CAL_ACC]);
     }
     rt->sensed = 1;
 }
 
+#if TWSBR_HAS_LINK
+static uint8_t within(int16_t v, int16_t lim)
+{
+    return v <= lim && v >= (int16_t)-lim;
+}
+#endif
+
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
+static uint8_t can_arm(const twsbr_rt_t *rt)
+{
+    return rt->fresh && (!rt->sensed || rt->cal.done) && within(rt->x.psi, TWSBR_ARM_MAX_PITCH_Q);
+}
+#endif
+
+#if TWSBR_AUTO_ARM
+/* The LED, once a period: on while armed; while disarmed a blink that says why (in periods
+ * of T; at 10 ms): calibrating, i.e. waiting to be held upright and still, 80 ms on / 80 ms
+ * off; calibrated but held disarmed by a disarm command, 320 ms on / 320 ms off; the IMU not
+ * answering, a 80 ms flash every 640 ms. */
+static void led(twsbr_rt_t *rt, uint8_t imu_fault)
+{
+    const uint8_t n = ++rt->led;
+    uint8_t on;
+    if (imu_fault) {
+        on = (uint8_t)((n & 0x3Fu) < 0x08u);
+    } else if (rt->armed) {
+        on = 1;
+    } else if (!rt->cal.done) {
+        on = (uint8_t)((n >> 3) & 1u);
+    } else {
+        on = (uint8_t)((n >> 5) & 1u);
+    }
+    hal_led(on);
+}
+#endif
+
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+/* Check mode: the drive message's duties for its periods, the raw readings out. */
+static void check_period(twsbr_rt_t *rt, const twsbr_raw_t *raw)
+{
+    int16_t l = 0, r = 0;
+    if (rt->drive) {
+        --rt->drive;
+        l = rt->drive_l;
+        r = rt->drive_r;
+    }
+    hal_motors(l, r); /* the estimator is not told: leaving check mode calibrates afresh */
+    report(rt, l, r, 0, 0);
+    send3(rt, TWSBR_MSG_SENSORS_A, raw->enc_l, raw->enc_r, raw->gyro_y);
+    send3(rt, TWSBR_MSG_SENSORS_B, raw->acc_x, raw->acc_z, hal_yaw_rate());
+}
+#endif
+
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
 static void sample_complete(twsbr_rt_t *rt, uint8_t seq)
 {
     rt->ack = seq;
@@ -134,11 +258,22 @@ static void periods_without_sample(twsbr_rt_t *rt, uint8_t periods)
         report(rt, 0, 0, 0, 0);
     }
 }
+#endif
+
+#if TWSBR_HAS_LINK
+static int16_t clamp_duty(int16_t d)
+{
+    return within(d, TWSBR_DUTY_LIMIT_Q) ? d : (d > 0 ? TWSBR_DUTY_LIMIT_Q : (int16_t)-TWSBR_DUTY_LIMIT_Q);
+}
 
 void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
 {
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     const uint8_t follows = rt->have_pend && (uint8_t)(rt->pend_seq + 1u) == m->seq;
+    const uint8_t hil_mode = rt->mode != TWSBR_MODE_STANDALONE;
+#endif
     switch (m->id) {
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL /* samples from a harness: the HIL profile's only */
     case TWSBR_MSG_STATE_A:
         rt->pend[0] = m->u.state_a.theta;
         rt->pend[1] = m->u.state_a.psi;
@@ -150,7 +285,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
         rt->pend[2] = m->u.raw_a.gyro_y;
         break;
     case TWSBR_MSG_STATE_B:
-        if (follows && rt->pend_id == TWSBR_MSG_STATE_A && rt->mode != TWSBR_MODE_STANDALONE) {
+        if (follows && rt->pend_id == TWSBR_MSG_STATE_A && hil_mode) {
             rt->x.theta = rt->pend[0];
             rt->x.psi = rt->pend[1];
             rt->x.dtheta = rt->pend[2];
@@ -162,7 +297,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
         }
         break;
     case TWSBR_MSG_RAW_B:
-        if (follows && rt->pend_id == TWSBR_MSG_RAW_A && rt->mode != TWSBR_MODE_STANDALONE) {
+        if (follows && rt->pend_id == TWSBR_MSG_RAW_A && hil_mode) {
             twsbr_raw_t raw;
             raw.enc_l = rt->pend[0];
             raw.enc_r = rt->pend[1];
@@ -173,6 +308,12 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             sample_complete(rt, m->seq);
         }
         break;
+    case TWSBR_MSG_ADVANCE:
+        if (rt->mode == TWSBR_MODE_LOCKSTEP) {
+            periods_without_sample(rt, m->u.advance.periods);
+        }
+        break;
+#endif
     case TWSBR_MSG_REFERENCE:
         rt->r.phi_r = m->u.reference.phi_r;
         rt->r.dphi_r = m->u.reference.dphi_r;
@@ -181,45 +322,91 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
     case TWSBR_MSG_ARM:
         if (m->u.arm.arm == 0u) {
             disarm(rt, 0);
-        } else if (m->u.arm.arm == 1u && rt->fresh && (!rt->sensed || rt->cal.done) && rt->x.psi <= TWSBR_ARM_MAX_PITCH_Q
-                   && rt->x.psi >= (int16_t)-TWSBR_ARM_MAX_PITCH_Q) {
+            rt->auto_arm = 0; /* held off until the next arm command */
+#if TWSBR_AUTO_ARM
+        } else if (m->u.arm.arm == 1u && rt->mode == TWSBR_MODE_STANDALONE) {
+            if (!rt->armed) { /* arm from a new calibration: held upright and still */
+                rt->auto_arm = 1;
+                twsbr_cal_init(&rt->cal);
+            }
+#else
+        } else if (m->u.arm.arm == 1u && can_arm(rt)) {
             rt->faults = 0;
             rt->armed = 1;
+#endif
         } else {
             rt->faults |= TWSBR_FAULT_ARM_REFUSED;
         }
         break;
     case TWSBR_MSG_MODE:
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
         if (m->u.mode.mode <= TWSBR_MODE_STANDALONE) {
+#else
+        if (m->u.mode.mode == TWSBR_MODE_STANDALONE || m->u.mode.mode == TWSBR_MODE_CHECK) {
+#endif
             disarm(rt, 0);
             rt->mode = m->u.mode.mode;
             rt->fresh = 0;
+            rt->drive = 0;
+            rt->auto_arm = (uint8_t)(TWSBR_AUTO_ARM && m->u.mode.mode == TWSBR_MODE_STANDALONE);
             twsbr_cal_init(&rt->cal); /* a new session calibrates afresh */
         }
         break;
-    case TWSBR_MSG_ADVANCE:
-        if (rt->mode == TWSBR_MODE_LOCKSTEP) {
-            periods_without_sample(rt, m->u.advance.periods);
+    case TWSBR_MSG_DRIVE:
+        if (rt->mode == TWSBR_MODE_CHECK) {
+            rt->drive_l = clamp_duty(m->u.drive.duty_l);
+            rt->drive_r = clamp_duty(m->u.drive.duty_r);
+            rt->drive = m->u.drive.periods;
+        } else {
+            rt->faults |= TWSBR_FAULT_ARM_REFUSED; /* open loop only in check mode */
         }
         break;
     default: /* heartbeat_host: liveness only, not a sample */
         break;
     }
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     rt->have_pend = (m->id == TWSBR_MSG_STATE_A || m->id == TWSBR_MSG_RAW_A);
     rt->pend_id = m->id;
     rt->pend_seq = m->seq;
+#endif
 }
+#endif
 
 void twsbr_rt_tick(twsbr_rt_t *rt)
 {
-    if (rt->mode == TWSBR_MODE_STANDALONE) {
+    if (rt->mode == TWSBR_MODE_STANDALONE || rt->mode == TWSBR_MODE_CHECK) {
         twsbr_raw_t raw;
+        uint8_t imu_fault = 0;
         hal_sensors(&raw.enc_l, &raw.enc_r, &raw.gyro_y, &raw.acc_x, &raw.acc_z);
-        sense(rt, &raw);
+#if TWSBR_AUTO_ARM
+        imu_fault = hal_sensor_fault();
+        if (imu_fault) {
+            disarm(rt, TWSBR_FAULT_SENSOR);
+            twsbr_cal_init(&rt->cal); /* the readings mean nothing now: calibrate again when it answers */
+        } else
+#endif
+        {
+            sense(rt, &raw);
+        }
         rt->fresh = 1;
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+        if (rt->mode == TWSBR_MODE_CHECK) {
+            check_period(rt, &raw);
+            led(rt, imu_fault);
+            return;
+        }
+#endif
         step(rt);
+#if TWSBR_AUTO_ARM
+        if (!rt->armed && rt->cal.done && rt->auto_arm) {
+            twsbr_cal_init(&rt->cal); /* tipped over: arm again once held upright and still */
+        }
+        led(rt, imu_fault);
+#endif
+        (void)imu_fault;
         return;
     }
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     if (rt->mode == TWSBR_MODE_REALTIME) {
         periods_without_sample(rt, 1);
         if (rt->fresh) {
@@ -239,21 +426,30 @@ void twsbr_rt_tick(twsbr_rt_t *rt)
     } else {
         --rt->beat;
     }
+#endif
 }
 
 void twsbr_rt_init(twsbr_rt_t *rt)
 {
     memset(rt, 0, sizeof *rt);
+#if TWSBR_HAS_LINK
     twsbr_parser_init(&rt->rx);
+#endif
     twsbr_cal_init(&rt->cal);
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     rt->mode = TWSBR_MODE_LOCKSTEP;
+#else
+    rt->mode = TWSBR_MODE_STANDALONE;
+    rt->auto_arm = 1;
+#endif
     rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
 }
 
 void twsbr_rt_poll(twsbr_rt_t *rt)
 {
-    twsbr_msg_t m = {0, 0, {{0, 0, 0}}};
     uint8_t busy = 0;
+#if TWSBR_HAS_LINK
+    twsbr_msg_t m = {0, 0, {{0, 0, 0}}};
     if (hal_link_kind() == TWSBR_LINK_CAN) {
         uint16_t id;
         uint8_t data[8], dlc;
@@ -272,6 +468,7 @@ void twsbr_rt_poll(twsbr_rt_t *rt)
             }
         }
     }
+#endif
     if (hal_tick()) {
         twsbr_rt_tick(rt);
         busy = 1;

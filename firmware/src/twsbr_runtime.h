@@ -4,20 +4,24 @@
  * The whole state of one firmware is a twsbr_rt_t, so that the same code runs once on a
  * microcontroller and many times over in-process (the SIL target steps a batch of them).
  * What the runtime has to say goes to twsbr_link_send(): src/twsbr_link.c puts it on the
- * HAL's serial or CAN link; the in-process target collects it instead.
+ * HAL's serial or CAN link; the in-process target collects it instead.  The standalone
+ * profile (TWSBR_PROFILE_STANDALONE, twsbr_hal.h) has no link: none of that is built.
  */
 #ifndef TWSBR_RUNTIME_H
 #define TWSBR_RUNTIME_H
 
 #include <stdint.h>
 
-#include "twsbr_ctrl.h"
 #include "twsbr_calib.h"
+#include "twsbr_ctrl.h"
 #include "twsbr_est.h"
+#include "twsbr_hal.h"
 #include "twsbr_proto.h"
 
 typedef struct {
+#if TWSBR_HAS_LINK
     twsbr_parser_t rx;
+#endif
     twsbr_est_t est;
     twsbr_cal_t cal; /* the boot calibration; the estimator runs once it is done */
     twsbr_state_q_t x;
@@ -30,12 +34,17 @@ typedef struct {
     uint8_t stale; /* periods without a sample: the link's periods in lockstep, the timer's otherwise */
     uint16_t beat; /* timer periods to the next heartbeat while no sample arrives */
     uint16_t step_cycles;
+    uint8_t auto_arm; /* standalone: arm when calibrated upright (a disarm command holds it off) */
+    uint8_t drive;    /* check mode: periods of open-loop drive left */
+    uint8_t led;      /* a period counter for the LED's patterns */
+    int16_t drive_l, drive_r;
 } twsbr_rt_t;
+
 
 /* Where the runtime's messages go (numbered by the runtime); rt says whose they are. */
 void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m);
 
-/* Start in lockstep mode, disarmed. */
+/* Start disarmed: in lockstep mode (the HIL profile), in standalone mode otherwise. */
 void twsbr_rt_init(twsbr_rt_t *rt);
 
 /* One message received from the link. */

@@ -2,13 +2,15 @@
  * hal_board_avr - the AVR HAL (firmware/hal/avr/hal_avr.c) driven over its own link,
  * for the virtual board's tests.  Requests on USART0 (1 Mbaud, as hal_init sets it):
  *
- *   'S'                        -> 'S' enc_l enc_r gyro_y acc_x acc_z   (hal_sensors)
+ *   'S'                        -> 'S' enc_l enc_r gyro_y acc_x acc_z fault   (hal_sensors,
+ *                                                                       hal_sensor_fault: u8)
  *   'M' duty_l duty_r          -> 'M'                                  (hal_motors)
  *   'W' addr value             -> 'W'   (write an I/O register, data address < 0x100:
  *                                         for tests that misuse a timer)
  *
  * int16 little-endian.  Requests instead of the period tick, so that a test decides
- * when the firmware samples (after the encoder edges of a period, for instance).
+ * when the firmware samples (after the encoder edges of a period, for instance).  The pins,
+ * the IMU mapping and the decoding are those of the twsbr_board.h it is built with.
  */
 #include "twsbr_hal.h"
 
@@ -41,7 +43,7 @@ int main(void)
         const uint8_t c = get();
         if (c == 'S') {
             int16_t enc_l, enc_r, gyro_y, acc_x, acc_z;
-            uint8_t rec[11];
+            uint8_t rec[12];
             hal_sensors(&enc_l, &enc_r, &gyro_y, &acc_x, &acc_z);
             rec[0] = 'S';
             put16(rec + 1, enc_l);
@@ -49,6 +51,7 @@ int main(void)
             put16(rec + 5, gyro_y);
             put16(rec + 7, acc_x);
             put16(rec + 9, acc_z);
+            rec[11] = hal_sensor_fault();
             hal_link_write(rec, sizeof rec);
         } else if (c == 'M') {
             const int16_t duty_l = get16();
