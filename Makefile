@@ -7,7 +7,13 @@ BUILD  ?= build
 
 GEN    := firmware/generated
 
-PORT   ?= /dev/ttyACM0
+PORT   ?=
+PROFILE ?= hil
+PROGRAMMER ?= arduino
+# the AVR image of each profile (twsbr build --profile)
+HEX_hil := twsbr_fw_avr.hex
+HEX_standalone := twsbr_fw_avr_standalone.hex
+HEX_standalone+telemetry := twsbr_fw_avr_telemetry.hex
 
 .PHONY: setup run synth audit firmware check-generated pil target-report flash bench test clean
 
@@ -24,10 +30,10 @@ synth: setup
 audit: setup
 	$(TWSBR) audit --robot $(ROBOT)
 
-firmware: setup                 ## synth + render into firmware/generated/ + build host, AVR, Cortex-M3
+firmware: setup                 ## synth + render into firmware/generated/ + build host, AVR (PROFILE=hil|standalone|standalone+telemetry), Cortex-M3
 	$(TWSBR) synth --robot $(ROBOT) -o $(BUILD)/gains.json
 	$(TWSBR) render --gains $(BUILD)/gains.json -o $(GEN) --copy-gains
-	$(TWSBR) build --sources $(GEN) -o $(BUILD)/fw --target host --target avr --target arm --target sim
+	$(TWSBR) build --sources $(GEN) -o $(BUILD)/fw --target host --target avr --target arm --target sim --profile $(PROFILE)
 
 check-generated: setup          ## fail when firmware/generated/ is stale
 	$(TWSBR) check-generated --robot $(ROBOT) --sources $(GEN)
@@ -38,9 +44,9 @@ pil: setup                      ## experiment 1 on the AVR binary in simavr
 target-report: setup            ## cycles per step and ISR, flash and RAM, fixed vs float (simavr)
 	$(TWSBR) target-report --gains $(GEN)/gains.json -o $(BUILD)/target-report.json
 
-flash: setup                    ## build the .hex and flash it: make flash PORT=/dev/ttyACM0
-	$(TWSBR) build --sources $(GEN) -o $(BUILD)/fw --target avr
-	$(TWSBR) flash --hex $(BUILD)/fw/twsbr_fw_avr.hex --port $(PORT)
+flash: setup                    ## build the .hex of PROFILE and flash it: make flash PROFILE=standalone+telemetry [PORT=/dev/ttyUSB0] [PROGRAMMER=usbasp]
+	$(TWSBR) build --sources $(GEN) -o $(BUILD)/fw --target avr --profile $(PROFILE)
+	$(TWSBR) flash --hex $(BUILD)/fw/$(HEX_$(PROFILE)) $(if $(PORT),--port $(PORT)) --programmer $(PROGRAMMER)
 
 bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr
 	$(PY) bench/bench_step.py

@@ -56,8 +56,15 @@ class BoardTarget:
         pass
 
 
-def flash(hex_path: Path, port: str | None, baud: int = 115200) -> str:
-    """Write ``hex_path`` to an ATmega328P with Optiboot through avrdude (-c arduino -p m328p).
+# avrdude programmers that talk over a serial port (a bootloader or a serial ISP); the rest
+# (usbasp, usbtiny, avrispmkII, ...) are USB devices: -P usb, no baud rate
+SERIAL_PROGRAMMERS = ("arduino", "urclock", "stk500", "stk500v1", "stk500v2", "avrisp", "wiring", "buspirate", "butterfly",
+                      "avr109", "avr910", "arduino_as_isp", "stk500pp", "stk500hvsp", "jtag2updi", "serialupdi")
+
+
+def flash(hex_path: Path, port: str | None, baud: int = 115200, programmer: str = "arduino") -> str:
+    """Write ``hex_path`` to an ATmega328P through avrdude: ``-c programmer -p m328p``, over the
+    serial ``port`` at ``baud`` for a bootloader (arduino: Optiboot) or serial ISP, over USB otherwise.
 
     Raises
     ------
@@ -71,10 +78,18 @@ def flash(hex_path: Path, port: str | None, baud: int = 115200) -> str:
     hex_path = Path(hex_path)
     if not hex_path.is_file():
         raise BoardError(f"{hex_path} does not exist: run `make firmware` first")
-    port = check_port(port)
-    cmd = [tool("avrdude"), "-c", "arduino", "-p", "m328p", "-P", port, "-b", str(baud), "-D", "-U", f"flash:w:{hex_path}:i"]
+    cmd = [tool("avrdude"), "-c", programmer, "-p", "m328p"]
+    if programmer in SERIAL_PROGRAMMERS:
+        port = check_port(port)
+        cmd += ["-P", port, "-b", str(baud)]
+    else:
+        port = port or "usb"
+        cmd += ["-P", port]
+    if programmer in ("arduino", "urclock", "wiring"):
+        cmd.append("-D")  # a bootloader erases page by page: no chip erase (it would take the bootloader too)
+    cmd += ["-U", f"flash:w:{hex_path}:i"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     if proc.returncode != 0:
         tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-6:])
-        raise BoardError(f"avrdude could not flash {hex_path.name} through {port}:\n{tail}")
+        raise BoardError(f"avrdude -c {programmer} could not flash {hex_path.name} through {port}:\n{tail}")
     return proc.stderr

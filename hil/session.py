@@ -213,6 +213,8 @@ def hil_session(
     """
     if target == "board":
         realtime = True  # a physical board cannot wait for the plant
+    if target_kwargs.get("profile") not in (None, "hil"):
+        transport = "board"  # a standalone image: its sensors and motors are the virtual board's pins
     T = period(gains, sc)
     work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
     fp = quantise(gains, pair)

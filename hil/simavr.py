@@ -20,7 +20,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from twsbr.codegen.build import AVR_F_CPU, avr_firmware, sim_tools
+from twsbr.codegen.build import AVR_F_CPU, avr_firmware, board_f_cpu, sim_tools
 from twsbr.errors import TwsbrError
 
 from .transport import FramedLink, LinkError
@@ -121,13 +121,14 @@ class SimavrTarget:
         lib_path, _ = sim_tools()
         self.lib = _load(lib_path)
         self.T = T
+        self.freq = board_f_cpu(gen_dir)  # the clock the image was built for ([board] f_cpu)
         self.handle = None
 
     def start(self) -> SimLink:
-        self.handle = self.lib.twsbr_sim_open(str(self.image.elf).encode(), AVR_F_CPU)
+        self.handle = self.lib.twsbr_sim_open(str(self.image.elf).encode(), self.freq)
         if not self.handle:
             raise SimavrError(f"simavr could not load {self.image.elf}")
-        link = SimLink(self.lib, self.handle, self.T)
+        link = SimLink(self.lib, self.handle, self.T, self.freq)
         link._run(1, 20_000)  # let the firmware boot (hal_init) before the first byte
         return link
 
@@ -337,7 +338,7 @@ class VirtualBoard:
 
     @property
     def edge_limit(self) -> int:
-        """Most encoder edges one wheel can make in a period (TWSBR_SIM_EDGE_GAP_US apart)."""
+        """Most encoder edges one wheel can make in a period (TWSBR_SIM_EDGE_GAP_CYCLES apart)."""
         return self.period // int(self.lib.twsbr_sim_board_edge_gap(self._handle()))
 
     def cycle(self) -> int:

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from twsbr.codegen.build import AVR_F_CPU
 from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
 from twsbr.contract import Gains, Pair
@@ -28,7 +27,7 @@ from .simavr import SimavrTarget
 def measure(gains: Gains, sc: Scenario, pair: Pair, work: Path) -> dict:
     fp = quantise(gains, pair)
     gen = render(gains, fp, work / "firmware").dir
-    period_cycles = gains.T * AVR_F_CPU
+    period_cycles = gains.T * gains.board.f_cpu
     balance, steering = pair.names
     out = {"balance": balance, "steering": steering, "scenario": sc.name, "cpu": "ATmega328P @ 16 MHz (simavr)",
            "period_cycles": int(period_cycles), "builds": {}}

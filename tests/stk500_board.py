@@ -81,9 +81,9 @@ class Stk500Board:
                     lo, hi = self._read(2)
                     self.address = (lo | hi << 8) * 2
                     self._reply()
-                elif cmd == 0x56:  # UNIVERSAL (fuses, erase): answer 0
-                    self._read(4)
-                    self._reply(b"\x00")
+                elif cmd == 0x56:  # UNIVERSAL: the ISP instruction; Read Signature Byte (0x30 0x00 addr) as the
+                    isp = self._read(4)  # chip answers it (what -c stk500v1 asks), anything else (fuses, erase) 0
+                    self._reply(bytes((SIGNATURE[isp[2] & 3] if isp[0] == 0x30 and isp[2] < 3 else 0,)))
                 elif cmd == 0x64:  # PROG_PAGE
                     hi, lo, mem = self._read(3)
                     data = self._read(hi << 8 | lo)

@@ -6,7 +6,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(gcc make gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1
-              libelf-dev avrdude gcc-arm-none-eabi libnewlib-arm-none-eabi)
+              libelf-dev avrdude gcc-arm-none-eabi libnewlib-arm-none-eabi
+              arduino-core-avr arduino-mk)  # the last two: the Arduino export's compile test (docs/board.md)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -206,6 +206,10 @@ def cmd_diff(args, out: Out) -> int:
 
 
 BUILD_TARGETS = ("host", "avr", "avr-can", "arm", "sim")
+PROFILES = ("hil", "standalone", "standalone+telemetry")  # twsbr.codegen.build.PROFILES, not imported (cheap --help)
+WIRING_FAULTS = ("left_motor", "right_motor", "left_encoder", "right_encoder", "swap_motors", "swap_encoders",
+                 "imu_mirror=x", "imu_mirror=y", "imu_mirror=z")  # twsbr.hil.boardsim.Wiring.FAULTS
+BRINGUP_GAINS = Path("firmware/generated/gains.json")  # what `make firmware` builds and `make flash` flashes
 DIFF_FORMATS = ("text", "markdown", "json")  # twsbr.codegen.diff.FORMATS, not imported: every command would load jinja2
 
 
@@ -220,7 +224,8 @@ def cmd_build(args, out: Out) -> int:
             if target == "host":
                 report["host"] = {"program": str(build.build_host_firmware(args.sources, dst))}
             elif target in ("avr", "avr-can"):
-                img = build.build_avr_firmware(args.sources, dst, "can" if target == "avr-can" else "serial")
+                img = build.build_avr_firmware(args.sources, dst, "can" if target == "avr-can" else "serial",
+                                               profile=args.profile)
                 report[target] = {"flash": img.flash, "ram": img.ram, "elf": str(img.elf), "hex": str(img.hex)}
             elif target == "arm":
                 img = build.build_arm_firmware(args.sources, dst)
@@ -237,6 +242,32 @@ def cmd_build(args, out: Out) -> int:
         else:
             out.say(f"{name:10s} {' '.join(r.values())}")
     out.result(report)
+    return EXIT_OK
+
+
+def cmd_export(args, out: Out) -> int:
+    from . import api
+    from .codegen.export import export_arduino, export_platformio, library_name
+    from .fsutil import output_dir
+
+    if bool(args.arduino) == bool(args.platformio):
+        raise UsageError("give one of --arduino DIR and --platformio DIR")
+    gains = api.load_gains(args.gains)
+    pair = gains.pair(args.controller, args.steering, force=args.force)
+    fp = api.fixed_point(gains, pair)
+    dst = Path(args.arduino or args.platformio)
+    with output_dir(dst):
+        if args.arduino:
+            paths = export_arduino(gains, fp, dst, args.profile)
+            what = f"the Arduino library {library_name(gains)} (open examples/ in the IDE, or copy the folder to libraries/)"
+        else:
+            paths = export_platformio(gains, fp, dst, args.profile)
+            what = "a PlatformIO project (pio run; pio run -t upload)"
+    for p in paths:
+        out.more(f"wrote {p}")
+    out.say(f"exported the {args.profile} firmware of {' + '.join(n for n in pair.names if n)} as {what} in {dst} "
+            f"({len(paths)} files)")
+    out.result({"dir": str(dst), "files": [str(p) for p in paths], "profile": args.profile})
     return EXIT_OK
 
 
@@ -289,9 +320,14 @@ def cmd_hil(args, out: Out) -> int:
     gains = api.load_gains(args.gains)
     sc = api.load_scenario(args.scenario)
     pair = gains.pair(args.controller, args.steering, force=args.force)
+    extra = {}
+    if getattr(args, "image", "hil") != "hil":
+        extra = {"profile": args.image, "wiring": _wiring(args)}
+    elif getattr(args, "wiring", None):
+        raise UsageError("--wiring is a fault of the virtual board: it needs --image standalone or standalone+telemetry")
     with output_dir(args.output):
         ses = api.hil(gains, sc, pair, args.output, target=args.target, transport=args.transport, realtime=args.realtime,
-                      plot=not args.no_plot, endpoint=args.endpoint, port=args.port)
+                      plot=not args.no_plot, endpoint=args.endpoint, port=args.port, **extra)
     for line in _session_lines(ses, sc):
         out.say(_fit(line))
     m = ses.metrics
@@ -303,6 +339,12 @@ def cmd_hil(args, out: Out) -> int:
 def cmd_pil(args, out: Out) -> int:
     args.target, args.transport, args.realtime, args.endpoint, args.port = "simavr", "serial", False, "pty", None
     return cmd_hil(args, out)
+
+
+def _wiring(args):
+    from .hil.boardsim import Wiring
+
+    return Wiring.parse(args.wiring or ())
 
 
 def cmd_target_report(args, out: Out) -> int:
@@ -325,11 +367,94 @@ def cmd_target_report(args, out: Out) -> int:
 
 def cmd_flash(args, out: Out) -> int:
     from .hil.board import flash
+    from .hil.bringup import find_port
 
-    log = flash(Path(args.hex), args.port, args.baud)
+    if not Path(args.hex).is_file():  # before looking for a board: the image is the first thing missing
+        raise TwsbrError(f"{args.hex} does not exist: run `make firmware` (or twsbr build) first")
+    from .hil.board import SERIAL_PROGRAMMERS
+
+    port = find_port(args.port) if args.programmer in SERIAL_PROGRAMMERS else args.port
+    log = flash(Path(args.hex), port, args.baud, args.programmer)
     out.more(log.strip())
-    out.say(f"flashed {args.hex} through {args.port or 'the default port'} at {args.baud} baud")
-    out.result({"hex": str(args.hex), "port": args.port, "baud": args.baud})
+    out.say(f"flashed {args.hex} through {port or 'usb'} with avrdude -c {args.programmer}"
+            + (f" at {args.baud} baud" if args.programmer in SERIAL_PROGRAMMERS else ""))
+    out.result({"hex": str(args.hex), "port": port, "baud": args.baud, "programmer": args.programmer})
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------
+# bring-up (docs/board.md)
+# --------------------------------------------------------------------------
+def _telemetry(args):
+    from . import api
+    from .hil.bringup import Telemetry, find_port
+
+    gains = api.load_gains(args.gains)
+    port = find_port(args.port)
+    return Telemetry(port, args.baud or gains.board.baud, gains, args.timeout), gains
+
+
+def cmd_monitor(args, out: Out) -> int:
+    from .hil.bringup import monitor
+
+    tel, _ = _telemetry(args)
+    with tel:
+        rows = monitor(tel, args.periods, args.csv, args.every, out.say, plot=args.plot)
+    armed = sum(r.armed for r in rows)
+    out.say(f"{len(rows)} periods from {tel.port}: armed in {armed}" + (f"; wrote {args.csv}" if args.csv else ""))
+    out.result({"port": tel.port, "periods": len(rows), "armed_periods": armed,
+                "last": {"status": rows[-1].flags(), "faults": rows[-1].fault_names(), "estimate": rows[-1].estimate}})
+    return EXIT_OK
+
+
+def cmd_arm(args, out: Out) -> int:
+    from .hil.bringup import set_armed
+
+    arm = args.command == "arm"
+    tel, _ = _telemetry(args)
+    with tel:
+        p = set_armed(tel, arm, args.wait)
+    out.say(f"{'armed' if arm else 'disarmed'} ({', '.join(p.flags())}) at {tel.port}")
+    out.result({"port": tel.port, "armed": p.armed, "status": p.flags(), "faults": p.fault_names()})
+    return EXIT_OK
+
+
+def cmd_board_check(args, out: Out) -> int:
+    from .hil.bringup import board_check
+
+    tel, gains = _telemetry(args)
+    with tel:
+        report = board_check(tel, gains, args.duty, say=out.say)
+    out.result({"port": tel.port, "duty": report.duty, "acc_z_g": report.acc_z_g, "problems": report.problems})
+    return EXIT_OK
+
+
+def cmd_virtual_board(args, out: Out) -> int:
+    """A standalone image on the virtual board with its UART on a pty: a robot to bring up without one."""
+    from . import api
+    from .codegen.build import avr_firmware, sim_tools
+    from .hil.boardsim import Bench
+
+    gains = api.load_gains(args.gains)
+    fp = api.fixed_point(gains, gains.pair(force=True))
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="twsbr_vboard_") as work:
+        src = api.render(gains, fp, Path(work) / "firmware")
+        img = avr_firmware(src.dir, profile=args.image)
+        lib, _ = sim_tools()
+        bench = Bench(gains, img.elf, lib, _wiring(args), pose=args.pose, noise=(args.gyro_noise, args.acc_noise),
+                      pace=args.pace)
+        print(f"PTY {bench.pty_path}", flush=True)
+        out.say(f"{args.image} image of {gains.robot.name} on the virtual board at {bench.pty_path} "
+                f"({'%gx real time' % args.pace if args.pace else 'as fast as the emulator goes'}); Ctrl-C stops it")
+        bench.start()
+        try:
+            while bench.periods < args.periods and bench.error is None:
+                time.sleep(0.05)
+        finally:
+            bench.stop()
+    out.result({"periods": bench.periods, "driven_periods": bench.armed_periods})
     return EXIT_OK
 
 
@@ -467,6 +592,19 @@ def _gains(p, default=DEFAULT_GAINS) -> None:
     p.add_argument("--gains", type=Path, default=default, help=f"gains file (default {default})")
 
 
+def _port(p) -> None:
+    p.add_argument("--port", default=None,
+                   help="the board's serial port (default: the one Arduino-class USB serial bridge attached)")
+
+
+def _programmer(text: str) -> str:
+    import re
+
+    if not re.fullmatch(r"[A-Za-z0-9_.-]{1,40}", text):
+        raise argparse.ArgumentTypeError(f"expected an avrdude programmer id such as arduino or usbasp, found {text!r}")
+    return text
+
+
 def _pair(p) -> None:
     p.add_argument("--controller", help="balance controller (default: the gains' [firmware] balance)")
     p.add_argument("--steering", help="steering controller, or 'none' (default: the gains' [firmware] steering)")
@@ -540,8 +678,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=Path("build/fw"), help="directory of the images (default build/fw)")
     p.add_argument("--target", action="append", choices=BUILD_TARGETS,
                    help="what to build (repeat for more; default host, avr and arm)")
+    p.add_argument("--profile", default="hil", choices=PROFILES,
+                   help="what the AVR image does (docs/board.md): hil (default: the HIL firmware), standalone (sensors, "
+                        "estimator, law, motors; no link code), standalone+telemetry (plus telemetry and commands)")
     _json(p)
     p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("export", parents=common,
+                       help="the firmware as an Arduino library or a PlatformIO project, from the same sources")
+    p.add_argument("--arduino", type=Path, help="write an Arduino library (library.properties, src/, examples/) here")
+    p.add_argument("--platformio", type=Path, help="write a PlatformIO project (platformio.ini, src/, include/) here")
+    _gains(p, BRINGUP_GAINS)
+    _pair(p)
+    p.add_argument("--profile", default="standalone+telemetry", choices=PROFILES,
+                   help="the firmware (default standalone+telemetry: the one bring-up talks to)")
+    p.add_argument("--force", action="store_true", help="export a controller that fails at T")
+    _json(p)
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("check-generated", parents=common, help="exit 1 if the generated sources are stale")
     _robot(p)
@@ -563,6 +716,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("pil", parents=common, help="processor in the loop: hil --target simavr (the AVR binary in simavr)")
     _hil_options(p)
+    p.add_argument("--image", default="hil", choices=PROFILES,
+                   help="hil (default: the HIL firmware, samples over its UART), or a standalone image on the virtual "
+                        "board: its own MPU-6050, encoders and motor pins (a sensor-mode scenario)")
+    p.add_argument("--wiring", action="append", choices=WIRING_FAULTS,
+                   help="wire the virtual board wrong this way (repeat for more): what board-check must find")
     p.add_argument("-o", "--output", type=Path, default=Path("build/pil"), help="output directory (default build/pil)")
     p.set_defaults(func=cmd_pil)
 
@@ -578,11 +736,60 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("flash", parents=common, help="flash the AVR image to a board with avrdude (-c arduino -p m328p)")
     p.add_argument("--hex", type=Path, default=Path("build/fw/twsbr_fw_avr.hex"), help="image (default build/fw/twsbr_fw_avr.hex)")
-    p.add_argument("--port", default=None, help="the board's serial port (default /dev/ttyACM0)")
+    _port(p)
     p.add_argument("--baud", type=_count(300, 4_000_000), default=115200,
                    help="bootloader baud rate (default 115200; old Nano bootloaders use 57600)")
+    p.add_argument("--programmer", default="arduino", type=_programmer,
+                   help="avrdude programmer (-c): arduino (default: Optiboot over USB serial), or e.g. usbasp, avrisp, "
+                        "stk500v1, stk500v2, wiring")
     _json(p)
     p.set_defaults(func=cmd_flash)
+
+    for name, what, extra in (
+        ("monitor", "live telemetry of the standalone+telemetry firmware: status, estimate, duties; CSV, plot", None),
+        ("arm", "arm the standalone+telemetry firmware (it arms once calibrated upright and still)", None),
+        ("disarm", "disarm the standalone+telemetry firmware and hold it disarmed until `twsbr arm`", None),
+        ("board-check", "drive each wheel briefly and check motors, encoders and IMU against the robot file", None),
+    ):
+        p = sub.add_parser(name, parents=common, help=what)
+        _port(p)
+        p.add_argument("--baud", type=_count(300, 4_000_000), default=None,
+                       help="the link's baud rate (default: the gains' [board] baud)")
+        p.add_argument("--timeout", type=_number(0, 600), default=5.0,
+                       help="seconds without a frame before the port counts as silent (default 5)")
+        _gains(p, BRINGUP_GAINS)
+        if name == "monitor":
+            p.add_argument("--periods", type=_count(1, 10_000_000), default=500, help="periods to watch (default 500)")
+            p.add_argument("--every", type=_count(1, 100_000), default=10, help="print a line every N periods (default 10)")
+            p.add_argument("--csv", type=Path, help="write every period to this CSV file")
+            p.add_argument("--plot", action="store_true", help="a live plot of the pitch estimate (matplotlib)")
+            p.set_defaults(func=cmd_monitor)
+        elif name == "board-check":
+            p.add_argument("--duty", type=_number(0, 0.5), help="test pulse, fraction of the supply (default: the "
+                           "largest the model says tips the robot by at most 0.1 rad)")
+            p.set_defaults(func=cmd_board_check)
+        else:
+            p.add_argument("--wait", type=_count(1, 100_000), default=400,
+                           help="periods to wait for the firmware to say it is done (default 400)")
+            p.set_defaults(func=cmd_arm)
+        _json(p)
+
+    p = sub.add_parser("virtual-board", parents=common,
+                       help="a standalone image on the virtual board in simavr, its UART on a pty: bring-up without a robot")
+    _gains(p, BRINGUP_GAINS)
+    p.add_argument("--image", default="standalone+telemetry", choices=PROFILES[1:],
+                   help="the image (default standalone+telemetry: it talks to monitor, arm and board-check)")
+    p.add_argument("--wiring", action="append", choices=WIRING_FAULTS, help="wire the virtual board wrong this way")
+    p.add_argument("--pose", type=_number(-0.5, 0.5, open_lo=False), default=0.0,
+                   help="pitch the hand holds the robot at, rad (default 0: upright)")
+    p.add_argument("--gyro-noise", type=_number(0, 1000, open_lo=False), default=4.3, help="gyro noise, raw LSB (default 4.3)")
+    p.add_argument("--acc-noise", type=_number(0, 10000, open_lo=False), default=43.0,
+                   help="accelerometer noise, raw LSB (default 43)")
+    p.add_argument("--pace", type=_number(0, 1000, open_lo=False), default=1.0,
+                   help="multiple of real time (default 1; 0: as fast as the emulator goes)")
+    p.add_argument("--periods", type=_count(1, 2**40), default=2**40, help="stop after this many periods (default: Ctrl-C)")
+    _json(p)
+    p.set_defaults(func=cmd_virtual_board)
 
     p = sub.add_parser("reproduce", parents=common, help="the paper's results section through the firmware: Table 3, Per, figures")
     _robot(p)

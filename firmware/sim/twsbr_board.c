@@ -663,7 +663,8 @@ int twsbr_sim_board_output(twsbr_sim_t *s, int wheel, char port, int bit)
 
 uint64_t twsbr_sim_board_edge_gap(const twsbr_sim_t *s)
 {
-    return (uint64_t)s->avr->frequency / 1000000u * TWSBR_SIM_EDGE_GAP_US;
+    (void)s;
+    return TWSBR_SIM_EDGE_GAP_CYCLES;
 }
 
 int twsbr_sim_board_period(twsbr_sim_t *s, const int32_t target[2], uint64_t end_cycle)
@@ -690,10 +691,10 @@ int twsbr_sim_board_period(twsbr_sim_t *s, const int32_t target[2], uint64_t end
         if (e->attached && n > limit) {
             return twsbr_sim_fail(s,
                                   "%s encoder: %llu edges (from %ld to %ld) in a period of %llu cycles; "
-                                  "at most %llu fit, one per %u us",
+                                  "at most %llu fit, one per %g us",
                                   twsbr_wheel_names[w], (unsigned long long)n, (long)e->pos, (long)target[w],
                                   (unsigned long long)(end_cycle - b->win_start), (unsigned long long)limit,
-                                  TWSBR_SIM_EDGE_GAP_US);
+                                  (double)gap * 1e6 / (double)s->avr->frequency);
         }
     }
     for (w = 0; w < 2; ++w) {

@@ -69,12 +69,14 @@ int twsbr_sim_board_imu_state(twsbr_sim_t *s, twsbr_sim_imu_state_t *out);
  * (port 'B', 'C' or 'D', bit 0..7).  Position 0 is A = B = 0. 0 or -1. */
 int twsbr_sim_board_encoder(twsbr_sim_t *s, int wheel, char port_a, int bit_a, char port_b, int bit_b);
 
-/* The closest two edges of one encoder may come: the firmware's pin ISR must have
- * read both channels before the next edge.  hal_avr.c's INT1 can wait behind the
- * Timer0 overflow ISR (210 cycles) and INT0 (47): its x2 decoding miscounted at
- * 16 us spacing and counted right from 18 us (docs/hil.md).  25 us: 400 edges per
- * 10 ms period, 40k edges/s, 15 wheel revolutions/s at 2640 edges per revolution. */
-#define TWSBR_SIM_EDGE_GAP_US 25u
+/* The closest two edges of one encoder may come, in CPU cycles: the firmware's pin ISR must
+ * have read both channels before the next edge, and it can wait behind the PWM overflow ISR
+ * and the other encoder's.  The old INT0/INT1 x2 decoding (a 210-cycle overflow ISR)
+ * miscounted at 16 us spacing at 16 MHz and counted right from 18 us; the pin-change decoding
+ * of hal_avr.c miscounted x1 at 8 MHz with 25 us (200 cycles).  400 cycles: 25 us at 16 MHz
+ * (400 edges per 10 ms period, 15 wheel revolutions/s at 2640 edges per revolution), 50 us
+ * at 8 MHz: the slower chip decodes half the edge rate (docs/hil.md). */
+#define TWSBR_SIM_EDGE_GAP_CYCLES 400u
 
 /* That gap in emulated cycles. */
 uint64_t twsbr_sim_board_edge_gap(const twsbr_sim_t *s);
@@ -89,7 +91,7 @@ int twsbr_sim_board_output(twsbr_sim_t *s, int wheel, char port, int bit);
 /* Start a period that ends at end_cycle: the encoders move to the absolute
  * positions target[wheel] (quadrature edges, + = A leads B), their edges spread
  * evenly over [now, end_cycle); the output pins' window closes at end_cycle.
- * -1 if an encoder would need edges closer than TWSBR_SIM_EDGE_GAP_US. */
+ * -1 if an encoder would need edges closer than TWSBR_SIM_EDGE_GAP_CYCLES. */
 int twsbr_sim_board_period(twsbr_sim_t *s, const int32_t target[2], uint64_t end_cycle);
 
 /* The last closed window: cycles[group * 8 + state] = emulated cycles spent in each

@@ -1,0 +1,442 @@
+"""Bring-up of a flashed robot over its serial port: find the port, watch the telemetry, arm and
+disarm, check the wiring against the robot file (docs/board.md, "Bring-up").
+
+All of it talks to the ``standalone+telemetry`` firmware in its framing (docs/protocol.md):
+each period that firmware sends a command and a telemetry frame, and then either its
+estimate (standalone mode) or the HAL's raw readings (check mode).  Time is counted in the
+firmware's periods (its frames), never on the host's clock, except for one liveness
+timeout: a port that stays silent is an error.
+
+``board-check`` (:func:`board_check`) drives each wheel alone with a short open-loop pulse
+while the robot stands upright on the floor, held lightly (it may rock), and compares what
+every sensor does with what the robot file's model predicts for that pulse: the plant of
+``[plant]``, the sensors of ``[sensors]``, the firmware's conventions.  A sign that disagrees
+names its cause: a motor that turns backward, an encoder that counts backward, left and
+right swapped, a mirrored IMU axis.  "Forward" is the IMU's: a robot whose every motor,
+encoder and IMU axis is reversed together is the same robot facing the other way.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from twsbr.codegen.protocol import FAULTS, MODES, STATUS
+from twsbr.contract import Gains
+from twsbr.errors import CheckFailed, TwsbrError
+from twsbr.plant.loop import auto_substeps, rk4_period
+from twsbr.plant.model import make_derivative
+from twsbr.plant.sensors import SensorModel
+from twsbr.qformat import STATE, signals_for
+
+from .transport import LinkError, SerialLink
+
+SILENCE_S = 5.0  # s without a frame before a port counts as silent
+# USB serial bridges of Arduino-class boards: (VID, PID) -> what it is
+KNOWN_BRIDGES = {
+    (0x2341, None): "Arduino",
+    (0x2A03, None): "Arduino",
+    (0x1A86, 0x7523): "CH340",
+    (0x1A86, 0x5523): "CH341",
+    (0x0403, 0x6001): "FTDI FT232R",
+    (0x0403, 0x6015): "FTDI FT-X",
+    (0x10C4, 0xEA60): "CP210x",
+}
+
+
+class BringupError(TwsbrError):
+    """No port, a silent port, or a firmware that does not do what was asked."""
+
+
+class BoardCheckFailed(CheckFailed):
+    """board-check found wiring that disagrees with the robot file; the message names it."""
+
+
+# --------------------------------------------------------------------------
+# the port
+# --------------------------------------------------------------------------
+def _bridge(port) -> str | None:
+    vid, pid = getattr(port, "vid", None), getattr(port, "pid", None)
+    if vid is None:
+        return None
+    return KNOWN_BRIDGES.get((vid, pid)) or KNOWN_BRIDGES.get((vid, None))
+
+
+def find_port(port: str | None = None, ports=None) -> str:
+    """The serial port of the board: ``port`` if given, else the one USB serial bridge of an
+    Arduino-class board that ``serial.tools.list_ports`` sees (``ports`` replaces that list).
+
+    Raises
+    ------
+    BringupError
+        If none is attached or several are (naming them), so that ``--port`` is needed.
+    """
+    if port:
+        return port
+    if ports is None:
+        from serial.tools import list_ports
+
+        ports = list(list_ports.comports())
+    boards = [p for p in ports if _bridge(p)]
+    if len(boards) == 1:
+        return boards[0].device
+    seen = ", ".join(f"{p.device} ({_bridge(p) or getattr(p, 'description', '?')})" for p in (boards or ports)) or "none"
+    if not boards:
+        raise BringupError(f"no Arduino-class board on USB (serial ports: {seen}): connect it, or pass --port")
+    raise BringupError(f"{len(boards)} boards on USB ({seen}): pass --port to say which")
+
+
+# --------------------------------------------------------------------------
+# periods of telemetry
+# --------------------------------------------------------------------------
+@dataclass
+class Period:
+    """One period of the firmware, from its frames: the duties it applied (Q(duty_frac) steps),
+    its status and fault bits, and its estimate (SI units) or its raw readings."""
+
+    duty: tuple[int, int]
+    status: int = 0
+    faults: int = 0
+    sigma: int = 0
+    estimate: dict = field(default_factory=dict)
+    raw: dict = field(default_factory=dict)
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.status & STATUS["armed"])
+
+    def flags(self) -> list[str]:
+        return [n for n, b in STATUS.items() if self.status & b]
+
+    def fault_names(self) -> list[str]:
+        return [n for n, b in FAULTS.items() if self.faults & b]
+
+
+class Telemetry:
+    """The firmware's periods over a serial link (``gains`` gives the estimate's Q-formats)."""
+
+    def __init__(self, port: str, baud: int, gains: Gains, silence: float = SILENCE_S):
+        try:
+            self.link = SerialLink(port, baudrate=baud)
+        except LinkError as exc:
+            raise BringupError(str(exc)) from None
+        self.port, self.silence = port, silence
+        sig = signals_for(gains.envelope)
+        self.scale = {n: 2.0 ** -sig[n].frac for n in STATE}
+        self._frames: list = []
+
+    def close(self) -> None:
+        self.link.close()
+
+    def __enter__(self) -> Telemetry:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def send(self, name: str, **fields) -> None:
+        self.link.send([(name, fields)])
+
+    def hello(self, mode: str) -> None:
+        """The mode message: the firmware's sequence window restarts with it (a new session)."""
+        self.send("mode", mode=MODES[mode])
+
+    def _frame(self):
+        if not self._frames:
+            got = self.link.receive(1, self.silence)
+            if not got:
+                raise BringupError(f"no telemetry from {self.port} for {self.silence:g} s: is the standalone+telemetry "
+                                   "image flashed, and the baud rate the [board]'s?")
+            self._frames += got
+        return self._frames.pop(0)
+
+    def period(self) -> Period:
+        """The next complete period (its command frame, then what follows it)."""
+        f = self._frame()
+        while f.name != "command":
+            f = self._frame()
+        p = Period((f["duty_l"], f["duty_r"]))
+        while True:
+            f = self._frame()
+            if f.name == "command":
+                self._frames.insert(0, f)
+                return p
+            if f.name == "telemetry":
+                p.status, p.faults, p.sigma = f["status"], f["faults"], f["sigma"]
+            elif f.name in ("estimate_a", "estimate_b"):
+                p.estimate.update({k: v * self.scale[k] for k, v in f.fields.items()})
+            elif f.name in ("sensors_a", "sensors_b"):
+                p.raw.update(f.fields)
+            if len(p.estimate) == 6 or len(p.raw) == 6:
+                return p
+
+    def periods(self, n: int):
+        for _ in range(n):
+            yield self.period()
+
+
+# --------------------------------------------------------------------------
+# monitor, arm, disarm
+# --------------------------------------------------------------------------
+MONITOR_COLUMNS = ("k", "status", "faults", "duty_l", "duty_r", "theta", "psi", "dtheta", "dpsi", "phi", "dphi")
+
+
+def monitor(tel: Telemetry, periods: int, csv_path: Path | None = None, every: int = 10, say=print,
+            plot: bool = False) -> list[Period]:
+    """``periods`` periods of telemetry: a line every ``every`` of them, every one into ``csv_path``."""
+    rows: list[Period] = []
+    writer, fh = None, None
+    fig = None
+    if csv_path is not None:
+        fh = open(csv_path, "w", newline="", encoding="utf-8")
+        writer = csv.writer(fh)
+        writer.writerow(MONITOR_COLUMNS)
+    if plot:
+        import matplotlib.pyplot as plt
+
+        plt.ion()
+        fig, ax = plt.subplots()
+        (line,) = ax.plot([], [])
+        ax.set_xlabel("period")
+        ax.set_ylabel("psi, rad")
+    say(f"{'k':>6s} {'status':24s} {'psi':>9s} {'dpsi':>8s} {'theta':>8s} {'duty l/r':>13s} faults")
+    try:
+        for k in range(periods):
+            p = tel.period()
+            rows.append(p)
+            e = p.estimate
+            if writer is not None:
+                writer.writerow([k, "|".join(p.flags()), "|".join(p.fault_names()), *p.duty,
+                                 *(f"{e.get(n, math.nan):.6g}" for n in STATE)])
+            if k % every == 0:
+                say(f"{k:6d} {','.join(p.flags()) or '-':24s} {e.get('psi', math.nan):9.4f} {e.get('dpsi', math.nan):8.3f} "
+                    f"{e.get('theta', math.nan):8.3f} {p.duty[0]:6d}/{p.duty[1]:<6d} {','.join(p.fault_names()) or '-'}")
+            if fig is not None and k % every == 0:
+                import matplotlib.pyplot as plt
+
+                psi = [r.estimate.get("psi", math.nan) for r in rows]
+                line.set_data(range(len(psi)), psi)
+                ax.relim()
+                ax.autoscale_view()
+                plt.pause(0.001)
+    finally:
+        if fh is not None:
+            fh.close()
+    return rows
+
+
+def set_armed(tel: Telemetry, arm: bool, wait: int = 400) -> Period:
+    """Arm (the firmware arms from a new calibration: hold the robot upright and still) or disarm
+    (held off until the next arm); wait up to ``wait`` periods for the status to say so.
+
+    Raises
+    ------
+    BringupError
+        If the firmware does not get there, saying what it reports instead.
+    """
+    tel.hello("standalone")  # a new session; the firmware recalibrates
+    tel.send("arm", arm=1 if arm else 0)
+    p = None
+    for p in tel.periods(wait):
+        if p.armed == arm and (arm or not p.status & STATUS["auto_arm"]):
+            return p
+    what = ", ".join(p.flags() + p.fault_names()) if p else "nothing"
+    hint = " (it arms once a calibration ends with the robot held upright and still)" if arm else ""
+    raise BringupError(f"the firmware did not {'arm' if arm else 'disarm'} within {wait} periods; it reports {what}{hint}")
+
+
+# --------------------------------------------------------------------------
+# board-check
+# --------------------------------------------------------------------------
+SIGNALS = ("enc_l", "enc_r", "gyro_y", "acc_x", "gyro_z")
+IMU = ("gyro_y", "acc_x", "gyro_z")
+KEYS = {"gyro_y": "imu_gyro", "acc_x": "imu_acc_x", "gyro_z": "imu_acc_z (its axis is the yaw gyro's)"}
+DUTIES = (0.2, 0.15, 0.1, 0.07, 0.05, 0.035, 0.025, 0.018, 0.012, 0.008)
+
+
+def predict(gains: Gains, wheel: int, duty: float, pulse: int, window: int) -> dict[str, list[float]]:
+    """What the robot file's model says each sensor does when ``wheel`` (0 left, 1 right) is driven
+    forward at ``duty`` of the supply for ``pulse`` periods, the robot upright at rest on the floor:
+    the readings of ``window`` periods from the pulse's first, minus the first."""
+    f = make_derivative(gains.plant, math)
+    n = auto_substeps(gains.plant, gains.T)
+    sm = SensorModel(gains.plant, gains.sensors)
+    V = duty * gains.actuator.supply_voltage
+    x = (0.0,) * 6
+    out: dict[str, list[float]] = {s: [] for s in SIGNALS}
+    out["psi"] = []
+    for k in range(window):
+        v = (V if wheel == 0 and k < pulse else 0.0, V if wheel == 1 and k < pulse else 0.0)
+        raw = sm.read(x, f(x, v[0], v[1], 0.0, 0.0))
+        raw["gyro_z"] = x[5] * gains.sensors.gyro_lsb_per_rad_s
+        for s in SIGNALS:
+            out[s].append(float(raw[s]))
+        out["psi"].append(x[1])
+        x = rk4_period(f, x, v[0], v[1], k * gains.T, gains.T, n)
+    return {s: [v - vs[0] for v in vs] if s != "psi" else vs for s, vs in out.items()}
+
+
+def choose_duty(gains: Gains, pulse: int, window: int, psi_max: float = 0.1, full: float = 0.4) -> float:
+    """The largest test duty whose pulse the model says tips the robot by at most ``psi_max`` and
+    keeps every reading below ``full`` of the int16 range."""
+    for d in DUTIES:
+        ok = True
+        for wheel in (0, 1):
+            p = predict(gains, wheel, d, pulse, window)
+            ok &= max(abs(v) for v in p["psi"]) <= psi_max
+            ok &= all(max(abs(v) for v in p[s]) <= full * 32767 for s in IMU)
+        if ok:
+            return d
+    return DUTIES[-1]
+
+
+def _agreement(measured: list[float], predicted: list[float], noise: float) -> tuple[int, float]:
+    """(+1 agrees, -1 opposite, 0 unclear) and the normalised correlation of a response."""
+    mm = math.sqrt(sum(m * m for m in measured))
+    pp = math.sqrt(sum(p * p for p in predicted))
+    if mm <= 4 * noise * math.sqrt(len(measured)) + 1e-9 or pp == 0:
+        return 0, 0.0
+    rho = sum(m * p for m, p in zip(measured, predicted)) / (mm * pp)
+    return (1 if rho >= 0.5 else -1 if rho <= -0.5 else 0), rho
+
+
+@dataclass
+class CheckReport:
+    """What board-check measured and concluded."""
+
+    duty: float
+    acc_z_g: float
+    agreement: dict  # (wheel, signal) -> (sign, rho)
+    moved: dict  # wheel -> (own encoder ticks, other encoder ticks), measured and predicted
+    problems: list[str]
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def _still(tel: Telemetry, need: int, limit: int, gyro_band: float) -> list[Period]:
+    """Periods until ``need`` in a row show the robot at rest (encoders unchanged, gyro within the band)."""
+    run: list[Period] = []
+    for _ in range(limit):
+        p = tel.period()
+        if run and (p.raw["enc_l"] != run[-1].raw["enc_l"] or p.raw["enc_r"] != run[-1].raw["enc_r"]
+                    or abs(p.raw["gyro_y"] - run[0].raw["gyro_y"]) > gyro_band):
+            run = []
+        run.append(p)
+        if len(run) >= need:
+            return run
+    raise BringupError(f"the robot did not come to rest within {limit} periods: hold it upright and still")
+
+
+def board_check(tel: Telemetry, gains: Gains, duty: float | None = None, pulse: int = 8, window: int = 20,
+                say=print) -> CheckReport:
+    """Drive each wheel alone forward and compare every sensor's response with the model's.
+
+    Raises
+    ------
+    BoardCheckFailed
+        Naming each disagreement and the ``[board]`` key to change.
+    BringupError
+        If the firmware does not enter check mode or the robot does not come to rest.
+    """
+    T = gains.T
+    duty = duty if duty is not None else choose_duty(gains, pulse, window)
+    q = round(duty * gains.actuator.pwm_top * 16)  # Q4 steps (TWSBR_DUTY_FRAC)
+    tel.hello("check")
+    for p in tel.periods(200):
+        if p.status & STATUS["mode_check"] and p.raw:
+            break
+    else:
+        raise BringupError("the firmware did not enter check mode: is it the standalone+telemetry image?")
+    gyro_band = 20 * max(1.0, gains.sensors.gyro_sigma * gains.sensors.gyro_lsb_per_rad_s)
+    rest = _still(tel, 30, 2000, gyro_band)
+    g = gains.sensors.acc_lsb_per_g
+    acc_z = sum(p.raw["acc_z"] for p in rest) / len(rest) / g
+    noise = {s: max(1.0, _std([p.raw[s] for p in rest])) for s in SIGNALS}
+    problems: list[str] = []
+    say(f"board-check at {tel.port}: at rest acc_z = {acc_z:+.2f} g; each wheel alone forward at {duty:.3f} of the "
+        f"supply for {pulse} periods ({pulse * T * 1000:.0f} ms)")
+    if acc_z < -0.5:
+        problems.append(f"acc_z reads {acc_z:+.2f} g with the robot upright: the IMU's up axis is mirrored "
+                        f"(set [board] imu_acc_z = '{_flip(gains.board.imu_acc_z)}', and imu_gyro with it)")
+    elif acc_z < 0.5:
+        problems.append(f"acc_z reads {acc_z:+.2f} g with the robot upright: gravity is on another axis; "
+                        f"[board] imu_acc_z = '{gains.board.imu_acc_z}' names the wrong one")
+    agreement, moved = {}, {}
+    for wheel, name in ((0, "left"), (1, "right")):
+        _still(tel, 10, 2000, gyro_band)
+        tel.send("drive", duty_l=q if wheel == 0 else 0, duty_r=q if wheel == 1 else 0, periods=pulse)
+        for p in tel.periods(200):
+            if p.duty != (0, 0):  # its readings are from just before the pulse (the HAL reads, then drives)
+                break
+        else:
+            raise BringupError("the firmware did not drive the motors in check mode")
+        rows = [p] + list(tel.periods(window - 1))
+        meas = {s: [float(r.raw[s] - rows[0].raw[s]) for r in rows] for s in SIGNALS}
+        pred = predict(gains, wheel, duty, pulse, window)
+        for s in SIGNALS:
+            agreement[(name, s)] = _agreement(meas[s], pred[s], noise[s])
+        own, other = ("enc_l", "enc_r") if wheel == 0 else ("enc_r", "enc_l")
+        moved[name] = ((meas[own][-1], meas[other][-1]), (pred[own][-1], pred[other][-1]))
+        say(f"  {name:5s} pulse: " + ", ".join(f"{s} {'agrees' if a[0] > 0 else 'opposite' if a[0] < 0 else 'unclear'}"
+                                            f" ({a[1]:+.2f})" for s in SIGNALS for a in [agreement[(name, s)]]))
+    problems += _diagnose(agreement, moved)
+    report = CheckReport(duty, acc_z, agreement, moved, problems)
+    tel.hello("standalone")  # back to normal: it calibrates and arms itself when held upright and still
+    if problems:
+        raise BoardCheckFailed("the wiring disagrees with the robot file:\n  " + "\n  ".join(problems))
+    say("board-check: motors, encoders and IMU agree with the robot file")
+    return report
+
+
+def _std(v: list[float]) -> float:
+    m = sum(v) / len(v)
+    return math.sqrt(sum((x - m) ** 2 for x in v) / len(v))
+
+
+def _flip(axis: str) -> str:
+    return ("-" if axis[0] == "+" else "+") + axis[1]
+
+
+def _diagnose(agreement: dict, moved: dict) -> list[str]:
+    """The causes a pattern of agreements names (docs/board.md has the table)."""
+    out: list[str] = []
+    wheels = ("left", "right")
+    # left and right: whose encoder moved, and which way the robot turned
+    swapped = [w for w in wheels if abs(moved[w][0][1]) > abs(moved[w][0][0]) and abs(moved[w][1][0]) > abs(moved[w][1][1])]
+    if len(swapped) == 2:
+        if all(agreement[(w, "gyro_z")][0] < 0 for w in wheels):
+            return ["the motors are swapped: the left command turns the right wheel (swap the motor wires between the "
+                    "driver's outputs, or the [board] left_* and right_* motor pins)"]
+        return ["the encoders are swapped: the left wheel's ticks arrive on the right encoder's pins (swap the [board] "
+                "left_enc_* and right_enc_* pins)"]
+    if all(agreement[(w, s)][0] == 0 for w in wheels for s in ("gyro_y", "acc_x", "gyro_z", "enc_l", "enc_r")):
+        return ["no sensor saw either pulse: are the motors powered, and the IMU and encoders connected?"]
+    imu = {w: [agreement[(w, s)][0] for s in IMU] for w in wheels}
+    if all(imu[w][0] < 0 and imu[w][1] < 0 and imu[w][2] > 0 for w in wheels):
+        return ["the IMU faces backwards (acc_x and the pitch rate read opposite, the yaw right): flip [board] "
+                "imu_acc_x and imu_gyro"]
+    for k, s in enumerate(IMU):  # one IMU signal against the other two, in both pulses
+        if all(imu[w][k] < 0 and sum(imu[w]) > 0 for w in wheels):
+            out.append(f"{s} reads the opposite of what the model predicts for both wheels: the IMU axis is mirrored "
+                       f"([board] {KEYS[s]})")
+    for w in wheels:
+        own = "enc_l" if w == "left" else "enc_r"
+        votes = [v for k, v in enumerate(imu[w]) if not any(IMU[k] in p for p in out)]
+        motor = 1 if sum(votes) > 0 else -1 if sum(votes) < 0 else 0
+        enc = agreement[(w, own)][0]
+        if motor < 0:
+            out.append(f"the {w} motor turns backward when driven forward (the IMU says so): set [board] {w}_motor = "
+                       f"-1, or swap its two wires")
+        if motor != 0 and enc != 0 and enc != motor:
+            out.append(f"the {w} encoder counts backward: set [board] {w}_encoder = -1, or swap {w}_enc_a and "
+                       f"{w}_enc_b")
+        if motor == 0:
+            out.append(f"the {w} wheel's pulse gave no clear IMU response: hold the robot more lightly and run again")
+        elif enc == 0:
+            out.append(f"the {w} encoder did not count during its wheel's pulse: check its wiring and [board] "
+                       f"{w}_enc_a, {w}_enc_b")
+    return out

@@ -1,0 +1,206 @@
+"""Bring-up against the standalone+telemetry image on the virtual board over its pty (the real
+firmware, the real UART path, a real pty): board-check names every wiring fault the virtual
+board is given, monitor and arm/disarm work; port autodetection, flash --programmer, and the
+Arduino (compiled with Debian's arduino-core-avr through arduino-mk) and PlatformIO exports."""
+
+from __future__ import annotations
+
+import configparser
+import csv
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from twsbr.cli import main
+from twsbr.codegen.build import FIRMWARE, avr_firmware, board_f_cpu, tool
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import load_gains
+from twsbr.hil.boardsim import Bench, Wiring
+from twsbr.hil.bringup import BoardCheckFailed, BringupError, Telemetry, board_check, find_port
+
+sys.path.insert(0, str(Path(__file__).parent))
+from stk500_board import Stk500Board, read_ihex  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+GEN = ROOT / "firmware/generated"
+GAINS = GEN / "gains.json"
+NOISE = (4.3, 43.0)  # the MPU-6050's, raw LSB (scenarios/exp1_sensor.toml)
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return load_gains(GAINS)
+
+
+@pytest.fixture(scope="module")
+def telemetry_image(gains, sim_tools, tmp_path_factory):
+    gen = render(gains, quantise(gains, gains.pair()), tmp_path_factory.mktemp("gen")).dir
+    return avr_firmware(gen, profile="standalone+telemetry").elf, sim_tools[0]
+
+
+def bench(gains, telemetry_image, wiring=Wiring()):
+    elf, lib = telemetry_image
+    return Bench(gains, elf, lib, wiring, noise=NOISE, gyro_bias=262.0)
+
+
+def test_board_check_passes_a_board_wired_as_the_robot_file_says(gains, telemetry_image):
+    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        report = board_check(tel, gains, say=lambda s: None)
+    assert report.ok and 0.9 < report.acc_z_g < 1.1
+    assert all(sign > 0 for sign, _ in report.agreement.values()), report.agreement
+
+
+@pytest.mark.parametrize("fault, names", [
+    ("left_motor", ["left motor turns backward", "left_motor = -1"]),
+    ("right_motor", ["right motor turns backward", "right_motor = -1"]),
+    ("left_encoder", ["left encoder counts backward", "left_encoder = -1"]),
+    ("right_encoder", ["right encoder counts backward"]),
+    ("swap_motors", ["motors are swapped"]),
+    ("swap_encoders", ["encoders are swapped"]),
+    ("imu_mirror=x", ["acc_x reads the opposite", "imu_acc_x"]),
+    ("imu_mirror=y", ["gyro_y reads the opposite", "imu_gyro"]),
+    ("imu_mirror=z", ["acc_z reads -1.00 g", "imu_acc_z"]),
+])
+def test_board_check_names_each_wiring_fault(gains, telemetry_image, fault, names):
+    with bench(gains, telemetry_image, Wiring.parse([fault])) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        with pytest.raises(BoardCheckFailed) as exc:
+            board_check(tel, gains, say=lambda s: None)
+    msg = str(exc.value)
+    assert all(n in msg for n in names), msg
+    # one cause, one line: no other part is blamed
+    assert len(msg.splitlines()) == 2 or fault == "imu_mirror=z", msg
+
+
+def test_monitor_arm_and_disarm_over_the_pty(gains, telemetry_image, tmp_path, capsys):
+    """The image boots held upright and arms itself; disarm holds it off, arm arms it again
+    (from a new calibration); monitor logs every period, the estimate balanced meanwhile."""
+    port = ["--port", None, "--gains", str(GAINS)]
+    with bench(gains, telemetry_image) as b:
+        port[1] = b.pty_path
+        csv_path = tmp_path / "t.csv"
+        assert main(["monitor", *port, "--periods", "300", "--csv", str(csv_path), "-q"]) == 0
+        rows = list(csv.DictReader(csv_path.open()))
+        assert len(rows) == 300
+        armed = [r for r in rows if "armed" in r["status"].split("|")]
+        assert armed, "it never armed"  # calibration (128 periods) then armed, balancing
+        assert all(abs(float(r["psi"])) < 0.05 for r in armed)
+        assert main(["disarm", *port]) == 0
+        assert main(["monitor", *port, "--periods", "50", "--csv", str(csv_path), "-q"]) == 0
+        rows = list(csv.DictReader(csv_path.open()))
+        assert not [r for r in rows if "armed" in r["status"].split("|")]
+        assert all(r["duty_l"] == r["duty_r"] == "0" for r in rows)
+        assert main(["arm", *port]) == 0
+        assert main(["monitor", *port, "--periods", "50", "--json", "-q"]) == 0
+    out = capsys.readouterr().out
+    assert '"armed_periods": 50' in out
+
+
+def test_a_silent_port_is_a_named_error(gains, tmp_path, capsys):
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    try:
+        rc = main(["monitor", "--port", os.ttyname(slave), "--gains", str(GAINS), "--periods", "1", "--timeout", "0.3"])
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert rc == 2 and "no telemetry from" in capsys.readouterr().err
+
+
+@dataclass
+class FakePort:
+    device: str
+    vid: int | None
+    pid: int | None
+    description: str = ""
+
+
+def test_port_autodetection():
+    uno = FakePort("/dev/ttyACM0", 0x2341, 0x0043, "Arduino Uno")
+    nano = FakePort("/dev/ttyUSB0", 0x1A86, 0x7523, "USB2.0-Serial")
+    other = FakePort("/dev/ttyS0", None, None, "ttyS0")
+    assert find_port(ports=[other, uno]) == "/dev/ttyACM0"
+    assert find_port(ports=[nano]) == "/dev/ttyUSB0"
+    assert find_port("/dev/ttyX", ports=[]) == "/dev/ttyX"
+    with pytest.raises(BringupError, match=r"2 boards on USB \(/dev/ttyACM0 \(Arduino\), /dev/ttyUSB0 \(CH340\)\): pass --port"):
+        find_port(ports=[uno, nano])
+    with pytest.raises(BringupError, match=r"no Arduino-class board on USB \(serial ports: /dev/ttyS0 \(ttyS0\)\)"):
+        find_port(ports=[other])
+
+
+def test_flash_with_another_programmer(tmp_path, capsys):
+    """--programmer stk500v1 (what a second Arduino as ISP or an STK500 speak) through the responder."""
+    hexf = tmp_path / "fw.hex"
+    img = avr_firmware(GEN, profile="standalone")
+    shutil.copy(img.hex, hexf)
+    board = Stk500Board()
+    try:
+        rc = main(["flash", "--hex", str(hexf), "--port", board.path, "--programmer", "stk500v1", "--baud", "115200"])
+    finally:
+        board.close()
+    assert rc == 0 and "avrdude -c stk500v1" in capsys.readouterr().out
+    mem = read_ihex(hexf)
+    assert all(board.flash[a] == v for a, v in mem.items())
+    assert main(["flash", "--hex", str(hexf), "--programmer", "not a programmer"]) == 2
+
+
+# --------------------------------------------------------------------------
+# the exports
+# --------------------------------------------------------------------------
+def _tree(d: Path) -> dict:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_the_arduino_export_compiles_with_arduino_mk(tmp_path, capsys):
+    """The library and its example sketch, built by Debian's arduino-mk against its arduino-core-avr:
+    no warning from the library's own files, an image that fits the chip."""
+    mk = Path("/usr/share/arduino/Arduino.mk")
+    assert mk.is_file(), "arduino-mk is missing: install arduino-mk and arduino-core-avr (tools/bootstrap.sh does)"
+    lib = tmp_path / "libraries" / "twsbr_paper"
+    assert main(["export", "--arduino", str(lib), "--gains", str(GAINS), "-q"]) == 0
+    first = _tree(lib)
+    assert main(["export", "--arduino", str(tmp_path / "again"), "--gains", str(GAINS), "-q"]) == 0
+    assert _tree(tmp_path / "again") == first  # byte-reproducible
+    props = dict(ln.split("=", 1) for ln in (lib / "library.properties").read_text().splitlines() if not ln.startswith("#"))
+    assert props["name"] == "twsbr_paper" and props["architectures"] == "avr" and props["includes"] == "twsbr.h"
+    sketch = lib / "examples" / "twsbr_paper_robot"
+    assert (sketch / "twsbr_paper_robot.ino").is_file() and all(b"DO NOT EDIT" in first[k] for k in first)
+    proc = subprocess.run(["make", "-C", str(sketch)], capture_output=True, text=True)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    ours = [ln for ln in log.splitlines() if "warning" in ln and str(lib / "src") in ln]
+    assert not ours, ours
+    elf = next((sketch / "build-uno").glob("*.elf"))
+    size = subprocess.run([tool("avr-size"), "-A", str(elf)], capture_output=True, text=True, check=True).stdout
+    assert "__vector_16" in subprocess.run([tool("avr-nm"), str(elf)], capture_output=True, text=True).stdout  # our PWM ISR
+    assert int(next(ln.split()[1] for ln in size.splitlines() if ln.startswith(".text"))) < 32768 - 512  # Optiboot
+
+
+def test_the_platformio_project_has_its_layout_and_builds_with_its_flags(tmp_path):
+    """PlatformIO's toolchains come from its own registry (unreachable here): the project's layout and
+    platformio.ini are checked, and its src/ and include/ built with avr-gcc and the ini's build_flags."""
+    proj = tmp_path / "pio"
+    assert main(["export", "--platformio", str(proj), "--gains", str(GAINS), "--profile", "standalone", "-q"]) == 0
+    ini = configparser.ConfigParser()
+    ini.read(proj / "platformio.ini")
+    (env,) = [s for s in ini.sections() if s.startswith("env:")]
+    e = ini[env]
+    assert e["platform"] == "atmelavr" and e["board"] == "uno" and e["board_build.mcu"] == "atmega328p"
+    assert e["board_build.f_cpu"] == f"{board_f_cpu(GEN)}UL" and "framework" not in e
+    srcs = sorted((proj / "src").glob("*.c"))
+    assert {p.name for p in srcs} >= {"main.c", "hal_avr.c", "twsbr_runtime.c", "twsbr_est.c", "twsbr_ctrl_q.c"}
+    assert not list((proj / "src").glob("*.h")) and (proj / "include/twsbr_board.h").is_file()
+    assert "twsbr_link.c" not in {p.name for p in srcs}  # the standalone profile has no link code
+    elf = tmp_path / "pio.elf"
+    cmd = [tool("avr-gcc"), f"-mmcu={e['board_build.mcu']}", f"-DF_CPU={e['board_build.f_cpu']}", "-Os",
+           *e["build_flags"].split(), "-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections",
+           f"-I{proj / 'include'}", *map(str, srcs), "-o", str(elf)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr
+    assert FIRMWARE.is_dir()
