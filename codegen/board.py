@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import math
 
-from twsbr.board import (ARDUINO, DECODINGS, DRIVERS, PWM_PINS, Board, axis_vector, baud_error, can_timing, mpu_config,
-                         parse_pin, timer1)
+from twsbr.board import (ARDUINO, DECODINGS, DRIVERS, PWM_PINS, Board, axis_vector, baud_error, can_problems, can_timing,
+                         mpu_config, parse_pin, timer1)
 from twsbr.contract import Gains
 
 DRIVER_CODES = {name: i for i, name in enumerate(DRIVERS)}  # TWSBR_DRIVER_PWM_DIR 0, DUAL_PWM 1, PWM_IN1_IN2 2
@@ -150,4 +150,5 @@ def board_context(gains: Gains, fp) -> dict:
         "can_crystal_mhz": f"{b.can_crystal / 1e6:g}",
         "can_kbps": f"{b.can_bitrate / 1000:g}",
         "cnf": [f"0x{v:02X}" for v in cnf],
+        "can_conflicts": [m.replace('"', "'") for _, m in can_problems(b)],
     }

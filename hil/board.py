@@ -15,7 +15,7 @@ from twsbr.errors import TwsbrError
 from .transport import SerialLink
 
 DEFAULT_PORT = "/dev/ttyACM0"
-BAUD = 1_000_000  # the firmware's USART0 rate (U2X, UBRR0 = 1: 0 % error at 16 MHz)
+BAUD = 1_000_000  # the default [board] baud (U2X, UBRR0 = 1: 0 % error at 16 MHz)
 
 
 class BoardError(TwsbrError):
@@ -44,13 +44,14 @@ class BoardTarget:
 
     name = "board"
 
-    def __init__(self, port: str | None, transport: str = "serial"):
+    def __init__(self, port: str | None, transport: str = "serial", baud: int = BAUD):
         if transport != "serial":
             raise BoardError("the board target speaks the serial framing over USB (a CAN board needs an adapter: use --transport can with the host target's slcan path)")
         self.port = check_port(port)
+        self.baud = baud  # the [board] baud the image was built with
 
     def start(self) -> SerialLink:
-        return SerialLink(self.port, baudrate=BAUD)
+        return SerialLink(self.port, baudrate=self.baud)
 
     def stop(self) -> None:
         pass

@@ -52,7 +52,7 @@ def make_target(target: str, gen: Path, transport: str, T: float, **kwargs):
     if target == "board":
         from .board import BoardTarget
 
-        return BoardTarget(kwargs.get("port"), transport)
+        return BoardTarget(kwargs.get("port"), transport, kwargs.get("baud") or 1_000_000)
     raise TwsbrError(f"unknown target {target!r}; expected one of {', '.join(TARGETS)}")
 
 
@@ -72,6 +72,8 @@ def firmware_controller(target: str, gains: Gains, fp, gen: Path, sc: Scenario, 
             raise TwsbrError("the sil target runs in lockstep only: it has no clock of its own")
         yield SilController(SilLibrary(gen), gains, fp, with_reference=with_reference)
         return
+    if target == "board":
+        target_kwargs.setdefault("baud", gains.board.baud)
     tgt = make_target(target, gen, transport, period(gains, sc), **target_kwargs)
     link = tgt.start()
     try:

@@ -231,3 +231,25 @@ def test_an_encoder_faster_than_the_chip_decodes_is_refused():
     g = with_board(load_gains(GEN / "gains.json"), f_cpu=8_000_000, encoder_decoding="x1")
     with pytest.raises(SimavrError, match=r"left encoder: \d+ edges .* at most 200 fit, one per 50 us"):
         _standalone(g)
+
+
+def test_a_board_change_is_a_change_of_what_is_flashed():
+    """twsbr diff (everything that changes what is flashed) sees a [board] change."""
+    from twsbr.codegen.diff import diff
+
+    a = load_gains(GEN / "gains.json")
+    d = diff(a, with_board(a, left_motor=-1, led="none"))
+    assert d.changed and list(d.blocks) == ["board"]
+    assert {r.key for r in d.blocks["board"]} == {"left_motor", "led"}
+
+
+def test_the_can_build_names_a_pin_the_mcp2515_needs(tmp_path):
+    """The avr-can build takes the SPI pins: a [board] that uses one fails to compile with a
+    message naming the key (the robot file cannot know which link will be built)."""
+    from twsbr.codegen.build import BuildError
+
+    g = with_board(load_gains(GEN / "gains.json"), driver="dual_pwm")  # right_in1 on PB3 (MOSI)
+    gen = render(g, quantise(g, g.pair()), tmp_path / "gen").dir
+    with pytest.raises(BuildError, match=r"right_in1 = 'PB3': PB3 is SPI MOSI \(the MCP2515\) in the avr-can build"):
+        build_avr_firmware(gen, tmp_path / "can", link="can")
+    assert build_avr_firmware(GEN, tmp_path / "can_default", link="can").flash > 0  # the default wiring leaves SPI free

@@ -297,6 +297,7 @@ def board_problems(b: Board, T: float, arm_max_pitch: float, gyro_lsb_per_rad_s:
 
 
 def can_problems(b: Board) -> list[tuple[str, str]]:
-    """The pins an avr-can build cannot have: the MCP2515's SPI."""
+    """The pins an avr-can build cannot have: the MCP2515's SPI (the LED is not one: only the
+    standalone profiles drive it, and they have no CAN link)."""
     return [(key, f"{key} = {pin!r}: {pin} is {CAN_PINS[pin]} in the avr-can build; expected another pin")
-            for pin, key in b.used_pins().items() if pin in CAN_PINS]
+            for pin, key in b.used_pins().items() if pin in CAN_PINS and key != "led"]

@@ -372,7 +372,7 @@ int16_t hal_yaw_rate(void)
 
 void hal_led(uint8_t on)
 {
-#if TWSBR_LED
+#if TWSBR_LED && TWSBR_PROFILE != TWSBR_PROFILE_HIL
     SET_BIT(TWSBR_LED_PORT, TWSBR_LED_BIT, on);
 #else
     (void)on;
@@ -449,7 +449,7 @@ void hal_init(int argc, char **argv)
     PCMSK2 = (uint8_t)TWSBR_PCMSK2;
 #endif
     PCICR = (uint8_t)TWSBR_PCICR;
-#if TWSBR_LED
+#if TWSBR_LED && TWSBR_PROFILE != TWSBR_PROFILE_HIL /* the standalone profiles' status LED */
     TWSBR_LED_DDR |= (uint8_t)(1u << TWSBR_LED_BIT);
 #endif
     /* TWI 400 kHz */
