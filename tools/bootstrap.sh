@@ -11,7 +11,8 @@ cd "$(dirname "$0")/.."
 # libFuzzer.a); llvm puts llvm-symbolizer on the PATH for the sanitizers' stack traces
 APT_PACKAGES=(gcc make gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1
               libelf-dev avrdude gcc-arm-none-eabi libnewlib-arm-none-eabi
-              clang-14 libclang-rt-14-dev llvm)
+              clang-14 libclang-rt-14-dev llvm
+              arduino-core-avr arduino-mk)  # the last two: the Arduino export's compile test (docs/board.md)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
