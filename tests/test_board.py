@@ -227,10 +227,14 @@ def test_the_standalone_image_balances_on_other_boards(board):
 
 def test_an_encoder_faster_than_the_chip_decodes_is_refused():
     """x1 decoding of 1320 counts per revolution is 5280 edges per revolution: at 8 MHz the pin ISR
-    needs 50 us between edges, and experiment 1's wheel speed asks for more: an error, not a miscount."""
+    needs 50 us between edges, 200 a period; wheels let go at 40 rad/s ask for 336: an error,
+    not a miscount."""
+    import dataclasses
+
     g = with_board(load_gains(GEN / "gains.json"), f_cpu=8_000_000, encoder_decoding="x1")
+    sc = dataclasses.replace(EXP1_SENSOR, x0=(0.0, 0.05, 40.0, 0.0, 0.0, 0.0), duration=0.5)
     with pytest.raises(SimavrError, match=r"left encoder: \d+ edges .* at most 200 fit, one per 50 us"):
-        _standalone(g)
+        _standalone(g, sc=sc)
 
 
 def test_a_board_change_is_a_change_of_what_is_flashed():
