@@ -234,7 +234,9 @@ class Bench:
     The plant stands on the floor; a hand holds it still at ``pose`` (pitch, rad) until the
     firmware drives the motors (it armed itself, was armed, or board-check pulses them), lets
     go meanwhile, and puts it back still at the pose ``catch`` periods after the motors
-    stopped (a fallen robot is caught).  ``pace`` > 0 runs at that multiple of real time, 0
+    stopped (a fallen robot is caught) or at once when a wheel runs away past the envelope's
+    dtheta (a miswired robot is grabbed, as a hand would; the encoders could not count that
+    fast anyway).  ``pace`` > 0 runs at that multiple of real time, 0
     as fast as the emulator goes.  The sensors carry ``noise`` (raw LSB: gyro, acc) and a gyro
     bias.  :attr:`periods`, :attr:`armed_periods` and :attr:`state` say what happened.
     """
@@ -250,8 +252,7 @@ class Bench:
         self.f = make_derivative(gains.plant, math)
         self.substeps = substeps or auto_substeps(gains.plant, gains.T)
         self.pose, self.pace, self.catch = pose, pace, catch
-        self.held = (0.0, pose, 0.0, 0.0, 0.0, 0.0)
-        self.state = self.held
+        self.state = (0.0, pose, 0.0, 0.0, 0.0, 0.0)
         self.periods = self.armed_periods = 0
         self.free = False
         self.v = (0.0, 0.0)  # the wheel voltages of the last period
@@ -263,6 +264,11 @@ class Bench:
     @property
     def pty_path(self) -> str:
         return self.vb.pty_path
+
+    def _held_at(self, x) -> tuple:
+        """Still at the pose where the hand took it: the wheels keep their angles (the encoders
+        count no jump), the rates are zero."""
+        return (x[0], self.pose, 0.0, 0.0, x[4], 0.0)
 
     def step(self) -> BoardPeriod:
         """One period: sensors from the plant, the board, the plant moved by the motors (or held)."""
@@ -278,11 +284,14 @@ class Bench:
         elif self.free:
             self._idle += 1
             if self._idle >= self.catch:  # the hand catches it
-                self.free, self.state = False, self.held
+                self.free, self.state = False, self._held_at(x)
         if self.free:
             x = rk4_period(self.f, x, v[0], v[1], self.periods * self.gains.T, self.gains.T, self.substeps)
             if not all(math.isfinite(c) for c in x) or abs(x[1]) > 1.5:  # on the floor: lying there until caught
                 x = (x[0], math.copysign(1.5, x[1]), 0.0, 0.0, x[4], 0.0)
+            spin = x[5] * self.gains.plant.W / (2 * self.gains.plant.R)
+            if max(abs(x[2] - spin), abs(x[2] + spin)) > self.gains.envelope.dtheta:  # a wheel runs away: grabbed
+                self.free, x = False, self._held_at(x)
             self.state = x
         self.periods += 1
         return p

@@ -204,3 +204,20 @@ def test_the_platformio_project_has_its_layout_and_builds_with_its_flags(tmp_pat
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0 and not proc.stderr, proc.stderr
     assert FIRMWARE.is_dir()
+
+
+def test_a_miswired_robot_that_arms_is_grabbed_and_the_bench_goes_on(gains, telemetry_image):
+    """With its left encoder reversed the armed image drives the wheels away; the hand grabs the
+    robot where it is (no jump in the encoder count the emulator must make) and the bench runs on."""
+    elf, lib = telemetry_image
+    b = Bench(gains, elf, lib, Wiring.parse(["left_encoder"]), noise=NOISE, gyro_bias=262.0)
+    try:
+        grabbed = 0
+        for _ in range(600):
+            was_free = b.free
+            b.step()
+            grabbed += was_free and not b.free and b.v != (0.0, 0.0)
+            assert max(abs(b.state[2]), abs(b.state[5])) <= gains.envelope.dtheta + 1e-9
+    finally:
+        b.vb.close()
+    assert b.armed_periods > 0 and grabbed > 0, (b.armed_periods, grabbed)
