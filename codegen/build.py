@@ -46,7 +46,7 @@ AVR_SIZE_FLAGS = ["-mcall-prologues", "-flto"]
 # standalone profiles compile every object, the law and the estimator too, for size.
 PROFILES = {"hil": 0, "standalone": 1, "standalone+telemetry": 2}
 # the messages the standalone+telemetry firmware sends or takes: the parser knows no others
-TELEMETRY_MESSAGES = ("reference", "arm", "mode", "heartbeat_host", "drive", "command", "telemetry", "estimate_a",
+TELEMETRY_MESSAGES = ("reference", "arm", "mode", "heartbeat_host", "drive", "gain", "command", "telemetry", "estimate_a",
                       "estimate_b", "sensors_a", "sensors_b")
 ARM_FLAGS = ["-mcpu=cortex-m3", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
 SIMAVR_FLAGS = ["-I/usr/include/simavr", "-I/usr/include/simavr/parts"]
@@ -345,12 +345,13 @@ def _tree_files(root: Path) -> list[Path]:
 def cached(kind: str, gen_dir: Path | None, compiler: str, make: Callable[[Path], object], artifact: str) -> Path:
     """The artifact ``make(out_dir)`` builds, from the cache when its inputs were built before.
 
-    The key covers ``kind`` (which build, with its flags), the compiler's version, the
-    generated sources in ``gen_dir`` and every hand-written firmware source.  A build
+    The key covers ``kind`` (which build), the compiler's version, this module's own text
+    (the flags and commands of every build are written here), the generated sources in
+    ``gen_dir`` and every hand-written firmware source.  A build
     goes to a temporary directory first and is renamed into place, so two processes
     building the same image at once cannot see half of one.
     """
-    h = hashlib.sha256(f"{kind}\0{_compiler_version(compiler)}\0".encode())
+    h = hashlib.sha256(f"{kind}\0{_compiler_version(compiler)}\0".encode() + Path(__file__).read_bytes())
     sources = ([] if gen_dir is None else sorted(p for p in Path(gen_dir).iterdir() if p.suffix in (".c", ".h")))
     for p in sources + _tree_files(FIRMWARE):
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")

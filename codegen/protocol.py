@@ -71,6 +71,8 @@ SCHEMA: tuple[Message, ...] = (
             "lockstep: this many periods pass without a sample; the link-loss watchdog counts them"),
     Message("drive", 0x0A, "host", (("duty_l", "i16"), ("duty_r", "i16"), ("periods", "u8")),
             "check mode: open-loop wheel duties (Q(TWSBR_DUTY_FRAC) PWM steps) for this many periods, then off"),
+    Message("gain", 0x0B, "host", (("balance", "u8"), ("steering", "u8")),
+            "standalone+telemetry: each law's output in 1/128 (128 as designed, 0 off; above 128 refused), until the next one or a reset"),
     Message("command", 0x10, "fw", (("ack", "u8"), ("duty_l", "i16"), ("duty_r", "i16"), ("cycles", "u16")),
             "wheel duties of the step answering sensor sample ack; cycles the step took"),
     Message("telemetry", 0x11, "fw", (("ack", "u8"), ("sigma", "i16"), ("status", "u8"), ("faults", "u8"), ("isr_cycles", "u16")),

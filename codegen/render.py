@@ -358,7 +358,7 @@ def protocol_context() -> dict:
                 read, write = f"twsbr_rd16({at})", f"twsbr_wr16({at}, m->u.{m.name}.{name})"
             else:
                 read, write = f"(int16_t)twsbr_rd16({at})", f"twsbr_wr16({at}, (uint16_t)m->u.{m.name}.{name})"
-            fields.append({"name": name, "ctype": pr.CTYPE[typ], "read": read, "write": write})
+            fields.append({"name": name, "ctype": pr.CTYPE[typ], "read": read, "write": write, "offset": str(off)})
             off += pr.SIZES[typ]
         messages.append(
             {

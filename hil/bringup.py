@@ -143,6 +143,14 @@ class Telemetry:
         """The mode message: the firmware's sequence window restarts with it (a new session)."""
         self.send("mode", mode=MODES[mode])
 
+    def drain(self) -> None:
+        """Forget the frames that arrived before now: the periods read next are the firmware's
+        latest (a port read late holds a backlog, and a command acts on the firmware's now)."""
+        self._frames.clear()
+        for _ in range(1000):
+            if not self.link.receive(256, 0.0):
+                return
+
     def _frame(self):
         if not self._frames:
             got = self.link.receive(1, self.silence)
@@ -245,6 +253,33 @@ def set_armed(tel: Telemetry, arm: bool, wait: int = 400) -> Period:
     what = ", ".join(p.flags() + p.fault_names()) if p else "nothing"
     hint = " (it arms once a calibration ends with the robot held upright and still)" if arm else ""
     raise BringupError(f"the firmware did not {'arm' if arm else 'disarm'} within {wait} periods; it reports {what}{hint}")
+
+
+GAIN_ONE = 128  # the gain message's unit: 1/128
+
+
+def set_gains(tel: Telemetry, balance: float = 1.0, steering: float = 1.0, periods: int = 20) -> list[Period]:
+    """Scale each law's output on the running firmware (1: as designed, 0: off), in steps of
+    1/128; it holds until the next gain command or a reset (docs/board.md: a gain command only
+    softens a law; a stronger one is a new design).  The firmware does not
+    acknowledge it, so it goes out three times (one damaged frame does not lose it) and the
+    ``periods`` periods that follow are returned: from the period it arrives in, their duties
+    are the scaled ones.
+
+    Raises
+    ------
+    BringupError
+        If a gain is outside [0, 1], or the firmware stops reporting.
+    """
+    q = {}
+    for name, g in (("balance", balance), ("steering", steering)):
+        if not (isinstance(g, (int, float)) and 0.0 <= g <= 1.0):
+            raise BringupError(f"{name} gain {g!r}: expected a number from 0 (off) to 1 (as designed)")
+        q[name] = round(g * GAIN_ONE)
+    tel.drain()
+    for _ in range(3):
+        tel.send("gain", **q)
+    return list(tel.periods(periods))
 
 
 # --------------------------------------------------------------------------

@@ -221,3 +221,40 @@ def test_a_miswired_robot_that_arms_is_grabbed_and_the_bench_goes_on(gains, tele
     finally:
         b.vb.close()
     assert b.armed_periods > 0 and grabbed > 0, (b.armed_periods, grabbed)
+
+
+def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemetry_image, capsys):
+    """`twsbr gain` over the pty, with a heading reference the steering law follows: as designed
+    the wheels differ; the steering law off leaves both wheels the same duty, the balance law
+    off leaves opposite duties, both off drives nothing while armed; as designed again, it
+    balances. Out of range is a usage error before anything is sent, and above the design
+    the firmware refuses it."""
+    from twsbr.hil.bringup import set_gains
+    from twsbr.qformat import signals_for
+
+    assert main(["gain", "--port", "/dev/null", "--balance", "1.5"]) == 2
+    assert "expected a number in [0, 1]" in capsys.readouterr().err
+    phi_r = round(0.3 * 2 ** signals_for(gains.envelope)["phi_r"].frac)
+    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        assert sum(p.armed for p in tel.periods(400)) > 100, "it did not arm"
+        tel.send("reference", phi_r=phi_r, dphi_r=0, ddphi_r=0)
+        armed = [p for p in set_gains(tel, 1.0, 1.0, 20)[5:] if p.armed]
+        assert armed and all(p.duty[0] != p.duty[1] for p in armed)
+        armed = [p for p in set_gains(tel, 1.0, 0.0, 40)[5:] if p.armed]
+        assert armed and all(p.duty[0] == p.duty[1] for p in armed)
+        tel.drain()
+        tel.send("gain", balance=128, steering=129)  # stronger than designed: refused, the gains kept
+        after = list(tel.periods(20))[5:]
+        assert all("arm_refused" in p.fault_names() and p.armed and p.duty[0] == p.duty[1] for p in after)
+        tel.send("reference", phi_r=0, dphi_r=0, ddphi_r=0)
+        assert main(["gain", "--port", b.pty_path, "--gains", str(GAINS), "--balance", "1", "--steering", "1"]) == 0
+        assert "gains balance 1, steering 1 of the design" in capsys.readouterr().out
+        rows = [p for p in tel.periods(300)][150:]
+        assert all(p.armed and abs(p.estimate["psi"]) < 0.05 for p in rows)
+        tel.send("reference", phi_r=phi_r, dphi_r=0, ddphi_r=0)
+        armed = [p for p in set_gains(tel, 0.0, 1.0, 10)[5:] if p.armed]
+        assert armed and all(p.duty[0] + p.duty[1] in (0, -1) and p.duty[0] != 0 for p in armed)
+        with pytest.raises(BringupError, match="balance gain"):
+            set_gains(tel, -0.1, 1.0)
+        armed = [p for p in set_gains(tel, 0.0, 0.0, 10)[5:] if p.armed]
+        assert armed and all(p.duty == (0, 0) for p in armed), [p.duty for p in armed]

@@ -420,6 +420,19 @@ def cmd_arm(args, out: Out) -> int:
     return EXIT_OK
 
 
+def cmd_gain(args, out: Out) -> int:
+    from .hil.bringup import GAIN_ONE, set_gains
+
+    tel, _ = _telemetry(args)
+    with tel:
+        rows = set_gains(tel, args.balance, args.steering)
+    q = {"balance": round(args.balance * GAIN_ONE) / GAIN_ONE, "steering": round(args.steering * GAIN_ONE) / GAIN_ONE}
+    out.say(f"gains balance {q['balance']:g}, steering {q['steering']:g} of the design at {tel.port} "
+            f"({', '.join(rows[-1].flags())})")
+    out.result({"port": tel.port, **q, "status": rows[-1].flags(), "faults": rows[-1].fault_names()})
+    return EXIT_OK
+
+
 def cmd_board_check(args, out: Out) -> int:
     from .hil.bringup import board_check
 
@@ -755,6 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("monitor", "live telemetry of the standalone+telemetry firmware: status, estimate, duties; CSV, plot", None),
         ("arm", "arm the standalone+telemetry firmware (it arms once calibrated upright and still)", None),
         ("disarm", "disarm the standalone+telemetry firmware and hold it disarmed until `twsbr arm`", None),
+        ("gain", "scale each law's output on the running standalone+telemetry firmware (1: as designed)", None),
         ("board-check", "drive each wheel briefly and check motors, encoders and IMU against the robot file", None),
     ):
         p = sub.add_parser(name, parents=common, help=what)
@@ -774,6 +788,12 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--duty", type=_number(0, 0.5), help="test pulse, fraction of the supply (default: the "
                            "largest the model says tips the robot by at most 0.1 rad)")
             p.set_defaults(func=cmd_board_check)
+        elif name == "gain":
+            for law in ("balance", "steering"):
+                p.add_argument(f"--{law}", type=_number(0, 1, open_lo=False), default=1.0,
+                               help=f"the {law} law's output, a fraction of the designed one from 0 (off) to 1 in "
+                                    "steps of 1/128 (default 1)")
+            p.set_defaults(func=cmd_gain)
         else:
             p.add_argument("--wait", type=_count(1, 100_000), default=400,
                            help="periods to wait for the firmware to say it is done (default 400)")

@@ -12,8 +12,8 @@
  *
  * Profiles (twsbr_hal.h): the HIL firmware boots in lockstep and offers every mode; the
  * standalone one boots in standalone mode and has no link at all; standalone+telemetry
- * boots in standalone mode, reports every period and takes arm, disarm, reference, mode
- * (standalone or check) and drive commands.  Both standalone profiles arm themselves: the
+ * boots in standalone mode, reports every period and takes arm, disarm, reference, gain,
+ * mode (standalone or check) and drive commands.  Both standalone profiles arm themselves: the
  * boot calibration is the wait for a robot held still, and when it ends with the robot
  * upright (|acc_x| <= TWSBR_ARM_ACC) the estimator starts from it and the law drives;
  * otherwise it calibrates again.  A tip-over (or an IMU that stops answering) disarms and
@@ -45,6 +45,7 @@
 
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
+#include "twsbr_q.h"
 
 #if TWSBR_PROFILE != TWSBR_PROFILE_HIL
 #include "twsbr_board.h" /* the automatic arming's thresholds */
@@ -111,6 +112,20 @@ static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma
 #endif
 
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+/* The gain command on the law's output: the balance part (l + r)/2 and the steering part
+ * (r - l)/2 of the duties, each scaled by its gain in 1/128 (at most 128: a gain command only
+ * softens a law), mixed again.  |duty| <= TWSBR_DUTY_LIMIT_Q < 2^14, so the sum and the
+ * difference fit int16, and |l'|, |r'| <= (|l + r| + |r - l|)/2 = max(|l|, |r|): no clamp.
+ * At 128 and 128 the duties pass unchanged (floor(a/2) - floor(b/2) = l for a = l + r,
+ * b = r - l, which are both odd or both even). */
+static void apply_gains(const twsbr_rt_t *rt, twsbr_out_t *out)
+{
+    const int16_t bal = (int16_t)(twsbr_mul_q((int16_t)(out->duty_l + out->duty_r), rt->gain_bal) >> 8);
+    const int16_t st = (int16_t)(twsbr_mul_q((int16_t)(out->duty_r - out->duty_l), rt->gain_st) >> 8);
+    out->duty_l = (int16_t)(bal - st);
+    out->duty_r = (int16_t)(bal + st);
+}
+
 /* three int16 fields of a fw message, after its id */
 static void send3(twsbr_rt_t *rt, uint8_t id, int16_t a, int16_t b, int16_t c)
 {
@@ -141,6 +156,9 @@ static void step(twsbr_rt_t *rt)
     twsbr_ctrl_step(&rt->x, &rt->r, &out);
 #if TWSBR_HAS_LINK
     rt->step_cycles = hal_cycles_since(t0);
+#endif
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    apply_gains(rt, &out);
 #endif
     if (!rt->armed) {
         out.duty_l = out.duty_r = 0;
@@ -361,6 +379,16 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             rt->faults |= TWSBR_FAULT_ARM_REFUSED; /* open loop only in check mode */
         }
         break;
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    case TWSBR_MSG_GAIN:
+        if (m->u.gain.balance <= 128u && m->u.gain.steering <= 128u) {
+            rt->gain_bal = m->u.gain.balance;
+            rt->gain_st = m->u.gain.steering;
+        } else {
+            rt->faults |= TWSBR_FAULT_ARM_REFUSED; /* above the design: a new design, not a command */
+        }
+        break;
+#endif
     default: /* heartbeat_host: liveness only, not a sample */
         break;
     }
@@ -441,6 +469,9 @@ void twsbr_rt_init(twsbr_rt_t *rt)
 #else
     rt->mode = TWSBR_MODE_STANDALONE;
     rt->auto_arm = 1;
+#endif
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    rt->gain_bal = rt->gain_st = 128u;
 #endif
     rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
 }

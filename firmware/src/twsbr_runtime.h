@@ -38,6 +38,9 @@ typedef struct {
     uint8_t drive;    /* check mode: periods of open-loop drive left */
     uint8_t led;      /* a period counter for the LED's patterns */
     int16_t drive_l, drive_r;
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    uint8_t gain_bal, gain_st; /* gain command: each law's output in 1/128 (128: as designed) */
+#endif
 } twsbr_rt_t;
 
 
