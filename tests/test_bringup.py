@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from twsbr.cli import main
@@ -258,3 +259,21 @@ def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemet
             set_gains(tel, -0.1, 1.0)
         armed = [p for p in set_gains(tel, 0.0, 0.0, 10)[5:] if p.armed]
         assert armed and all(p.duty == (0, 0) for p in armed), [p.duty for p in armed]
+
+
+def test_monitor_plots_the_pitch_estimate_it_logs(gains, telemetry_image):
+    """`monitor --plot` draws the pitch estimate of every period read (here on matplotlib's
+    file backend: the sandbox has no display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from twsbr.hil.bringup import monitor
+
+    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        rows = monitor(tel, 201, every=50, say=lambda s: None, plot=True)
+    y = plt.gcf().axes[0].lines[0].get_ydata()
+    assert len(y) == 201 and np.allclose(y, [r.estimate.get("psi", np.nan) for r in rows], equal_nan=True)
+    assert any(r.armed for r in rows)
+    plt.close("all")
