@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import io
 import json
+import pickle
+import subprocess
+import sys
+from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
+from twsbr.errors import TwsbrError
 from twsbr.fsutil import write_atomic
 from twsbr.qformat import STATE
 
@@ -105,9 +111,55 @@ def plot_runs(runs: dict, title: str, steering: bool) -> bytes:
     return png_bytes(_figure_steering(runs, title) if steering else _figure_balance(runs, title))
 
 
-def write_run(out_dir: Path, run, metrics: dict, extra: dict | None = None, plot: bool = True) -> list[Path]:
+class PlotWorker:
+    """A child process that imports matplotlib while the run goes on, then draws the run's
+    PNGs: the import takes about as long as a whole run, so a command that plots ends that
+    much sooner.  The bytes are those :func:`plot_runs` makes in-process."""
+
+    def __init__(self):
+        self.proc = subprocess.Popen([sys.executable, "-c", "from twsbr.hil.report import _serve_plots; _serve_plots()"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    def draw(self, jobs: list[tuple]) -> list[bytes]:
+        """:func:`plot_runs` of each ``(runs, title, steering)``.
+
+        Raises
+        ------
+        TwsbrError
+            If the worker failed, with what it said.
+        """
+        out, err = self.proc.communicate(pickle.dumps(jobs))
+        if self.proc.returncode != 0:
+            raise TwsbrError(f"the plot worker failed (exit {self.proc.returncode}): {err.decode(errors='replace')[-800:]}")
+        return pickle.loads(out)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+@contextmanager
+def plot_worker(wanted: bool):
+    """A :class:`PlotWorker` when ``wanted`` (else None), stopped on the way out."""
+    worker = PlotWorker() if wanted else None
+    try:
+        yield worker
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _serve_plots() -> None:
+    import matplotlib.figure  # noqa: F401  the slow part, before the run's data arrives
+
+    jobs = pickle.load(sys.stdin.buffer)
+    sys.stdout.buffer.write(pickle.dumps([plot_runs(*job) for job in jobs]))
+
+
+def write_run(out_dir: Path, run, metrics: dict, extra: dict | None = None, plot: bool | PlotWorker = True) -> list[Path]:
     """trajectory.csv, telemetry.csv, metrics.json and, with ``plot``, balance.png (and steering.png
-    for a tracking run)."""
+    for a tracking run); ``plot`` may be a :class:`PlotWorker` to draw them."""
     out_dir = Path(out_dir)
     label = f"{run.balance} ({run.target}, {run.transport})"
     paths = [
@@ -117,7 +169,9 @@ def write_run(out_dir: Path, run, metrics: dict, extra: dict | None = None, plot
     ]
     if not plot:
         return paths
-    paths.append(write_atomic(out_dir / "balance.png", plot_runs({label: run}, f"{run.scenario}: {run.balance}", steering=False)))
+    runs = {label: SimpleNamespace(t=run.t, x=run.x, v=run.v, s=run.s, ref=run.ref)}  # what the panels draw
+    jobs = [("balance.png", (runs, f"{run.scenario}: {run.balance}", False))]
     if np.any(run.ref[:, 0] != 0):
-        paths.append(write_atomic(out_dir / "steering.png", plot_runs({label: run}, f"{run.scenario}: {run.steering}", True)))
-    return paths
+        jobs.append(("steering.png", (runs, f"{run.scenario}: {run.steering}", True)))
+    pngs = plot.draw([job for _, job in jobs]) if isinstance(plot, PlotWorker) else [plot_runs(*job) for _, job in jobs]
+    return paths + [write_atomic(out_dir / name, png) for (name, _), png in zip(jobs, pngs)]

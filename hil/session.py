@@ -27,7 +27,7 @@ from twsbr.plant.sensors import SensorModel
 
 from .controllers import LinkController
 from .metrics import faults_seen, outcome, score
-from .report import write_run
+from .report import plot_worker, write_run
 from .targets import HostTarget
 
 TARGETS = ("host", "sil", "simavr", "board")
@@ -218,39 +218,40 @@ def hil_session(
     if target_kwargs.get("profile") not in (None, "hil"):
         transport = "board"  # a standalone image: its sensors and motors are the virtual board's pins
     T = period(gains, sc)
-    work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
-    fp = quantise(gains, pair)
-    sources = render(gains, fp, work / "firmware")
-    bar = Progress(int(round(sc.duration / T)), f"{sc.name} {pair.balance.name}", progress if sc.duration >= 5 else False)
-    try:
-        with firmware_controller(target, gains, fp, sources.dir, sc, transport, realtime, **target_kwargs) as ctrl:
-            with collector_paused(realtime):
-                run = firmware_run(gains, sc, ctrl, bar.update if bar.enabled else None)
-    finally:
-        bar.done()
-    metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit, rule=sc.cwpei_rule)
-    ref = None
-    extra = {
-        "outcome": outcome(run, metrics, gains.safety.tip_over),
-        "faults": faults_seen(run),
-        "scenario": sc.name,
-        "controller": pair.balance.name,
-        "steering": pair.steering.name if pair.steering else None,
-        "target": target,
-        "transport": run.transport,  # what the run went over (in-process for sil), not the option
-        "mode": sc.mode,
-        "timing": "realtime" if realtime else "lockstep",
-        "wall_time_s": run.wall_time,
-        "realtime_factor": sc.duration / run.wall_time if run.wall_time > 0 else None,
-        "link_counters": run.link,
-    }
-    if compare and not realtime:
-        ref = reference_run(gains, sc, pair)
-        ok = np.all(np.isfinite(run.x), axis=1) & np.all(np.isfinite(ref.x), axis=1)
-        extra["versus_python_double"] = {
-            "max_abs_psi_diff": float(np.max(np.abs(run.x[ok, 1] - ref.x[ok, 1]))),
-            "max_abs_theta_diff": float(np.max(np.abs(run.x[ok, 0] - ref.x[ok, 0]))),
-            "max_abs_phi_diff": float(np.max(np.abs(run.x[ok, 4] - ref.x[ok, 4]))),
+    with plot_worker(plot and out_dir is not None) as worker:  # matplotlib is imported meanwhile
+        work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
+        fp = quantise(gains, pair)
+        sources = render(gains, fp, work / "firmware")
+        bar = Progress(int(round(sc.duration / T)), f"{sc.name} {pair.balance.name}", progress if sc.duration >= 5 else False)
+        try:
+            with firmware_controller(target, gains, fp, sources.dir, sc, transport, realtime, **target_kwargs) as ctrl:
+                with collector_paused(realtime):
+                    run = firmware_run(gains, sc, ctrl, bar.update if bar.enabled else None)
+        finally:
+            bar.done()
+        metrics = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit, rule=sc.cwpei_rule)
+        ref = None
+        extra = {
+            "outcome": outcome(run, metrics, gains.safety.tip_over),
+            "faults": faults_seen(run),
+            "scenario": sc.name,
+            "controller": pair.balance.name,
+            "steering": pair.steering.name if pair.steering else None,
+            "target": target,
+            "transport": run.transport,  # what the run went over (in-process for sil), not the option
+            "mode": sc.mode,
+            "timing": "realtime" if realtime else "lockstep",
+            "wall_time_s": run.wall_time,
+            "realtime_factor": sc.duration / run.wall_time if run.wall_time > 0 else None,
+            "link_counters": run.link,
         }
-    paths = write_run(work, run, metrics, extra, plot) if out_dir is not None else []
-    return Session(run, {**metrics, **extra}, ref, paths)
+        if compare and not realtime:
+            ref = reference_run(gains, sc, pair)
+            ok = np.all(np.isfinite(run.x), axis=1) & np.all(np.isfinite(ref.x), axis=1)
+            extra["versus_python_double"] = {
+                "max_abs_psi_diff": float(np.max(np.abs(run.x[ok, 1] - ref.x[ok, 1]))),
+                "max_abs_theta_diff": float(np.max(np.abs(run.x[ok, 0] - ref.x[ok, 0]))),
+                "max_abs_phi_diff": float(np.max(np.abs(run.x[ok, 4] - ref.x[ok, 4]))),
+            }
+        paths = write_run(work, run, metrics, extra, worker or plot) if out_dir is not None else []
+        return Session(run, {**metrics, **extra}, ref, paths)

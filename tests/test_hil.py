@@ -67,6 +67,17 @@ def test_outputs_are_written(exp1_serial):
     assert paths["balance.png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_the_plot_worker_draws_what_the_command_would_draw_itself(exp1_serial, tmp_path):
+    """The PNGs a session gets from its plot worker (matplotlib imported while the run goes on)
+    are byte for byte the ones drawn in-process."""
+    from twsbr.hil.report import write_run
+
+    run, m = exp1_serial.run, exp1_serial.metrics
+    inproc = {p.name: p.read_bytes() for p in write_run(tmp_path / "a", run, m, plot=True)}
+    worker = {p.name: p.read_bytes() for p in exp1_serial.paths}
+    assert inproc["balance.png"] == worker["balance.png"]
+
+
 def test_can_over_slcan_gives_the_same_run(exp1_serial, doc, pair, tmp_path):
     """python-can's slcan interface over a pty: the same firmware, the same trajectory."""
     ses = hil_session(doc, load_scenario(SCEN / "exp1.toml"), pair, tmp_path, transport="can", compare=False)
