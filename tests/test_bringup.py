@@ -246,7 +246,7 @@ def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemet
         tel.drain()
         tel.send("gain", balance=128, steering=129)  # stronger than designed: refused, the gains kept
         after = list(tel.periods(20))[5:]
-        assert all("arm_refused" in p.fault_names() and p.armed and p.duty[0] == p.duty[1] for p in after)
+        assert all("arm_refused" in p.fault_names() and p.armed and p.duty[0] == p.duty[1] for p in after), [(p.fault_names(), p.armed, p.duty) for p in after]
         tel.send("reference", phi_r=0, dphi_r=0, ddphi_r=0)
         assert main(["gain", "--port", b.pty_path, "--gains", str(GAINS), "--balance", "1", "--steering", "1"]) == 0
         assert "gains balance 1, steering 1 of the design" in capsys.readouterr().out
@@ -277,3 +277,38 @@ def test_monitor_plots_the_pitch_estimate_it_logs(gains, telemetry_image):
     assert len(y) == 201 and np.allclose(y, [r.estimate.get("psi", np.nan) for r in rows], equal_nan=True)
     assert any(r.armed for r in rows)
     plt.close("all")
+
+
+def test_a_burst_of_commands_is_not_lost_while_the_firmware_reports(gains, telemetry_image):
+    """Four commands in one write, while the firmware sends its four frames a period: the last
+    of them (an arm 7, refused) still arrives, whole."""
+    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        assert sum(p.armed for p in tel.periods(300)) > 50
+        for _ in range(3):
+            tel.link.send([("gain", {"balance": 128, "steering": 128}), ("reference", {"phi_r": 0, "dphi_r": 0, "ddphi_r": 0}),
+                           ("gain", {"balance": 128, "steering": 128}), ("arm", {"arm": 7})])
+            after = list(tel.periods(10))
+            assert "arm_refused" in after[-1].fault_names(), [p.fault_names() for p in after]
+            tel.send("arm", arm=0)  # the next arming (a new calibration) clears the fault
+            tel.send("arm", arm=1)
+            assert sum(p.armed for p in tel.periods(300)) > 50 and not tel.period().fault_names()
+
+
+def test_a_robot_that_fell_arms_again_once_held_upright_and_still(gains, telemetry_image):
+    """docs/board.md, step 3: too soft a balance law (the gain command) lets it fall; the firmware
+    cuts off at the tip-over limit, the hand catches it, it calibrates again and arms, and with
+    the designed gains it balances: the first step after the new calibration does not run on the
+    estimate of the fall."""
+    from twsbr.hil.bringup import set_gains
+
+    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        assert sum(p.armed for p in tel.periods(300)) > 50
+        set_gains(tel, 0.05, 1.0, 0)
+        rows = list(tel.periods(600))
+        fell = [k for k, p in enumerate(rows) if "tip_over" in p.fault_names()]
+        assert fell, "it did not fall"
+        set_gains(tel, 1.0, 1.0, 0)
+        rows = list(tel.periods(600))
+        armed = [k for k, p in enumerate(rows) if p.armed]
+        assert armed and all(rows[k].armed and abs(rows[k].estimate["psi"]) < 0.05 for k in range(armed[0], len(rows)))
+        assert not rows[-1].fault_names()

@@ -21,13 +21,17 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from twsbr.codegen.build import FIRMWARE, BuildError, build_fuzz_target
+from twsbr.codegen.build import FIRMWARE, TELEMETRY_MESSAGES, BuildError, build_fuzz_target
 from twsbr.codegen.protocol import SCHEMA
 
 ROOT = Path(__file__).resolve().parent.parent
 FUZZ = ROOT / "tests/fuzz"
 GEN = ROOT / "firmware/generated"
 BUILD = ROOT / "build/fuzz"
+
+
+# the commands the standalone+telemetry firmware takes, in schema order (fuzz_telemetry.c's fuzz_ids)
+TELEMETRY_COMMANDS = tuple(m.name for m in SCHEMA if m.direction == "host" and m.name in TELEMETRY_MESSAGES)
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,11 @@ TARGETS = {
     # the runtime as flashed: fixed-point law, estimator, serial link
     "fuzz_runtime": Target("fuzz_runtime.c", ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_variant_fixed.c"),
                            ("twsbr_ctrl_q.c", "twsbr_est.c", "twsbr_proto.c"), ("TWSBR_LINK_KIND=0",), check_runs=200_000),
+    # the standalone+telemetry profile's runtime: automatic arming, check mode, drive and gain commands
+    "fuzz_telemetry": Target("fuzz_telemetry.c", ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_variant_fixed.c"),
+                             ("twsbr_ctrl_q.c", "twsbr_est.c", "twsbr_proto.c"),
+                             ("TWSBR_LINK_KIND=0", "TWSBR_PROFILE=2", "TWSBR_PROTO_SUBSET",
+                              *(f"TWSBR_PROTO_WANT_{m.upper()}" for m in TELEMETRY_MESSAGES)), check_runs=50_000),
     # long holds of one reading: about a thousand inputs a second
     "fuzz_estimator": Target("fuzz_estimator.c", generated=("twsbr_est.c",), check_runs=5_000),
 }
@@ -231,7 +240,31 @@ def _seeds() -> dict[str, dict[str, bytes]]:
         "duties-full": start() + b"".join(reading(duty_l=32767 * (-1) ** k, duty_r=-32767 * (-1) ** k, hold=40) for k in range(8)),
         "first-reading": start() + reading(12345, -23456, 1000, -2000, 15000),
     }
-    return {"fuzz_parser": parser, "fuzz_can": can, "fuzz_runtime": runtime, "fuzz_estimator": estimator}
+    # fuzz_telemetry.c: kind 0 a tick (readings and an IMU-fault byte), 1.. the profile's commands in order
+    tkinds = {n: k + 1 for k, n in enumerate(TELEMETRY_COMMANDS)}
+
+    def cmd(name, **v):
+        return bytes((tkinds[name], 1)) + payload(name, v).ljust(6, b"\0")
+
+    def tk(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384, fault=0):
+        return b"\0" + struct.pack("<5hB", enc_l, enc_r, gyro, acc_x, acc_z, fault)
+
+    still = tk() * 130  # a boot calibration (2^7 periods) held upright and still
+    telemetry = {
+        "boot-arm-gains": still + b"".join(tk(3 * k, 2 * k, 150, 400) for k in range(20))
+        + cmd("gain", balance=64, steering=128) + tk(50, 40, 100, 300) * 3 + cmd("gain", balance=128, steering=0)
+        + tk(60, 30, -100, -300) * 3 + cmd("gain", balance=200, steering=128) + tk() + cmd("drive", duty_l=100, duty_r=100,
+                                                                                              periods=3) + tk(),
+        "check-mode-drive": cmd("mode", mode=3) + cmd("drive", duty_l=1000, duty_r=-1000, periods=5) + tk(7, -7, 20) * 8
+        + cmd("drive", duty_l=30000, duty_r=-30000, periods=3) + tk() * 4 + cmd("arm", arm=1) + cmd("mode", mode=2) + tk(),
+        "disarm-holds": cmd("arm", arm=0) + still + cmd("arm", arm=1) + still + tk(0, 0, 0, 12000) * 10
+        + tk(fault=1) + still,
+        "tilted-either-way-then-upright": tk(acc_x=6000) * 130 + tk(acc_x=-6000) * 130 + still
+        + cmd("reference", phi_r=500, dphi_r=0, ddphi_r=0)
+        + b"".join(tk(k, -k, 0, 100) for k in range(30)),
+    }
+    return {"fuzz_parser": parser, "fuzz_can": can, "fuzz_runtime": runtime, "fuzz_estimator": estimator,
+            "fuzz_telemetry": telemetry}
 
 
 def write_seeds() -> None:

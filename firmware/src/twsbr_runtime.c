@@ -114,16 +114,17 @@ static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
 /* The gain command on the law's output: the balance part (l + r)/2 and the steering part
  * (r - l)/2 of the duties, each scaled by its gain in 1/128 (at most 128: a gain command only
- * softens a law), mixed again.  |duty| <= TWSBR_DUTY_LIMIT_Q < 2^14, so the sum and the
- * difference fit int16, and |l'|, |r'| <= (|l + r| + |r - l|)/2 = max(|l|, |r|): no clamp.
- * At 128 and 128 the duties pass unchanged (floor(a/2) - floor(b/2) = l for a = l + r,
- * b = r - l, which are both odd or both even). */
+ * softens a law), mixed again with one rounding (floor) each:
+ *   l' = (g_bal (l + r) - g_st (r - l)) >> 8,   r' = (g_bal (l + r) + g_st (r - l)) >> 8.
+ * |duty| <= TWSBR_DUTY_LIMIT_Q < 2^14, so the sum and the difference fit int16, and the
+ * numerators are at most 128 (|l + r| + |r - l|) = 256 max(|l|, |r|): no clamp.  At 128 and
+ * 128 the numerators are 256 l and 256 r: the duties pass unchanged. */
 static void apply_gains(const twsbr_rt_t *rt, twsbr_out_t *out)
 {
-    const int16_t bal = (int16_t)(twsbr_mul_q((int16_t)(out->duty_l + out->duty_r), rt->gain_bal) >> 8);
-    const int16_t st = (int16_t)(twsbr_mul_q((int16_t)(out->duty_r - out->duty_l), rt->gain_st) >> 8);
-    out->duty_l = (int16_t)(bal - st);
-    out->duty_r = (int16_t)(bal + st);
+    const int16_t diff = (int16_t)(out->duty_r - out->duty_l);
+    const int32_t bal = twsbr_mul_q((int16_t)(out->duty_l + out->duty_r), rt->gain_bal);
+    out->duty_l = (int16_t)(twsbr_mac_q(bal, diff, (int16_t)-rt->gain_st) >> 8);
+    out->duty_r = (int16_t)(twsbr_mac_q(bal, diff, rt->gain_st) >> 8);
 }
 
 /* three int16 fields of a fw message, after its id */
@@ -178,6 +179,15 @@ static void step(twsbr_rt_t *rt)
 #endif
 }
 
+/* A new boot calibration, and no estimate until it completes: the state is zero meanwhile,
+ * so that the first step after it (armed at once in the standalone profiles) does not run
+ * on the estimate of before, e.g. the pitch of a robot that fell. */
+static void recalibrate(twsbr_rt_t *rt)
+{
+    twsbr_cal_init(&rt->cal);
+    memset(&rt->x, 0, sizeof rt->x);
+}
+
 /* raw readings -> rt->x: the calibration until it completes (the state stays zero: the
  * robot cannot be armed), then the estimator */
 static void sense(twsbr_rt_t *rt, const twsbr_raw_t *raw)
@@ -188,7 +198,7 @@ static void sense(twsbr_rt_t *rt, const twsbr_raw_t *raw)
 #if TWSBR_AUTO_ARM
         if (rt->auto_arm && rt->mode == TWSBR_MODE_STANDALONE) {
             if (rt->cal.mean[TWSBR_CAL_ACC] > TWSBR_ARM_ACC || rt->cal.mean[TWSBR_CAL_ACC] < (int16_t)-TWSBR_ARM_ACC) {
-                twsbr_cal_init(&rt->cal); /* still, but not upright: wait for the hand */
+                recalibrate(rt); /* still, but not upright: wait for the hand */
                 rt->sensed = 1;
                 return;
             }
@@ -345,7 +355,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
         } else if (m->u.arm.arm == 1u && rt->mode == TWSBR_MODE_STANDALONE) {
             if (!rt->armed) { /* arm from a new calibration: held upright and still */
                 rt->auto_arm = 1;
-                twsbr_cal_init(&rt->cal);
+                recalibrate(rt);
             }
 #else
         } else if (m->u.arm.arm == 1u && can_arm(rt)) {
@@ -367,7 +377,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             rt->fresh = 0;
             rt->drive = 0;
             rt->auto_arm = (uint8_t)(TWSBR_AUTO_ARM && m->u.mode.mode == TWSBR_MODE_STANDALONE);
-            twsbr_cal_init(&rt->cal); /* a new session calibrates afresh */
+            recalibrate(rt); /* a new session calibrates afresh */
         }
         break;
     case TWSBR_MSG_DRIVE:
@@ -410,7 +420,7 @@ void twsbr_rt_tick(twsbr_rt_t *rt)
         imu_fault = hal_sensor_fault();
         if (imu_fault) {
             disarm(rt, TWSBR_FAULT_SENSOR);
-            twsbr_cal_init(&rt->cal); /* the readings mean nothing now: calibrate again when it answers */
+            recalibrate(rt); /* the readings mean nothing now: calibrate again when it answers */
         } else
 #endif
         {
@@ -427,7 +437,7 @@ void twsbr_rt_tick(twsbr_rt_t *rt)
         step(rt);
 #if TWSBR_AUTO_ARM
         if (!rt->armed && rt->cal.done && rt->auto_arm) {
-            twsbr_cal_init(&rt->cal); /* tipped over: arm again once held upright and still */
+            recalibrate(rt); /* tipped over: arm again once held upright and still */
         }
         led(rt, imu_fault);
 #endif
@@ -463,7 +473,7 @@ void twsbr_rt_init(twsbr_rt_t *rt)
 #if TWSBR_HAS_LINK
     twsbr_parser_init(&rt->rx);
 #endif
-    twsbr_cal_init(&rt->cal);
+    recalibrate(rt);
 #if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     rt->mode = TWSBR_MODE_LOCKSTEP;
 #else

@@ -37,7 +37,11 @@
 void hal_can_init(void); /* hal_mcp2515.c */
 #endif
 
-#define TWSBR_RX_SIZE 32u /* power of two */
+/* A power of two.  The main loop does not read the ring while it sends (hal_link_write waits
+ * on the UART), and the standalone+telemetry image sends four 14-byte frames a period: 56
+ * bytes can arrive meanwhile, plus the step's half millisecond.  With 32 a burst of three
+ * commands lost the third and, its delimiter gone, the one after it. */
+#define TWSBR_RX_SIZE 64u
 
 static volatile uint8_t tick_flag;
 #if TWSBR_HAS_LINK
