@@ -49,6 +49,33 @@ def bench(gains, telemetry_image, wiring=Wiring()):
     return Bench(gains, elf, lib, wiring, noise=NOISE, gyro_bias=262.0)
 
 
+class Stepped:
+    """The bench stepped by the test itself, its telemetry read between steps: emulated time
+    stands still while the test reads or sends, so what happens when does not depend on the
+    machine's load."""
+
+    def __init__(self, gains, telemetry_image):
+        elf, lib = telemetry_image
+        self.bench = Bench(gains, elf, lib, Wiring(), noise=NOISE, gyro_bias=262.0)
+        self.tel = Telemetry(self.bench.pty_path, gains.board.baud, gains)
+
+    def advance(self, periods: int) -> list:
+        """``periods`` (a multiple of 10) more periods and their telemetry; the bench runs two
+        ahead (the UART still sends a period's frames while the next one runs)."""
+        rows = []
+        for _ in range(0, periods, 10):  # the pty holds about 70 periods of telemetry
+            self.bench.run(10 + 2 * (self.bench.periods == 0))
+            rows += list(self.tel.periods(10))
+        return rows
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.tel.close()
+        self.bench.vb.close()
+
+
 def test_board_check_passes_a_board_wired_as_the_robot_file_says(gains, telemetry_image):
     with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
         report = board_check(tel, gains, say=lambda s: None)
@@ -225,40 +252,49 @@ def test_a_miswired_robot_that_arms_is_grabbed_and_the_bench_goes_on(gains, tele
 
 
 def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemetry_image, capsys):
-    """`twsbr gain` over the pty, with a heading reference the steering law follows: as designed
-    the wheels differ; the steering law off leaves both wheels the same duty, the balance law
-    off leaves opposite duties, both off drives nothing while armed; as designed again, it
-    balances. Out of range is a usage error before anything is sent, and above the design
-    the firmware refuses it."""
+    """The gain command over the pty, with a heading reference the steering law follows: as
+    designed the wheels differ; the steering law off leaves both wheels the same duty, the
+    balance law off leaves opposite duties, both off drives nothing while armed; as designed
+    again, it balances. Above the design the firmware refuses it; out of range `twsbr gain`
+    refuses it before anything is sent."""
     from twsbr.hil.bringup import set_gains
     from twsbr.qformat import signals_for
 
     assert main(["gain", "--port", "/dev/null", "--balance", "1.5"]) == 2
     assert "expected a number in [0, 1]" in capsys.readouterr().err
     phi_r = round(0.3 * 2 ** signals_for(gains.envelope)["phi_r"].frac)
-    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
-        assert sum(p.armed for p in tel.periods(400)) > 100, "it did not arm"
+    with Stepped(gains, telemetry_image) as st:
+        tel = st.tel
+
+        def with_gains(balance, steering, periods=20):
+            set_gains(tel, balance, steering, 0)
+            return [p for p in st.advance(periods)[2:] if p.armed]  # from the period it arrives in
+
+        assert sum(p.armed for p in st.advance(400)) > 100, "it did not arm"
         tel.send("reference", phi_r=phi_r, dphi_r=0, ddphi_r=0)
-        armed = [p for p in set_gains(tel, 1.0, 1.0, 20)[5:] if p.armed]
+        armed = with_gains(1.0, 1.0)
         assert armed and all(p.duty[0] != p.duty[1] for p in armed)
-        armed = [p for p in set_gains(tel, 1.0, 0.0, 40)[5:] if p.armed]
+        armed = with_gains(1.0, 0.0, 40)
         assert armed and all(p.duty[0] == p.duty[1] for p in armed)
-        tel.drain()
         tel.send("gain", balance=128, steering=129)  # stronger than designed: refused, the gains kept
-        after = list(tel.periods(20))[5:]
-        assert all("arm_refused" in p.fault_names() and p.armed and p.duty[0] == p.duty[1] for p in after), [(p.fault_names(), p.armed, p.duty) for p in after]
-        tel.send("reference", phi_r=0, dphi_r=0, ddphi_r=0)
-        assert main(["gain", "--port", b.pty_path, "--gains", str(GAINS), "--balance", "1", "--steering", "1"]) == 0
-        assert "gains balance 1, steering 1 of the design" in capsys.readouterr().out
-        rows = [p for p in tel.periods(300)][150:]
-        assert all(p.armed and abs(p.estimate["psi"]) < 0.05 for p in rows)
-        tel.send("reference", phi_r=phi_r, dphi_r=0, ddphi_r=0)
-        armed = [p for p in set_gains(tel, 0.0, 1.0, 10)[5:] if p.armed]
-        assert armed and all(p.duty[0] + p.duty[1] in (0, -1) and p.duty[0] != 0 for p in armed)
+        after = st.advance(20)[2:]
+        assert all("arm_refused" in p.fault_names() and p.armed and p.duty[0] == p.duty[1] for p in after)
         with pytest.raises(BringupError, match="balance gain"):
             set_gains(tel, -0.1, 1.0)
-        armed = [p for p in set_gains(tel, 0.0, 0.0, 10)[5:] if p.armed]
+        tel.send("reference", phi_r=0, dphi_r=0, ddphi_r=0)
+        rows = [p for p in with_gains(1.0, 1.0, 300)][150:]
+        assert len(rows) == 148 and all(abs(p.estimate["psi"]) < 0.05 for p in rows)
+        tel.send("reference", phi_r=phi_r, dphi_r=0, ddphi_r=0)
+        armed = with_gains(0.0, 1.0, 10)
+        assert armed and all(p.duty[0] + p.duty[1] in (0, -1) and p.duty[0] != 0 for p in armed)
+        armed = with_gains(0.0, 0.0, 10)
         assert armed and all(p.duty == (0, 0) for p in armed), [p.duty for p in armed]
+
+
+def test_twsbr_gain_on_the_command_line(gains, telemetry_image, capsys):
+    with bench(gains, telemetry_image) as b:
+        assert main(["gain", "--port", b.pty_path, "--gains", str(GAINS), "--balance", "0.5", "--steering", "1"]) == 0
+    assert "gains balance 0.5, steering 1 of the design" in capsys.readouterr().out
 
 
 def test_monitor_plots_the_pitch_estimate_it_logs(gains, telemetry_image):
@@ -282,16 +318,17 @@ def test_monitor_plots_the_pitch_estimate_it_logs(gains, telemetry_image):
 def test_a_burst_of_commands_is_not_lost_while_the_firmware_reports(gains, telemetry_image):
     """Four commands in one write, while the firmware sends its four frames a period: the last
     of them (an arm 7, refused) still arrives, whole."""
-    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
-        assert sum(p.armed for p in tel.periods(300)) > 50
+    with Stepped(gains, telemetry_image) as st:
+        assert sum(p.armed for p in st.advance(300)) > 50
         for _ in range(3):
-            tel.link.send([("gain", {"balance": 128, "steering": 128}), ("reference", {"phi_r": 0, "dphi_r": 0, "ddphi_r": 0}),
-                           ("gain", {"balance": 128, "steering": 128}), ("arm", {"arm": 7})])
-            after = list(tel.periods(10))
+            st.tel.link.send([("gain", {"balance": 128, "steering": 128}), ("reference", {"phi_r": 0, "dphi_r": 0, "ddphi_r": 0}),
+                              ("gain", {"balance": 128, "steering": 128}), ("arm", {"arm": 7})])
+            after = st.advance(10)
             assert "arm_refused" in after[-1].fault_names(), [p.fault_names() for p in after]
-            tel.send("arm", arm=0)  # the next arming (a new calibration) clears the fault
-            tel.send("arm", arm=1)
-            assert sum(p.armed for p in tel.periods(300)) > 50 and not tel.period().fault_names()
+            st.tel.send("arm", arm=0)  # the next arming (a new calibration) clears the fault
+            st.tel.send("arm", arm=1)
+            rows = st.advance(300)
+            assert sum(p.armed for p in rows) > 50 and not rows[-1].fault_names()
 
 
 def test_a_robot_that_fell_arms_again_once_held_upright_and_still(gains, telemetry_image):
@@ -299,16 +336,17 @@ def test_a_robot_that_fell_arms_again_once_held_upright_and_still(gains, telemet
     cuts off at the tip-over limit, the hand catches it, it calibrates again and arms, and with
     the designed gains it balances: the first step after the new calibration does not run on the
     estimate of the fall."""
-    from twsbr.hil.bringup import set_gains
-
-    with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
-        assert sum(p.armed for p in tel.periods(300)) > 50
-        set_gains(tel, 0.05, 1.0, 0)
-        rows = list(tel.periods(600))
-        fell = [k for k, p in enumerate(rows) if "tip_over" in p.fault_names()]
-        assert fell, "it did not fall"
-        set_gains(tel, 1.0, 1.0, 0)
-        rows = list(tel.periods(600))
+    with Stepped(gains, telemetry_image) as st:
+        assert sum(p.armed for p in st.advance(400)) > 100
+        st.tel.send("gain", balance=round(0.05 * 128), steering=128)
+        for _ in range(100):  # until it falls: it then lies there, cut off, for 20 periods, and
+            rows = st.advance(10)  # calibrates for 128
+            if any("tip_over" in p.fault_names() for p in rows):
+                break
+        assert not rows[-1].armed and "tip_over" in rows[-1].fault_names(), "it did not fall"
+        st.tel.send("gain", balance=128, steering=128)
+        rows = st.advance(600)
         armed = [k for k, p in enumerate(rows) if p.armed]
-        assert armed and all(rows[k].armed and abs(rows[k].estimate["psi"]) < 0.05 for k in range(armed[0], len(rows)))
-        assert not rows[-1].fault_names()
+        assert armed, "it never armed again"
+        assert all(p.armed and abs(p.estimate["psi"]) < 0.05 for p in rows[armed[0]:])
+        assert not rows[-1].fault_names() and st.bench.vb.pty_dropped == 0
