@@ -51,6 +51,7 @@ CLOSED_LOOP = ("eigenvalues", "eigenvalues_T", "spectral_radius", "stable_at_T")
 EVIDENCE = ("check", "sensor_check", "lmi")  # how a verdict was reached; only the reasons of a changed verdict are reported
 SUMMARY_ITEMS = 3  # items named per summary line before "and N more"
 COLUMN = 16  # widest value the text form's columns are sized for
+GROUP_ROWS = 8  # entries of one matrix listed one by one in the text form; more are one line (all with -v)
 MARKER = "<!-- twsbr-diff -->"  # the markdown form's first line: a CI job finds its own comment by it
 
 
@@ -477,10 +478,13 @@ def _values(row: Row) -> tuple[str, str]:
     return a, b
 
 
+def _percent(rel: float) -> str:
+    return f"{100 * rel:+.3g}%" if abs(rel) < 10 else f"{100 * rel:+.0f}%"  # no exponent in a percentage
+
+
 def _change(row: Row) -> str:
-    rel = row.relative
-    if rel is not None:
-        return f"{100 * rel:+.3g}%" if abs(rel) < 10 else f"{100 * rel:+.0f}%"  # no exponent in a percentage
+    if row.relative is not None:
+        return _percent(row.relative)
     return f"{row.delta:+.3g}" if row.delta is not None else ""
 
 
@@ -501,7 +505,33 @@ def _no_change(d: Diff) -> str:
             "it or in provenance, the model's matrices or the checks' evidence")
 
 
-def _text(d: Diff) -> str:
+def _matrix(key: str) -> str | None:
+    """The matrix an entry belongs to (``balance.M`` of ``balance.M[2][3]``); None for a law's
+    entries, which are what is flashed and always listed."""
+    return None if key.startswith("law.") or "[" not in key else key[: key.index("[")]
+
+
+def _grouped(rows: tuple[Row, ...]) -> list[tuple[str, str, str, str]]:
+    """The text form's cells of a section: a matrix with more than GROUP_ROWS changed entries
+    as one line (how many, the range of their changes), where its first entry was."""
+    count: dict[str, list[Row]] = {}
+    for r in rows:
+        if (m := _matrix(r.key)) is not None:
+            count.setdefault(m, []).append(r)
+    cells, done = [], set()
+    for r in rows:
+        m = _matrix(r.key)
+        if m is None or len(count[m]) <= GROUP_ROWS:
+            cells.append((r.key, *_values(r), _change(r)))
+        elif m not in done:
+            done.add(m)
+            rel = [x.relative for x in count[m] if x.relative is not None]
+            span = f", {_percent(min(rel))} .. {_percent(max(rel))}" if rel else ""
+            cells.append((f"{m}[...]", None, f"{len(count[m])} entries changed{span} (-v lists each)", ""))
+    return cells
+
+
+def _text(d: Diff, verbose: bool = False) -> str:
     lines = [f"--- {d.old} (sha256 {d.old_sha256[:16]})", f"+++ {d.new} (sha256 {d.new_sha256[:16]})"]
     summary = d.summary()
     if not summary:
@@ -510,11 +540,12 @@ def _text(d: Diff) -> str:
     lines += [f"{c:<{width}}  {t}" for c, t in summary]
     for name, note, rows in d.sections():
         lines += ["", f"{name}" + (f" ({note})" if note else "")]
-        cells = [(r.key, *_values(r), _change(r)) for r in rows]
-        fit = [c for c in cells if len(c[1]) <= COLUMN and len(c[2]) <= COLUMN]  # long values (eigenvalues) run past
+        cells = [(r.key, *_values(r), _change(r)) for r in rows] if verbose else _grouped(rows)
+        fit = [c for c in cells if c[1] is not None and len(c[1]) <= COLUMN and len(c[2]) <= COLUMN]  # not eigenvalues
         wk = max(len(c[0]) for c in cells)
         wo, wn = (max((len(c[i]) for c in fit), default=0) for i in (1, 2))
-        lines += [f"  {k:<{wk}}  {o:>{wo}} -> {n:<{wn}}  {ch}".rstrip() for k, o, n, ch in cells]
+        lines += [f"  {k:<{wk}}  {n}" if o is None else f"  {k:<{wk}}  {o:>{wo}} -> {n:<{wn}}  {ch}".rstrip()
+                  for k, o, n, ch in cells]
     return "\n".join(lines)
 
 
@@ -539,8 +570,10 @@ def _markdown(d: Diff) -> str:
     return "\n".join(lines + ["</details>"]) + "\n"
 
 
-def format_diff(d: Diff, form: str = "text") -> str:
-    """The diff as ``text`` (summary, then the details), ``markdown`` (a table per section) or ``json``.
+def format_diff(d: Diff, form: str = "text", verbose: bool = False) -> str:
+    """The diff as ``text`` (summary, then the details; a matrix with many changed entries as
+    one line unless ``verbose``), ``markdown`` (a table per section, every entry, folded) or
+    ``json`` (every entry).
 
     Raises
     ------
@@ -548,7 +581,7 @@ def format_diff(d: Diff, form: str = "text") -> str:
         For another form.
     """
     if form == "text":
-        return _text(d)
+        return _text(d, verbose)
     if form == "markdown":
         return _markdown(d)
     if form == "json":

@@ -19,7 +19,7 @@ import pytest
 
 from twsbr.cli import DIFF_FORMATS, main
 from twsbr.codegen import generated
-from twsbr.codegen.diff import ATOL, FORMATS, MARKER, RTOL, Row, diff, format_diff
+from twsbr.codegen.diff import ATOL, FORMATS, GROUP_ROWS, MARKER, RTOL, Row, diff, format_diff
 from twsbr.codegen.gains import gains_of
 from twsbr.codegen.pipeline import synthesize
 from twsbr.contract import gains_from_document
@@ -227,6 +227,43 @@ def test_a_body_mass_change_is_a_short_summary_and_no_row_twice(base, heavier):
                     assert not (math.isclose(abs(r.old), abs(other.old)) and math.isclose(abs(r.new), abs(other.new))), (r, other)
         if tuple(heavier.controllers[c.name].design.get("K", ())) == law.K:
             assert "law.K[1]" in rows and "K[1]" not in rows  # K once per controller
+
+
+def test_a_matrix_with_many_changed_entries_is_one_line_unless_verbose(base, heavier, tmp_path, capsys):
+    """The body-mass change moves dozens of entries of the estimator's and the LMI designs'
+    matrices: the text form says how many and their range in one line each; -v (and the
+    markdown and JSON forms) list every entry; a law's gains are always listed."""
+    d = diff(base, heavier)
+    short, full = format_diff(d), format_diff(d, verbose=True)
+    sections = d.sections()
+    blocks_short, blocks_full = short.split("\n\n")[1:], full.split("\n\n")[1:]  # after the summary, one per section
+    assert len(blocks_short) == len(blocks_full) == len(sections)
+    grouped = 0
+    for (_, _, rows), brief, every in zip(sections, blocks_short, blocks_full):
+        def listed(key, text):
+            return re.search(rf"^  {re.escape(key)} ", text, re.M) is not None
+
+        per_matrix: dict[str, list] = {}
+        for r in rows:
+            assert listed(r.key, every), r.key
+            if "[" in r.key and not r.key.startswith("law."):
+                per_matrix.setdefault(r.key[: r.key.index("[")], []).append(r)
+            else:
+                assert listed(r.key, brief), r.key
+        for m, entries in per_matrix.items():
+            shown = [r for r in entries if listed(r.key, brief)]
+            if len(entries) > GROUP_ROWS:
+                grouped += 1
+                assert not shown and re.search(rf"^  {re.escape(m)}\[\.\.\.\] +{len(entries)} entries changed, ", brief, re.M)
+            else:
+                assert len(shown) == len(entries)
+    assert grouped >= 2 and len(short.splitlines()) < len(full.splitlines()) / 1.5
+    a, b = _write(tmp_path, "a.json", base), _write(tmp_path, "b.json", heavier)
+    def body(text):  # past the ---/+++ lines, which name the files
+        return text.strip().split("\n", 2)[2]
+
+    assert main(["diff", a, b]) == 0 and body(capsys.readouterr().out) == body(short)
+    assert main(["diff", a, b, "-v"]) == 0 and body(capsys.readouterr().out) == body(full)
 
 
 def test_markdown_has_a_table_per_section(base, fast_poles, tip_over_05):

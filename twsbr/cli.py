@@ -202,7 +202,7 @@ def cmd_diff(args, out: Out) -> int:
     if form == "json":  # the asked-for result on stdout, like --json of every command
         print(format_diff(d, form))
     else:
-        out.say(format_diff(d, form))
+        out.say(format_diff(d, form, verbose=out.verbose))
     return EXIT_CHECK if args.exit_code and d.changed else EXIT_OK
 
 
