@@ -218,7 +218,8 @@ def hil_session(
     if target_kwargs.get("profile") not in (None, "hil"):
         transport = "board"  # a standalone image: its sensors and motors are the virtual board's pins
     T = period(gains, sc)
-    with plot_worker(plot and out_dir is not None) as worker:  # matplotlib is imported meanwhile
+    # matplotlib is imported meanwhile, but not beside a run that must keep up with real time
+    with plot_worker(plot and out_dir is not None and not realtime) as worker:
         work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
         fp = quantise(gains, pair)
         sources = render(gains, fp, work / "firmware")
