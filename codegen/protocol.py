@@ -95,6 +95,7 @@ STATUS = {"armed": 0x01, "mode_realtime": 0x02, "mode_standalone": 0x04, "state_
 # fault bits (telemetry.faults, heartbeat_fw.faults); latched until re-arm
 FAULTS = {"link_loss": 0x01, "tip_over": 0x02, "saturated": 0x04, "overrun": 0x08, "arm_refused": 0x10, "sensor": 0x20}
 MODES = {"lockstep": 0, "realtime": 1, "standalone": 2, "check": 3}
+GAIN_ONE = 128  # the gain message's unit: a gain of GAIN_ONE is the design's, none is stronger
 
 
 def _check_schema() -> None:

@@ -385,6 +385,7 @@ def protocol_context() -> dict:
         "status": [(k.upper(), v) for k, v in pr.STATUS.items()],
         "faults": [(k.upper(), v) for k, v in pr.FAULTS.items()],
         "modes": [(k.upper(), v) for k, v in pr.MODES.items()],
+        "gain_one": pr.GAIN_ONE,
     }
 
 

@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from twsbr.codegen.protocol import FAULTS, MODES, STATUS
+from twsbr.codegen.protocol import FAULTS, GAIN_ONE, MODES, STATUS
 from twsbr.contract import Gains
 from twsbr.errors import CheckFailed, TwsbrError
 from twsbr.plant.loop import auto_substeps, rk4_period
@@ -253,9 +253,6 @@ def set_armed(tel: Telemetry, arm: bool, wait: int = 400) -> Period:
     what = ", ".join(p.flags() + p.fault_names()) if p else "nothing"
     hint = " (it arms once a calibration ends with the robot held upright and still)" if arm else ""
     raise BringupError(f"the firmware did not {'arm' if arm else 'disarm'} within {wait} periods; it reports {what}{hint}")
-
-
-GAIN_ONE = 128  # the gain message's unit: 1/128
 
 
 def set_gains(tel: Telemetry, balance: float = 1.0, steering: float = 1.0, periods: int = 20) -> list[Period]:

@@ -421,7 +421,8 @@ def cmd_arm(args, out: Out) -> int:
 
 
 def cmd_gain(args, out: Out) -> int:
-    from .hil.bringup import GAIN_ONE, set_gains
+    from .codegen.protocol import GAIN_ONE
+    from .hil.bringup import set_gains
 
     tel, _ = _telemetry(args)
     with tel:

@@ -152,6 +152,7 @@
 #define TWSBR_MODE_REALTIME 1u
 #define TWSBR_MODE_STANDALONE 2u
 #define TWSBR_MODE_CHECK 3u
+#define TWSBR_GAIN_ONE 128u /* gain message: the designed gain; more is refused */
 
 typedef struct {
     int16_t theta;

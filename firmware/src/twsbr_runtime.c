@@ -119,6 +119,8 @@ static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma
  * |duty| <= TWSBR_DUTY_LIMIT_Q < 2^14, so the sum and the difference fit int16, and the
  * numerators are at most 128 (|l + r| + |r - l|) = 256 max(|l|, |r|): no clamp.  At 128 and
  * 128 the numerators are 256 l and 256 r: the duties pass unchanged. */
+typedef char twsbr_gain_one_is_128[(TWSBR_GAIN_ONE == 128u) ? 1 : -1]; /* the shift by 8 below is 2 x 128 */
+
 static void apply_gains(const twsbr_rt_t *rt, twsbr_out_t *out)
 {
     const int16_t diff = (int16_t)(out->duty_r - out->duty_l);
@@ -391,7 +393,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
         break;
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     case TWSBR_MSG_GAIN:
-        if (m->u.gain.balance <= 128u && m->u.gain.steering <= 128u) {
+        if (m->u.gain.balance <= TWSBR_GAIN_ONE && m->u.gain.steering <= TWSBR_GAIN_ONE) {
             rt->gain_bal = m->u.gain.balance;
             rt->gain_st = m->u.gain.steering;
         } else {
@@ -481,7 +483,7 @@ void twsbr_rt_init(twsbr_rt_t *rt)
     rt->auto_arm = 1;
 #endif
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
-    rt->gain_bal = rt->gain_st = 128u;
+    rt->gain_bal = rt->gain_st = TWSBR_GAIN_ONE;
 #endif
     rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
 }
