@@ -301,7 +301,8 @@ def build_sil_library(gen_dir: Path, out_dir: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     sil = FIRMWARE / "sil"
     srcs = [gen_dir / "twsbr_ctrl_q.c", gen_dir / "twsbr_est.c", gen_dir / "twsbr_proto.c", FIRMWARE / "src/twsbr_runtime.c",
-            FIRMWARE / "src/twsbr_calib.c", FIRMWARE / CTRL_VARIANTS["fixed"][1], sil / "twsbr_sil.c", sil / "hal_sil.c"]
+            FIRMWARE / "src/twsbr_calib.c", FIRMWARE / CTRL_VARIANTS["fixed"][1], sil / "twsbr_sil.c", sil / "hal_sil.c",
+            sil / "hal_clockless.c"]
     cmd = [tool("gcc"), *STRICT, *HOST_EXTRA, "-O2", "-shared", "-fPIC", f"-DTWSBR_LINK_KIND={LINKS['serial']}",
            *_includes(gen_dir), f"-I{sil}", *map(str, srcs), "-o", str(out)]
     run(cmd, "SIL library")

@@ -48,10 +48,12 @@ TARGETS = {
     "fuzz_parser": Target("fuzz_parser.c", generated=("twsbr_proto.c",), defines=("TWSBR_PROTO_ALL",)),
     "fuzz_can": Target("fuzz_can.c", generated=("twsbr_proto.c",), defines=("TWSBR_PROTO_ALL",), check_runs=200_000),
     # the runtime as flashed: fixed-point law, estimator, serial link
-    "fuzz_runtime": Target("fuzz_runtime.c", ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_variant_fixed.c"),
+    "fuzz_runtime": Target("fuzz_runtime.c", ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_variant_fixed.c",
+                                              "sil/hal_clockless.c"),
                            ("twsbr_ctrl_q.c", "twsbr_est.c", "twsbr_proto.c"), ("TWSBR_LINK_KIND=0",), check_runs=200_000),
     # the standalone+telemetry profile's runtime: automatic arming, check mode, drive and gain commands
-    "fuzz_telemetry": Target("fuzz_telemetry.c", ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_variant_fixed.c"),
+    "fuzz_telemetry": Target("fuzz_telemetry.c", ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_variant_fixed.c",
+                                                  "sil/hal_clockless.c"),
                              ("twsbr_ctrl_q.c", "twsbr_est.c", "twsbr_proto.c"),
                              ("TWSBR_LINK_KIND=0", "TWSBR_PROFILE=2", "TWSBR_PROTO_SUBSET",
                               *(f"TWSBR_PROTO_WANT_{m.upper()}" for m in TELEMETRY_MESSAGES)), check_runs=50_000),

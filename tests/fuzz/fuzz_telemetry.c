@@ -87,49 +87,7 @@ void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m)
     fuzz_out[fuzz_n_out++] = *m;
 }
 
-/* the HAL: no hardware; the motors are recorded, the sensors come from the input */
-void hal_init(int argc, char **argv)
-{
-    (void)argc;
-    (void)argv;
-}
-
-uint8_t hal_tick(void)
-{
-    return 0;
-}
-
-void hal_idle(void)
-{
-}
-
-uint16_t hal_cycles_now(void)
-{
-    return 0;
-}
-
-uint16_t hal_cycles_since(uint16_t start)
-{
-    (void)start;
-    return 0;
-}
-
-uint16_t hal_isr_cycles_max(void)
-{
-    return 0;
-}
-
-int16_t hal_link_read(void)
-{
-    return -1;
-}
-
-void hal_link_write(const uint8_t *p, uint8_t n)
-{
-    (void)p;
-    (void)n;
-}
-
+/* the HAL: firmware/sil/hal_clockless.c, and motors recorded, sensors from the input */
 void hal_motors(int16_t duty_l, int16_t duty_r)
 {
     FUZZ_CHECK(fuzz_abs(duty_l) <= TWSBR_DUTY_LIMIT_Q && fuzz_abs(duty_r) <= TWSBR_DUTY_LIMIT_Q,
