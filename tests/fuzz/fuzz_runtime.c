@@ -34,12 +34,10 @@
  */
 #include <string.h>
 
-#include "fuzz.h"
+#include "fuzz_rt.h"
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
-#include "twsbr_runtime.h"
 
-#define FUZZ_OUTBOX 16u
 #define FUZZ_TICK_LEN 11u
 #define FUZZ_MSG_LEN 8u
 
@@ -64,25 +62,9 @@ typedef struct {
     uint8_t armed_before, latched_before;
 } fuzz_event_t;
 
-static twsbr_rt_t fuzz_rt;
 static fuzz_model_t fuzz_model;
-static twsbr_msg_t fuzz_out[FUZZ_OUTBOX];
-static uint8_t fuzz_n_out;
 static uint8_t fuzz_armed_before;
-static int16_t fuzz_sensor[5];
 static int16_t fuzz_motor[2];
-
-static int32_t fuzz_abs(int16_t v)
-{
-    return v < 0 ? -(int32_t)v : (int32_t)v;
-}
-
-void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m)
-{
-    FUZZ_CHECK(rt == &fuzz_rt, "messages are sent for the runtime instance that makes them");
-    FUZZ_CHECK(fuzz_n_out < FUZZ_OUTBOX, "a bounded number of messages per event");
-    fuzz_out[fuzz_n_out++] = *m;
-}
 
 /* the HAL: firmware/sil/hal_clockless.c, and motors checked when driven, sensors from the input */
 void hal_motors(int16_t duty_l, int16_t duty_r)
@@ -95,15 +77,6 @@ void hal_motors(int16_t duty_l, int16_t duty_r)
     }
     fuzz_motor[0] = duty_l;
     fuzz_motor[1] = duty_r;
-}
-
-void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x, int16_t *acc_z)
-{
-    *enc_l = fuzz_sensor[0];
-    *enc_r = fuzz_sensor[1];
-    *gyro_y = fuzz_sensor[2];
-    *acc_x = fuzz_sensor[3];
-    *acc_z = fuzz_sensor[4];
 }
 
 static void fuzz_sample(int16_t psi)

@@ -36,13 +36,11 @@
  */
 #include <string.h>
 
-#include "fuzz.h"
+#include "fuzz_rt.h"
 #include "twsbr_board.h"
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
-#include "twsbr_runtime.h"
 
-#define FUZZ_OUTBOX 16u
 #define FUZZ_TICK_LEN 12u
 #define FUZZ_MSG_LEN 8u
 
@@ -60,31 +58,15 @@ typedef struct {
     uint8_t faults; /* latched */
 } fuzz_model_t;
 
-static twsbr_rt_t fuzz_rt;
 static fuzz_model_t fuzz_model;
-static twsbr_msg_t fuzz_out[FUZZ_OUTBOX];
-static uint8_t fuzz_n_out;
-static int16_t fuzz_sensor[5];
 static uint8_t fuzz_imu_fault;
 static int16_t fuzz_motor[2];
 static uint8_t fuzz_motor_calls;
 static twsbr_state_q_t fuzz_x_step;
 
-static int32_t fuzz_abs(int32_t v)
-{
-    return v < 0 ? -v : v;
-}
-
 static int16_t fuzz_clamp(int16_t d)
 {
     return d > TWSBR_DUTY_LIMIT_Q ? TWSBR_DUTY_LIMIT_Q : (d < -TWSBR_DUTY_LIMIT_Q ? (int16_t)-TWSBR_DUTY_LIMIT_Q : d);
-}
-
-void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m)
-{
-    FUZZ_CHECK(rt == &fuzz_rt, "messages are sent for the runtime instance that makes them");
-    FUZZ_CHECK(fuzz_n_out < FUZZ_OUTBOX, "a bounded number of messages per event");
-    fuzz_out[fuzz_n_out++] = *m;
 }
 
 /* the HAL: firmware/sil/hal_clockless.c, and motors recorded, sensors from the input */
@@ -96,15 +78,6 @@ void hal_motors(int16_t duty_l, int16_t duty_r)
     fuzz_motor[1] = duty_r;
     fuzz_x_step = fuzz_rt.x; /* the state of the step that drives them (the tick may clear it after) */
     ++fuzz_motor_calls;
-}
-
-void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x, int16_t *acc_z)
-{
-    *enc_l = fuzz_sensor[0];
-    *enc_r = fuzz_sensor[1];
-    *gyro_y = fuzz_sensor[2];
-    *acc_x = fuzz_sensor[3];
-    *acc_z = fuzz_sensor[4];
 }
 
 uint8_t hal_sensor_fault(void)
