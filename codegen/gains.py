@@ -34,6 +34,7 @@ def _controller_entry(syn: Synthesis, name: str) -> dict:
                 "sim": c.sim.as_dict() if c.sim else None,
             },
             "sensor_check": syn.sensor_checks[name].as_dict(),
+            "robust_check": syn.robust_checks[name].as_dict(),
         }
     )
     if d.subsystem == "steering":
@@ -55,11 +56,12 @@ def gains_document(syn: Synthesis) -> dict:
         "plant": r.plant.document(),
         "actuator": r.actuator.document(),
         "envelope": r.envelope.as_dict(),
-        "firmware": r.firmware.as_dict(),
+        "firmware": syn.selection.as_dict(),
         "safety": r.safety.as_dict(),
         "sensors": r.sensors.as_dict(),
         "estimator": syn.estimator.document(),
         "board": r.board.as_dict(),
+        "uncertainty": r.uncertainty.document(),
         "model": {"source": m.source, **{k: getattr(m, k) for k in ("A1", "B1", "A2", "B2", "A1d", "B1d", "A2d", "B2d")}},
         "controllers": {n: _controller_entry(syn, n) for n in syn.designs},
         "failed": dict(syn.failed),

@@ -10,17 +10,18 @@ from twsbr.errors import SynthesisError, VerificationError
 from twsbr.plant.model import LinearModel, linear_model
 from twsbr.plant.robot import Robot
 
-from twsbr.contract import Estimator, SensorCheck
+from twsbr.contract import AUTO, Estimator, FrozenMap, RobustCheck, Selection, SensorCheck
 
 from .observer import design_estimator
+from .robust import design_lmi_smc_r, design_steering_r, make_box, robust_checks, tuned_estimator
 from .synth import DESIGNS, SOLVERS, Design
-from .verify import Verdict, check, sensor_check
+from .verify import Verdict, check, local_gain, sensor_check
 
 ALL_CONTROLLERS = tuple(DESIGNS)
 STEERING_CONTROLLERS = tuple(n for n, spec in DESIGNS.items() if spec.subsystem == "steering")
 BALANCE_CONTROLLERS = tuple(n for n in DESIGNS if n not in STEERING_CONTROLLERS)
 # Which balance law holds the robot up while a steering law is checked: the first that passes.
-STEERING_CHECK_BALANCE = ("lmi_smc", "lmi_smc_d", "dlqr")
+STEERING_CHECK_BALANCE = ("lmi_smc", "lmi_smc_d", "lmi_smc_r", "dlqr")
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,9 @@ class Synthesis:
     steering_check_balance: str | None  # name of the balance law used for steering checks
     estimator: Estimator
     sensor_checks: dict[str, SensorCheck]  # every design through the estimator, in sensor mode
+    robust_checks: dict[str, RobustCheck]  # every design over the robot's [uncertainty]
+    box_plants: int  # the plants of the box the robust checks covered
+    selection: Selection  # the pair `make firmware` renders: the file's, or the most robust ('auto')
 
 
 def _validate_names(names) -> tuple[str, ...]:
@@ -84,10 +88,7 @@ NUMERIC = (SynthesisError, np.linalg.LinAlgError, ValueError, ArithmeticError)
 
 def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> Synthesis:
     model = linear_model(robot.plant, robot.T, matrices or robot.matrices)
-    try:
-        estimator = design_estimator(robot)
-    except SynthesisError as exc:
-        raise SynthesisError(f"{robot.source}: {exc}") from None
+    box = make_box(robot)
     wanted = list(names)
     if any(n in STEERING_CONTROLLERS for n in names):
         wanted += [n for n in STEERING_CHECK_BALANCE if n not in wanted]
@@ -98,7 +99,12 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
     def design(name: str) -> bool:
         spec = DESIGNS[name]
         try:
-            d = spec.function(model, robot.design[spec.table])
+            if name == "lmi_smc_r":
+                d = design_lmi_smc_r(robot, box, robot.design[spec.table])
+            elif name == "steering_r":
+                d = design_steering_r(robot, box, robot.design[spec.table], linear_model(robot.plant, robot.T))
+            else:
+                d = spec.function(model, robot.design[spec.table])
         except NUMERIC as exc:
             failed[name] = str(exc) if isinstance(exc, SynthesisError) else f"{type(exc).__name__}: {exc}"
             return False
@@ -132,6 +138,7 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
             )
         checked(name, designs[holder].law)
     keep = [n for n in ALL_CONTROLLERS if n in names and n in designs]
+    estimator = _estimator(robot, box, designs, checks, keep)
     sensor = {}
     for n in keep:
         law = designs[n].law
@@ -140,6 +147,22 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
         except NUMERIC as exc:
             sensor[n] = SensorCheck(estimator.kind, None, False, (f"its sensor-mode check failed numerically: "
                                                                    f"{type(exc).__name__}: {exc}",), None)
+    works = {n for n in keep if checks[n].stable_at_T and sensor[n].works}
+    robust: dict[str, RobustCheck] = {}
+    for n in keep:
+        if n not in works:
+            robust[n] = RobustCheck(False, ("it fails at T on the file's robot, ideal or in sensor mode",), None, None,
+                                    FrozenMap({}), box.n, 0, 0, None)
+    robust.update(_judged(robot, estimator, box, {n: designs[n].law for n in keep if n in works and
+                                                   designs[n].subsystem == "balance"}))
+    balance = _select(robot.firmware.balance, "balance", keep, works, robust, designs)
+    steering_laws = {n: designs[n].law for n in keep if n in works and designs[n].subsystem == "steering"}
+    if balance in designs:
+        robust.update(_judged(robot, estimator, box, steering_laws, designs[balance].law))
+    else:
+        robust.update({n: RobustCheck(False, ("no balance law to hold the robot up over the box",), None, None,
+                                      FrozenMap({}), box.n, 0, 0, None) for n in steering_laws})
+    steering = _select(robot.firmware.steering, "steering", keep, works, robust, designs)
     return Synthesis(
         robot,
         model,
@@ -149,7 +172,49 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
         holder if any(n in STEERING_CONTROLLERS for n in names) else None,
         estimator,
         sensor,
+        robust,
+        box.n,
+        Selection(balance or robot.firmware.balance, steering or robot.firmware.steering),
     )
+
+
+def _judged(robot: Robot, estimator, box, laws: dict, balance_law=None) -> dict[str, RobustCheck]:
+    """:func:`robust_checks`, a numerical failure recorded as each law's verdict."""
+    if not laws:
+        return {}
+    try:
+        return robust_checks(robot, estimator, laws, box, balance_law)
+    except NUMERIC as exc:
+        why = (f"its check over [uncertainty] failed numerically: {type(exc).__name__}: {exc}",)
+        return {n: RobustCheck(False, why, None, None, FrozenMap({}), box.n, 0, 0, None) for n in laws}
+
+
+def _select(wanted: str, subsystem: str, keep, works, robust, designs) -> str | None:
+    """The file's choice, or for 'auto' the most robust of those that work (the largest margin over
+    the box; ties: the first in table order); None when nothing of the subsystem was designed."""
+    if wanted != AUTO:
+        return wanted
+    ours = [n for n in keep if designs[n].subsystem == subsystem]
+    good = [n for n in ours if n in works and robust[n].robust]
+    pool = good or [n for n in ours if n in works] or ours
+    if not pool:
+        return None
+    return max(pool, key=lambda n: (robust[n].robust, robust[n].margin, -ours.index(n)))
+
+
+def _estimator(robot: Robot, box, designs: dict, checks: dict, keep) -> Estimator:
+    """The estimator, tuned over the box for the balance law `make firmware` will most likely render:
+    the file's choice, else lmi_smc_r, else the first that works at T."""
+    balance = [n for n in keep if designs[n].subsystem == "balance"]
+    wanted = robot.firmware.balance
+    target = next((n for n in ([wanted] if wanted != AUTO else []) + ["lmi_smc_r"] + balance
+                   if n in balance and checks[n].stable_at_T), None)
+    try:
+        if target is None:
+            return design_estimator(robot)
+        return tuned_estimator(robot, box, local_gain(designs[target].law), target)
+    except SynthesisError as exc:
+        raise SynthesisError(f"{robot.source}: {exc}") from None
 
 
 def require_stable(syn: Synthesis, names, force: bool = False) -> None:

@@ -289,6 +289,8 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
         "duty_frac": str(fp.duty_frac),
         "duty_one": str(2**fp.duty_frac),
         "duty_limit_q": str(fp.duty_limit * 2**fp.duty_frac),
+        "dead_band_q": str(fp.dead_band_q),
+        "dead_band": _f(gains.actuator.dead_band),
         "duty_scale_cfloat": _cfloat(2.0**fp.duty_frac),
         "duty_per_volt": _f(fp.duty_per_volt),
         "half_duty_per_volt": _f(fp.duty_per_volt / 2),

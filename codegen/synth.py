@@ -461,17 +461,21 @@ def design_steering_hinf(model: LinearModel, p: dict[str, Any]) -> Design:
 
 @dataclass(frozen=True)
 class DesignSpec:
-    """How to make one named controller: its design function, robot table and family."""
+    """How to make one named controller: its design function, robot table and family.
+    ``box``: designed over the robot's [uncertainty] (codegen/robust.py), not at the point."""
 
     function: Any
     table: str
     family: str
     subsystem: str = "balance"
+    box: bool = False
 
 
 DESIGNS: dict[str, DesignSpec] = {
     "lmi_smc": DesignSpec(design_lmi_smc, "lmi_smc", "lmi_smc"),
     "lmi_smc_d": DesignSpec(design_lmi_smc_d, "lmi_smc_d", "lmi_smc"),
+    # over the box: codegen/robust.py designs it (from the robot, not the model)
+    "lmi_smc_r": DesignSpec(None, "lmi_smc_r", "lmi_smc", "balance", box=True),
     "pp": DesignSpec(design_pp, "pole_placement", "pp"),
     "pp_d": DesignSpec(design_pp_d, "pole_placement", "pp"),
     "lqr": DesignSpec(design_lqr, "lqr", "lqr"),
@@ -480,6 +484,7 @@ DESIGNS: dict[str, DesignSpec] = {
     "lmi_hinf_d": DesignSpec(design_lmi_hinf_d, "lmi_hinf", "lmi_hinf"),
     "steering": DesignSpec(design_steering, "steering", "steering", "steering"),
     "steering_d": DesignSpec(design_steering_d, "steering_d", "steering", "steering"),
+    "steering_r": DesignSpec(None, "steering_r", "steering", "steering", box=True),
     "steering_pp": DesignSpec(design_steering_pp, "steering_pp", "pp", "steering"),
     "steering_lqr": DesignSpec(design_steering_lqr, "steering_lqr", "lqr", "steering"),
     "steering_hinf": DesignSpec(design_steering_hinf, "steering_hinf", "lmi_hinf", "steering"),

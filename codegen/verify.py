@@ -30,6 +30,7 @@ with ``[verify] sensor_psi_tol`` for the balance.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +38,7 @@ import numpy as np
 from typing import NamedTuple
 
 from twsbr.contract import Actuator, Envelope, Estimator, Law, Plant, SensorCheck, Sensors, SimSummary
+from twsbr.plant.effects import Effects, effects_of
 from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.loop import LawController, Run, run_loop
 from twsbr.plant.model import LinearModel
@@ -44,7 +46,7 @@ from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import Scenario
 from twsbr.plant.sensors import SensorModel
 
-from .observer import balance_measurements, complementary_forms, standard_form
+from .observer import Sampled, balance_sampled, complementary_forms, standard_form, steering_sampled
 from .synth import Design
 
 SETTLE_HOLD = 1.0  # s the balance law must stay inside psi_tol after settling
@@ -129,19 +131,27 @@ def report(traj: Run, limit: float, psi_tol: float, tracking: bool) -> SimSummar
     )
 
 
+def robot_effects(robot: Robot, sensor_mode: bool) -> Effects:
+    """The robot file's own effects (dead band, friction, battery; in sensor mode the IMU's delay,
+    tilt and bias walk): the checks run the robot the file describes."""
+    return effects_of(robot.plant, robot.actuator, robot.sensors, sensor_mode=sensor_mode)
+
+
 def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Run:
     """The sampled nonlinear run of the balance check, from ``[verify] x0``."""
     v = robot.verify
     sc = Scenario("verify-balance", "the balance check of synth", duration if duration is not None else v["duration"] + SETTLE_HOLD,
                   tuple(v["x0"]) + (0.0, 0.0), "zero", "ideal", v["substeps"])  # phi = dphi = 0
-    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator), robot.T, v["substeps"])
+    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator), robot.T, v["substeps"],
+                    effects=robot_effects(robot, False))
 
 
 def steering_run(robot: Robot, balance: Law, steering: Law) -> Run:
     """Tracking of ``[sin t, cos t]`` from rest on the nonlinear plant."""
     sc = Scenario("verify-steering", "the steering check of synth", STEER_DURATION, (0.0,) * 6, "sine", "ideal",
                   robot.verify["substeps"])
-    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator), robot.T, robot.verify["substeps"])
+    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator), robot.T, robot.verify["substeps"],
+                    effects=robot_effects(robot, False))
 
 
 def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering: Law | None = None) -> Verdict:
@@ -233,6 +243,11 @@ def estimator_forms(setup) -> tuple[tuple, tuple]:
     return complementary_forms(setup)
 
 
+def loop_of(s: Sampled, form, K) -> np.ndarray:
+    """:func:`loop_through_estimator` of a sampled plant."""
+    return loop_through_estimator(s.Ad, s.bd, s.C, s.D, form, K)
+
+
 def loop_through_estimator(Ad, bd, C, D, form, K) -> np.ndarray:
     """The sampled loop of plant, current-form estimator and law ``u = -K xh``.
 
@@ -241,12 +256,14 @@ def loop_through_estimator(Ad, bd, C, D, form, K) -> np.ndarray:
     ``x[k+1] = Ad x[k] + bd u[k]``.
     """
     M, N, L = form
-    n, m = Ad.shape[0], M.shape[0]
+    n, m = Ad.shape[-1], M.shape[0]
+    batch = Ad.shape[:-2]  # a stack of plants: leading dimensions
     S = np.eye(m)[:n]
-    H = np.hstack([L @ C, M, N + L @ D])  # xh[k] as a row block over the loop state
+    LC, LD = L @ C, L @ D
+    H = np.concatenate([LC, np.broadcast_to(M, batch + M.shape), N + LD], axis=-1)  # xh[k] over the loop state
     U = -K @ S @ H
-    top = np.hstack([Ad, np.zeros((n, m + 1))]) + bd @ U
-    return np.vstack([top, H, U])
+    top = np.concatenate([Ad, np.zeros(batch + (n, m + 1))], axis=-1) + bd @ U
+    return np.concatenate([top, H, U], axis=-2)
 
 
 def sensor_scenario(robot: Robot, subsystem: str) -> Scenario:
@@ -258,17 +275,19 @@ def sensor_scenario(robot: Robot, subsystem: str) -> Scenario:
                     "sensor", v["substeps"])
 
 
-def sensor_model(setup, seed: int = 1) -> SensorModel:
-    """The robot's noise and the check's gyro bias, in raw LSB."""
+def sensor_model(setup, seed: int = 1, plant=None) -> SensorModel:
+    """The robot's noise and the check's gyro bias, in raw LSB, its IMU's tilt and bias walk."""
     s = setup.sensors
-    return SensorModel(setup.plant, s, s.gyro_sigma * s.gyro_lsb_per_rad_s, s.acc_sigma * s.acc_lsb_per_g, seed,
-                       setup.estimator.settings.check_gyro_bias * s.gyro_lsb_per_rad_s)
+    return SensorModel(plant if plant is not None else setup.plant, s, s.gyro_sigma * s.gyro_lsb_per_rad_s,
+                       s.acc_sigma * s.acc_lsb_per_g, seed, setup.estimator.settings.check_gyro_bias * s.gyro_lsb_per_rad_s,
+                       gyro_walk=s.gyro_bias_walk * math.sqrt(setup.T) * s.gyro_lsb_per_rad_s, tilt=s.imu_tilt)
 
 
 def sensor_run(robot: Robot, setup, balance: Law, steering: Law | None, subsystem: str) -> Run:
     sc = sensor_scenario(robot, subsystem)
     ctl = EstimatorController(setup, balance, steering)
-    return run_loop(robot.plant, sc, ctl, robot.T, robot.verify["substeps"], sensor_model(setup))
+    return run_loop(robot.plant, sc, ctl, robot.T, robot.verify["substeps"], sensor_model(setup),
+                    effects=robot_effects(robot, True))
 
 
 def sensor_check(robot: Robot, estimator: Estimator, law: Law, balance_for_steering: Law | None = None) -> SensorCheck:
@@ -279,21 +298,18 @@ def sensor_check(robot: Robot, estimator: Estimator, law: Law, balance_for_steer
     ValueError
         For a steering law without ``balance_for_steering``.
     """
-    from twsbr.plant.model import linear_model
-
     setup = setup_of(robot, estimator)
-    model = linear_model(robot.plant, robot.T, "derived")  # the robot, whatever model the law was designed on
     bal_form, str_form = estimator_forms(setup)
     reasons: list[str] = []
     v = robot.verify
     K = local_gain(law)
+    # the robot, whatever model the law was designed on, with its IMU's delay
     if law.subsystem == "balance":
-        C, D = balance_measurements(robot.plant, model)
-        loop = loop_through_estimator(model.A1d, model.b1d, C, D, bal_form, K)
+        loop = loop_of(balance_sampled(robot.plant, robot.T, 1.0, robot.sensors.imu_delays[1]), bal_form, K)
     else:
         if balance_for_steering is None:
             raise ValueError("a steering check needs the balance law that holds the robot up")
-        loop = loop_through_estimator(model.A2d, model.b2d, np.array([[1.0, 0.0]]), np.zeros((1, 1)), str_form, K)
+        loop = loop_of(steering_sampled(robot.plant, robot.T), str_form, K)
     rho = float(np.max(np.abs(np.linalg.eigvals(loop))))
     if law.switching != "sgn" and rho >= 1:
         reasons.append(f"the loop through the {estimator.kind} estimator has sampled-data spectral radius {rho:.4f} >= 1")

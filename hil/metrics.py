@@ -39,6 +39,7 @@ import numpy as np
 
 from twsbr.codegen.protocol import FAULTS
 from twsbr.errors import ScoringError
+from twsbr.plant.loop import BALANCED_PSI
 from twsbr.plant.scenario import CWPEI_RULES as RULES
 from twsbr.plant.scenario import DEFAULT_CWPEI_RULE as DEFAULT_RULE
 
@@ -191,7 +192,6 @@ def per(cwpei_values) -> float:
 
 
 OUTCOMES = ("balanced", "not settled", "fell", "cut off", "void")
-BALANCED_PSI = 0.01  # rad: the largest |psi| over a run's last second that counts as balanced
 
 
 def faults_seen(run) -> list[str]:

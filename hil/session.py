@@ -8,6 +8,7 @@ same templates and gains as the flashed firmware.
 from __future__ import annotations
 
 import gc
+import math
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -20,6 +21,7 @@ from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
 from twsbr.contract import Gains, Pair
 from twsbr.errors import TwsbrError
+from twsbr.plant.effects import Effects, effects_of
 from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.loop import LawController, Run, auto_substeps, run_loop
 from twsbr.plant.scenario import Scenario
@@ -126,16 +128,40 @@ def period(gains: Gains, sc: Scenario) -> float:
     return T
 
 
-def substeps_of(gains: Gains, sc: Scenario) -> int:
-    return sc.substeps or auto_substeps(gains.plant, period(gains, sc))
+def run_effects(gains: Gains, sc: Scenario, plant=None, supply=None) -> Effects:
+    """What the robot adds to the paper's plant in this scenario (docs/effects.md): the gains'
+    robot (its dead band, friction, battery; in sensor mode its IMU's delay, tilt and bias walk)
+    changed by the scenario's ``[effects]`` and ``[timing]``, at ``plant`` and ``supply`` (a sweep's draw).
+
+    Raises
+    ------
+    TwsbrError
+        If the scenario's jitter is not less than the period.
+    """
+    try:
+        return effects_of(plant or gains.plant, gains.actuator, gains.sensors, sc, T=period(gains, sc), supply=supply)
+    except ValueError as exc:
+        raise TwsbrError(f"scenario {sc.name}: {exc}") from None
 
 
-def sensor_model(gains: Gains, sc: Scenario, plant=None) -> SensorModel | None:
-    """The scenario's sensors (sensor mode): noise, seed and gyro bias in raw LSB."""
+def substeps_of(gains: Gains, sc: Scenario, effects: Effects | None = None, plants=None) -> int:
+    """The scenario's RK4 steps per period, or enough for the fastest of ``plants`` (default the
+    gains' plant) and the friction of ``effects``."""
+    if sc.substeps:
+        return sc.substeps
+    return max(auto_substeps(p, period(gains, sc), effects) for p in (plants or [gains.plant]))
+
+
+def sensor_model(gains: Gains, sc: Scenario, plant=None, effects: Effects | None = None) -> SensorModel | None:
+    """The scenario's sensors (sensor mode): noise, seed and gyro bias in raw LSB, the IMU's tilt
+    and bias walk of ``effects`` (default: the scenario's)."""
     if sc.mode != "sensor":
         return None
-    return SensorModel(plant or gains.plant, gains.sensors, sc.noise_gyro, sc.noise_acc, sc.noise_seed, sc.gyro_bias,
-                       sc.gyro_drift * period(gains, sc))
+    e = effects if effects is not None else run_effects(gains, sc)
+    T = period(gains, sc)
+    return SensorModel(plant if plant is not None else gains.plant, gains.sensors, sc.noise_gyro, sc.noise_acc,
+                       sc.noise_seed, sc.gyro_bias, sc.gyro_drift * T,
+                       gyro_walk=e.gyro_walk * math.sqrt(T) * gains.sensors.gyro_lsb_per_rad_s, tilt=e.imu_tilt)
 
 
 def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
@@ -147,14 +173,19 @@ def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
         ctrl = EstimatorController(gains, pair.balance.law, steering, pair.names)
     else:
         ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names)
-    return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc), sensor_model(gains, sc))
+    e = run_effects(gains, sc)
+    return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc, e), sensor_model(gains, sc, effects=e),
+                    effects=e)
 
 
-def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None, plant=None) -> Run:
+def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None, plant=None, supply=None,
+                 substeps: int | None = None) -> Run:
     """The scenario with a firmware behind ``controller`` (a link or in-process), on the gains'
-    plant or on ``plant`` (a sweep's draw)."""
+    plant or on ``plant`` and ``supply`` (a sweep's draw, with the sweep's ``substeps``)."""
     plant = plant or gains.plant
-    return run_loop(plant, sc, controller, period(gains, sc), substeps_of(gains, sc), sensor_model(gains, sc, plant), on_step)
+    e = run_effects(gains, sc, plant, supply)
+    return run_loop(plant, sc, controller, period(gains, sc), substeps or substeps_of(gains, sc, e, [plant]),
+                    sensor_model(gains, sc, plant, e), on_step, effects=e)
 
 
 @contextmanager

@@ -1,7 +1,10 @@
 """``twsbr sweep``: Monte Carlo over parameter uncertainty, batched.
 
-Each plant parameter of ``ranges`` is multiplied by a factor drawn uniformly from its
-range (seeded); the controller stays the one designed for the nominal robot.  The
+Each quantity of the box (the gains' ``[uncertainty]``, or a ranges file) is multiplied by a
+factor drawn uniformly from its range (seeded): a plant parameter, ``L`` and ``Jpsi`` (the
+centre of mass and the pitch inertia), ``supply`` (the battery); the controller stays the
+one designed for the file's robot.  Ideal-state or sensor-mode scenarios, the robot's own
+effects included (docs/effects.md).  The
 draws are cut into chunks; a chunk runs in one worker process (every core is used)
 and, on the in-process target, as one batch: the plant integrated over numpy columns
 and one C call stepping every firmware of the chunk per period
@@ -28,14 +31,15 @@ import numpy as np
 
 from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
-from twsbr.contract import PLANT, Gains
+from twsbr.contract import Gains, apply_factors, check_ranges
 from twsbr.errors import TwsbrError
-from twsbr.plant.loop import LawController, run_batch
+from twsbr.plant.estimators import EstimatorController
+from twsbr.plant.loop import LawController, batch_plant, run_batch
 from twsbr.plant.scenario import Scenario
 
 from .metrics import outcome, score
 from .pool import context, default_workers, process_pool
-from .session import firmware_controller, firmware_run, period, substeps_of
+from .session import firmware_controller, firmware_run, period, run_effects, sensor_model, substeps_of
 
 TARGETS = ("sil", "python", "host", "simavr")
 BATCHED = ("sil", "python")
@@ -66,28 +70,26 @@ class Chunk:
     names: tuple[str, ...]
     indices: tuple[int, ...]
     factors: tuple[tuple[float, ...], ...]
+    substeps: int  # the sweep's, the same for every run (the fastest plant of all its draws decides)
 
 
-def check_ranges(ranges, where: str) -> dict[str, tuple[float, float]]:
-    """Validate ``[ranges]``: plant parameter = [low, high] factors, 0 < low <= high.
+def read_ranges(path, where: str | None = None) -> dict[str, tuple[float, float]]:
+    """A ranges file's box: its ``[uncertainty]`` table (a robot file's) or ``[ranges]``
+    (robots/paper_uncertainty.toml's), validated like a robot file's (the nominal need not be inside).
 
     Raises
     ------
     TwsbrError
-        Naming the file, the key and what was expected.
+        If the file cannot be read, or the table is missing or wrong, naming the key.
     """
-    if not isinstance(ranges, dict) or not ranges:
-        raise TwsbrError(f"{where}: expected a [ranges] table of parameter = [low, high] factors")
-    out = {}
-    for k, v in ranges.items():
-        if k not in PLANT:
-            raise TwsbrError(f"{where}: [ranges] {k}: not a plant parameter; expected one of {', '.join(PLANT)}")
-        ok = isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                        and math.isfinite(x) for x in v)
-        if not ok or not 0 < v[0] <= v[1] <= 100:
-            raise TwsbrError(f"{where}: [ranges] {k} = {v!r}: expected [low, high] with 0 < low <= high <= 100")
-        out[k] = (float(v[0]), float(v[1]))
-    return out
+    import tomllib
+
+    try:
+        raw = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise TwsbrError(f"cannot read ranges file {path}: {exc}") from None
+    table = "uncertainty" if "uncertainty" in raw else "ranges"
+    return check_ranges(raw.get(table), f"{where or path}: [{table}]", TwsbrError, contain_nominal=False)
 
 
 def draw(ranges: dict, n: int, seed: int) -> tuple[tuple[str, ...], np.ndarray]:
@@ -100,7 +102,8 @@ def draw(ranges: dict, n: int, seed: int) -> tuple[tuple[str, ...], np.ndarray]:
 
 
 def _plant(gains: Gains, names, row):
-    return gains.plant.with_changes("sweep", TwsbrError, **{k: getattr(gains.plant, k) * f for k, f in zip(names, row)})
+    """A draw's plant and battery (supply factor)."""
+    return apply_factors(gains.plant, dict(zip(names, map(float, row))), "sweep", TwsbrError)
 
 
 def _sample(gains: Gains, sc: Scenario, index: int, names, row, run) -> Sample:
@@ -137,28 +140,36 @@ def run_chunk(chunk: Chunk) -> list[Sample]:
             return run_chunk(dataclasses.replace(chunk, gen_dir=str(gen)))
     gains, sc = chunk.gains, chunk.scenario
     pair = gains.pair(chunk.balance, chunk.steering or "none", force=True)
-    plants = [_plant(gains, chunk.names, row) for row in chunk.factors]
+    drawn = [_plant(gains, chunk.names, row) for row in chunk.factors]
+    plants = [p for p, _ in drawn]
     T = period(gains, sc)
     if chunk.target in BATCHED:
         n = len(plants)
         try:
-            if chunk.target == "python":
-                ctrl = LawController(pair.balance.law, pair.steering.law if pair.steering else None, gains.actuator, pair.names)
+            steering = pair.steering.law if pair.steering else None
+            if chunk.target == "python" and sc.mode == "sensor":
+                ctrl = EstimatorController(gains, pair.balance.law, steering, pair.names)
+            elif chunk.target == "python":
+                ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names)
             else:
                 from .sil import SilController, SilLibrary
 
                 ctrl = SilController(SilLibrary(Path(chunk.gen_dir)), gains, quantise(gains, pair), n,
                                      with_reference=sc.reference != "zero")
-            runs = run_batch(plants, sc, ctrl, T, substeps_of(gains, sc), lambda k: _count(k, 50, n))
+            effects = run_effects(gains, sc, batch_plant(plants), np.array([s for _, s in drawn]))
+            sensors = sensor_model(gains, sc, batch_plant(plants), effects)
+            runs = run_batch(plants, sc, ctrl, T, chunk.substeps, lambda k: _count(k, 50, n), sensors=sensors,
+                             effects=effects)
         except TwsbrError as exc:  # the firmware could not be built or stepped: every run of the chunk is void
             return [_void(i, chunk.names, row, f"{type(exc).__name__}: {exc}") for i, row in zip(chunk.indices, chunk.factors)]
         return [_sample(gains, sc, i, chunk.names, row, run) for i, row, run in zip(chunk.indices, chunk.factors, runs)]
     fp = quantise(gains, pair)
     out = []
-    for i, row, plant in zip(chunk.indices, chunk.factors, plants):
+    for i, row, (plant, supply) in zip(chunk.indices, chunk.factors, drawn):
         try:
             with firmware_controller(chunk.target, gains, fp, Path(chunk.gen_dir), sc) as ctrl:
-                run = firmware_run(gains, sc, ctrl, lambda k: _count(k, 50, 1), plant=plant)
+                run = firmware_run(gains, sc, ctrl, lambda k: _count(k, 50, 1), plant=plant, supply=supply,
+                                   substeps=chunk.substeps)
             out.append(_sample(gains, sc, i, chunk.names, row, run))
         except TwsbrError as exc:  # a link or build failure voids this run, not the sweep
             out.append(_void(i, chunk.names, row, f"{type(exc).__name__}: {exc}"))
@@ -216,11 +227,11 @@ def sweep(gains: Gains, balance: str, steering: str | None, ranges: dict, n: int
         raise TwsbrError(f"sweep -n {n}: expected at least one run")
     if batch is not None and batch < 1:
         raise TwsbrError(f"sweep --batch {batch}: expected at least 1 run per batch")
-    if scenario.mode != "ideal" and target in BATCHED:
-        raise TwsbrError(f"scenario {scenario.name} is in {scenario.mode} mode: the batched targets run the ideal state; "
-                         "use --target host or simavr")
     pair = gains.pair(balance, steering or "none")
+    ranges = ranges if ranges is not None else dict(gains.uncertainty.ranges)
     names, factors = draw(ranges, n, seed)
+    everything = [_plant(gains, names, row) for row in factors]
+    substeps = substeps_of(gains, scenario, run_effects(gains, scenario), [p for p, _ in everything])
     workers = workers or default_workers()
     size = batch or min(MAX_CHUNK, math.ceil(n / workers))
     steps = int(round(scenario.duration / period(gains, scenario)))
@@ -232,7 +243,7 @@ def sweep(gains: Gains, balance: str, steering: str | None, ranges: dict, n: int
             gen = str(render(gains, fp, Path(tmp) / "firmware").dir)
             _prebuild(target, Path(gen))
         chunks = [Chunk(gains, balance, steering, scenario, target, None if dask_address else gen, names,
-                        tuple(range(i, min(n, i + size))), tuple(map(tuple, factors[i : i + size])))
+                        tuple(range(i, min(n, i + size))), tuple(map(tuple, factors[i : i + size])), substeps)
                   for i in range(0, n, size)]
         reporter = _Reporter(n * steps, progress)
         try:

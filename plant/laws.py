@@ -23,9 +23,49 @@ implementable form, :class:`~twsbr.contract.Law`, is part of the gains contract.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from twsbr.contract import SWITCHING, Actuator, Law
+
+
+class LawColumns(NamedTuple):
+    """Several laws of one switching kind as one, each parameter a numpy column (a batch of runs,
+    each with its own law): what :func:`balance_u1` and :func:`steering_u2` evaluate elementwise."""
+
+    subsystem: str
+    K: tuple
+    c: tuple
+    kappa: np.ndarray
+    switching: str
+    Delta: np.ndarray
+    ff: tuple
+
+    @property
+    def is_linear(self) -> bool:
+        return self.switching == "none" or not np.any(self.kappa)
+
+
+def law_columns(laws: list[Law]) -> LawColumns:
+    """``laws`` (one per run of a batch, all of one subsystem and switching kind) as columns.
+
+    Raises
+    ------
+    ValueError
+        For laws of different subsystems or switching kinds.
+    """
+    kinds = {(law.subsystem, law.switching if not law.is_linear else "none") for law in laws}
+    if len(kinds) != 1:
+        raise ValueError(f"laws of different kinds cannot share a batch: {sorted(kinds)}")
+    (subsystem, switching), = kinds
+
+    def col(get) -> tuple:
+        return tuple(np.array(v, dtype=float) for v in zip(*(get(law) for law in laws)))
+
+    return LawColumns(subsystem, col(lambda law: law.K), col(lambda law: law.c),
+                      np.array([law.kappa if not law.is_linear else 0.0 for law in laws]), switching,
+                      np.array([law.Delta for law in laws]), col(lambda law: law.ff) if subsystem == "steering" else ())
 
 
 def switch(kind: str, s, Delta: float):
@@ -68,6 +108,17 @@ def steering_u2(law: Law, phi, dphi, ref=(0.0, 0.0, 0.0)):
 def wheel_voltages(u1, u2, limit: float):
     """Mix ``u1, u2`` into ``(v_l, v_r)``, each clamped to ``+-limit``."""
     return np.clip(0.5 * (u1 - u2), -limit, limit), np.clip(0.5 * (u1 + u2), -limit, limit)
+
+
+def dead_band_inverse(v, actuator: Actuator):
+    """The firmware's PWM stage: a non-zero wheel voltage grows by the driver's dead band
+    (``dead_band supply_voltage``, so that the motor gets what the law asked for once the
+    driver has taken it), clamped to the voltage limit; zero stays zero.  Scalars or arrays."""
+    db = actuator.dead_band * actuator.supply_voltage
+    if not db:
+        return v
+    out = np.clip(v + np.sign(v) * db, -actuator.limit, actuator.limit)
+    return out if isinstance(v, np.ndarray) else float(out)
 
 
 def voltage_to_duty(v, supply_voltage: float, pwm_top: int, duty_limit: int):

@@ -26,12 +26,14 @@ import numpy as np
 
 from twsbr.contract import Actuator, Law, Plant
 
-from .laws import balance_u1, sliding_variable, steering_u2
+from .laws import balance_u1, dead_band_inverse, sliding_variable, steering_u2
 from .model import make_derivative
+from .effects import Effects
 from .scenario import Scenario
 from .sensors import SensorModel
 
 PSI_DIVERGED = 100.0  # rad: a run whose |psi| passes this (or whose state is not finite) has diverged
+BALANCED_PSI = 0.01  # rad: the largest |psi| over a run's last second that counts as balanced (sweeps, verdicts)
 
 Disturbance = Callable[[float], tuple[float, float]]
 
@@ -94,12 +96,19 @@ def rk4_period(f, x: tuple, v_l, v_r, t: float, T: float, substeps: int, disturb
     return (x0, x1, x2, x3, x4, x5)
 
 
-def auto_substeps(plant: Plant, T: float) -> int:
-    """RK4 steps per period so that h |lambda_max| <= 0.25 on the linearised plant."""
-    from .model import derived_matrices
+def auto_substeps(plant: Plant, T: float, effects: Effects | None = None) -> int:
+    """RK4 steps per period so that h |lambda_max| <= 0.25 on the linearised plant, the slope of
+    the friction of ``effects`` (on the lightest of the wheels' relative motions) included."""
+    from .effects import friction_slope
+    from .model import constants, derived_matrices
 
     A1, _, A2, _ = derived_matrices(plant)
     lam = max(np.max(np.abs(np.linalg.eigvals(A1))), np.max(np.abs(np.linalg.eigvals(A2))))
+    slope = friction_slope(effects) if effects is not None else 0.0
+    if slope:
+        # a wheel turning against the body: the inertia the friction torque sees is 1 / (e' E^-1 e)
+        Einv = np.linalg.inv(constants(plant).E)
+        lam = max(lam, 2 * slope * float(np.array([1.0, -1.0]) @ Einv @ np.array([1.0, -1.0])))
     return max(1, int(math.ceil(T * lam / 0.25)))
 
 
@@ -163,6 +172,7 @@ class LawController:
 
     def __init__(self, balance: Law, steering: Law | None, actuator: Actuator, names: tuple[str, str | None] = ("", None)):
         self.law_b, self.law_s = balance, steering
+        self.actuator = actuator
         self.limit = actuator.limit
         self.per_volt = actuator.pwm_top / actuator.supply_voltage
         self.balance, self.steering = names
@@ -181,6 +191,8 @@ class LawController:
         else:
             v_l = max(-limit, min(limit, cmd_l))
             v_r = max(-limit, min(limit, cmd_r))
+        if self.actuator.dead_band:
+            v_l, v_r = dead_band_inverse(v_l, self.actuator), dead_band_inverse(v_r, self.actuator)
         return Command(v_l, v_r, cmd_l, cmd_r, v_l * self.per_volt, v_r * self.per_volt, s)
 
     def finish(self) -> None:
@@ -230,6 +242,11 @@ def diverged(x) -> bool:
     return not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5]) or abs(x[1]) > PSI_DIVERGED
 
 
+def batch_plant(plants) -> Plant:
+    """A batch's plants as one Plant of numpy columns (each element the member's value)."""
+    return Plant(**{k: np.array([getattr(p, k) for p in plants]) for k in Plant.__dataclass_fields__})
+
+
 class _One:
     """A single run: the state is a tuple of Python floats (fastest for one run)."""
 
@@ -261,7 +278,7 @@ class _Batch:
         return tuple(np.full(self.n, float(v)) for v in x0)
 
     def plant(self, plants):
-        return Plant(**{k: np.array([getattr(p, k) for p in plants]) for k in Plant.__dataclass_fields__})
+        return batch_plant(plants)
 
     def check(self, x, k: int) -> tuple[tuple, bool]:
         with np.errstate(invalid="ignore", over="ignore"):
@@ -275,7 +292,8 @@ class _Batch:
 
 
 def run_loop(plant: Plant, scenario: Scenario, controller: Controller, T: float, substeps: int,
-             sensors: SensorModel | None = None, on_step: Callable[[int], None] | None = None) -> Run:
+             sensors: SensorModel | None = None, on_step: Callable[[int], None] | None = None,
+             effects: Effects | None = None) -> Run:
     """Run ``scenario`` in closed loop with ``controller`` on the nonlinear plant.
 
     Parameters
@@ -293,20 +311,26 @@ def run_loop(plant: Plant, scenario: Scenario, controller: Controller, T: float,
         Sensor mode: the controller gets raw readings of the true state.
     on_step : callable, optional
         Called with the number of periods done (a progress display).
+    effects : Effects, optional
+        What a real robot adds (:mod:`twsbr.plant.effects`): the drivetrain's effects in the
+        plant, the IMU's delay, missed periods and jitter in the loop (the sensor model holds
+        the IMU's tilt and bias walk).  None: the paper's plant.
 
     Raises
     ------
     ValueError
         If the scenario's ``x0`` has not 6 entries or its duration is shorter than ``T``.
     """
-    return _loop(_One(), [plant], scenario, controller, T, substeps, sensors, on_step)[0]
+    return _loop(_One(), [plant], scenario, controller, T, substeps, sensors, on_step, effects)[0]
 
 
 def run_batch(plants, scenario: Scenario, controller: Controller, T: float, substeps: int,
-              on_step: Callable[[int], None] | None = None) -> list[Run]:
+              on_step: Callable[[int], None] | None = None, sensors: SensorModel | None = None,
+              effects: Effects | None = None) -> list[Run]:
     """The loop of :func:`run_loop` for many plants at once (one controller instance per
     plant, numpy columns): each run's result is the one it would have alone, whatever the
-    batch it is in.  Ideal-state mode.
+    batch it is in.  ``sensors`` is the batch's sensor model (sensor mode: every run gets
+    the readings it would get alone), ``effects`` may hold columns (a sweep's supplies).
 
     Raises
     ------
@@ -315,10 +339,34 @@ def run_batch(plants, scenario: Scenario, controller: Controller, T: float, subs
     """
     if not plants:
         raise ValueError("a batch needs at least one plant")
-    return _loop(_Batch(len(plants)), list(plants), scenario, controller, T, substeps, None, on_step)
+    return _loop(_Batch(len(plants)), list(plants), scenario, controller, T, substeps, sensors, on_step, effects)
 
 
-def _loop(ops, plants, scenario, controller, T, substeps, sensors, on_step) -> list[Run]:
+class _Timing:
+    """The periods a run's firmware misses and the delays of its sampling instants (seeded), and
+    the IMU's readings taken ahead of the instants they are delivered at (its low-pass's delay)."""
+
+    def __init__(self, effects: Effects, steps: int, T: float):
+        rng = np.random.default_rng(effects.timing_seed)
+        self.missed = rng.random(steps) < effects.missed if effects.missed else np.zeros(steps, dtype=bool)
+        self.missed[0] = False  # the first period starts the run
+        self.late = rng.uniform(0.0, effects.jitter, steps) if effects.jitter else np.zeros(steps)
+        self.T, self.delay = T, effects.imu_delay
+        # the instant of period k's IMU reading, for every period that samples, in time order
+        self.imu_due = sorted((max(0.0, k * T + self.late[k] - self.delay), k) for k in range(steps) if not self.missed[k])
+        self.next = 0
+        self.imu: dict[int, dict] = {}
+
+    def events_upto(self, b: float) -> list[tuple[float, int]]:
+        """The IMU instants up to ``b`` not taken yet, in time order."""
+        out = []
+        while self.next < len(self.imu_due) and self.imu_due[self.next][0] <= b:
+            out.append(self.imu_due[self.next])
+            self.next += 1
+        return out
+
+
+def _loop(ops, plants, scenario, controller, T, substeps, sensors, on_step, effects=None) -> list[Run]:
     """The closed loop itself, written once for a single run and for a batch (``ops``)."""
     if len(scenario.x0) != 6:
         raise ValueError(f"x0 has {len(scenario.x0)} entries: expected 6 (theta psi dtheta dpsi phi dphi)")
@@ -326,8 +374,9 @@ def _loop(ops, plants, scenario, controller, T, substeps, sensors, on_step) -> l
     if steps < 1:
         raise ValueError(f"duration = {scenario.duration} s: expected at least one period T = {T} s")
     changes = [scenario.changed_plant(p) for p in plants]
-    f_nominal = make_derivative(ops.plant(plants), ops.xp, scenario.steering_plant)
-    f_changed = make_derivative(ops.plant([c[1] for c in changes]), ops.xp, scenario.steering_plant) if changes[0] else None
+    f_nominal = make_derivative(ops.plant(plants), ops.xp, scenario.steering_plant, effects)
+    f_changed = (make_derivative(ops.plant([c[1] for c in changes]), ops.xp, scenario.steering_plant, effects)
+                 if changes[0] else None)
     t_change = changes[0][0] if changes[0] else None
     disturbance = scenario.disturbance if scenario.disturbed else no_disturbance
 
@@ -341,23 +390,56 @@ def _loop(ops, plants, scenario, controller, T, substeps, sensors, on_step) -> l
     cmds: list = [None] * steps
     x = X[0] = ops.state(scenario.x0)
     v = (0.0, 0.0)
+    timing = _Timing(effects, steps, T) if effects is not None and (effects.timing or (effects.delayed and sensors)) else None
 
-    def observe(k: int, x, v) -> Observation:
-        tk = k * T
-        r = R[k] = scenario.ref(tk)
-        raw = sensors.read(x, f_at(tk)(x, v[0], v[1], *disturbance(tk))) if sensors is not None else None
-        return Observation(k, tk, x, r, raw)
+    def observe(k: int, t: float, x, v) -> Observation:
+        r = R[k] = scenario.ref(k * T)
+        raw = None
+        if sensors is not None:
+            if timing is not None and timing.delay:
+                raw = {**sensors.encoders(x), **timing.imu.pop(k)}
+            else:
+                raw = sensors.read(x, f_at(t)(x, v[0], v[1], *disturbance(t)))
+        return Observation(k, t, x, r, raw)
+
+    def advance(x, v, a: float, b: float):
+        """The state from ``a`` to ``b`` with ``v`` held, taking the IMU readings due up to ``b``
+        (those due before ``a``, the first periods' of a delay reaching back before the start, at ``a``)."""
+        if timing.delay and sensors is not None:
+            for te, k in timing.events_upto(b):
+                if te > a:
+                    x = rk4_period(f_at(a), x, v[0], v[1], a, te - a, max(1, round(substeps * (te - a) / T)), disturbance)
+                    a = te
+                timing.imu[k] = sensors.imu(x, f_at(te)(x, v[0], v[1], *disturbance(te)))
+        if b > a:
+            x = rk4_period(f_at(a), x, v[0], v[1], a, b - a, max(1, round(substeps * (b - a) / T)), disturbance)
+        return x
 
     t_wall = time.perf_counter()
     # sensor mode: the robot is held still at its initial pose while the controller calibrates
-    held = sensors.held(scenario.x0, controller.hold) if sensors is not None and controller.hold else ()
-    controller.start(observe(0, x, v), held)
+    batch = ops.n
+    held = sensors.held(scenario.x0, controller.hold, batch) if sensors is not None and controller.hold else ()
+    first = Observation(0, 0.0, x, scenario.ref(0.0),
+                        sensors.read(x, f_at(0.0)(x, 0.0, 0.0, *disturbance(0.0))) if sensors is not None else None)
+    controller.start(first, held)
     last = None
     for k in range(steps):
-        cmd = cmds[k] = controller.step(observe(k, x, v))
-        v = (cmd.v_l, cmd.v_r)
         tk = k * T
-        x, stop = ops.check(rk4_period(f_at(tk), x, v[0], v[1], tk, T, substeps, disturbance), k)
+        if timing is None:
+            cmd = cmds[k] = controller.step(observe(k, tk, x, v))
+            v = (cmd.v_l, cmd.v_r)
+            x_next = rk4_period(f_at(tk), x, v[0], v[1], tk, T, substeps, disturbance)
+        elif timing.missed[k]:  # the firmware never saw this period: the motors keep the last command
+            R[k] = scenario.ref(tk)
+            cmds[k] = cmds[k - 1]
+            x_next = advance(x, v, tk, tk + T)
+        else:
+            ts = tk + timing.late[k]
+            x = advance(x, v, tk, ts)
+            cmd = cmds[k] = controller.step(observe(k, ts, x, v))
+            v = (cmd.v_l, cmd.v_r)
+            x_next = advance(x, v, ts, tk + T)
+        x, stop = ops.check(x_next, k)
         X[k + 1] = x
         if on_step is not None:
             on_step(k + 1)

@@ -76,10 +76,16 @@ def printed_yaw_inertia(p: Plant) -> float:
     return 0.5 * p.m * p.W**2 + p.Jphi + p.n**2 * p.Jm
 
 
-def make_derivative(p: Plant, xp=math, steering_plant: str = "derived"):
+def make_derivative(p: Plant, xp=math, steering_plant: str = "derived", effects=None):
     """The nonlinear state derivative of Eqs. 14-16 with the forces of Eqs. 23-25,
     as a function ``f(x, v_l, v_r, f_u1=0, d_phi=0)`` with the plant's constants
     precomputed (it runs four times per RK4 step).
+
+    ``effects`` (:class:`twsbr.plant.effects.Effects`) with a drivetrain effect replaces the
+    generalised forces by the sum of each wheel's motor torque
+    (:func:`twsbr.plant.effects.make_torques`): the driver's
+    dead band, the battery's charge and sag, Coulomb and static friction.  Without one, the
+    forces are Eqs. 23-25 as printed.
 
     ``steering_plant = "printed"`` replaces the yaw inertia at psi = 0 by
     :func:`printed_yaw_inertia`, so that the yaw equation linearises to the printed
@@ -102,9 +108,9 @@ def make_derivative(p: Plant, xp=math, steering_plant: str = "derived"):
         For a ``steering_plant`` other than ``"derived"`` or ``"printed"``.
     """
     n2Jm = p.n**2 * p.Jm
-    L, R, M, g = p.H / 2.0, p.R, p.M, p.g
+    L, R, M, g = p.L, p.R, p.M, p.g
     Jw = p.m * R**2 / 2.0
-    Jpsi = M * L**2 / 3.0
+    Jpsi = p.Jpsi
     Jphi = M * (p.W**2 + p.D**2) / 12.0
     a = p.n * p.Kt / p.Rm
     b = p.n * p.Kt * p.Kb / p.Rm + p.fm
@@ -119,6 +125,24 @@ def make_derivative(p: Plant, xp=math, steering_plant: str = "derived"):
     i0 = 0.5 * p.m * p.W**2 + Jphi + reflected
     ka, kkb = k * a, 2 * k * k * bw
     sin, cos = xp.sin, xp.cos
+    if effects is not None and effects.drivetrain:
+        from .effects import make_torques
+
+        tau = make_torques(p, effects, xp)
+        fw2, kfw = 2 * p.fw, 2 * k * k * p.fw
+
+        def f_motors(x, v_l, v_r, f_u1=0.0, d_phi=0.0):
+            _, psi, dth, dpsi, _, dphi = x
+            s, c = sin(psi), cos(psi)
+            t_l, t_r = tau(v_l, v_r, dth - k * dphi - dpsi, dth + k * dphi - dpsi, f_u1)
+            e12 = mlr * c - 2 * n2Jm
+            r1 = t_l + t_r - fw2 * dth + mlr * dpsi * dpsi * s
+            r2 = -(t_l + t_r) + mgl * s + ml2 * dphi * dphi * s * c
+            det = e11 * e22 - e12 * e12
+            ddphi = (k * (t_r - t_l) - kfw * dphi - 2 * ml2 * dpsi * dphi * s * c) / (i0 + ml2 * s * s) + d_phi
+            return (dth, dpsi, (e22 * r1 - e12 * r2) / det, (e11 * r2 - e12 * r1) / det, dphi, ddphi)
+
+        return f_motors
 
     def f(x, v_l, v_r, f_u1=0.0, d_phi=0.0):
         _, psi, dth, dpsi, _, dphi = x
@@ -131,6 +155,13 @@ def make_derivative(p: Plant, xp=math, steering_plant: str = "derived"):
         ddphi = (ka * (v_r - v_l) - kkb * dphi - 2 * ml2 * dpsi * dphi * s * c) / (i0 + ml2 * s * s) + d_phi
         return (dth, dpsi, (e22 * r1 - e12 * r2) / det, (e11 * r2 - e12 * r1) / det, dphi, ddphi)
 
+    if effects is not None and effects.charged:  # the battery's charge: a factor on the motors' voltages
+        sup = effects.supply
+
+        def f_charged(x, v_l, v_r, f_u1=0.0, d_phi=0.0):
+            return f(x, v_l * sup, v_r * sup, f_u1, d_phi)
+
+        return f_charged
     return f
 
 

@@ -21,10 +21,10 @@ from typing import Any, Mapping
 
 from twsbr import resources
 from twsbr.board import Board, board_problems, resolve
-from twsbr.contract import (ACTUATOR, BOARD, CALIBRATION_LOG2_MAX, ENVELOPE, ESTIMATOR, FIRMWARE, PLANT, SAFETY, SENSORS, T_FIELD,
-                            Actuator, Envelope, EstimatorSettings, Field,
-                            SWITCHING_FUNCTIONS, FrozenMap, Plant, Safety, Selection, Sensors, check_value,
-                            safety_problems)
+from twsbr.contract import (ACTUATOR, BOARD, CALIBRATION_LOG2_MAX, DEFAULT_UNCERTAINTY, ENVELOPE, ESTIMATOR, FIRMWARE,
+                            PLANT, SAFETY, SENSORS, T_FIELD, Actuator, Envelope, EstimatorSettings, Field,
+                            SWITCHING_FUNCTIONS, FrozenMap, Plant, Safety, Selection, Sensors, Uncertainty, check_ranges,
+                            check_value, safety_problems)
 from twsbr.errors import RobotFileError
 
 MODEL_MATRICES = ("derived", "printed")
@@ -76,9 +76,27 @@ def _weights(n: int, default: list, what: str) -> Field:
     return Field(what, default, "list", length=n, item="nonnegative", hi=1e12)
 
 
+def _robust(alpha: float, steering: bool) -> dict[str, Field]:
+    t = ({"eta": Field("bound on the matched yaw disturbance, rad/s^2", 50.0, "nonnegative", hi=1e6)} if steering else
+         {"delta_f": Field("bound on the matched disturbance, V", 0.90, "nonnegative", hi=1e4),
+          "eps0": Field("reaching margin epsilon_0, V", 0.10, "positive", hi=1e4)})
+    t.update({
+        "Delta": Field("boundary layer, V s (widened if the robust gain leaves no reaching rate for it)",
+                       0.13 if steering else 0.05, "positive", hi=1e6),
+        "switching": Field("switching function (smooth: the law's linearisation is the robust gain)", "sat", "choice",
+                           choices=("sat", "tanh", "cont")),
+        "alpha": Field("decay rate asked of every plant of the box, 1/s (halved until feasible)", alpha, "nonnegative",
+                       hi=1e4),
+        "margin": Field("strictness margin of the LMI", 1e-7, "positive", hi=1.0),
+    })
+    return t
+
+
 DESIGN_TABLES: dict[str, dict[str, Field]] = {
     "lmi_smc": _smc(1e-3, False),
     "lmi_smc_d": _smc(1e-6, True),
+    "lmi_smc_r": _robust(1.0, False),
+    "steering_r": _robust(2.0, True),
     "steering": _steering(1e-3, False),
     "steering_d": _steering(1e-6, True),
     "steering_pp": {
@@ -117,6 +135,11 @@ VERIFY: dict[str, Field] = {
     "substeps": Field("RK4 sub-steps per period T", 10, "integer", lo=1, hi=1000),
     "sensor_psi_tol": Field("sensor-mode check: |psi| the pair must keep over the run's last second, rad", 5e-3, "positive",
                             hi=1.0),
+    "robust_grid": Field("check over [uncertainty]: points inside the box beside its vertices (seeded)", 256, "integer",
+                         lo=0, hi=100_000),
+    "robust_runs": Field("check over [uncertainty]: nonlinear sensor-mode runs over the box (seeded; the worst vertices "
+                         "first)", 48, "integer", lo=0, hi=10_000),
+    "robust_seed": Field("seed of the grid and the runs over [uncertainty]", 1, "integer", lo=0, hi=2**63 - 1),
 }
 
 TABLES: dict[str, dict[str, Field]] = {
@@ -163,6 +186,7 @@ class Robot:
     estimator: EstimatorSettings
     verify: Mapping[str, Any]
     board: Board
+    uncertainty: Uncertainty
     source: str  # path of the file, for messages
     sha256: str  # of the file bytes
 
@@ -173,7 +197,7 @@ class Robot:
 # --------------------------------------------------------------------------
 # Loading
 # --------------------------------------------------------------------------
-def _table(where: str, raw: Any, schema: dict[str, Field], required: bool) -> dict[str, Any]:
+def _table(where: str, raw: Any, schema: dict[str, Field]) -> dict[str, Any]:
     if not isinstance(raw, dict):
         raise RobotFileError(f"{where}: expected a table, found {type(raw).__name__}")
     unknown = sorted(set(raw) - set(schema))
@@ -183,7 +207,7 @@ def _table(where: str, raw: Any, schema: dict[str, Field], required: bool) -> di
     for key, field_ in schema.items():
         if key in raw:
             out[key] = check_value(f"{where} {key}", field_, raw[key], RobotFileError)
-        elif field_.default is None or required:
+        elif field_.default is None:
             raise RobotFileError(f"{where}: missing key {key!r} ({field_.what})")
         else:
             out[key] = check_value(f"{where} {key}", field_, field_.default, RobotFileError)
@@ -211,13 +235,15 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RobotFileError(f"{source}: not valid TOML: {exc}") from None
-    unknown = sorted(set(raw) - set(TABLES))
+    unknown = sorted(set(raw) - set(TABLES) - {"uncertainty"})
     if unknown:
-        raise RobotFileError(f"{source}: unknown table [{unknown[0]}]; expected one of " + ", ".join(f"[{t}]" for t in TABLES))
+        raise RobotFileError(f"{source}: unknown table [{unknown[0]}]; expected one of "
+                             + ", ".join(f"[{t}]" for t in (*TABLES, "uncertainty")))
     if "plant" not in raw:
         raise RobotFileError(f"{source}: missing table [plant] (Table 1 parameters)")
-    tables = {name: _table(f"{source}: [{name}]", raw.get(name, {}), schema, required=(name == "plant"))
-              for name, schema in TABLES.items()}
+    tables = {name: _table(f"{source}: [{name}]", raw.get(name, {}), schema) for name, schema in TABLES.items()}
+    uncertainty = Uncertainty(FrozenMap(check_ranges(raw["uncertainty"], f"{source}: [uncertainty]", RobotFileError)
+                                        if "uncertainty" in raw else DEFAULT_UNCERTAINTY))
     actuator = Actuator(**tables["actuator"])
     if actuator.limit > actuator.supply_voltage:
         raise RobotFileError(
@@ -259,6 +285,7 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
         estimator=estimator,
         verify=FrozenMap(ver),
         board=board,
+        uncertainty=uncertainty,
         source=source,
         sha256=hashlib.sha256(text.encode()).hexdigest(),
     )

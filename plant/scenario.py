@@ -34,6 +34,21 @@
     mu_static = 0.5                       # rolls without slipping, the score says how much
     mu_kinetic = 0.3                      # traction each run asked for against these
 
+    [effects]                             # optional: change what the robot file says of the robot
+    supply = 0.8                          # the battery at 80 % of supply_voltage (docs/effects.md)
+    dead_band = 0.05                      # the driver's dead band, share of supply_voltage
+    battery_resistance = 0.2              # ohm
+    fc = 0.01                             # Coulomb friction torque per wheel, N m
+    fs = 0.02                             # static friction torque per wheel, N m
+    imu_delay = 0.005                     # s (sensor mode; default: the DLPF's, [sensors] bandwidth)
+    imu_tilt = 0.035                      # rad (sensor mode)
+    gyro_bias_walk = 2e-4                 # rad/s/sqrt(s) (sensor mode)
+
+    [timing]                              # optional: the firmware's periods
+    missed = 0.05                         # probability that a period is missed (its command held)
+    jitter = 0.001                        # s: the sampling instant is late by up to this
+    seed = 1
+
     [scoring]                             # normalisers of Eq. 70 (hil/metrics.py)
     rule = "per-run"                      # or "fixed": n_pitch and n_yaw for every run
     n_pitch = 0.1                         # rad: max(|e_wheel|, |e_pitch|) of the fixed rule
@@ -97,6 +112,10 @@ class Scenario:
     steering_plant: str = "derived"
     mu_static: float | None = None
     mu_kinetic: float | None = None
+    effects: dict = field(default_factory=dict)  # [effects]: overrides of the robot's effects (plant/effects.py)
+    missed: float = 0.0  # [timing]
+    jitter: float = 0.0
+    timing_seed: int = 1
     source: str = "<scenario>"
 
     def __hash__(self) -> int:
@@ -153,6 +172,24 @@ def _scenario_fields() -> dict[str, dict[str, Field]]:
         "floor": {
             "mu_static": Field("static friction coefficient of the floor", None, "positive", hi=10.0),
             "mu_kinetic": Field("kinetic friction coefficient of the floor", None, "positive", hi=10.0),
+        },
+        "effects": {
+            "supply": Field("the battery's voltage as a share of supply_voltage", 1.0, "positive", lo=0.1, hi=2.0),
+            "dead_band": Field("the driver's dead band, share of supply_voltage", 0.0, "nonnegative", hi=0.5),
+            "battery_resistance": Field("internal resistance of the battery, ohm", 0.0, "nonnegative", hi=100.0),
+            "fc": Field("Coulomb friction torque between body and motor, per wheel, N m", 0.0, "nonnegative", hi=1e3),
+            "fs": Field("static friction torque between body and motor, per wheel, N m", 0.0, "nonnegative", hi=1e3),
+            "imu_delay": Field("delay of the IMU's readings, s (sensor mode)", 0.0, "nonnegative", hi=0.05),
+            "imu_tilt": Field("the IMU's pitch on its mount, rad (sensor mode)", 0.0, "number", lo=-0.5, hi=0.5),
+            "gyro_bias_walk": Field("random walk of the gyro bias, rad/s/sqrt(s) (sensor mode)", 0.0, "nonnegative",
+                                    hi=1.0),
+        },
+        "timing": {
+            "missed": Field("probability that the firmware misses a period (the last command is held)", 0.0,
+                            "nonnegative", hi=0.5),
+            "jitter": Field("the sampling instant is late by up to this, s (uniform; less than T)", 0.0, "nonnegative",
+                            hi=0.05),
+            "seed": Field("seed of the missed periods and the jitter", 1, "integer", lo=0, hi=2**63 - 1),
         },
         "scoring": {
             "rule": Field("normalisers of Eq. 70", DEFAULT_CWPEI_RULE, "choice", choices=CWPEI_RULES),
@@ -222,7 +259,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             raise ScenarioError(f"{source}: [{table}] unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(allowed))}")
     if "scenario" not in raw:
         raise ScenarioError(f"{source}: missing table [scenario]")
-    sc, ch, noise, floor, scoring = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "floor", "scoring"))
+    sc, ch, noise, floor, scoring, timing = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "floor", "scoring",
+                                                                       "timing"))
+    effects = {k: check_value(f"{source}: [effects] {k}", _TABLES["effects"][k], v, ScenarioError)
+               for k, v in raw.get("effects", {}).items()}
     v = {k: _value("scenario", sc, k, source) for k in _TABLES["scenario"] if k != "T"}
     dist = raw.get("disturbance", {})
     mu = {k: check_value(f"{source}: [floor] {k}", _TABLES["floor"][k], floor[k], ScenarioError) if k in floor else None
@@ -254,6 +294,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         steering_plant=v["steering_plant"],
         mu_static=mu["mu_static"],
         mu_kinetic=mu["mu_kinetic"],
+        effects=effects,
+        missed=_value("timing", timing, "missed", source),
+        jitter=_value("timing", timing, "jitter", source),
+        timing_seed=_value("timing", timing, "seed", source),
         source=source,
     )
 

@@ -57,7 +57,7 @@ def test_zero_friction_is_allowed():
     assert r.plant.fm == 0.0 and r.plant.fw == 0.0
 
 
-@pytest.mark.parametrize("key", sorted(PLANT_FIELDS))
+@pytest.mark.parametrize("key", sorted(k for k, f in PLANT_FIELDS.items() if f.default is None))
 def test_missing_plant_key(key):
     text = _with(rf"^{key} = .*$\n", "")
     with pytest.raises(RobotFileError, match=rf"missing key '{key}'"):

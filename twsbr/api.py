@@ -121,7 +121,7 @@ def main_job(robot_path: str | Path | None = None, build_dir: str | Path = "buil
     gains_path, _ = write_gains(gains, out / "gains.json")
     rows = audit(robot)
     write_atomic(out / "audit.json", audit_json(rows))
-    pair = gains.pair()
+    pair = gains.pair(robust=True)
     fp = fixed_point(gains, pair)
     sources = render(gains, fp, out / "firmware")
     host, avr, arm = (build(sources, out / "fw", t) for t in ("host", "avr", "arm"))

@@ -204,6 +204,14 @@ GYRO_RANGES = {0: (250, 131.0), 1: (500, 65.5), 2: (1000, 32.8), 3: (2000, 16.4)
 ACC_RANGES = {0: (2, 16384.0), 1: (4, 8192.0), 2: (8, 4096.0), 3: (16, 2048.0)}
 # DLPF_CFG -> accelerometer bandwidth, Hz (the gyro's is within 5 % of it)
 DLPF = {0: 260.0, 1: 184.0, 2: 94.0, 3: 44.0, 4: 21.0, 5: 10.0, 6: 5.0}
+# DLPF_CFG -> (accelerometer, gyro) delay, s: the register map's table; the low-pass's group delay
+DLPF_DELAY = {0: (0.0, 0.98e-3), 1: (2.0e-3, 1.9e-3), 2: (3.0e-3, 2.8e-3), 3: (4.9e-3, 4.8e-3), 4: (8.5e-3, 8.3e-3),
+              5: (13.8e-3, 13.4e-3), 6: (19.0e-3, 18.6e-3)}
+
+
+def dlpf_of(bandwidth: float) -> int:
+    """The MPU-6050's DLPF_CFG nearest (in ratio) to a bandwidth, Hz."""
+    return min(DLPF, key=lambda k: abs(math.log(DLPF[k] / bandwidth)))
 
 
 def mpu_config(gyro_lsb_per_rad_s: float, acc_lsb_per_g: float, bandwidth: float):
@@ -211,8 +219,7 @@ def mpu_config(gyro_lsb_per_rad_s: float, acc_lsb_per_g: float, bandwidth: float
     None for a scale that is not one of the chip's ranges."""
     fs = next((k for k, (_, lsb) in GYRO_RANGES.items() if abs(gyro_lsb_per_rad_s * math.pi / 180 / lsb - 1) < 2e-3), None)
     afs = next((k for k, (_, lsb) in ACC_RANGES.items() if abs(acc_lsb_per_g / lsb - 1) < 2e-3), None)
-    dlpf = min(DLPF, key=lambda k: abs(math.log(DLPF[k] / bandwidth)))
-    return fs, afs, dlpf
+    return fs, afs, dlpf_of(bandwidth)
 
 
 def board_problems(b: Board, T: float, arm_max_pitch: float, gyro_lsb_per_rad_s: float | None = None,

@@ -19,6 +19,7 @@ import argparse
 import os
 import json
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -102,10 +103,11 @@ def _synthesis_table(syn) -> list[str]:
              f"estimator: {syn.estimator.kind}" + (
                  f", error dies out with spectral radius {syn.estimator.balance.spectral_radius:.4f} (balance), "
                  f"{syn.estimator.steering.spectral_radius:.4f} (steering)" if syn.estimator.balance else ""),
-             f"{'controller':14s} {'family':9s} {'design':10s} {'rho@T':>8s}  {'ideal':5s} {'rho+est':>8s}  {'sensor':6s} check"]
+             "controller     family   T     rho@T ok  rho+est ok  rho:box ok  runs  check"]
     for name, d in syn.designs.items():
         c = syn.checks[name]
         sc = syn.sensor_checks[name]
+        rb = syn.robust_checks[name]
         note = ""
         if c.sim is not None and not c.sim.diverged:
             if name in STEERING_CONTROLLERS:
@@ -114,27 +116,68 @@ def _synthesis_table(syn) -> list[str]:
                 note = f"|psi| < {r.verify['psi_tol']:g} from {c.sim.settle_time:.2f} s, peak {c.sim.peak_command:.2f} V"
         if c.reasons or sc.reasons:
             note = "; ".join(c.reasons + tuple(w for w in sc.reasons if w not in c.reasons))
-        kind = "discrete" if d.discrete else "continuous"
-        rho_est = f"{sc.spectral_radius:8.4f}" if sc.spectral_radius is not None else f"{'-':>8s}"
-        lines.append(_fit(f"{name:14s} {d.family:9s} {kind:10s} {c.spectral_radius:8.4f}  {'yes' if c.stable_at_T else 'NO':5s} "
-                          f"{rho_est}  {'yes' if sc.works else 'NO':6s} {note}"))
+        elif rb.reasons:
+            note = rb.reasons[0]
+        kind = "disc" if d.discrete else "cont"
+
+        def rho(v) -> str:
+            return f"{v:7.4f}" if v is not None else f"{'-':>7s}"
+
+        def ok(v: bool) -> str:
+            return "yes" if v else "NO "
+
+        runs = f"{rb.balanced}/{rb.runs}" if rb.runs else "-"
+        lines.append(_fit(f"{name:14s} {d.family:8s} {kind:4s} {rho(c.spectral_radius)} {ok(c.stable_at_T)} "
+                          f"{rho(sc.spectral_radius)} {ok(sc.works)} {rho(rb.spectral_radius)} {ok(rb.robust)} "
+                          f"{runs:>5s} {note}"))
     for name, why in syn.failed.items():
-        lines.append(_fit(f"{name:14s} {'':9s} {'':10s} {'':>8s}  {'NO':5s} {'':>8s}  {'NO':6s} design failed: {why}"))
+        lines.append(_fit(f"{name:14s} {'':8s} {'':4s} {'':>7s} NO  {'':>7s} NO  {'':>7s} NO  {'':>5s} design failed: {why}"))
+    return lines + [w for line in _robust_lines(syn) for w in textwrap.wrap(line, WIDTH, subsequent_indent="  ")]
+
+
+def _robust_lines(syn) -> list[str]:
+    """The box, the estimator's tuning and the pair `make firmware` renders (wrapped: every word counts)."""
+    from .codegen.robust import show_point
+
+    r, est = syn.robot, syn.estimator
+    names = ", ".join(f"{k} {lo:g}-{hi:g}" for k, (lo, hi) in sorted(r.uncertainty.ranges.items()) if lo < hi)
+    lines = [f"over [uncertainty] ({syn.box_plants} plants: the vertices and a grid of {names}): rho:box is the "
+             "worst loop through the estimator, runs the sensor-mode sweep that balanced"]
+    t = est.tuning
+    if t is not None and t.law is not None:
+        how = "tuned for" if t.tuned else "as the file gives it, for"
+        point = ", ".join(f"{k} x{v:.3g}" for k, v in sorted(t.point.items())) or "the file's robot"
+        lines.append(f"estimator {how} {t.law}: model_noise {t.model_noise:.3g} rad/s^2, acc_noise_scale "
+                     f"{t.acc_noise_scale:.3g}, bias_walk_scale {t.bias_walk_scale:.3g}, model at {point}; IMU delay "
+                     f"{1e3 * t.imu_delays[1]:.1f} ms; worst rho over the box {t.worst_spectral_radius:.4f}")
+    pick = syn.selection
+    for name in (pick.balance, pick.steering):
+        rb = syn.robust_checks.get(name)
+        if rb is None:
+            continue
+        where = show_point(rb.worst)
+        rho = f"{rb.spectral_radius:.4f}" if rb.spectral_radius is not None else "-"
+        lines.append(f"{syn.designs[name].subsystem} {name} ({'the most robust' if getattr(r.firmware, syn.designs[name].subsystem) == 'auto' else 'the file chose it'}, "
+                     f"{'robust' if rb.robust else 'NOT robust'}): worst corner {where}, rho {rho}; {rb.balanced} of "
+                     f"{rb.runs} runs over the box balanced")
     return lines
 
 
 def _synthesis_summary(syn) -> str:
     bad = [n for n, c in syn.checks.items() if not (c.stable_at_T and syn.sensor_checks[n].works)] + list(syn.failed)
     ok = len(syn.checks) - len(bad) + len(syn.failed)
-    return f"{len(syn.checks) + len(syn.failed)} controllers, {ok} work at T in both modes" + (
+    robust = [n for n, c in syn.robust_checks.items() if c.robust]
+    return f"{len(syn.checks) + len(syn.failed)} controllers, {ok} work at T in both modes, {len(robust)} robust over the box" + (
         f"; not emittable without --force: {', '.join(bad)}" if bad else "")
 
 
 def _synthesis_result(syn, path, sha) -> dict:
     return {"gains": str(path), "sha256": sha, "robot": syn.robot.source, "estimator": syn.estimator.kind,
             "controllers": {n: {"stable_at_T": c.stable_at_T, "spectral_radius": c.spectral_radius, "reasons": list(c.reasons),
-                                "sensor_mode": syn.sensor_checks[n].as_dict()}
+                                "sensor_mode": syn.sensor_checks[n].as_dict(), "robust": syn.robust_checks[n].as_dict()}
                             for n, c in syn.checks.items()},
+            "selection": syn.selection.as_dict(), "box_plants": syn.box_plants,
+            "estimator_tuning": syn.estimator.tuning.document() if syn.estimator.tuning else None,
             "failed": dict(syn.failed)}
 
 
@@ -177,7 +220,7 @@ def cmd_render(args, out: Out) -> int:
     from .fsutil import output_dir, write_atomic
 
     gains = api.load_gains(args.gains)
-    pair = gains.pair(args.controller, args.steering, force=args.force)
+    pair = gains.pair(args.controller, args.steering, force=args.force, robust=True)
     fp = api.fixed_point(gains, pair)
     with output_dir(args.output):
         sources = api.render(gains, fp, args.output)
@@ -254,7 +297,7 @@ def cmd_export(args, out: Out) -> int:
     if bool(args.arduino) == bool(args.platformio):
         raise UsageError("give one of --arduino DIR and --platformio DIR")
     gains = api.load_gains(args.gains)
-    pair = gains.pair(args.controller, args.steering, force=args.force)
+    pair = gains.pair(args.controller, args.steering, force=args.force, robust=True)
     fp = api.fixed_point(gains, pair)
     dst = Path(args.arduino or args.platformio)
     with output_dir(dst):
@@ -497,19 +540,14 @@ def cmd_reproduce(args, out: Out) -> int:
 
 def cmd_sweep(args, out: Out) -> int:
     import dataclasses
-    import tomllib
 
     from . import api
     from .fsutil import output_dir
-    from .hil.sweep import check_ranges, sweep
+    from .hil.sweep import read_ranges, sweep
     from .hil.sweep_report import summarise, write_sweep
 
     gains = api.load_gains(args.gains)
-    try:
-        raw = tomllib.loads(Path(args.ranges).read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise TwsbrError(f"cannot read ranges file {args.ranges}: {exc}") from None
-    ranges = check_ranges(raw.get("ranges"), str(args.ranges))
+    ranges = read_ranges(args.ranges) if args.ranges is not None else None
     sc = api.load_scenario(args.scenario)
     if args.duration:
         sc = dataclasses.replace(sc, duration=args.duration)
@@ -837,8 +875,9 @@ def build_parser() -> argparse.ArgumentParser:
     _gains(p)
     _pair(p)
     p.add_argument("--force", action="store_true", help="sweep a controller that fails at T")
-    p.add_argument("--ranges", type=Path, default=resources.robot("paper_uncertainty"),
-                   help="TOML of relative ranges per plant parameter (default robots/paper_uncertainty.toml)")
+    p.add_argument("--ranges", type=Path,
+                   help="TOML whose [uncertainty] (a robot file) or [ranges] table gives the box instead of the gains' "
+                        "[uncertainty] (e.g. robots/paper_uncertainty.toml)")
     p.add_argument("-n", type=_count(1, MAX_RUNS), default=100, help="number of runs (default 100)")
     p.add_argument("--seed", type=_count(0, 2**63 - 1), default=1, help="seed of the parameter draws (default 1)")
     _scenario(p, required=False)

@@ -27,11 +27,11 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
 from . import __version__
-from .board import AXES, DECODINGS, DRIVERS, Board, board_problems, resolve
+from .board import AXES, DECODINGS, DLPF_DELAY, DRIVERS, Board, board_problems, dlpf_of, resolve
 from .errors import GainsFileError, QuantisationError, SelectionError, VerificationError
 from .qformat import BALANCE_STATE, STEERING_STATE, signals_for
 
-SCHEMA = "twsbr-gains/1"
+SCHEMA = "twsbr-gains/2"
 SIGNIFICANT = 12
 SWITCHING_FUNCTIONS = ("sgn", "sat", "tanh", "cont")
 SWITCHING = ("none",) + SWITCHING_FUNCTIONS  # "none": a linear law
@@ -198,6 +198,15 @@ PLANT: dict[str, Field] = {
     "n": Field("gear ratio", rule="positive", lo=1e-2, hi=1e5),
     "fm": Field("friction coefficient between body and DC motor", rule="nonnegative", hi=1e3),
     "fw": Field("friction coefficient between wheel and floor", rule="nonnegative", hi=1e3),
+    # beyond Table 1, each with a default: the paper's robot has none of them
+    "fc": Field("Coulomb friction torque between body and motor, per wheel, N m (not in the linear model)", 0.0,
+                "nonnegative", hi=1e3),
+    "fs": Field("static (breakaway) friction torque between body and motor, per wheel, N m; at least fc (0: fc)", 0.0,
+                "nonnegative", hi=1e3),
+    "com_height": Field("L: the body's centre of mass above the axle, m (0: H/2, the paper's uniform body)", 0.0,
+                        "nonnegative", hi=10.0),
+    "pitch_inertia": Field("Jpsi: the body's pitch inertia about its centre of mass, kg m^2 (0: M L^2/3)", 0.0,
+                           "nonnegative", hi=1e4),
 }
 PLANT_DERIVED = ("L", "Jw", "Jpsi", "Jphi", "alpha", "beta")
 ACTUATOR: dict[str, Field] = {
@@ -205,6 +214,10 @@ ACTUATOR: dict[str, Field] = {
     "limit": Field("largest wheel voltage the controller may command, V", 24.0, "positive", hi=1000.0),
     # the firmware outputs duty in at least Q3 of a PWM step in an int16
     "pwm_top": Field("PWM counter TOP: duty resolution in steps", 255, "integer", lo=1, hi=4095),
+    "dead_band": Field("motor driver dead band: the share of supply_voltage below which the motor gets nothing; "
+                       "the firmware adds it to every non-zero duty (0: none known)", 0.0, "nonnegative", hi=0.5),
+    "battery_resistance": Field("internal resistance of the battery and its wiring, ohm: the supply sags by it "
+                                "times the motors' current", 0.0, "nonnegative", hi=100.0),
 }
 ENVELOPE: dict[str, Field] = {
     "theta": Field("bound on |theta|, rad", 50.0, "positive", hi=1e6),
@@ -215,9 +228,11 @@ ENVELOPE: dict[str, Field] = {
     "dphi": Field("bound on |dphi| and |dphi_r|, rad/s", 10.0, "positive", hi=1e6),
     "ddphi": Field("bound on |ddphi_r|, rad/s^2", 10.0, "positive", hi=1e6),
 }
+AUTO = "auto"  # [firmware]: the most robust controller over [uncertainty] (codegen/robust.py)
 FIRMWARE: dict[str, Field] = {
-    "balance": Field("balance controller that `make firmware` renders", "lmi_smc", "text"),
-    "steering": Field("steering controller that `make firmware` renders, or 'none'", "steering", "text"),
+    "balance": Field("balance controller that `make firmware` renders, or 'auto': the most robust over [uncertainty] "
+                     "of those that work", AUTO, "text"),
+    "steering": Field("steering controller that `make firmware` renders, 'none', or 'auto'", AUTO, "text"),
 }
 SAFETY: dict[str, Field] = {
     "tip_over": Field("|psi| beyond which the motors are cut and the robot disarms, rad", 0.7, "positive"),
@@ -237,6 +252,8 @@ SENSORS: dict[str, Field] = {
     "gyro_bias_walk": Field("gyro bias random walk, rad/s/sqrt(s) (drift the bias state tracks)", 2e-4, "positive", hi=1.0),
     "filter_tau": Field("complementary filter (the baseline estimator): time constant for psi, s", 0.5, "positive", hi=1e3),
     "rate_tau": Field("complementary filter: low-pass time constant of the encoder rates, s", 0.03, "positive", hi=1e3),
+    "imu_tilt": Field("the IMU's pitch on its mount relative to the body's axis, rad (positive: tilted forward); the "
+                      "boot calibration cannot tell it from a lean", 0.0, "number", lo=-0.5, hi=0.5),
 }
 ESTIMATOR_KINDS = ("kalman", "complementary")
 CALIBRATION_LOG2_MAX = 12  # 4096 samples: the firmware's int32 sums of int16 readings cannot overflow
@@ -251,6 +268,14 @@ ESTIMATOR: dict[str, Field] = {
                         "positive", hi=100.0),
     "still_acc": Field("largest accelerometer excursion (max - min) while calibrating, g", 0.05, "positive", hi=4.0),
     "check_gyro_bias": Field("constant gyro bias of the sensor-mode check at T, rad/s", 0.035, "nonnegative", hi=10.0),
+    "tune": Field("choose model_noise, acc_noise_scale, bias_walk_scale and the model point over [uncertainty] for the "
+                  "largest worst-case margin (false: use them as given, at the file's robot)", True, "bool"),
+    "model_noise": Field("process noise of the unmodelled body and wheel accelerations, rad/s^2 (0: trust the model)",
+                         0.0, "nonnegative", hi=1e4),
+    "acc_noise_scale": Field("factor on the accelerometer noise the filter assumes (above 1: trust it less)", 1.0,
+                             "positive", lo=1e-3, hi=1e4),
+    "bias_walk_scale": Field("factor on the gyro bias random walk the filter assumes (below 1: a steadier bias)", 1.0,
+                             "positive", lo=1e-4, hi=1e4),
 }
 T_FIELD = Field("controller sample period, s", 0.01, "positive", lo=5e-4, hi=0.1)
 
@@ -312,11 +337,17 @@ class Plant:
     n: float
     fm: float
     fw: float
+    fc: float = 0.0
+    fs: float = 0.0
+    com_height: float = 0.0
+    pitch_inertia: float = 0.0
 
+    # A given value or its derivation, written as arithmetic so that it holds for floats and for
+    # numpy columns alike (a batch of plants): ``given + (given <= 0) * derived``.
     @property
     def L(self) -> float:
-        """Distance of the body's centre of mass from the axle, H/2."""
-        return self.H / 2.0
+        """Distance of the body's centre of mass from the axle: ``com_height``, or H/2."""
+        return self.com_height + (self.com_height <= 0) * (self.H / 2.0)
 
     @property
     def Jw(self) -> float:
@@ -325,8 +356,13 @@ class Plant:
 
     @property
     def Jpsi(self) -> float:
-        """Body pitch inertia moment, M L^2 / 3."""
-        return self.M * self.L**2 / 3.0
+        """Body pitch inertia moment about its centre of mass: ``pitch_inertia``, or M L^2 / 3."""
+        return self.pitch_inertia + (self.pitch_inertia <= 0) * (self.M * self.L**2 / 3.0)
+
+    @property
+    def breakaway(self) -> float:
+        """The static friction torque per wheel: ``fs``, or ``fc`` when no larger one is given."""
+        return self.fs + (self.fs < self.fc) * (self.fc - self.fs)
 
     @property
     def Jphi(self) -> float:
@@ -371,6 +407,8 @@ class Actuator:
     supply_voltage: float
     limit: float
     pwm_top: int
+    dead_band: float = 0.0
+    battery_resistance: float = 0.0
 
     @property
     def volts_per_lsb(self) -> float:
@@ -384,7 +422,8 @@ class Actuator:
 
     def document(self) -> dict:
         return {"supply_voltage": self.supply_voltage, "limit": self.limit, "pwm_top": self.pwm_top,
-                "duty_limit": self.duty_limit}
+                "duty_limit": self.duty_limit, "dead_band": self.dead_band,
+                "battery_resistance": self.battery_resistance}
 
 
 @dataclass(frozen=True)
@@ -440,6 +479,12 @@ class Sensors:
     gyro_bias_walk: float
     filter_tau: float
     rate_tau: float
+    imu_tilt: float = 0.0
+
+    @property
+    def imu_delays(self) -> tuple[float, float]:
+        """(accelerometer, gyro) delay of the IMU's digital low-pass at ``bandwidth``, s (MPU-6050 register map)."""
+        return DLPF_DELAY[dlpf_of(self.bandwidth)]
 
     @property
     def gyro_sigma(self) -> float:
@@ -465,6 +510,10 @@ class EstimatorSettings:
     still_rate: float
     still_acc: float
     check_gyro_bias: float
+    tune: bool = True
+    model_noise: float = 0.0
+    acc_noise_scale: float = 1.0
+    bias_walk_scale: float = 1.0
 
     def calibration_log2(self, T: float) -> int:
         """log2 of the calibration's sample count: the fewest 2^k periods covering calibration_time."""
@@ -504,14 +553,36 @@ STEERING_FILTER_INPUTS = ("u2", "dphi_enc")
 
 
 @dataclass(frozen=True)
+class Tuning:
+    """How the Kalman filter was designed (docs/sensors.md): its noise knobs, the point of the
+    uncertainty box whose model it runs, the IMU delays it models, and the margin that chose them."""
+
+    model_noise: float  # rad/s^2
+    acc_noise_scale: float
+    bias_walk_scale: float
+    point: Mapping[str, float]  # factors of the box ({}: the file's robot)
+    imu_delays: tuple[float, float]  # (accelerometer, gyro) delay the measurement model holds, s
+    tuned: bool  # chosen over the box (else as the robot file gives them)
+    law: str | None  # the balance law the margin is of
+    worst_spectral_radius: float | None  # that law's loop through this filter, worst over the box
+
+    def document(self) -> dict:
+        return {"model_noise": self.model_noise, "acc_noise_scale": self.acc_noise_scale,
+                "bias_walk_scale": self.bias_walk_scale, "point": dict(sorted(self.point.items())),
+                "imu_delays": list(self.imu_delays), "tuned": self.tuned, "law": self.law,
+                "worst_spectral_radius": self.worst_spectral_radius}
+
+
+@dataclass(frozen=True)
 class Estimator:
-    """gains.json's estimator block: settings, noise model, the designed filters (Kalman)."""
+    """gains.json's estimator block: settings, noise model, the designed filters (Kalman) and how they were tuned."""
 
     settings: EstimatorSettings
     calibration_log2: int
     noise: Mapping[str, float]  # per-sample standard deviations the design assumed
     balance: Filter | None  # None for the complementary filter
     steering: Filter | None
+    tuning: Tuning | None = None  # None for the complementary filter
 
     @property
     def kind(self) -> str:
@@ -520,7 +591,93 @@ class Estimator:
     def document(self) -> dict:
         return {**self.settings.as_dict(), "calibration_log2": self.calibration_log2, "noise": dict(self.noise),
                 "balance": self.balance.document() if self.balance else None,
-                "steering": self.steering.document() if self.steering else None}
+                "steering": self.steering.document() if self.steering else None,
+                "tuning": self.tuning.document() if self.tuning else None}
+
+
+# --------------------------------------------------------------------------
+# Uncertainty: the box of plant factors the design and its verdicts cover
+# --------------------------------------------------------------------------
+UNCERTAIN_EXTRA = {
+    "L": "the centre of mass height (effective, after the other factors)",
+    "Jpsi": "the body's pitch inertia (effective, after the other factors)",
+    "supply": "the battery's voltage against supply_voltage (charge state)",
+}
+UNCERTAIN = tuple(PLANT) + tuple(UNCERTAIN_EXTRA)
+# the box of a robot file without [uncertainty] (docs/robot-file.md): a robot measured with a ruler, scales and a
+# data sheet; the same as robots/paper_uncertainty.toml plus the wheel radius and a battery from full to sagging
+DEFAULT_UNCERTAINTY = {"M": (0.7, 1.5), "H": (0.8, 1.45), "m": (0.9, 1.3), "Rm": (0.85, 1.15), "Kt": (0.9, 1.1),
+                       "Kb": (0.9, 1.1), "fm": (0.5, 2.0), "R": (0.9, 1.1), "supply": (0.8, 1.1)}
+FACTOR_MIN, FACTOR_MAX = 0.01, 100.0
+
+
+def check_ranges(raw: Any, where: str, error: type[Exception], contain_nominal: bool = True) -> dict[str, tuple[float, float]]:
+    """Validate a table of ``name = [low, high]`` factors (``[uncertainty]``, or a sweep's ``[ranges]``).
+
+    ``contain_nominal``: each range must hold 1 (a robot's own values are inside its uncertainty).
+
+    Raises
+    ------
+    error
+        Naming ``where``, the key, what was found and what was expected.
+    """
+    if not isinstance(raw, dict) or not raw:
+        raise error(f"{where}: expected a table of parameter = [low, high] factors")
+    out = {}
+    for k, v in raw.items():
+        if k not in UNCERTAIN:
+            raise error(f"{where} {k}: not an uncertain quantity; expected one of {', '.join(UNCERTAIN)}")
+        ok = (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_number(x) and math.isfinite(x) for x in v)
+              and FACTOR_MIN <= v[0] <= v[1] <= FACTOR_MAX)
+        if not ok:
+            raise error(f"{where} {k} = {_show(v)}: expected [low, high] factors with {FACTOR_MIN:g} <= low <= high <= "
+                        f"{FACTOR_MAX:g}")
+        if contain_nominal and not v[0] <= 1.0 <= v[1]:
+            raise error(f"{where} {k} = {_show(v)}: expected low <= 1 <= high (the file's own value inside its "
+                        "uncertainty)")
+        out[k] = (float(v[0]), float(v[1]))
+    return out
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """How well the robot is known: a relative range per quantity (``[uncertainty]``, docs/robot-file.md)."""
+
+    ranges: Mapping[str, tuple[float, float]]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The quantities that vary (low < high), sorted."""
+        return tuple(sorted(k for k, (lo, hi) in self.ranges.items() if lo < hi))
+
+    def apply(self, plant: "Plant", factors: Mapping[str, float], where: str = "uncertainty",
+              error: type[Exception] = GainsFileError) -> tuple["Plant", float]:
+        """``(plant, supply factor)`` at ``factors`` (a subset of :data:`UNCERTAIN`): plant parameters are
+        multiplied first, then ``L`` and ``Jpsi`` multiply the effective values that result."""
+        return apply_factors(plant, factors, where, error)
+
+    def document(self) -> dict:
+        return {k: list(v) for k, v in sorted(self.ranges.items())}
+
+
+def apply_factors(plant: "Plant", factors: Mapping[str, float], where: str = "factors",
+                  error: type[Exception] = GainsFileError) -> tuple["Plant", float]:
+    """The plant and the supply factor of a point of an uncertainty box (see :meth:`Uncertainty.apply`).
+
+    Raises
+    ------
+    error
+        For an unknown name, or a factor that takes a parameter outside its rule.
+    """
+    unknown = sorted(set(factors) - set(UNCERTAIN))
+    if unknown:
+        raise error(f"{where}: {unknown[0]!r} is not an uncertain quantity; expected one of {', '.join(UNCERTAIN)}")
+    p = plant.with_changes(where, error, **{k: getattr(plant, k) * f for k, f in factors.items() if k in PLANT})
+    if "L" in factors:
+        p = p.with_changes(where, error, com_height=p.L * factors["L"])
+    if "Jpsi" in factors:
+        p = p.with_changes(where, error, pitch_inertia=p.Jpsi * factors["Jpsi"])
+    return p, float(factors.get("supply", 1.0))
 
 
 def safety_problems(envelope: Envelope, safety: Safety) -> list[tuple[str, str]]:
@@ -652,6 +809,34 @@ class SensorCheck:
 
 
 @dataclass(frozen=True)
+class RobustCheck:
+    """The controller over the robot's uncertainty (docs/verification.md, "Over the box"): the sampled
+    loop of the true plant at every vertex and grid point of ``[uncertainty]``, the firmware's estimator
+    and the law's linear part, and a seeded sensor-mode sweep of the nonlinear plant over the box."""
+
+    robust: bool
+    reasons: tuple[str, ...]
+    spectral_radius: float | None  # worst over the scenarios, through the estimator
+    ideal_spectral_radius: float | None  # worst over the scenarios, on the ideal state
+    worst: Mapping[str, float]  # the factors of the worst scenario ({}: the file's robot)
+    scenarios: int  # vertices and grid points evaluated
+    runs: int  # nonlinear sensor-mode runs over the box (0: not run, the linear loop already fails)
+    balanced: int
+    fell: Mapping[str, float] | None  # the factors of the first run that did not balance
+
+    @property
+    def margin(self) -> float:
+        """1 - the worst spectral radius through the estimator (larger: more robust)."""
+        return 1.0 - self.spectral_radius if self.spectral_radius is not None else float("-inf")
+
+    def as_dict(self) -> dict:
+        return {"robust": self.robust, "reasons": list(self.reasons), "spectral_radius": self.spectral_radius,
+                "ideal_spectral_radius": self.ideal_spectral_radius, "worst": dict(sorted(self.worst.items())),
+                "scenarios": self.scenarios, "runs": self.runs, "balanced": self.balanced,
+                "fell": dict(sorted(self.fell.items())) if self.fell is not None else None}
+
+
+@dataclass(frozen=True)
 class LmiCertificate:
     """An LMI recomputed in numpy from the solver's solution (never the solver's own claim)."""
 
@@ -668,7 +853,7 @@ class LmiCertificate:
 
 
 COMMON_KEYS = ("family", "subsystem", "discrete", "law", "eigenvalues", "eigenvalues_T", "spectral_radius",
-               "stable_at_T", "check", "sensor_check", "lmi")
+               "stable_at_T", "check", "sensor_check", "robust_check", "lmi")
 
 
 @dataclass(frozen=True)
@@ -690,6 +875,7 @@ class Controller:
     stable_at_T: bool
     check: Check
     sensor: SensorCheck
+    robust: RobustCheck
     lmi: LmiCertificate | None
     design: Mapping[str, Any] = field(default_factory=lambda: FrozenMap({}))
 
@@ -701,6 +887,7 @@ class Controller:
             "eigenvalues_T": [[z.real, z.imag] for z in self.eigenvalues_T],
             "spectral_radius": self.spectral_radius, "stable_at_T": self.stable_at_T,
             "check": self.check.as_dict(self.subsystem), "sensor_check": self.sensor.as_dict(),
+            "robust_check": self.robust.as_dict(),
         })
         if self.lmi is not None:
             d["lmi"] = self.lmi.as_dict()
@@ -766,6 +953,7 @@ class Gains:
     sensors: Sensors
     estimator: Estimator
     board: Board
+    uncertainty: Uncertainty
     model: Model
     controllers: Mapping[str, Controller]
     failed: Mapping[str, str]
@@ -787,6 +975,7 @@ class Gains:
             "sensors": self.sensors.as_dict(),
             "estimator": self.estimator.document(),
             "board": self.board.as_dict(),
+            "uncertainty": self.uncertainty.document(),
             "model": self.model.document(),
             "controllers": {n: c.document() for n, c in self.controllers.items()},
             "failed": dict(self.failed),
@@ -814,19 +1003,22 @@ class Gains:
             raise SelectionError(f"no controller {name!r} in {self.source}; it has {', '.join(self.controllers)}")
         return c
 
-    def pair(self, balance: str | None = None, steering: str | None = None, force: bool = False) -> Pair:
+    def pair(self, balance: str | None = None, steering: str | None = None, force: bool = False,
+             robust: bool = False) -> Pair:
         """The controller pair to emit or run: the named ones, or the file's [firmware] selection.
 
         ``steering = "none"`` means no steering law.  This is the one place a pair is chosen
         and a controller that fails at T is refused: in ideal-state mode or in sensor mode
-        (through the estimator, which is what a robot runs).
+        (through the estimator, which is what a robot runs); with ``robust`` (what is flashed:
+        render, build, export), also one that is not robust over ``[uncertainty]``.
 
         Raises
         ------
         SelectionError
             For an unknown controller or one of the wrong subsystem.
         VerificationError
-            Unless ``force``, for a controller that fails at T, naming why it fails.
+            Unless ``force``, for a controller that fails at T, or (``robust``) over the
+            uncertainty, naming why and the corner that fails.
         """
         b = balance or self.firmware.balance
         s = steering or self.firmware.steering
@@ -844,6 +1036,9 @@ class Gains:
             if not c.sensor.works and not force:
                 raise VerificationError(f"{name} fails at T = {self.T:g} s in sensor mode, through the {c.sensor.estimator} "
                                      f"estimator ({'; '.join(c.sensor.reasons)}); refusing it (--force uses it anyway)")
+            if robust and not c.robust.robust and not force:
+                raise VerificationError(f"{name} is not robust over [uncertainty] ({'; '.join(c.robust.reasons)}); "
+                                        "refusing it (--force uses it anyway)")
             chosen.append(c)
         return Pair(chosen[0], chosen[1])
 
@@ -1010,6 +1205,7 @@ def _controller(r: _Reader, name: str, raw: Any) -> Controller:
                   _sim(r, ch["sim"], f"{path}.check.sim"),
                   (r.text(ch["balance_law"], f"{path}.check.balance_law") if ch.get("balance_law") is not None else None))
     sensor = _sensor_check(r, d.get("sensor_check"), f"{path}.sensor_check")
+    robust = _robust_check(r, d.get("robust_check"), f"{path}.robust_check")
     lmi = None
     if "lmi" in d:
         lm = r.table(d["lmi"], f"{path}.lmi", ("inequality", "max_eig", "P_min_eig"), "part of the LMI certificate")
@@ -1018,7 +1214,40 @@ def _controller(r: _Reader, name: str, raw: Any) -> Controller:
     design = {k: r.design(v, f"{path}.{k}") for k, v in d.items() if k not in COMMON_KEYS}
     return Controller(name, d["family"], d["subsystem"], r.boolean(d["discrete"], f"{path}.discrete"), law,
                       r.complexes(d["eigenvalues"], f"{path}.eigenvalues"), r.complexes(d["eigenvalues_T"], f"{path}.eigenvalues_T"),
-                      rho, r.boolean(d["stable_at_T"], f"{path}.stable_at_T"), check, sensor, lmi, FrozenMap(design))
+                      rho, r.boolean(d["stable_at_T"], f"{path}.stable_at_T"), check, sensor, robust, lmi, FrozenMap(design))
+
+
+def _factors(r: _Reader, raw: Any, path: str) -> FrozenMap:
+    d = r.table(raw, path)
+    for k, v in d.items():
+        if k not in UNCERTAIN:
+            raise r.fail(f"{path}.{k}", "an uncertain quantity: one of " + ", ".join(UNCERTAIN), v)
+        r.number(v, f"{path}.{k}")
+    return FrozenMap({k: float(v) for k, v in d.items()})
+
+
+def _robust_check(r: _Reader, raw: Any, path: str) -> RobustCheck:
+    if raw is None:
+        raise r.fail(path, "the controller's check over [uncertainty]", missing=True)
+    d = r.table(raw, path, ("robust", "reasons", "spectral_radius", "ideal_spectral_radius", "worst", "scenarios", "runs",
+                            "balanced", "fell"), "part of the check over the uncertainty")
+    reasons = d["reasons"]
+    if not isinstance(reasons, list) or not all(isinstance(x, str) for x in reasons):
+        raise r.fail(f"{path}.reasons", "a list of strings", reasons)
+    robust = r.boolean(d["robust"], f"{path}.robust")
+    if robust and reasons:
+        raise r.fail(f"{path}.robust", "false when there are reasons it fails", robust)
+    counts = []
+    for k in ("scenarios", "runs", "balanced"):
+        if not isinstance(d[k], int) or isinstance(d[k], bool) or d[k] < 0:
+            raise r.fail(f"{path}.{k}", "a count >= 0", d[k])
+        counts.append(d[k])
+    if counts[2] > counts[1]:
+        raise r.fail(f"{path}.balanced", f"at most runs = {counts[1]}", counts[2])
+    return RobustCheck(robust, tuple(reasons), r.number(d["spectral_radius"], f"{path}.spectral_radius", nullable=True),
+                       r.number(d["ideal_spectral_radius"], f"{path}.ideal_spectral_radius", nullable=True),
+                       _factors(r, d["worst"], f"{path}.worst"), *counts,
+                       None if d["fell"] is None else _factors(r, d["fell"], f"{path}.fell"))
 
 
 def _sensor_check(r: _Reader, raw: Any, path: str) -> SensorCheck:
@@ -1071,7 +1300,30 @@ def _estimator(r: _Reader, doc: dict, T: float) -> Estimator:
             raise r.fail(f"estimator.{key}", "null: the complementary filter has no designed matrices", d[key])
         else:
             filters.append(None)
-    return Estimator(settings, log2, FrozenMap(noise), *filters)
+    tuning = _tuning(r, d.get("tuning"), "estimator.tuning") if kalman else None
+    if not kalman and d.get("tuning") is not None:
+        raise r.fail("estimator.tuning", "null: the complementary filter has no tuning", d["tuning"])
+    return Estimator(settings, log2, FrozenMap(noise), *filters, tuning)
+
+
+def _tuning(r: _Reader, raw: Any, path: str) -> Tuning:
+    d = r.table(raw, path, ("model_noise", "acc_noise_scale", "bias_walk_scale", "point", "imu_delays", "tuned", "law",
+                            "worst_spectral_radius"), "part of the filter's tuning")
+    point = r.table(d["point"], f"{path}.point")
+    for k, v in point.items():
+        if k not in UNCERTAIN:
+            raise r.fail(f"{path}.point.{k}", "an uncertain quantity: one of " + ", ".join(UNCERTAIN), v)
+        if r.number(v, f"{path}.point.{k}") <= 0:
+            raise r.fail(f"{path}.point.{k}", "a factor > 0", v)
+    delays = r.vector(d["imu_delays"], f"{path}.imu_delays", 2)
+    if not all(0 <= x < 0.1 for x in delays):
+        raise r.fail(f"{path}.imu_delays", "two delays in [0, 0.1) s", d["imu_delays"])
+    law = d["law"]
+    if law is not None and not isinstance(law, str):
+        raise r.fail(f"{path}.law", "a controller name or null", law)
+    return Tuning(*(r.number(d[k], f"{path}.{k}") for k in ("model_noise", "acc_noise_scale", "bias_walk_scale")),
+                  FrozenMap({k: float(v) for k, v in point.items()}), delays, r.boolean(d["tuned"], f"{path}.tuned"), law,
+                  r.number(d["worst_spectral_radius"], f"{path}.worst_spectral_radius", nullable=True))
 
 
 def _reject_constant(name: str):
@@ -1079,7 +1331,7 @@ def _reject_constant(name: str):
 
 
 TOP_KEYS = ("schema", "generator", "robot", "T", "convention", "plant", "actuator", "envelope", "firmware", "safety",
-            "sensors", "estimator", "board", "model", "controllers", "failed")
+            "sensors", "estimator", "board", "uncertainty", "model", "controllers", "failed")
 
 
 def parse_gains(text: str, source: str = "<string>") -> Gains:
@@ -1135,8 +1387,9 @@ def parse_gains(text: str, source: str = "<string>") -> Gains:
     for name, why in failed.items():
         r.text(why, f"failed.{name}")
     convention = r.table(doc["convention"], "convention")
+    uncertainty = Uncertainty(FrozenMap(check_ranges(doc["uncertainty"], f"{source}: uncertainty", GainsFileError)))
     return Gains(r.text(doc["generator"], "generator"), robot, T, FrozenMap(convention), plant, actuator, envelope,
-                 firmware, safety, sensors, estimator, board, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
+                 firmware, safety, sensors, estimator, board, uncertainty, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
 
 
 def load_gains(path: str | Path) -> Gains:

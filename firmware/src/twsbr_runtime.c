@@ -141,6 +141,26 @@ static void send3(twsbr_rt_t *rt, uint8_t id, int16_t a, int16_t b, int16_t c)
 }
 #endif
 
+/* The PWM stage: the motor driver swallows TWSBR_DEAD_BAND_Q of any duty ([actuator] dead_band),
+ * so a non-zero duty grows by it and the motor gets what the law asked for; zero stays zero (no
+ * drive while disarmed).  int32: a duty near the limit plus the dead band passes int16, and the
+ * result is clamped to the duty limit. */
+static int16_t past_dead_band(int16_t d)
+{
+    int32_t v = d;
+    if (d > 0) {
+        v += TWSBR_DEAD_BAND_Q;
+    } else if (d < 0) {
+        v -= TWSBR_DEAD_BAND_Q;
+    }
+    if (v > TWSBR_DUTY_LIMIT_Q) {
+        v = TWSBR_DUTY_LIMIT_Q;
+    } else if (v < -(int32_t)TWSBR_DUTY_LIMIT_Q) {
+        v = -(int32_t)TWSBR_DUTY_LIMIT_Q;
+    }
+    return (int16_t)v;
+}
+
 /* One controller step on rt->x: safety, the generated law, outputs. */
 static void step(twsbr_rt_t *rt)
 {
@@ -166,7 +186,9 @@ static void step(twsbr_rt_t *rt)
     if (!rt->armed) {
         out.duty_l = out.duty_r = 0;
     }
-    twsbr_est_applied(&rt->est, out.duty_l, out.duty_r);
+    twsbr_est_applied(&rt->est, out.duty_l, out.duty_r); /* what the motors get past the driver */
+    out.duty_l = past_dead_band(out.duty_l);
+    out.duty_r = past_dead_band(out.duty_r);
     /* duties in Q(TWSBR_DUTY_FRAC): the HAL dithers the PWM inside the period so that
      * the motors see the law's value, not the nearest of 256 steps */
     hal_motors(rt->mode == TWSBR_MODE_STANDALONE ? out.duty_l : 0, rt->mode == TWSBR_MODE_STANDALONE ? out.duty_r : 0);
