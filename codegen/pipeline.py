@@ -95,12 +95,13 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
     designs: dict[str, Design] = {}
     checks: dict[str, Verdict] = {}
     failed: dict[str, str] = {}
+    tuned: dict = {}  # the estimator's tuning a box design chose with its gain
 
     def design(name: str) -> bool:
         spec = DESIGNS[name]
         try:
             if name == "lmi_smc_r":
-                d = design_lmi_smc_r(robot, box, robot.design[spec.table])
+                d, tuned[name] = design_lmi_smc_r(robot, box, robot.design[spec.table])
             elif name == "steering_r":
                 d = design_steering_r(robot, box, robot.design[spec.table], linear_model(robot.plant, robot.T))
             else:
@@ -138,7 +139,7 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
             )
         checked(name, designs[holder].law)
     keep = [n for n in ALL_CONTROLLERS if n in names and n in designs]
-    estimator = _estimator(robot, box, designs, checks, keep)
+    estimator = _estimator(robot, box, designs, checks, keep, tuned)
     sensor = {}
     for n in keep:
         law = designs[n].law
@@ -202,9 +203,10 @@ def _select(wanted: str, subsystem: str, keep, works, robust, designs) -> str | 
     return max(pool, key=lambda n: (robust[n].robust, robust[n].margin, -ours.index(n)))
 
 
-def _estimator(robot: Robot, box, designs: dict, checks: dict, keep) -> Estimator:
+def _estimator(robot: Robot, box, designs: dict, checks: dict, keep, tuned: dict) -> Estimator:
     """The estimator, tuned over the box for the balance law `make firmware` will most likely render:
-    the file's choice, else lmi_smc_r, else the first that works at T."""
+    the file's choice, else lmi_smc_r (with the tuning it was designed with), else the first that
+    works at T."""
     balance = [n for n in keep if designs[n].subsystem == "balance"]
     wanted = robot.firmware.balance
     target = next((n for n in ([wanted] if wanted != AUTO else []) + ["lmi_smc_r"] + balance
@@ -212,6 +214,9 @@ def _estimator(robot: Robot, box, designs: dict, checks: dict, keep) -> Estimato
     try:
         if target is None:
             return design_estimator(robot)
+        if tuned.get(target) is not None:
+            t = tuned[target]
+            return design_estimator(robot, t.knobs, law=target, worst=t.worst, tuned=True)
         return tuned_estimator(robot, box, local_gain(designs[target].law), target)
     except SynthesisError as exc:
         raise SynthesisError(f"{robot.source}: {exc}") from None

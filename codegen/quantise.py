@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from twsbr.contract import Gains, Law, Pair
+from twsbr.contract import Gains, Law, Pair, dead_band_compensation
 from twsbr.errors import QuantisationError
 from twsbr.qformat import BALANCE_STATE, INT16_MAX, QSignal, frac_for, signals_for
 
@@ -113,7 +113,7 @@ class FixedPoint:
     mix_bound: int  # |round(acc_bal)| + |round(acc_st)| in Q(duty_frac) LSB for any input: <= 32767 mixes in int16
     tanh_lut: tuple[int, ...]  # Q15 values of tanh at the LUT knots (empty unless used)
     estimator: "QEstimator"  # raw sensors -> these signals (codegen/estimator.py)
-    dead_band_q: int = 0  # the driver's dead band in Q(duty_frac): the PWM stage adds it to a non-zero duty
+    dead_band_q: int = 0  # the dead-band inverse in Q(duty_frac): the PWM stage adds it to a non-zero duty
 
 
 def _law_terms(law: Law, scale: float) -> tuple[list[tuple[str, float]], list[tuple[str, float]]]:
@@ -325,5 +325,5 @@ def quantise(gains: Gains, pair: Pair) -> FixedPoint:
         mix_bound=_mix_bound(signals, qlaws, duty_frac),
         tanh_lut=_tanh_lut() if uses_tanh else (),
         estimator=estimator,
-        dead_band_q=int(math.floor(act.dead_band * act.pwm_top * 2**duty_frac + 0.5)),
+        dead_band_q=int(math.floor(dead_band_compensation(act, gains.uncertainty) * act.pwm_top * 2**duty_frac + 0.5)),
     )

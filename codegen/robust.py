@@ -53,6 +53,8 @@ MAX_VERTICES = 4096  # beyond 12 uncertain quantities, a seeded sample of the ve
 ACTIVE_ADD = 6  # plants a cutting-plane round adds
 ROUNDS = 8  # cutting-plane rounds of the box LMI
 TUNE_ROUNDS = 4  # of the tuning
+THIN_MARGIN = 2e-3  # lmi_smc_r: below this margin (1 - worst radius through the estimator) a slower decay is tried
+DECAY_TRIES = 3
 TUNE_EVALUATIONS = 60  # Nelder-Mead evaluations per round and per tuned variable
 ROBUST_PHI_TOL = 0.25  # rad: the steering sweep's bound on the tracking error of sin t over its second half
 # the quantities the estimator's model point may move (the ones that move the balance model most)
@@ -165,16 +167,9 @@ def _extended_lmi(sampled, r: float, margin: float):
     return None
 
 
-def robust_gain(sampled, alpha: float, T: float, margin: float, what: str) -> tuple[np.ndarray, float, float]:
-    """The extended LMI over ``sampled`` by cutting planes, at the largest decay rate of
-    ``alpha, alpha/2, ... , 0`` that is feasible: ``(K, the radius reached, the decay used)``.
-
-    Raises
-    ------
-    SynthesisError
-        If no decay rate down to 0 is feasible.
-    """
-    tried = []
+def robust_gains(sampled, alpha: float, T: float, margin: float):
+    """The extended LMI over ``sampled`` by cutting planes at the decay rates ``alpha, alpha/2, ...,
+    alpha/32, 0``: ``(K, the worst radius on the box, the decay)`` for each that is feasible."""
     for a in [alpha / 2**i for i in range(6)] + [0.0]:
         r = math.exp(-a * T)
         active = [0]
@@ -183,12 +178,24 @@ def robust_gain(sampled, alpha: float, T: float, margin: float, what: str) -> tu
             if K is None:
                 break
             rad = ideal_radii(K, sampled)
-            if rad.max() < max(r, 1 - 1e-9) + 1e-6:
-                return K, float(rad.max()), a
+            if rad.max() < r + 1e-6:
+                yield K, float(rad.max()), a
+                break
             active += [int(i) for i in np.argsort(-rad)[:ACTIVE_ADD] if i not in active]
-        tried.append(f"{a:g}")
-    raise SynthesisError(f"{what}: the LMI over the [uncertainty] box is infeasible at every decay rate tried "
-                         f"({', '.join(tried)} 1/s): no static state feedback stabilises the whole box at T")
+
+
+def robust_gain(sampled, alpha: float, T: float, margin: float, what: str) -> tuple[np.ndarray, float, float]:
+    """The first (fastest) of :func:`robust_gains`.
+
+    Raises
+    ------
+    SynthesisError
+        If no decay rate down to 0 is feasible.
+    """
+    for found in robust_gains(sampled, alpha, T, margin):
+        return found
+    raise SynthesisError(f"{what}: the LMI over the [uncertainty] box is infeasible at every decay rate from "
+                         f"{alpha:g} 1/s down to 0: no static state feedback stabilises the whole box at T")
 
 
 def smc_form(K: np.ndarray, nominal: Sampled, T: float, kappa: float, Delta: float, switching: str,
@@ -234,13 +241,37 @@ def smc_form(K: np.ndarray, nominal: Sampled, T: float, kappa: float, Delta: flo
     return law, {"mu": mu, "q": q, "Delta": Delta, **notes}
 
 
-def design_lmi_smc_r(robot: Robot, box: Box, p: dict) -> Design:
+def design_lmi_smc_r(robot: Robot, box: Box, p: dict) -> tuple[Design, "Tuned | None"]:
     """Discrete LMI-SMC over the box: the extended LMI over the box's plants (module docstring)
     gives ``K``, :func:`smc_form` its sliding-mode law (``b1d' P b1d = T`` as in lmi_smc_d,
-    ``kappa = delta_f + eps0``)."""
+    ``kappa = delta_f + eps0``).
+
+    The decay rate asked of the box is the table's ``alpha``, halved while the LMI is infeasible;
+    what a robot runs is the loop through its estimator, so while the estimator tuned for a gain
+    (:func:`tune`) leaves a margin thinner than :data:`THIN_MARGIN` the next feasible decay rate
+    is tried too (at most :data:`DECAY_TRIES`), and the one with the largest margin kept: the
+    design and its estimator's tuning (None without a tunable Kalman filter).
+
+    Raises
+    ------
+    SynthesisError
+        If the LMI is infeasible at every decay rate.
+    """
     T = robot.T
-    K, rad, a = robust_gain(box.balance, p["alpha"], T, p["margin"], "lmi_smc_r")
-    return _smc_design(robot, box, p, K, {"alpha_used": a, "ideal_radius": rad})
+    tunable = robot.estimator.kind == "kalman" and robot.estimator.tune
+    best = None
+    for tries, (K, rad, a) in enumerate(robust_gains(box.balance, p["alpha"], T, p["margin"])):
+        tuned = tune(robot, box, K) if tunable else None
+        score = tuned.worst if tuned is not None else rad
+        if best is None or score < best[0]:
+            best = (score, K, rad, a, tuned)
+        if score < 1 - THIN_MARGIN or tries + 1 >= DECAY_TRIES:
+            break
+    if best is None:
+        raise SynthesisError(f"lmi_smc_r: the LMI over the [uncertainty] box is infeasible at every decay rate from "
+                             f"{p['alpha']:g} 1/s down to 0: no static state feedback stabilises the whole box at T")
+    _, K, rad, a, tuned = best
+    return _smc_design(robot, box, p, K, {"alpha_used": a, "ideal_radius": rad}), tuned
 
 
 def _smc_design(robot: Robot, box: Box, p: dict, K: np.ndarray, extra: dict) -> Design:

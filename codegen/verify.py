@@ -37,7 +37,8 @@ import numpy as np
 
 from typing import NamedTuple
 
-from twsbr.contract import Actuator, Envelope, Estimator, Law, Plant, SensorCheck, Sensors, SimSummary
+from twsbr.contract import (Actuator, Envelope, Estimator, Law, Plant, SensorCheck, Sensors, SimSummary, Uncertainty,
+                            dead_band_compensation)
 from twsbr.plant.effects import Effects, effects_of
 from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.loop import LawController, Run, run_loop
@@ -137,12 +138,17 @@ def robot_effects(robot: Robot, sensor_mode: bool) -> Effects:
     return effects_of(robot.plant, robot.actuator, robot.sensors, sensor_mode=sensor_mode)
 
 
+def _compensation(robot: Robot) -> float:
+    return dead_band_compensation(robot.actuator, robot.uncertainty)
+
+
 def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Run:
     """The sampled nonlinear run of the balance check, from ``[verify] x0``."""
     v = robot.verify
     sc = Scenario("verify-balance", "the balance check of synth", duration if duration is not None else v["duration"] + SETTLE_HOLD,
                   tuple(v["x0"]) + (0.0, 0.0), "zero", "ideal", v["substeps"])  # phi = dphi = 0
-    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator), robot.T, v["substeps"],
+    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator, compensation=_compensation(robot)), robot.T,
+                    v["substeps"],
                     effects=robot_effects(robot, False))
 
 
@@ -150,7 +156,8 @@ def steering_run(robot: Robot, balance: Law, steering: Law) -> Run:
     """Tracking of ``[sin t, cos t]`` from rest on the nonlinear plant."""
     sc = Scenario("verify-steering", "the steering check of synth", STEER_DURATION, (0.0,) * 6, "sine", "ideal",
                   robot.verify["substeps"])
-    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator), robot.T, robot.verify["substeps"],
+    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator, compensation=_compensation(robot)),
+                    robot.T, robot.verify["substeps"],
                     effects=robot_effects(robot, False))
 
 
@@ -229,10 +236,11 @@ class Setup(NamedTuple):
     actuator: Actuator
     T: float
     estimator: Estimator
+    uncertainty: Uncertainty
 
 
 def setup_of(robot: Robot, estimator: Estimator) -> Setup:
-    return Setup(robot.plant, robot.sensors, robot.envelope, robot.actuator, robot.T, estimator)
+    return Setup(robot.plant, robot.sensors, robot.envelope, robot.actuator, robot.T, estimator, robot.uncertainty)
 
 
 def estimator_forms(setup) -> tuple[tuple, tuple]:

@@ -660,6 +660,13 @@ class Uncertainty:
         return {k: list(v) for k, v in sorted(self.ranges.items())}
 
 
+def dead_band_compensation(actuator: "Actuator", uncertainty: Uncertainty) -> float:
+    """The share of ``supply_voltage`` the firmware adds to a non-zero duty: the driver's dead band
+    at the weakest battery of the box (docs/effects.md: a battery below the compensation's leaves a
+    dead zone, which rocks the robot; one above it over-compensates, which only chatters)."""
+    return actuator.dead_band / min(1.0, uncertainty.ranges.get("supply", (1.0, 1.0))[0])
+
+
 def apply_factors(plant: "Plant", factors: Mapping[str, float], where: str = "factors",
                   error: type[Exception] = GainsFileError) -> tuple["Plant", float]:
     """The plant and the supply factor of a point of an uncertainty box (see :meth:`Uncertainty.apply`).
