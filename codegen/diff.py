@@ -48,7 +48,7 @@ PROVENANCE = ("schema", "generator", "robot")  # where a file came from; nothing
 DERIVED = {"model": tuple(Model.SHAPES)}  # block -> keys that follow from the rest of the file
 CONTROLLER_BLOCKS = ("controllers", "failed")
 CLOSED_LOOP = ("eigenvalues", "eigenvalues_T", "spectral_radius", "stable_at_T")
-EVIDENCE = ("check", "sensor_check", "lmi")  # how a verdict was reached; only the reasons of a changed verdict are reported
+EVIDENCE = ("check", "sensor_check", "robust_check", "lmi")  # how a verdict was reached; only the reasons of a changed verdict are reported
 SUMMARY_ITEMS = 3  # items named per summary line before "and N more"
 COLUMN = 16  # widest value the text form's columns are sized for
 GROUP_ROWS = 8  # entries of one matrix listed one by one in the text form; more are one line (all with -v)
@@ -354,7 +354,7 @@ class Diff:
 
 
 def _is_gain(row: Row) -> bool:
-    return row.key not in CLOSED_LOOP and not row.key.startswith(("check.", "sensor_check."))
+    return row.key not in CLOSED_LOOP and not row.key.startswith(("check.", "sensor_check.", "robust_check."))
 
 
 def _block(doc: dict, key: str) -> Any:
@@ -393,6 +393,14 @@ def _controller_rows(a: dict, b: dict, rtol: float, atol: float) -> list[Row]:
             loop.append(Row("sensor_check.spectral_radius", sa["spectral_radius"], sb["spectral_radius"]))
     if sa["works"] != sb["works"]:
         loop += [Row("sensor_check.works", sa["works"], sb["works"]), Row("sensor_check.reasons", sa["reasons"], sb["reasons"])]
+    ra, rb = a.get("robust_check"), b.get("robust_check")  # over the box
+    if ra is not None and rb is not None:
+        if ra["spectral_radius"] is not None and rb["spectral_radius"] is not None and \
+                not close(ra["spectral_radius"], rb["spectral_radius"], rtol, atol):
+            loop.append(Row("robust_check.spectral_radius", ra["spectral_radius"], rb["spectral_radius"]))
+        if ra["robust"] != rb["robust"]:
+            loop += [Row("robust_check.robust", ra["robust"], rb["robust"]),
+                     Row("robust_check.reasons", ra["reasons"], rb["reasons"])]
     design: list[Row] = []
     skip = ("law",) + CLOSED_LOOP + EVIDENCE
     for p, x, y in changes({k: v for k, v in a.items() if k not in skip}, {k: v for k, v in b.items() if k not in skip},
@@ -462,7 +470,7 @@ def _value(v: Any, key: str = "", digits: int = 6) -> str:
         return f"{v:.{digits}g}"
     if key in ("eigenvalues", "eigenvalues_T"):
         return ", ".join(f"{re_:.4g}{im:+.4g}j" if im else f"{re_:.4g}" for re_, im in v)
-    if key in ("check.reasons", "sensor_check.reasons"):
+    if key in ("check.reasons", "sensor_check.reasons", "robust_check.reasons"):
         return "; ".join(v) or "(none)"
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_value(x) for x in v) + "]"

@@ -256,6 +256,14 @@ def design_estimator(robot: Robot, knobs: Knobs | None = None, law: str | None =
     return Estimator(settings, settings.calibration_log2(robot.T), FrozenMap(noise), balance, steering, tuning)
 
 
+def design_models(setup) -> tuple[Sampled, Sampled]:
+    """The balance and steering models a gains file's Kalman filters were designed on (its tuning's
+    point of the box and IMU delay): on them the filters are exact, and the loop separates."""
+    t = setup.estimator.tuning
+    plant, supply = apply_factors(setup.plant, dict(t.point), "the estimator's model point", SynthesisError)
+    return balance_sampled(plant, setup.T, supply, t.imu_delays[1]), steering_sampled(plant, setup.T, supply)
+
+
 def knobs_of(tuning: Tuning) -> Knobs:
     """The knobs a gains file's filter was designed with."""
     return Knobs(tuning.model_noise, tuning.acc_noise_scale, tuning.bias_walk_scale, tuple(sorted(tuning.point.items())))

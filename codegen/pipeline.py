@@ -15,7 +15,7 @@ from twsbr.contract import AUTO, Estimator, FrozenMap, RobustCheck, Selection, S
 from .observer import design_estimator
 from .robust import design_lmi_smc_r, design_steering_r, make_box, robust_checks, tuned_estimator
 from .synth import DESIGNS, SOLVERS, Design
-from .verify import Verdict, check, local_gain, sensor_check
+from .verify import Verdict, check, local_gain, sensor_checks
 
 ALL_CONTROLLERS = tuple(DESIGNS)
 STEERING_CONTROLLERS = tuple(n for n, spec in DESIGNS.items() if spec.subsystem == "steering")
@@ -141,13 +141,16 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
     keep = [n for n in ALL_CONTROLLERS if n in names and n in designs]
     estimator = _estimator(robot, box, designs, checks, keep, tuned)
     sensor = {}
-    for n in keep:
-        law = designs[n].law
+    for sub in ("balance", "steering"):
+        laws = {n: designs[n].law for n in keep if designs[n].subsystem == sub}
+        if not laws:
+            continue
         try:
-            sensor[n] = sensor_check(robot, estimator, law, designs[holder].law if designs[n].subsystem == "steering" else None)
+            sensor.update(sensor_checks(robot, estimator, laws, designs[holder].law if sub == "steering" else None))
         except NUMERIC as exc:
-            sensor[n] = SensorCheck(estimator.kind, None, False, (f"its sensor-mode check failed numerically: "
-                                                                   f"{type(exc).__name__}: {exc}",), None)
+            sensor.update({n: SensorCheck(estimator.kind, None, False, (f"its sensor-mode check failed numerically: "
+                                                                        f"{type(exc).__name__}: {exc}",), None)
+                           for n in laws})
     works = {n for n in keep if checks[n].stable_at_T and sensor[n].works}
     robust: dict[str, RobustCheck] = {}
     for n in keep:

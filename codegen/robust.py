@@ -57,6 +57,7 @@ THIN_MARGIN = 2e-3  # lmi_smc_r: below this margin (1 - worst radius through the
 DECAY_TRIES = 3
 TUNE_EVALUATIONS = 60  # Nelder-Mead evaluations per round and per tuned variable
 ROBUST_PHI_TOL = 0.25  # rad: the steering sweep's bound on the tracking error of sin t over its second half
+SWEEP_DURATION = 10.0  # s of a balance run of the sweep
 # the quantities the estimator's model point may move (the ones that move the balance model most)
 POINT_KEYS = ("supply", "H", "M")
 
@@ -395,8 +396,8 @@ def tuned_estimator(robot: Robot, box: Box, K: np.ndarray, law_name: str):
 # --------------------------------------------------------------------------
 def _sweep_scenario(robot: Robot, subsystem: str) -> Scenario:
     v = robot.verify
-    if subsystem == "balance":
-        return Scenario("robust-balance", "the sensor-mode sweep of the robust check", v["duration"] + SETTLE_HOLD,
+    if subsystem == "balance":  # experiment 1's length: the verdict judges what `twsbr sweep` judges
+        return Scenario("robust-balance", "the sensor-mode sweep of the robust check", SWEEP_DURATION,
                         tuple(v["x0"]) + (0.0, 0.0), "zero", "sensor", v["substeps"])
     return Scenario("robust-steering", "the sensor-mode sweep of the robust check", STEER_DURATION, (0.0,) * 6, "sine",
                     "sensor", v["substeps"])

@@ -31,17 +31,17 @@ with ``[verify] sensor_psi_tol`` for the balance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from typing import NamedTuple
 
-from twsbr.contract import (Actuator, Envelope, Estimator, Law, Plant, SensorCheck, Sensors, SimSummary, Uncertainty,
-                            dead_band_compensation)
+from twsbr.contract import Actuator, Envelope, Estimator, Law, Plant, SensorCheck, Sensors, SimSummary, Uncertainty
 from twsbr.plant.effects import Effects, effects_of
 from twsbr.plant.estimators import EstimatorController
-from twsbr.plant.loop import LawController, Run, run_loop
+from twsbr.plant.laws import law_columns
+from twsbr.plant.loop import LawController, Run, batch_plant, run_batch, run_loop
 from twsbr.plant.model import LinearModel
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import Scenario
@@ -134,12 +134,16 @@ def report(traj: Run, limit: float, psi_tol: float, tracking: bool) -> SimSummar
 
 def robot_effects(robot: Robot, sensor_mode: bool) -> Effects:
     """The robot file's own effects (dead band, friction, battery; in sensor mode the IMU's delay,
-    tilt and bias walk): the checks run the robot the file describes."""
+    tilt and bias walk): the robot the file describes, what the check over the box runs."""
     return effects_of(robot.plant, robot.actuator, robot.sensors, sensor_mode=sensor_mode)
 
 
-def _compensation(robot: Robot) -> float:
-    return dead_band_compensation(robot.actuator, robot.uncertainty)
+def model_effects(robot: Robot, sensor_mode: bool) -> Effects:
+    """What the checks at T run: the design's model with the sensors a robot has (in sensor mode
+    the IMU's delay, tilt and bias walk), without the drivetrain's dead band, friction and battery
+    (nor the firmware's compensation of them): those are judged over the box."""
+    return effects_of(robot.plant, replace(robot.actuator, dead_band=0.0, battery_resistance=0.0), robot.sensors,
+                      sensor_mode=sensor_mode) if sensor_mode else None
 
 
 def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Run:
@@ -147,18 +151,16 @@ def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Run:
     v = robot.verify
     sc = Scenario("verify-balance", "the balance check of synth", duration if duration is not None else v["duration"] + SETTLE_HOLD,
                   tuple(v["x0"]) + (0.0, 0.0), "zero", "ideal", v["substeps"])  # phi = dphi = 0
-    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator, compensation=_compensation(robot)), robot.T,
-                    v["substeps"],
-                    effects=robot_effects(robot, False))
+    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator), robot.T, v["substeps"],
+                    effects=model_effects(robot, False))
 
 
 def steering_run(robot: Robot, balance: Law, steering: Law) -> Run:
     """Tracking of ``[sin t, cos t]`` from rest on the nonlinear plant."""
     sc = Scenario("verify-steering", "the steering check of synth", STEER_DURATION, (0.0,) * 6, "sine", "ideal",
                   robot.verify["substeps"])
-    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator, compensation=_compensation(robot)),
-                    robot.T, robot.verify["substeps"],
-                    effects=robot_effects(robot, False))
+    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator), robot.T, robot.verify["substeps"],
+                    effects=model_effects(robot, False))
 
 
 def check(design: Design, model: LinearModel, robot: Robot, balance_for_steering: Law | None = None) -> Verdict:
@@ -291,13 +293,6 @@ def sensor_model(setup, seed: int = 1, plant=None) -> SensorModel:
                        gyro_walk=s.gyro_bias_walk * math.sqrt(setup.T) * s.gyro_lsb_per_rad_s, tilt=s.imu_tilt)
 
 
-def sensor_run(robot: Robot, setup, balance: Law, steering: Law | None, subsystem: str) -> Run:
-    sc = sensor_scenario(robot, subsystem)
-    ctl = EstimatorController(setup, balance, steering)
-    return run_loop(robot.plant, sc, ctl, robot.T, robot.verify["substeps"], sensor_model(setup),
-                    effects=robot_effects(robot, True))
-
-
 def sensor_check(robot: Robot, estimator: Estimator, law: Law, balance_for_steering: Law | None = None) -> SensorCheck:
     """One controller at T in sensor mode, through the robot's estimator (module docstring).
 
@@ -306,35 +301,77 @@ def sensor_check(robot: Robot, estimator: Estimator, law: Law, balance_for_steer
     ValueError
         For a steering law without ``balance_for_steering``.
     """
+    return sensor_checks(robot, estimator, {"law": law}, balance_for_steering)["law"]
+
+
+def sensor_checks(robot: Robot, estimator: Estimator, laws: dict[str, Law],
+                  balance_for_steering: Law | None = None) -> dict[str, SensorCheck]:
+    """:func:`sensor_check` of several controllers of one subsystem; their nonlinear runs share a
+    batch per switching kind (each run the one it would be alone: the same readings, the same plant).
+
+    Raises
+    ------
+    ValueError
+        For steering laws without ``balance_for_steering``, or laws of both subsystems.
+    """
+    if not laws:
+        return {}
+    subs = {law.subsystem for law in laws.values()}
+    if len(subs) > 1:
+        raise ValueError("sensor_checks: the laws must be of one subsystem")
+    sub = subs.pop()
+    if sub == "steering" and balance_for_steering is None:
+        raise ValueError("a steering check needs the balance law that holds the robot up")
     setup = setup_of(robot, estimator)
     bal_form, str_form = estimator_forms(setup)
-    reasons: list[str] = []
     v = robot.verify
-    K = local_gain(law)
     # the robot, whatever model the law was designed on, with its IMU's delay
-    if law.subsystem == "balance":
-        loop = loop_of(balance_sampled(robot.plant, robot.T, 1.0, robot.sensors.imu_delays[1]), bal_form, K)
-    else:
-        if balance_for_steering is None:
-            raise ValueError("a steering check needs the balance law that holds the robot up")
-        loop = loop_of(steering_sampled(robot.plant, robot.T), str_form, K)
-    rho = float(np.max(np.abs(np.linalg.eigvals(loop))))
-    if law.switching != "sgn" and rho >= 1:
-        reasons.append(f"the loop through the {estimator.kind} estimator has sampled-data spectral radius {rho:.4f} >= 1")
-    if law.subsystem == "balance":
-        traj = sensor_run(robot, setup, law, None, "balance")
-        rep = report(traj, robot.actuator.limit, v["sensor_psi_tol"], tracking=False)
-        if rep.diverged or rep.ultimate_bound[1] is None or not np.isfinite(rep.ultimate_bound[1]):
-            reasons.append("the sensor-mode nonlinear run diverged")
-        elif rep.settle_time is None or rep.settle_time > v["duration"]:
-            reasons.append(f"in sensor mode |psi| did not stay below {v['sensor_psi_tol']:g} rad within {v['duration']:g} s "
-                           f"(ultimate |psi| {rep.ultimate_bound[1]:.2e} rad)")
-    else:
-        traj = sensor_run(robot, setup, balance_for_steering, law, "steering")
-        rep = report(traj, robot.actuator.limit, v["psi_tol"], tracking=True)
-        if rep.diverged:
-            reasons.append("the sensor-mode nonlinear tracking run diverged")
-        elif rep.tracking_error is None or rep.tracking_error > PHI_TOL:
-            reasons.append(f"in sensor mode the tracking error {rep.tracking_error:.3g} rad > {PHI_TOL} rad over the last "
-                           f"{STEER_DURATION / 2:g} s")
-    return SensorCheck(estimator.kind, rho, not reasons, tuple(reasons), rep)
+    model = (balance_sampled(robot.plant, robot.T, 1.0, robot.sensors.imu_delays[1]) if sub == "balance"
+             else steering_sampled(robot.plant, robot.T))
+    rho = {name: float(np.max(np.abs(np.linalg.eigvals(loop_of(model, bal_form if sub == "balance" else str_form,
+                                                                  local_gain(law))))))
+           for name, law in laws.items()}
+    runs: dict[str, Run] = {}
+    kinds = {name: law.switching if not law.is_linear else "none" for name, law in laws.items()}
+    for kind in sorted(set(kinds.values())):
+        group = [name for name in laws if kinds[name] == kind]
+        columns = law_columns([laws[name] for name in group])
+        if sub == "balance":
+            out = sensor_runs(robot, setup, columns, None, "balance", len(group))
+        else:
+            out = sensor_runs(robot, setup, law_columns([balance_for_steering] * len(group)), columns, "steering",
+                              len(group))
+        runs.update(zip(group, out))
+    checks = {}
+    for name, law in laws.items():
+        reasons: list[str] = []
+        if law.switching != "sgn" and rho[name] >= 1:
+            reasons.append(f"the loop through the {estimator.kind} estimator has sampled-data spectral radius "
+                           f"{rho[name]:.4f} >= 1")
+        traj = runs[name]
+        if sub == "balance":
+            rep = report(traj, robot.actuator.limit, v["sensor_psi_tol"], tracking=False)
+            if rep.diverged or rep.ultimate_bound[1] is None or not np.isfinite(rep.ultimate_bound[1]):
+                reasons.append("the sensor-mode nonlinear run diverged")
+            elif rep.settle_time is None or rep.settle_time > v["duration"]:
+                reasons.append(f"in sensor mode |psi| did not stay below {v['sensor_psi_tol']:g} rad within "
+                               f"{v['duration']:g} s (ultimate |psi| {rep.ultimate_bound[1]:.2e} rad)")
+        else:
+            rep = report(traj, robot.actuator.limit, v["psi_tol"], tracking=True)
+            if rep.diverged:
+                reasons.append("the sensor-mode nonlinear tracking run diverged")
+            elif rep.tracking_error is None or rep.tracking_error > PHI_TOL:
+                reasons.append(f"in sensor mode the tracking error {rep.tracking_error:.3g} rad > {PHI_TOL} rad over the "
+                               f"last {STEER_DURATION / 2:g} s")
+        checks[name] = SensorCheck(estimator.kind, rho[name], not reasons, tuple(reasons), rep)
+    return checks
+
+
+def sensor_runs(robot: Robot, setup, balance, steering, subsystem: str, n: int) -> list[Run]:
+    """``n`` sensor-mode runs of the check on the file's robot, batched (the laws as columns)."""
+    sc = sensor_scenario(robot, subsystem)
+    plants = [robot.plant] * n
+    model = setup._replace(actuator=replace(setup.actuator, dead_band=0.0, battery_resistance=0.0))  # no compensation
+    ctl = EstimatorController(model, balance, steering)
+    return run_batch(plants, sc, ctl, robot.T, robot.verify["substeps"], sensors=sensor_model(setup, plant=batch_plant(plants)),
+                     effects=model_effects(robot, True))

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from twsbr.codegen.protocol import FAULTS, GAIN_ONE, MODES, STATUS
+from twsbr.codegen.quantise import quantise
 from twsbr.contract import Gains
 from twsbr.errors import CheckFailed, TwsbrError
 from twsbr.plant.loop import auto_substeps, rk4_period
@@ -376,7 +377,8 @@ def board_check(tel: Telemetry, gains: Gains, duty: float | None = None, pulse: 
     """
     T = gains.T
     duty = duty if duty is not None else choose_duty(gains, pulse, window)
-    q = round(duty * gains.actuator.pwm_top * 16)  # Q4 steps (TWSBR_DUTY_FRAC)
+    # the image's duties are in Q(TWSBR_DUTY_FRAC) steps of its rendered pair
+    q = round(duty * gains.actuator.pwm_top * 2 ** quantise(gains, gains.pair(force=True)).duty_frac)
     tel.hello("check")
     for p in tel.periods(200):
         if p.status & STATUS["mode_check"] and p.raw:

@@ -172,18 +172,22 @@ def _printed_gains(robot: Robot) -> tuple[Gains, list[str]]:
     from twsbr.codegen.audit import printed_gain_laws
     from twsbr.codegen.gains import gains_of
     from twsbr.codegen.pipeline import synthesize
+    from twsbr.codegen.robust import make_box, robust_checks
     from twsbr.codegen.synth import Design, _linear_law
     from twsbr.codegen.verify import check, sensor_check
 
     syn = synthesize(robot, ["lmi_smc", "steering", "steering_hinf", "steering_pp", "steering_lqr"])
-    designs, checks, sensor = dict(syn.designs), dict(syn.checks), dict(syn.sensor_checks)
+    designs, checks, sensor, robust = dict(syn.designs), dict(syn.checks), dict(syn.sensor_checks), dict(syn.robust_checks)
     names = []
+    box = make_box(robot)
     for name, (K, convention) in printed_gain_laws(syn.model).items():
         d = Design(name, name, "balance", False, {"K": list(K), "printed": convention}, _linear_law("balance", K))
         designs[name], checks[name] = d, check(d, syn.model, robot)
         sensor[name] = sensor_check(robot, syn.estimator, d.law)
+        robust.update(robust_checks(robot, syn.estimator, {name: d.law}, box, runs=0))  # the linear loop over the box
         names.append(name)
-    return gains_of(dataclasses.replace(syn, designs=designs, checks=checks, sensor_checks=sensor)), names
+    return gains_of(dataclasses.replace(syn, designs=designs, checks=checks, sensor_checks=sensor,
+                                        robust_checks=robust)), names
 
 
 def _scenario(name: str, duration: float | None) -> Scenario:

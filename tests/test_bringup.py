@@ -235,10 +235,11 @@ def test_the_platformio_project_has_its_layout_and_builds_with_its_flags(tmp_pat
 
 
 def test_a_miswired_robot_that_arms_is_grabbed_and_the_bench_goes_on(gains, telemetry_image):
-    """With its left encoder reversed the armed image drives the wheels away; the hand grabs the
-    robot where it is (no jump in the encoder count the emulator must make) and the bench runs on."""
+    """With both motors' leads reversed (positive feedback) the armed image drives the wheels away;
+    the hand grabs the robot where it is (no jump in the encoder count the emulator must make) and
+    the bench runs on."""
     elf, lib = telemetry_image
-    b = Bench(gains, elf, lib, Wiring.parse(["left_encoder"]), noise=NOISE, gyro_bias=262.0)
+    b = Bench(gains, elf, lib, Wiring.parse(["left_motor", "right_motor"]), noise=NOISE, gyro_bias=262.0)
     try:
         grabbed = 0
         for _ in range(600):

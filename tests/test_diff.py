@@ -134,8 +134,10 @@ def test_a_safety_only_change_is_a_changed_emitted_symbol(base, tip_over_05, tmp
 
 def test_a_sensors_only_change_moves_only_the_estimator(base, encoder_2048):
     d = diff(base, encoder_2048)
-    # the encoder's resolution is the estimator's measurement noise: its filters are redesigned
-    assert set(d.blocks) == {"sensors", "estimator"} and not d.controllers
+    # the encoder's resolution is the estimator's measurement noise: its filters are redesigned, and
+    # with them only the verdicts' evidence through the estimator moves, no law
+    assert set(d.blocks) == {"sensors", "estimator"}
+    assert all(r.key.startswith(("sensor_check.", "robust_check.")) for c in d.controllers.values() for r in c.rows)
     (row,) = d.blocks["sensors"]
     assert (row.key, row.old, row.new) == ("encoder_cpr", 1320, 2048)
     assert row.relative == pytest.approx((2048 - 1320) / 1320)
@@ -301,7 +303,7 @@ def test_json_follows_its_schema(base, tip_over_05, tmp_path, capsys):
     assert doc["controllers"] == {}
     em = doc["emitted"]
     assert set(em) == {"old", "new", "changed", "rows"} and em["changed"] is True
-    assert em["new"] == {"pair": ["lmi_smc", "steering"], "error": None}
+    assert em["new"] == {"pair": list(tip_over_05.pair().names), "error": None}
     assert [r["key"] for r in em["rows"]] == ["TWSBR_TIP_OVER_Q"]
     d = json.loads(format_diff(diff(base, _perturbed(base, "pp", 0, 2.0)), "json"))
     c = d["controllers"]["pp"]

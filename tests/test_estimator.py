@@ -15,7 +15,7 @@ from twsbr.cli import main
 from twsbr.codegen.build import build_host_program
 from twsbr.codegen.estimator import ExactKalman
 from twsbr.codegen.gains import gains_of
-from twsbr.codegen.observer import balance_measurements, noise_model, standard_form
+from twsbr.codegen.observer import _accelerations, balance_sampled, design_models, noise_model, standard_form
 from twsbr.codegen.pipeline import synthesize
 from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
@@ -23,7 +23,6 @@ from twsbr.codegen.verify import loop_through_estimator, local_gain
 from twsbr.errors import VerificationError
 from twsbr.hil.metrics import score
 from twsbr.hil.session import firmware_controller, firmware_run, reference_run
-from twsbr.plant.model import linear_model
 from twsbr.plant.robot import load_robot, parse_robot
 from twsbr.plant.scenario import load_scenario
 from twsbr.qformat import STATE
@@ -31,30 +30,33 @@ from twsbr.qformat import STATE
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "scenarios"
 EVAL = ROOT / "tests/c/est_eval.c"
-ROBOTS = ("paper", "hoverboard", "heavy")
+ROBOTS = ("paper", "hoverboard", "heavy", "small")
 N_PERIODS = 100_000
 
 
 @pytest.fixture(scope="module")
 def robots(paper_gains, hoverboard_gains):
     heavy = gains_of(synthesize(load_robot(ROOT / "robots/heavy.toml")))
-    return {"paper": paper_gains, "hoverboard": hoverboard_gains, "heavy": heavy}
+    small = gains_of(synthesize(load_robot(ROOT / "robots/small.toml")))
+    return {"paper": paper_gains, "hoverboard": hoverboard_gains, "heavy": heavy, "small": small}
 
 
 # --------------------------------------------------------------------------
 # The design
 # --------------------------------------------------------------------------
 def test_the_filter_is_unbiased_and_reaches_its_own_error_covariance(paper_robot, paper_gains):
-    """On the linear ZOH model with the noise the design assumed (the robot held up by a law on
-    the estimate; the filter knows the commanded input, not the unmodelled one added to it):
+    """On the linear ZOH model the filter was designed on (its tuning's point of the box, its IMU
+    delay) with the noise the design assumed (the robot held up by a law on the estimate; the
+    filter knows the commanded input, not the unmodelled input and accelerations added to it):
     from a wrong start (pitch off by 0.05 rad, the gyro bias unknown) the estimate converges,
     and in steady state each state's error has the standard deviation the Riccati solution
     predicts."""
     g = paper_gains
-    model = linear_model(g.plant, g.T, "derived")
+    model, _ = design_models(g)
     M, N, L = standard_form(g.estimator.balance)
-    C, D = balance_measurements(g.plant, model)
+    C, D = model.C, model.D
     noise = noise_model(paper_robot)
+    t = g.estimator.tuning
     K = local_gain(g.controller("dlqr").law)[0]
     rng = np.random.default_rng(5)
     n = 40_000
@@ -62,14 +64,16 @@ def test_the_filter_is_unbiased_and_reaches_its_own_error_covariance(paper_robot
     b = 0.03  # rad/s
     xh = np.array([0.0, 0.05, 0.0, 0.0, 0.0])
     u_prev, errs = 0.0, []
-    sig = np.array([noise["theta_enc"], noise["gyro"], noise["acc_x"]])
+    sig = np.array([noise["theta_enc"], noise["gyro"], noise["acc_x"] * t.acc_noise_scale])
+    G = _accelerations(g.T)
     for k in range(n):
         y = C @ x + D[:, 0] * u_prev + np.array([0.0, b, 0.0]) + sig * rng.standard_normal(3)
         xh = M @ xh + N[:, 0] * u_prev + L @ y
         errs.append(np.append(xh[:4] - x, xh[4] - b))
         u = float(-K @ xh[:4])  # commanded: the filter's N u[k-1] knows it
-        x = model.A1d @ x + model.b1d[:, 0] * (u + noise["input"] * rng.standard_normal())  # plus the unmodelled input
-        b += noise["gyro_bias_walk"] * rng.standard_normal()
+        x = (model.Ad @ x + model.bd[:, 0] * (u + noise["input"] * rng.standard_normal())  # plus the unmodelled input
+             + G @ (t.model_noise * rng.standard_normal(2)))  # and the unmodelled accelerations
+        b += noise["gyro_bias_walk"] * t.bias_walk_scale * rng.standard_normal()
         u_prev = u
     e = np.array(errs)
     assert np.all(np.abs(e[1000:1100, 1]) < 0.01)  # converged from the 0.05 rad error
@@ -81,19 +85,21 @@ def test_the_filter_is_unbiased_and_reaches_its_own_error_covariance(paper_robot
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_the_loop_through_the_kalman_filter_has_the_laws_and_the_filters_eigenvalues(robots, name):
-    """Separation: the sampled loop of plant, estimator and law has exactly the eigenvalues of
-    Ad - bd K and of the filter's M (and the held input's 0), so the sensor-mode spectral
-    radius ``synth`` reports is that of the slower of the two."""
+    """Separation: on the model the filter was designed on, the sampled loop of plant, estimator
+    and law has exactly the eigenvalues of Ad - bd K and of the filter's M (and the held input's
+    0); on the file's robot (another point of the box than the filter's, in general) the sensor
+    check reports the spectral radius of that loop."""
     g = robots[name]
-    model = linear_model(g.plant, g.T, "derived")
-    C, D = balance_measurements(g.plant, model)
+    model, _ = design_models(g)
     c = g.controller(g.firmware.balance)
     K = local_gain(c.law)
     form = standard_form(g.estimator.balance)
-    ev = np.linalg.eigvals(loop_through_estimator(model.A1d, model.b1d, C, D, form, K))
-    want = np.concatenate([np.linalg.eigvals(model.A1d - model.b1d @ K), np.linalg.eigvals(form[0]), [0.0]])
+    ev = np.linalg.eigvals(loop_through_estimator(model.Ad, model.bd, model.C, model.D, form, K))
+    want = np.concatenate([np.linalg.eigvals(model.Ad - model.bd @ K), np.linalg.eigvals(form[0]), [0.0]])
     assert np.allclose(np.sort_complex(np.round(ev, 9)), np.sort_complex(np.round(want, 9)), atol=1e-6)
-    assert c.sensor.spectral_radius == pytest.approx(max(abs(want)), rel=1e-9)
+    robot = balance_sampled(g.plant, g.T, 1.0, g.sensors.imu_delays[1])
+    rho = max(abs(np.linalg.eigvals(loop_through_estimator(robot.Ad, robot.bd, robot.C, robot.D, form, K))))
+    assert c.sensor.spectral_radius == pytest.approx(rho, rel=1e-9)
 
 
 # --------------------------------------------------------------------------

@@ -31,7 +31,7 @@ def doc():
 
 @pytest.fixture(scope="module")
 def pair(doc):
-    return doc.pair("lmi_smc", "steering")
+    return doc.pair()
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +139,7 @@ class _Firmware:
     """The host firmware with a raw link, for the safety tests."""
 
     def __init__(self, doc, tmp_path):
-        self.fp = quantise(doc, doc.pair("lmi_smc", "steering"))
+        self.fp = quantise(doc, doc.pair())  # the generated firmware's pair
         self.target = HostTarget(GEN)
         self.link = self.target.start()
 

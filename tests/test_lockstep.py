@@ -29,7 +29,7 @@ from twsbr.hil.metrics import OUTCOMES
 from twsbr.hil.session import firmware_controller, firmware_run
 from twsbr.hil.sweep import Chunk, Sample, draw, run_chunk, sweep
 from twsbr.hil.sweep_report import samples_csv, summarise
-from twsbr.plant.scenario import load_scenario, parse_scenario
+from twsbr.plant.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "firmware/generated"
@@ -98,7 +98,7 @@ def test_sil_commands_what_the_host_build_commands(doc, fp, path):
 
 def _chunk(doc, sc, n, target="sil", gen=str(GEN)):
     names, factors = draw(RANGES, n, 5)
-    return Chunk(doc, "lmi_smc", "steering", sc, target, gen, names, tuple(range(n)), tuple(map(tuple, factors)))
+    return Chunk(doc, *doc.pair().names, sc, target, gen, names, tuple(range(n)), tuple(map(tuple, factors)), 1)
 
 
 def test_a_batch_run_is_the_run_alone(doc, fp):
@@ -110,7 +110,7 @@ def test_a_batch_run_is_the_run_alone(doc, fp):
     from twsbr.hil.sweep import _plant
 
     names, factors = draw({"M": (0.2, 9.0), "H": (0.3, 3.0)}, 6, 3)
-    plants = [_plant(doc, names, row) for row in factors]
+    plants = [_plant(doc, names, row)[0] for row in factors]
     lib = SilLibrary(GEN)
     batch = run_batch(plants, sc, SilController(lib, doc, fp, len(plants), with_reference=False), doc.T, 1)
     for plant, b in zip(plants, batch):
@@ -141,7 +141,7 @@ def test_a_sweep_depends_on_its_seed_only(doc):
 
 
 def _table(doc, sc, n, batch, workers=None, target="sil", dask=None):
-    samples, names, _, _ = sweep(doc, "lmi_smc", "steering", RANGES, n, 5, sc, target, workers, batch, dask, progress=False)
+    samples, names, _, _ = sweep(doc, *doc.pair().names, RANGES, n, 5, sc, target, workers, batch, dask, progress=False)
     return samples, names
 
 
@@ -208,9 +208,13 @@ def test_builds_are_cached_by_their_inputs(doc, fp, tmp_path):
     assert other != first and other.is_file()
 
 
-def test_a_scenario_that_is_not_ideal_state_is_refused_by_the_batched_sweep(doc):
-    from twsbr.errors import TwsbrError
-
-    sc = parse_scenario('[scenario]\nname = "s"\nduration = 1.0\nx0 = [0, 0.05, 0, 0, 0, 0]\nmode = "sensor"\n')
-    with pytest.raises(TwsbrError, match="sensor mode: the batched targets run the ideal state"):
-        sweep(doc, "lmi_smc", "steering", RANGES, 4, 1, sc, "sil", progress=False)
+def test_a_sensor_mode_sweep_in_process_is_the_host_build_s_run_for_run(doc):
+    """Sensor mode batched in process (the sensor model over columns, the firmware's calibration
+    and estimator per instance, the robot's effects, each draw's battery) against the host build
+    over a pty one run at a time: the same samples."""
+    sc = dataclasses.replace(load_scenario(ROOT / "scenarios/box_sensor.toml"), duration=3.0)
+    box = {"M": (0.7, 1.5), "H": (0.8, 1.45), "R": (0.9, 1.1), "supply": (0.8, 1.1)}
+    sil, _, _, _ = sweep(doc, *doc.pair().names, box, 6, 9, sc, "sil", progress=False)
+    host, _, _, _ = sweep(doc, *doc.pair().names, box, 6, 9, sc, "host", progress=False)
+    assert [s.outcome for s in sil] == [s.outcome for s in host] and all(s.outcome != "void" for s in sil)
+    assert [s.metrics for s in sil] == [s.metrics for s in host]

@@ -227,7 +227,10 @@ def test_sweep_command_through_the_firmware(tmp_path, capsys):
     s = json.loads((tmp_path / "sweep.json").read_text())
     assert s["runs"] == 4 and 0 <= s["balanced_share"] <= 1 and s["runs_per_second"] > 0
     assert (tmp_path / "cwpei_hist.png").is_file() and len((tmp_path / "samples.csv").read_text().splitlines()) == 5
-    assert main(["sweep", "-n", "2", "--gains", str(gains), "--ranges", str(ROOT / "robots/paper.toml"), "-o", str(tmp_path)]) == 2
+    # a robot file's [uncertainty] is a box; a file with neither it nor [ranges] is an input error
+    assert main(["sweep", "-n", "2", "--duration", "1", "--gains", str(gains), "--ranges", str(ROOT / "robots/heavy.toml"),
+                 "-o", str(tmp_path)]) == 0
+    assert main(["sweep", "-n", "2", "--gains", str(gains), "--ranges", str(ROOT / "scenarios/exp1.toml"), "-o", str(tmp_path)]) == 2
     # a share of balanced runs below --min-balanced is a failed check
     assert main(["sweep", "-n", "4", "--duration", "1", "--gains", str(gains), "--ranges", str(tmp_path / "wide.toml"),
                  "--min-balanced", "1.0", "-o", str(tmp_path)]) == 2  # no such file: an input error

@@ -28,9 +28,22 @@ PWM_CYCLES = 160_000 / 2048  # Timer0 cycles (clk/8, 256 counts) in a 10 ms peri
 FULL = 255 / 256  # inverting fast PWM: OCR = 255 - counts, counts at most 255
 
 
+def _duty_frac() -> int:
+    """TWSBR_DUTY_FRAC of the generated firmware the HAL is built with."""
+    import re
+
+    return int(re.search(r"#define TWSBR_DUTY_FRAC (\d+)u", (GEN / "twsbr_params.h").read_text()).group(1))
+
+
+DUTY_ONE = 2 ** _duty_frac()  # one PWM step in the duty's Q-format
+def q4(v: int) -> int:
+    """A duty written in Q4 steps (16 = one PWM step) in the firmware's Q-format."""
+    return round(v * DUTY_ONE / 16)
+
+
 def duty_fraction(d: int) -> float:
-    """The PWM fraction a Q4 duty of pwm_top 255 asks for: d / (16 * 255), at most 255/256."""
-    return min(abs(d) / (16 * 255), FULL)
+    """The PWM fraction a Q(TWSBR_DUTY_FRAC) duty of pwm_top 255 asks for: d / (2^frac 255), at most 255/256."""
+    return min(abs(d) / (DUTY_ONE * 255), FULL)
 
 
 def hal_program(gen: Path, out: Path) -> Path:
@@ -162,15 +175,15 @@ def test_pwm_duty_is_measured_back_from_the_pins(board):
 
     Inverting fast PWM keeps OC0x low for OCR + 1 of 256 counts and high for the rest, and the
     HAL writes OCR = 255 - counts: counts 0 never rises (off is exact) and at most 255 of 256
-    are high.  A duty d (Q4 steps of pwm_top 255) asks for d/16/255 of the period, i.e.
-    counts = d/16 * 256/255.  The sigma-delta sum of the dithered counts over any run of PWM
+    are high.  A duty d (Q(TWSBR_DUTY_FRAC) steps of pwm_top 255; written below in Q4, 16 a step)
+    asks for d/2^frac/255 of the period, i.e. counts = d/2^frac * 256/255.  The sigma-delta sum of the dithered counts over any run of PWM
     cycles is within one count of the mean, so over 78.125 cycles the average is within 1/78
     count of it, plus 1/78 count for a cycle the window cuts; the window's 0.125-cycle
     remainder adds up to 0.125/78.125 of a full period at either level: 0.41 max(D, 1 - D)
     counts.  Eight windows are 625 cycles exactly: that term cancels and the mean is within
     2/625 count, plus the rounding of the duty-to-counts scale (2/256 count).
     """
-    for d in (0, 16, 8, -8, 1000, -2000, 2047, 4064, 4069, 4080, -4080):
+    for d in map(q4, (0, 16, 8, -8, 1000, -2000, 2047, 4064, 4069, 4080, -4080)):
         request(board, b"M" + struct.pack("<hh", d, -d))
         board.run_period()  # the window of the change
         periods = [board.run_period() for _ in range(8)]
@@ -194,9 +207,9 @@ def test_a_reversal_never_drives_the_old_magnitude_the_new_way(board):
     while the direction says backward for at most one count per PWM cycle (the new duty), never
     for the old cycle's 255 counts (a direction set before the compare value takes effect)."""
     for _ in range(3):
-        request(board, b"M" + struct.pack("<hh", 4000, 4000))
+        request(board, b"M" + struct.pack("<hh", q4(4000), q4(4000)))
         board.run_period()
-        board.feed(b"M" + struct.pack("<hh", -16, -16))
+        board.feed(b"M" + struct.pack("<hh", -DUTY_ONE, -DUTY_ONE))
         p = board.run_period()  # the period of the change
         assert p.uart == b"M"
         for w in ("left", "right"):
@@ -213,7 +226,7 @@ def test_the_hal_drives_each_driver_kind(driver, sim_tools, tmp_path):
     pins = BoardPins.from_board(gains.board)
     with VirtualBoard(hal_program(gen, tmp_path / "hal.elf"), sim_tools[0], pins) as b:
         b.run_period()
-        for cmd in ((1600, -800), (-1600, 800), (0, 4080)):
+        for cmd in ((q4(1600), q4(-800)), (q4(-1600), q4(800)), (0, q4(4080))):
             request(b, b"M" + struct.pack("<hh", *cmd))
             b.run_period()
             p = b.run_period()

@@ -148,11 +148,10 @@ static void send3(twsbr_rt_t *rt, uint8_t id, int16_t a, int16_t b, int16_t c)
 static int16_t past_dead_band(int16_t d)
 {
     int32_t v = d;
-    if (d > 0) {
-        v += TWSBR_DEAD_BAND_Q;
-    } else if (d < 0) {
-        v -= TWSBR_DEAD_BAND_Q;
+    if (TWSBR_DEAD_BAND_Q == 0 || d == 0) { /* a constant: without a dead band the stage folds away */
+        return d;
     }
+    v += (d > 0) ? TWSBR_DEAD_BAND_Q : -TWSBR_DEAD_BAND_Q;
     if (v > TWSBR_DUTY_LIMIT_Q) {
         v = TWSBR_DUTY_LIMIT_Q;
     } else if (v < -(int32_t)TWSBR_DUTY_LIMIT_Q) {

@@ -25,7 +25,8 @@
  *    zero: no step runs on an estimate from before the calibration;
  *  - a step with |psi| > TWSBR_TIP_OVER_Q leaves it disarmed with the motors off; a tick
  *    on which the IMU does not answer disarms and sets the sensor fault;
- *  - armed in standalone, the motors get the law's duties on the estimate it reports
+ *  - armed in standalone, the motors get the law's duties on the estimate it reports (scaled by the
+ *    gains, grown by the dead band past the driver)
  *    (estimate_a/b), scaled as docs/board.md says: balance part (l + r)/2 by gain_bal/128,
  *    steering part (r - l)/2 by gain_st/128; a gain above 128 is refused (arm refused) and
  *    the gains stay; a drive outside check mode is refused likewise;
@@ -107,6 +108,14 @@ static void fuzz_scaled(const twsbr_out_t *law, int16_t *l, int16_t *r)
     }
 }
 
+/* docs/effects.md: past the driver, a non-zero duty grows by the dead band, clamped to the limit */
+static int16_t fuzz_past_dead_band(int16_t d)
+{
+    int32_t v = d == 0 ? 0 : (d > 0 ? (int32_t)d + TWSBR_DEAD_BAND_Q : (int32_t)d - TWSBR_DEAD_BAND_Q);
+    v = v > TWSBR_DUTY_LIMIT_Q ? TWSBR_DUTY_LIMIT_Q : v < -TWSBR_DUTY_LIMIT_Q ? -TWSBR_DUTY_LIMIT_Q : v;
+    return (int16_t)v;
+}
+
 static void fuzz_check_reports(uint8_t latched_before, uint8_t newly_armed, uint8_t *reported)
 {
     uint8_t k;
@@ -183,7 +192,8 @@ static void fuzz_tick(const uint8_t *p, uint8_t latched_before)
             int16_t l, r;
             twsbr_ctrl_step_q(x, &fuzz_rt.r, &law);
             fuzz_scaled(&law, &l, &r);
-            FUZZ_CHECK(fuzz_motor[0] == l && fuzz_motor[1] == r, "armed, the motors get the law's duties, scaled by the gains");
+            FUZZ_CHECK(fuzz_motor[0] == fuzz_past_dead_band(l) && fuzz_motor[1] == fuzz_past_dead_band(r),
+                       "armed, the motors get the law's duties, scaled by the gains, past the dead band");
         } else if (!fuzz_rt.armed) {
             FUZZ_CHECK(fuzz_motor[0] == 0 && fuzz_motor[1] == 0, "the motors are off while disarmed");
         }
