@@ -83,8 +83,10 @@ def robot_figures(name: str) -> dict:
         out["sweep"] = {"runs": len(samples), **counts, "balanced_share": counts["balanced"] / len(samples),
                         "seconds": seconds, "runs_per_second": len(samples) / seconds}
         host, _, _, _ = sweep(gains, bal, st, None, 20, 1, box, "host", progress=False)
-        out["sweep"]["host_equal_20"] = all(a.metrics == b.metrics and a.outcome == b.outcome
-                                            for a, b in zip(samples[:20], host))
+        timing = ("step_cycles",)  # the host build's step in wall-clock ns
+        out["sweep"]["host_equal_20"] = all(
+            {k: v for k, v in a.metrics.items() if k not in timing} == {k: v for k, v in b.metrics.items() if k not in timing}
+            and a.outcome == b.outcome for a, b in zip(samples[:20], host))
         exp1 = load_scenario(SCEN / "exp1_sensor.toml")
         out["singles"] = {}
         for k in SINGLES:

@@ -128,6 +128,18 @@ def _clip(v: np.ndarray, lim: float) -> np.ndarray:
     return np.clip(v, -lim, lim)
 
 
+def _affine(M: np.ndarray, z: np.ndarray, G: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M z + G v`` summed term by term in one order, so that a batch's columns (``z`` and ``v``
+    2-D) get exactly the numbers a single run (1-D) gets; a matrix product's order is the BLAS's."""
+    col = (lambda a: a[:, None]) if z.ndim == 2 else (lambda a: a)
+    out = col(M[:, 0]) * z[0]
+    for j in range(1, M.shape[1]):
+        out = out + col(M[:, j]) * z[j]
+    for k in range(G.shape[1]):
+        out = out + col(G[:, k]) * v[k]
+    return out
+
+
 class KalmanEstimator:
     """The designed filters (:class:`~twsbr.contract.Filter`) on raw readings, in double precision.
 
@@ -188,8 +200,8 @@ class KalmanEstimator:
         if where is not None:
             keep = (self.z.copy(), self.zs.copy(), self.prev, self.sum, self.dif)
         v, vs = self.inputs(raw, u1, u2)
-        self.z = self.M @ self.z + self.G @ v
-        self.zs = self.Ms @ self.zs + self.Gs @ vs
+        self.z = _affine(self.M, self.z, self.G, v)
+        self.zs = _affine(self.Ms, self.zs, self.Gs, vs)
         if where is not None:
             self.z = np.where(where, self.z, keep[0])
             self.zs = np.where(where, self.zs, keep[1])

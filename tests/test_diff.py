@@ -141,7 +141,9 @@ def test_a_sensors_only_change_moves_only_the_estimator(base, encoder_2048):
     (row,) = d.blocks["sensors"]
     assert (row.key, row.old, row.new) == ("encoder_cpr", 1320, 2048)
     assert row.relative == pytest.approx((2048 - 1320) / 1320)
-    assert all(r.key.startswith(("noise.theta_enc", "noise.phi_enc", "balance.", "steering.")) for r in d.blocks["estimator"])
+    # (the filter's tuning over the box is chosen afresh for the new noise)
+    assert all(r.key.startswith(("noise.theta_enc", "noise.phi_enc", "balance.", "steering.", "tuning."))
+               for r in d.blocks["estimator"])
     emitted = _rows(d.emitted)
     assert (emitted["TWSBR_EST_STEP_LIM"].old, emitted["TWSBR_EST_STEP_LIM"].new) == (
         base_step_lim := math.ceil(60.0 * 0.01 * 1320 / math.pi) + 1, math.ceil(60.0 * 0.01 * 2048 / math.pi) + 1)

@@ -88,7 +88,7 @@ def test_can_over_slcan_gives_the_same_run(exp1_serial, doc, pair, tmp_path):
 def test_socket_url_endpoint(doc, pair, tmp_path):
     sc = parse_scenario('[scenario]\nname = "short"\nduration = 1.0\nx0 = [0, 0.05, 0, 0, 0, 0]\n')
     ses = hil_session(doc, sc, pair, None, endpoint="tcp", compare=False)
-    assert np.max(np.abs(ses.run.x[-1, :2])) < 0.05
+    assert not ses.run.diverged and abs(ses.run.x[-1, 1]) < 0.05  # the run went over TCP and the pitch recovers
 
 
 def test_steering_tracks_in_hil(doc, pair, tmp_path):

@@ -217,4 +217,9 @@ def test_a_sensor_mode_sweep_in_process_is_the_host_build_s_run_for_run(doc):
     sil, _, _, _ = sweep(doc, *doc.pair().names, box, 6, 9, sc, "sil", progress=False)
     host, _, _, _ = sweep(doc, *doc.pair().names, box, 6, 9, sc, "host", progress=False)
     assert [s.outcome for s in sil] == [s.outcome for s in host] and all(s.outcome != "void" for s in sil)
-    assert [s.metrics for s in sil] == [s.metrics for s in host]
+    timing = ("step_cycles",)  # the host build reports its step's wall-clock ns, the in-process one none
+
+    def scores(samples):
+        return [{k: v for k, v in s.metrics.items() if k not in timing} for s in samples]
+
+    assert scores(sil) == scores(host)

@@ -53,7 +53,7 @@ def test_factors_scale_the_parameters_then_the_effective_centre_of_mass_and_iner
 
 
 @pytest.mark.parametrize("table, message", [
-    ("[uncertainty]\nQ = [0.9, 1.1]\n", "'Q'"),
+    ("[uncertainty]\nQ = [0.9, 1.1]\n", "Q: not an uncertain quantity"),
     ("[uncertainty]\nM = [1.1, 1.5]\n", "low <= 1 <= high"),
     ("[uncertainty]\nM = [0.9]\n", "[low, high]"),
     ("[uncertainty]\nM = [0.001, 1.5]\n", "[low, high]"),
@@ -143,9 +143,10 @@ def test_the_verdict_refuses_a_law_whose_worst_corner_is_unstable_and_names_it(p
 
 def test_render_refuses_a_pair_that_is_not_robust_unless_forced(paper_gains, tmp_path, capsys):
     path, _ = write_gains(paper_gains, tmp_path / "gains.json")
-    assert main(["render", "--gains", str(path), "--controller", "lmi_smc", "-o", str(tmp_path / "gen")]) == 2
+    assert main(["render", "--gains", str(path), "--controller", "lmi_smc", "-o", str(tmp_path / "gen")]) == 1  # a verdict
     err = capsys.readouterr().err
     assert "not robust over [uncertainty]" in err and "--force" in err
+    assert show_point(paper_gains.controller("lmi_smc").robust.worst).split(",")[0] in err  # the corner that fails
     assert not (tmp_path / "gen").exists()
     assert main(["render", "--gains", str(path), "--controller", "lmi_smc", "--force", "-o", str(tmp_path / "gen")]) == 0
 
