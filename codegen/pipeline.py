@@ -159,7 +159,8 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
                                     FrozenMap({}), box.n, 0, 0, None)
     robust.update(_judged(robot, estimator, box, {n: designs[n].law for n in keep if n in works and
                                                    designs[n].subsystem == "balance"}))
-    balance = _select(robot.firmware.balance, "balance", keep, works, robust, designs)
+    balance = _select(robot.firmware.balance, "balance", keep, works, robust, designs,
+                      estimator.tuning.law if estimator.tuning else None)
     steering_laws = {n: designs[n].law for n in keep if n in works and designs[n].subsystem == "steering"}
     if balance in designs:
         robust.update(_judged(robot, estimator, box, steering_laws, designs[balance].law))
@@ -193,9 +194,11 @@ def _judged(robot: Robot, estimator, box, laws: dict, balance_law=None) -> dict[
         return {n: RobustCheck(False, why, None, None, FrozenMap({}), box.n, 0, 0, None) for n in laws}
 
 
-def _select(wanted: str, subsystem: str, keep, works, robust, designs) -> str | None:
-    """The file's choice, or for 'auto' the most robust of those that work (the largest margin over
-    the box; ties: the first in table order); None when nothing of the subsystem was designed."""
+def _select(wanted: str, subsystem: str, keep, works, robust, designs, tuned_for: str | None = None) -> str | None:
+    """The file's choice, or for 'auto' the most robust of those that work: the largest margin over
+    the box, margins within :data:`TIE` of the largest counting as equal, and among equals the law
+    the estimator was tuned for, then the first in table order; None when nothing of the
+    subsystem was designed."""
     if wanted != AUTO:
         return wanted
     ours = [n for n in keep if designs[n].subsystem == subsystem]
@@ -203,7 +206,12 @@ def _select(wanted: str, subsystem: str, keep, works, robust, designs) -> str | 
     pool = good or [n for n in ours if n in works] or ours
     if not pool:
         return None
-    return max(pool, key=lambda n: (robust[n].robust, robust[n].margin, -ours.index(n)))
+    best = max(robust[n].margin for n in pool)
+    equal = [n for n in pool if robust[n].margin >= best - TIE * abs(best)]
+    return tuned_for if tuned_for in equal else max(equal, key=lambda n: (robust[n].margin, -ours.index(n)))
+
+
+TIE = 0.1  # margins (1 - the worst radius over the box) within 10 % of the best are equally robust
 
 
 def _estimator(robot: Robot, box, designs: dict, checks: dict, keep, tuned: dict) -> Estimator:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from twsbr.contract import Gains, Law, Pair, dead_band_compensation
+from twsbr.contract import Gains, Law, Pair
 from twsbr.errors import QuantisationError
 from twsbr.qformat import BALANCE_STATE, INT16_MAX, QSignal, frac_for, signals_for
 
@@ -325,5 +325,5 @@ def quantise(gains: Gains, pair: Pair) -> FixedPoint:
         mix_bound=_mix_bound(signals, qlaws, duty_frac),
         tanh_lut=_tanh_lut() if uses_tanh else (),
         estimator=estimator,
-        dead_band_q=int(math.floor(dead_band_compensation(act, gains.uncertainty) * act.pwm_top * 2**duty_frac + 0.5)),
+        dead_band_q=int(math.floor(act.dead_band * act.pwm_top * 2**duty_frac + 0.5)),
     )

@@ -291,7 +291,6 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
         "duty_limit_q": str(fp.duty_limit * 2**fp.duty_frac),
         "dead_band_q": str(fp.dead_band_q),
         "dead_band": _f(gains.actuator.dead_band),
-        "supply_low": _f(gains.uncertainty.ranges.get("supply", (1.0, 1.0))[0]),
         "duty_scale_cfloat": _cfloat(2.0**fp.duty_frac),
         "duty_per_volt": _f(fp.duty_per_volt),
         "half_duty_per_volt": _f(fp.duty_per_volt / 2),

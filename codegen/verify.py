@@ -138,12 +138,16 @@ def robot_effects(robot: Robot, sensor_mode: bool) -> Effects:
     return effects_of(robot.plant, robot.actuator, robot.sensors, sensor_mode=sensor_mode)
 
 
+def model_actuator(robot: Robot) -> Actuator:
+    """The robot's actuator as the checks at T take it: no dead band (nor its compensation), no sag."""
+    return replace(robot.actuator, dead_band=0.0, battery_resistance=0.0)
+
+
 def model_effects(robot: Robot, sensor_mode: bool) -> Effects:
     """What the checks at T run: the design's model with the sensors a robot has (in sensor mode
     the IMU's delay, tilt and bias walk), without the drivetrain's dead band, friction and battery
     (nor the firmware's compensation of them): those are judged over the box."""
-    return effects_of(robot.plant, replace(robot.actuator, dead_band=0.0, battery_resistance=0.0), robot.sensors,
-                      sensor_mode=sensor_mode) if sensor_mode else None
+    return effects_of(robot.plant, model_actuator(robot), robot.sensors, sensor_mode=sensor_mode) if sensor_mode else None
 
 
 def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Run:
@@ -151,7 +155,7 @@ def balance_run(robot: Robot, law: Law, duration: float | None = None) -> Run:
     v = robot.verify
     sc = Scenario("verify-balance", "the balance check of synth", duration if duration is not None else v["duration"] + SETTLE_HOLD,
                   tuple(v["x0"]) + (0.0, 0.0), "zero", "ideal", v["substeps"])  # phi = dphi = 0
-    return run_loop(robot.plant, sc, LawController(law, None, robot.actuator), robot.T, v["substeps"],
+    return run_loop(robot.plant, sc, LawController(law, None, model_actuator(robot)), robot.T, v["substeps"],
                     effects=model_effects(robot, False))
 
 
@@ -159,7 +163,8 @@ def steering_run(robot: Robot, balance: Law, steering: Law) -> Run:
     """Tracking of ``[sin t, cos t]`` from rest on the nonlinear plant."""
     sc = Scenario("verify-steering", "the steering check of synth", STEER_DURATION, (0.0,) * 6, "sine", "ideal",
                   robot.verify["substeps"])
-    return run_loop(robot.plant, sc, LawController(balance, steering, robot.actuator), robot.T, robot.verify["substeps"],
+    return run_loop(robot.plant, sc, LawController(balance, steering, model_actuator(robot)), robot.T,
+                    robot.verify["substeps"],
                     effects=model_effects(robot, False))
 
 
@@ -371,7 +376,7 @@ def sensor_runs(robot: Robot, setup, balance, steering, subsystem: str, n: int) 
     """``n`` sensor-mode runs of the check on the file's robot, batched (the laws as columns)."""
     sc = sensor_scenario(robot, subsystem)
     plants = [robot.plant] * n
-    model = setup._replace(actuator=replace(setup.actuator, dead_band=0.0, battery_resistance=0.0))  # no compensation
+    model = setup._replace(actuator=model_actuator(robot))  # no dead band: no compensation
     ctl = EstimatorController(model, balance, steering)
     return run_batch(plants, sc, ctl, robot.T, robot.verify["substeps"], sensors=sensor_model(setup, plant=batch_plant(plants)),
                      effects=model_effects(robot, True))

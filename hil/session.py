@@ -19,7 +19,7 @@ import numpy as np
 
 from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
-from twsbr.contract import Gains, Pair, dead_band_compensation
+from twsbr.contract import Gains, Pair
 from twsbr.errors import TwsbrError
 from twsbr.plant.effects import Effects, effects_of
 from twsbr.plant.estimators import EstimatorController
@@ -172,8 +172,7 @@ def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
     if sc.mode == "sensor":
         ctrl = EstimatorController(gains, pair.balance.law, steering, pair.names)
     else:
-        ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names,
-                             dead_band_compensation(gains.actuator, gains.uncertainty))
+        ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names)
     e = run_effects(gains, sc)
     return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc, e), sensor_model(gains, sc, effects=e),
                     effects=e)

@@ -31,7 +31,7 @@ import numpy as np
 
 from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
-from twsbr.contract import Gains, apply_factors, check_ranges, dead_band_compensation
+from twsbr.contract import Gains, apply_factors, check_ranges
 from twsbr.errors import TwsbrError
 from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.loop import LawController, batch_plant, run_batch
@@ -150,8 +150,7 @@ def run_chunk(chunk: Chunk) -> list[Sample]:
             if chunk.target == "python" and sc.mode == "sensor":
                 ctrl = EstimatorController(gains, pair.balance.law, steering, pair.names)
             elif chunk.target == "python":
-                ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names,
-                                     dead_band_compensation(gains.actuator, gains.uncertainty))
+                ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names)
             else:
                 from .sil import SilController, SilLibrary
 

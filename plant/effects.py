@@ -5,7 +5,7 @@ has viscous friction only, the sensors read the state at the sampling instant an
 period runs.  A robot on the floor has, each a field with a default taken from the robot
 file (or gains.json) and a scenario's ``[effects]`` / ``[timing]`` tables to change it:
 
-* drivetrain (every mode): the driver's dead band (``[actuator] dead_band``), the battery's
+* drivetrain (every mode): the driver's dead band (``[actuator] dead_band``, a share of the duty), the battery's
   charge (``supply``, a factor on ``supply_voltage``) and internal resistance
   (``[actuator] battery_resistance``: the supply sags with the motors' current), Coulomb and
   static friction between body and motor (``[plant] fc``, ``fs``);
@@ -40,7 +40,7 @@ class Effects:
 
     supply: Any = 1.0  # the battery's voltage / supply_voltage
     supply_voltage: float = 1.0  # the robot's, V: a command of this many volts is 100 % duty
-    dead_band: float = 0.0  # share of supply_voltage the driver swallows
+    dead_band: float = 0.0  # the share of the duty the driver swallows
     battery_resistance: float = 0.0  # ohm
     fc: Any = 0.0  # Coulomb friction torque per wheel, N m
     fs: Any = 0.0  # static friction torque per wheel, N m (>= fc)
@@ -146,14 +146,16 @@ def make_torques(p, effects: Effects, xp=math):
     the wheels' speeds relative to the body, rad/s, ``f_u1`` the matched disturbance in volts
     of ``u1`` (half on each wheel, added to the motor's voltage after the driver).
 
-    The driver turns the duty ``d = v / supply_voltage`` into ``d V_s`` on the motor, less its dead
-    band ``dead_band supply_voltage``; the battery gives ``V_s = supply supply_voltage - R_b I``
-    with ``I = sum d_i I_i`` the current it delivers, ``I_i = (d_i V_s - Kb w_i) / Rm`` (solved for
-    ``V_s`` in closed form; the dead band is left out of the sag).  The motor's torque
-    ``n Kt I_i - fm w_i`` (Eq. 26's ``alpha v - beta w``) loses the Coulomb/static friction.
+    The driver turns the duty ``d = v / supply_voltage`` into ``(d - dz) V_s`` on the motor, its
+    dead band ``dz`` a share of the duty (``|d| <= dead_band``: nothing; docs/effects.md: the duty at
+    which a wheel starts to turn, what a builder measures); the battery gives
+    ``V_s = supply supply_voltage - R_b I`` with ``I = sum d_i I_i`` the current it delivers,
+    ``I_i = (d_i V_s - Kb w_i) / Rm`` (solved for ``V_s`` in closed form; the dead band is left out
+    of the sag).  The motor's torque ``n Kt I_i - fm w_i`` (Eq. 26's ``alpha v - beta w``) loses the
+    Coulomb/static friction.
     """
     V = effects.supply_voltage
-    db = effects.dead_band * V
+    db = effects.dead_band
     Rb, Rm, Kb = effects.battery_resistance, p.Rm, p.Kb
     a = p.n * p.Kt / Rm  # torque per volt, Eq. 26
     fm, fc, dfs = p.fm, effects.fc, effects.fs - effects.fc
@@ -172,9 +174,9 @@ def make_torques(p, effects: Effects, xp=math):
             vs = (v0 + Rb * (d_l * Kb * w_l + d_r * Kb * w_r) / Rm) / (1.0 + Rb * (d_l * d_l + d_r * d_r) / Rm)
         else:
             vs = v0
-        u_l, u_r = d_l * vs, d_r * vs
         if db:
-            u_l, u_r = u_l - clip(u_l, -db, db), u_r - clip(u_r, -db, db)
+            d_l, d_r = d_l - clip(d_l, -db, db), d_r - clip(d_r, -db, db)
+        u_l, u_r = d_l * vs, d_r * vs
         half = 0.5 * f_u1
         t_l = a * (u_l + half - Kb * w_l) - fm * w_l
         t_r = a * (u_r + half - Kb * w_r) - fm * w_r

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from twsbr.contract import Estimator, Gains, Law, Sensors, dead_band_compensation
+from twsbr.contract import Estimator, Gains, Law, Sensors
 
 from .laws import balance_u1, dead_band_inverse, sliding_variable, steering_u2
 from .loop import Command, Observation
@@ -289,7 +289,6 @@ class EstimatorController:
                  estimator=None):
         self.law_b, self.law_s = balance, steering
         self.actuator = gains.actuator
-        self.compensation = dead_band_compensation(gains.actuator, gains.uncertainty)
         self.limit = gains.actuator.limit
         self.per_volt = gains.actuator.pwm_top / gains.actuator.supply_voltage
         self.balance, self.steering = names
@@ -337,8 +336,8 @@ class EstimatorController:
         if batch:  # a run that never calibrated drives nothing
             v_l, v_r, cmd_l, cmd_r = (np.where(started, a, 0.0) for a in (v_l, v_r, cmd_l, cmd_r))
         self.u = (v_l + v_r, v_r - v_l)  # the estimator is told what the law asked for: the motor gets it past the dead band
-        if self.compensation:
-            v_l, v_r = (dead_band_inverse(v, self.actuator, self.compensation) for v in (v_l, v_r))
+        if self.actuator.dead_band:
+            v_l, v_r = dead_band_inverse(v_l, self.actuator), dead_band_inverse(v_r, self.actuator)
         return Command(v_l, v_r, cmd_l, cmd_r, v_l * self.per_volt, v_r * self.per_volt, s)
 
     def finish(self) -> None:

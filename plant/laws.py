@@ -110,12 +110,12 @@ def wheel_voltages(u1, u2, limit: float):
     return np.clip(0.5 * (u1 - u2), -limit, limit), np.clip(0.5 * (u1 + u2), -limit, limit)
 
 
-def dead_band_inverse(v, actuator: Actuator, share: float):
-    """The firmware's PWM stage: a non-zero wheel voltage grows by the driver's dead band
-    (``share supply_voltage``, :func:`twsbr.contract.dead_band_compensation`, so that the motor
-    gets what the law asked for once the driver has taken it), clamped to the voltage limit;
-    zero stays zero.  Scalars or arrays."""
-    db = share * actuator.supply_voltage
+def dead_band_inverse(v, actuator: Actuator):
+    """The firmware's PWM stage: a non-zero wheel voltage grows by the dead band (``dead_band`` of
+    the duty, ``dead_band supply_voltage`` volts, so that the motor gets what the law asked for once
+    the driver and the gearbox have taken theirs), clamped to the voltage limit; zero stays zero.
+    Scalars or arrays."""
+    db = actuator.dead_band * actuator.supply_voltage
     if not db:
         return v
     out = np.clip(v + np.sign(v) * db, -actuator.limit, actuator.limit)

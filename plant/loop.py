@@ -170,10 +170,9 @@ class LawController:
 
     target, transport, realtime, hold = "python", "none", False, 0
 
-    def __init__(self, balance: Law, steering: Law | None, actuator: Actuator, names: tuple[str, str | None] = ("", None),
-                 compensation: float = 0.0):
+    def __init__(self, balance: Law, steering: Law | None, actuator: Actuator, names: tuple[str, str | None] = ("", None)):
         self.law_b, self.law_s = balance, steering
-        self.actuator, self.compensation = actuator, compensation  # the firmware's dead-band inverse, share of the supply
+        self.actuator = actuator  # its dead_band: the firmware's dead-band inverse
         self.limit = actuator.limit
         self.per_volt = actuator.pwm_top / actuator.supply_voltage
         self.balance, self.steering = names
@@ -192,8 +191,8 @@ class LawController:
         else:
             v_l = max(-limit, min(limit, cmd_l))
             v_r = max(-limit, min(limit, cmd_r))
-        if self.compensation:
-            v_l, v_r = (dead_band_inverse(v, self.actuator, self.compensation) for v in (v_l, v_r))
+        if self.actuator.dead_band:
+            v_l, v_r = dead_band_inverse(v_l, self.actuator), dead_band_inverse(v_r, self.actuator)
         return Command(v_l, v_r, cmd_l, cmd_r, v_l * self.per_volt, v_r * self.per_volt, s)
 
     def finish(self) -> None:

@@ -34,12 +34,13 @@ def _wrap16(v: int) -> int:
     return ((v + 32768) & 0xFFFF) - 32768
 
 
+# a batch's diverged runs are NaN from then on: their readings (0) no longer matter
 def _i16_batch(v) -> np.ndarray:
-    return np.clip(np.rint(v), -32768, 32767).astype(np.int64)  # rint rounds half to even, as round() does
+    return np.clip(np.rint(np.nan_to_num(v)), -32768, 32767).astype(np.int64)  # rint rounds half to even, as round()
 
 
 def _wrap16_batch(v) -> np.ndarray:
-    return ((v.astype(np.int64) + 32768) & 0xFFFF) - 32768
+    return ((np.nan_to_num(v, posinf=0.0, neginf=0.0).astype(np.int64) + 32768) & 0xFFFF) - 32768
 
 
 class SensorModel:

@@ -36,20 +36,22 @@ def test_the_motors_torques_are_eq_26_s_without_effects_and_lose_the_dead_band(p
     a, b = p.alpha, p.beta
     for v, w in ((3.0, 2.0), (-5.0, 0.5), (0.0, -1.0)):
         assert tau(v, v, w, w)[0] == pytest.approx(a * v - b * w)
-    dz = make_torques(p, Effects(supply_voltage=24.0, dead_band=0.05), math)
-    assert dz(1.0, 1.0, 0.0, 0.0) == (0.0, 0.0)  # 1 V is inside the 1.2 V dead band
-    assert dz(3.0, -3.0, 0.0, 0.0)[0] == pytest.approx(a * (3.0 - 1.2))
+    dz = make_torques(p, Effects(supply=0.5, supply_voltage=24.0, dead_band=0.05), math)
+    assert dz(1.0, 1.0, 0.0, 0.0) == (0.0, 0.0)  # a duty of 1/24 is inside the 5 % dead band
+    assert dz(3.0, -3.0, 0.0, 0.0)[0] == pytest.approx(a * (3.0 / 24 - 0.05) * 12.0)  # of the half-charged battery
 
 
 def test_the_dead_band_inverse_gives_the_motor_what_the_law_asked_for(paper_robot):
-    """Compensated for the battery it meets, the driver's dead zone undoes the inverse exactly."""
+    """The dead band is a share of the duty: the inverse undoes it exactly, whatever the battery."""
     p = paper_robot.plant
     act = Actuator(24.0, 24.0, 255, 0.05)
-    plain = make_torques(p, Effects(supply_voltage=24.0), math)
-    dz = make_torques(p, Effects(supply_voltage=24.0, dead_band=0.05), math)
-    for v in (-20.0, -3.0, -0.01, 0.01, 2.5, 10.0):
-        assert dz(dead_band_inverse(v, act, 0.05), 0.0, 0.3, 0.0)[0] == pytest.approx(plain(v, 0.0, 0.3, 0.0)[0], abs=1e-12)
-    assert dead_band_inverse(0.0, act, 0.05) == 0.0 and dead_band_inverse(23.9, act, 0.05) == 24.0  # zero stays, clamped
+    for supply, rb in ((1.0, 0.0), (0.8, 0.0), (1.1, 0.4)):
+        plain = make_torques(p, Effects(supply=supply, supply_voltage=24.0, battery_resistance=rb), math)
+        dz = make_torques(p, Effects(supply=supply, supply_voltage=24.0, battery_resistance=rb, dead_band=0.05), math)
+        for v in (-20.0, -3.0, -0.01, 0.01, 2.5, 10.0):
+            want = plain(v, -v / 2, 0.3, 0.1)
+            assert dz(dead_band_inverse(v, act), dead_band_inverse(-v / 2, act), 0.3, 0.1) == pytest.approx(want, abs=1e-12)
+    assert dead_band_inverse(0.0, act) == 0.0 and dead_band_inverse(23.9, act) == 24.0  # zero stays, clamped
 
 
 def test_the_battery_sags_by_its_resistance_times_the_current_it_delivers(paper_robot):
@@ -192,14 +194,10 @@ def test_a_batch_in_sensor_mode_is_each_run_alone(paper_gains):
 
 
 def test_the_law_controller_compensates_what_the_gains_say(hoverboard_gains):
-    from twsbr.contract import dead_band_compensation
-
-    g = hoverboard_gains
-    share = dead_band_compensation(g.actuator, g.uncertainty)
-    assert share == pytest.approx(g.actuator.dead_band / g.uncertainty.ranges["supply"][0])
-    pair = g.pair()
-    c = LawController(pair.balance.law, None, g.actuator, compensation=share)
     from twsbr.plant.loop import Observation
 
+    g = hoverboard_gains
+    pair = g.pair()
+    c = LawController(pair.balance.law, None, g.actuator)
     cmd = c.step(Observation(0, 0.0, (0.0, 0.02, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None))
-    assert abs(cmd.v_l) == pytest.approx(abs(cmd.cmd_l) + share * g.actuator.supply_voltage)
+    assert abs(cmd.v_l) == pytest.approx(abs(cmd.cmd_l) + g.actuator.dead_band * g.actuator.supply_voltage)

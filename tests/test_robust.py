@@ -155,8 +155,11 @@ def test_auto_renders_the_most_robust_pair_that_works(paper_gains):
     g = paper_gains
     works = [n for n, c in g.controllers.items() if c.subsystem == "balance" and c.stable_at_T and c.sensor.works
              and c.robust.robust]
+    from twsbr.codegen.pipeline import TIE
+
     assert g.firmware.balance in works
-    assert g.controller(g.firmware.balance).robust.margin == max(g.controller(n).robust.margin for n in works)
+    best = max(g.controller(n).robust.margin for n in works)
+    assert g.controller(g.firmware.balance).robust.margin >= best * (1 - TIE)  # within the tie of the most robust
     assert g.estimator.tuning.tuned and g.estimator.tuning.law == "lmi_smc_r"
 
 

@@ -214,8 +214,9 @@ ACTUATOR: dict[str, Field] = {
     "limit": Field("largest wheel voltage the controller may command, V", 24.0, "positive", hi=1000.0),
     # the firmware outputs duty in at least Q3 of a PWM step in an int16
     "pwm_top": Field("PWM counter TOP: duty resolution in steps", 255, "integer", lo=1, hi=4095),
-    "dead_band": Field("motor driver dead band: the share of supply_voltage below which the motor gets nothing; "
-                       "the firmware adds it to every non-zero duty (0: none known)", 0.0, "nonnegative", hi=0.5),
+    "dead_band": Field("motor dead band: the share of the duty below which a wheel does not turn (the driver's and "
+                       "the gearbox's); the firmware adds it to every non-zero duty (0: none known)", 0.0, "nonnegative",
+                       hi=0.5),
     "battery_resistance": Field("internal resistance of the battery and its wiring, ohm: the supply sags by it "
                                 "times the motors' current", 0.0, "nonnegative", hi=100.0),
 }
@@ -658,13 +659,6 @@ class Uncertainty:
 
     def document(self) -> dict:
         return {k: list(v) for k, v in sorted(self.ranges.items())}
-
-
-def dead_band_compensation(actuator: "Actuator", uncertainty: Uncertainty) -> float:
-    """The share of ``supply_voltage`` the firmware adds to a non-zero duty: the driver's dead band
-    at the weakest battery of the box (docs/effects.md: a battery below the compensation's leaves a
-    dead zone, which rocks the robot; one above it over-compensates, which only chatters)."""
-    return actuator.dead_band / min(1.0, uncertainty.ranges.get("supply", (1.0, 1.0))[0])
 
 
 def apply_factors(plant: "Plant", factors: Mapping[str, float], where: str = "factors",

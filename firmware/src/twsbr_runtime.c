@@ -116,17 +116,17 @@ static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma
  * (r - l)/2 of the duties, each scaled by its gain in 1/128 (at most 128: a gain command only
  * softens a law), mixed again with one rounding (floor) each:
  *   l' = (g_bal (l + r) - g_st (r - l)) >> 8,   r' = (g_bal (l + r) + g_st (r - l)) >> 8.
- * |duty| <= TWSBR_DUTY_LIMIT_Q < 2^14, so the sum and the difference fit int16, and the
- * numerators are at most 128 (|l + r| + |r - l|) = 256 max(|l|, |r|): no clamp.  At 128 and
- * 128 the numerators are 256 l and 256 r: the duties pass unchanged. */
+ * |duty| <= TWSBR_DUTY_LIMIT_Q <= 32767, so the sum and the difference need int32 (Q7 duties
+ * pass 2^14), and the numerators are at most 128 (|l + r| + |r - l|) = 256 max(|l|, |r|): no
+ * clamp.  At 128 and 128 the numerators are 256 l and 256 r: the duties pass unchanged. */
 typedef char twsbr_gain_one_is_128[(TWSBR_GAIN_ONE == 128u) ? 1 : -1]; /* the shift by 8 below is 2 x 128 */
 
 static void apply_gains(const twsbr_rt_t *rt, twsbr_out_t *out)
 {
-    const int16_t diff = (int16_t)(out->duty_r - out->duty_l);
-    const int32_t bal = twsbr_mul_q((int16_t)(out->duty_l + out->duty_r), rt->gain_bal);
-    out->duty_l = (int16_t)(twsbr_mac_q(bal, diff, (int16_t)-rt->gain_st) >> 8);
-    out->duty_r = (int16_t)(twsbr_mac_q(bal, diff, rt->gain_st) >> 8);
+    const int32_t bal = ((int32_t)out->duty_l + out->duty_r) * rt->gain_bal;
+    const int32_t st = ((int32_t)out->duty_r - out->duty_l) * rt->gain_st;
+    out->duty_l = (int16_t)((bal - st) >> 8);
+    out->duty_r = (int16_t)((bal + st) >> 8);
 }
 
 /* three int16 fields of a fw message, after its id */
