@@ -48,7 +48,6 @@ from twsbr.plant.estimators import still_limits, wrap_delta
 from twsbr.qformat import STATE, QSignal
 
 PSI_EXTRA = 8  # complementary filter: psi is integrated with 8 more fractional bits than its output
-STATE_GUARD = 16  # int32 state = int16 high half + 16 fractional bits
 INT32_MAX = 2**31 - 1
 SHIFT_MAX = 30  # twsbr_rshift_round_q31 takes 0 < n < 31
 NEUMANN_TOL = 1e-13  # sums over |M^k| stop once every entry is below this
@@ -123,7 +122,70 @@ def counters(gains: Gains, signals: dict[str, QSignal]) -> Counters:
 
 
 # --------------------------------------------------------------------------
-# Kalman filter
+# Kalman filter: the designed filter's structure, found numerically
+# --------------------------------------------------------------------------
+RELATION_TOL = 1e-9  # a column relation holds if it does to this, relative to the columns' largest entry
+FRAC_BYTES = 4  # a filter row accumulates in units of 2^-32 of its state's LSB (one rounding, at the end)
+OUTPUT_FRAC_BYTES = 4  # the tick-to-angle outputs likewise, in 2^-32 of the output's LSB
+FILTER_ERROR_LSB = 0.5  # the filter's share of the proven bound per output (constants, roundings, start), LSB
+CONVERSION_ERROR_LSB = 0.05  # theta's and phi's tick-to-angle constants, LSB
+BLOCK = 64  # powers of M are formed 64 at a time
+BLOCKS_MAX = 40_000  # 2.56 million periods: a filter slower than that is refused
+
+
+@dataclass(frozen=True)
+class Relation:
+    """An exact relation of the designed filter: ``G[:, input] = sigma (M - I)[:, state] + extra e_state``.
+
+    The input then enters every row through the state: row ``i``'s terms
+    ``(M - I)_ij z_j + G_ik v_k`` are ``(M - I)_ij (z_j + sigma v_k)`` (plus ``extra v_k`` in row
+    ``j``), and with the state counted in the input's LSB the operand ``z_j + sigma v_k`` is an
+    exact integer: no rounding can break the cancellation the design has (a gyro bias the
+    bias state removes, the encoder increment that ``theta - theta_enc`` removes).
+    """
+
+    state: int
+    input: int
+    sigma: int
+    extra: int
+    residual: float  # max |G[:, input] - (sigma (M - I)[:, state] + extra e_state)| / the columns' largest entry
+
+    def describe(self, states: tuple[str, ...], inputs: tuple[str, ...]) -> str:
+        s, v = states[self.state], inputs[self.input]
+        e = {-1: f" - e_{s}", 0: "", 1: f" + e_{s}"}[self.extra]
+        sign = "" if self.sigma > 0 else "-"
+        op = "+" if self.sigma > 0 else "-"
+        return (f"G[:, {v}] = {sign}(M - I)[:, {s}]{e} (to {self.residual:.1e}): {v} enters as {s} {op} {v}")
+
+
+def find_relations(M: np.ndarray, G: np.ndarray, tol: float = RELATION_TOL) -> tuple[Relation, ...]:
+    """The columns of ``G`` that are copies or differences of a column of ``M - I`` (plus at most
+    one unit vector), to ``tol`` relative to the larger column's largest entry; each input and each
+    state in at most one relation, the closest first."""
+    n, m = G.shape
+    D = M - np.eye(n)
+    found = []
+    for k in range(m):
+        for j in range(n):
+            scale = max(np.max(np.abs(G[:, k])), np.max(np.abs(D[:, j])))
+            if scale == 0:
+                continue
+            for sigma in (1, -1):
+                for extra in (-1, 0, 1):
+                    r = float(np.max(np.abs(G[:, k] - sigma * D[:, j] - extra * np.eye(n)[:, j])) / scale)
+                    if r <= tol:
+                        found.append((r, k, j, sigma, extra))
+    out, used_k, used_j = [], set(), set()
+    for r, k, j, sigma, extra in sorted(found):
+        if k not in used_k and j not in used_j:
+            out.append(Relation(j, k, sigma, extra, r))
+            used_k.add(k)
+            used_j.add(j)
+    return tuple(sorted(out, key=lambda rel: rel.state))
+
+
+# --------------------------------------------------------------------------
+# Kalman filter: integer rows
 # --------------------------------------------------------------------------
 @dataclass(frozen=True)
 class QInput:
@@ -134,191 +196,513 @@ class QInput:
 
 
 @dataclass(frozen=True)
+class QOperand:
+    """What a row multiplies: a state ``X_j`` (int32), ``X_j + sigma (v_k << p_j)`` (int32, exact), or
+    an input ``v_k`` (int16).  ``bound``: its largest magnitude."""
+
+    name: str
+    state: int | None
+    input: int | None
+    sigma: int
+    bound: int
+
+    @property
+    def width(self) -> int:
+        return 4 if self.state is not None else 2
+
+
+def digits(k: int) -> tuple[tuple[int, int], ...]:
+    """``|k|`` in base 256: its nonzero digits as ``(byte position, value)``."""
+    out, a, pos = [], abs(k), 0
+    while a:
+        if a & 0xFF:
+            out.append((pos, a & 0xFF))
+        a >>= 8
+        pos += 1
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class QTerm:
-    source: str  # "hi<j>" (state j: its high half, and its low half two accumulators finer) or an input's name
-    q: int
-    real: float  # the realised coefficient (SI): M_q - I entry or G_q entry
-    group: int  # the accumulator, Q(shift + 8 group)
+    operand: int  # index into the filter's operands
+    k: int  # Y += k * operand, exactly
+    full: int  # k before its low digits were given up (the constant at the row's full precision)
+    real: float  # the realised coefficient, SI (the M - I, M or G entry it stands for)
+
+    @property
+    def digits(self) -> tuple[tuple[int, int], ...]:
+        return digits(self.k)
 
 
 @dataclass(frozen=True)
 class QRow:
-    state: str
-    shift: int  # X_i += round(acc / 2^shift) (a negative shift multiplies)
-    terms: tuple[QTerm, ...]
-    acc_bound: int  # |acc| over every input and state in range
+    """One state's update: ``X_i = (direct ? 0 : X_i) + inc`` with
+    ``inc = floor((sum_t k_t O_t + 2^(8R - 1)) / 2^(8R))``, every product exact: one rounding."""
 
-    @property
-    def groups(self) -> tuple[int, ...]:
-        """The accumulators the row uses (a state term's low half is two finer)."""
-        used = {t.group for t in self.terms} | {t.group + 2 for t in self.terms if t.source.startswith("hi")}
-        return tuple(sorted(used))
+    state: int
+    direct: bool  # M's row (the state's own coefficient is nearer 0) instead of M - I's
+    frac_bytes: int  # R
+    terms: tuple[QTerm, ...]
+    inc_bound: int  # |inc| for any input and state in range
 
 
 @dataclass(frozen=True)
 class QOutput:
-    state: str  # the controller's signal it feeds
-    index: int  # filter state
-    shift: int  # Q(h + 16) -> the signal's Q
-    error_lsb: float  # proven |C - exact| of the output, LSB of the signal (before its clamp)
+    """A controller input from the filter: ``round(X_state / 2^shift)``, or (theta and phi, which add
+    the encoders' count) ``floor((k_c counter + k_z floor(X_state / 2^(8 skip)) + 2^(8R - 1)) / 2^(8R))``;
+    clamped to the envelope."""
+
+    signal: str
+    frac: int
+    state: int
+    shift: int  # the plain form (0: the product form)
+    counter: str | None  # "sum" | "dif"
+    k_counter: int
+    k_state: int
+    skip: int  # low bytes of X_state the product form leaves out
+    frac_bytes: int
+    error_lsb: float  # proven |C - designed filter| of the output, LSB of its Q-format, before the clamp
 
 
 @dataclass(frozen=True)
 class QFilter:
     tag: str  # "bal" | "st"
     states: tuple[str, ...]
-    hi_frac: tuple[int, ...]
     inputs: tuple[QInput, ...]
+    relations: tuple[Relation, ...]
+    units: tuple[float, ...]  # SI value of one unit of each state (1: SI; else the paired input's LSB)
+    frac: tuple[int, ...]  # X_i = z_i / unit_i * 2^frac_i, an int32
+    operands: tuple[QOperand, ...]
     rows: tuple[QRow, ...]
     M_q: tuple[tuple[float, ...], ...]  # the realised filter (SI)
     G_q: tuple[tuple[float, ...], ...]
-    state_bound: tuple[float, ...]  # proven |z_i| (SI)
-    error_bound: tuple[float, ...]  # proven |z_C - z_exact| (SI)
+    state_bound: tuple[float, ...]  # proven |z_i| of the C (SI) for any input
+    design_error: tuple[float, ...]  # proven |z_C - z_designed| (SI) for any input
+    error_parts: dict  # its parts (SI): constants (input-driven), start, roundings
     outputs: tuple[QOutput, ...]
     spectral_radius: float  # of M_q
     start: tuple[Scale | None, ...] = ()  # per state: calibration mean -> its int32 start value (None: starts at 0)
 
     @property
-    def macs(self) -> int:
-        """int16 x int16 products per period (a state term takes two: its high and low halves)."""
-        return sum(2 if t.source.startswith("hi") else 1 for r in self.rows for t in r.terms)
+    def muls(self) -> int:
+        """Byte products (8 x 8 -> 16 bit) of one period's rows on AVR."""
+        return sum(len(t.digits) * self.operands[t.operand].width for r in self.rows for t in r.terms)
+
+    @property
+    def digit_count(self) -> int:
+        return sum(len(t.digits) for r in self.rows for t in r.terms)
 
     def as_filter(self) -> Filter:
-        """The realised filter in the contract's form (its exact-arithmetic reference)."""
+        """The realised filter in the contract's form."""
         return Filter(self.states, tuple(i.name for i in self.inputs), self.M_q, self.G_q, (0.0,) * len(self.states),
                       self.spectral_radius)
 
 
-def _neumann(M: np.ndarray, vec: np.ndarray | None = None, mat: np.ndarray | None = None, sup: bool = False) -> np.ndarray:
-    """``sum_k |M^k mat| vec`` (or ``sup_k |M^k| vec`` with ``sup``) by iteration."""
-    n = M.shape[0]
-    P = np.eye(n)
-    base = mat if mat is not None else np.eye(n)
-    acc = np.zeros(n)
-    for _ in range(2_000_000):
-        term = np.abs(P @ base) @ vec
-        acc = np.maximum(acc, term) if sup else acc + term
-        P = M @ P
-        if np.max(np.abs(P)) < NEUMANN_TOL:
-            return acc
-    raise QuantisationError(f"estimator: the filter's powers do not die out (spectral radius "
-                            f"{np.max(np.abs(np.linalg.eigvals(M))):.6f})")
+def _blocks(*Ms: np.ndarray):
+    """Blocks of ``(M^k for M in Ms)``, ``k = 0, 1, ...``, BLOCK powers at a time (arrays of shape
+    (BLOCK, n, n)), until every power of every matrix is below NEUMANN_TOL."""
+    n = Ms[0].shape[0]
+    firsts, steps = [], []
+    for M in Ms:
+        pw = [np.eye(n)]
+        for _ in range(BLOCK - 1):
+            pw.append(M @ pw[-1])
+        firsts.append(np.stack(pw))
+        steps.append(M @ pw[-1])
+    cur = firsts
+    for _ in range(BLOCKS_MAX):
+        yield cur
+        if all(np.max(np.abs(c[-1])) < NEUMANN_TOL for c in cur):
+            return
+        cur = [np.matmul(S, c) for S, c in zip(steps, cur)]
+    raise QuantisationError("estimator: the filter's powers do not die out (spectral radius "
+                            f"{max(np.max(np.abs(np.linalg.eigvals(M))) for M in Ms):.6f})")
 
 
-def _frac_holding(bound: float) -> int:
-    """Finest Q(h) with round(bound 2^h) + 1 <= 32767 (the rounded high half fits int16)."""
+def impulse_l1(M: np.ndarray, G: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """``sum_k |M^k G| vmax``: the largest |z| any input with ``|v| <= vmax`` can drive."""
+    acc = np.zeros(M.shape[0])
+    for (P,) in _blocks(M):
+        acc += np.sum(np.abs(P @ G) @ vmax, axis=0)
+    return acc
+
+
+def impulse_l1_difference(Ma: np.ndarray, Ga: np.ndarray, Mb: np.ndarray, Gb: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """``sum_k |Ma^k Ga - Mb^k Gb| vmax``: the largest difference of the two filters' states any
+    input with ``|v| <= vmax`` can make (both started at 0): the exact worst case, signs included."""
+    acc = np.zeros(Ma.shape[0])
+    for Pa, Pb in _blocks(Ma, Mb):
+        acc += np.sum(np.abs(Pa @ Ga - Pb @ Gb) @ vmax, axis=0)
+    return acc
+
+
+def _neumann_vec(M: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``sum_k |M^k| w``."""
+    acc = np.zeros(M.shape[0])
+    for (P,) in _blocks(M):
+        acc += np.sum(np.abs(P) @ w, axis=0)
+    return acc
+
+
+def _sup_start(Ma: np.ndarray, Mb: np.ndarray, delta: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    """``sup_k |Ma^k| delta + |Ma^k - Mb^k| z0``: a start ``z0`` (up to ``delta`` off) in both filters."""
+    acc = np.zeros(Ma.shape[0])
+    for Pa, Pb in _blocks(Ma, Mb):
+        acc = np.maximum(acc, np.max(np.abs(Pa) @ delta + np.abs(Pa - Pb) @ z0, axis=0))
+    return acc
+
+
+def _frac_holding_i32(bound: float) -> int:
+    """Finest Q(p) with bound * 2^p + 2 <= INT32_MAX."""
     if not (bound > 0 and math.isfinite(bound)):
         raise QuantisationError(f"estimator: a state bound of {bound!r}")
-    return int(math.floor(math.log2(32766 / bound)))
+    p = int(math.floor(math.log2((INT32_MAX - 2) / bound)))
+    while bound * 2.0**p + 2 > INT32_MAX:
+        p -= 1
+    return p
 
 
-GROUPS = 4  # a row's accumulators: Q(a), Q(a + 8), Q(a + 16), Q(a + 24) of its update
+def _round_half_away(x: float) -> int:
+    return int(math.floor(abs(x) + 0.5)) * (1 if x >= 0 else -1)
 
 
-def _row(i: int, name: str, Dm: np.ndarray, G: np.ndarray, h: list[int], inputs: tuple[QInput, ...]) -> QRow:
-    """Integer constants of row ``i``.
-
-    Every term goes into the finest of the row's accumulators ``Q(a + 8 g)`` its int16
-    constant fits (so small terms keep their precision next to large ones); ``a`` is the
-    largest for which every accumulator's sum fits int32.  A state term multiplies the
-    whole int32 state: its high half in accumulator ``g``, its low half in ``g + 2``.
-    """
-    n = len(h)
-    want = [(f"hi{j}", Dm[i, j] * 2.0 ** (h[i] + STATE_GUARD - h[j]), 32768) for j in range(n)]
-    want += [(inp.name, G[i, k] * inp.unit * 2.0 ** (h[i] + STATE_GUARD), inp.bound) for k, inp in enumerate(inputs)]
-    want = [t for t in want if t[1] != 0]
-    if not want:
-        return QRow(name, 0, (), 0)
-    a = min(SHIFT_MAX, int(math.floor(math.log2(32767 / max(abs(w) for _, w, _ in want)))))
-    while True:
-        terms, sums = [], [0] * GROUPS
-        for src, w, b in want:
-            top = 1 if src.startswith("hi") else GROUPS - 1  # a state's low half needs accumulator g + 2
-            g = max((g for g in range(top + 1) if abs(math.floor(w * 2.0 ** (a + 8 * g) + 0.5)) <= 32767), default=0)
-            q = int(math.floor(w * 2.0 ** (a + 8 * g) + 0.5))
-            if q == 0:
-                continue
-            terms.append((src, q, g))
-            sums[g] += abs(q) * b
-            if src.startswith("hi"):
-                sums[g + 2] += abs(q) * 32768
-        used = [g for g in range(GROUPS) if sums[g]]
-        total = sum(sums[g] / 2.0 ** (8 * g) + (1 if g else 0) for g in used) + (2 ** (a - 1) if a > 0 else 0)
-        if all(v + 2 ** 23 <= INT32_MAX for v in sums) and total <= INT32_MAX:
-            break
-        a -= 1
-    out = []
-    names = [inp.name for inp in inputs]
-    for src, q, g in terms:
-        scale = 2.0 ** -(a + 8 * g)
-        if src.startswith("hi"):
-            j = int(src[2:])
-            real = q * scale * 2.0 ** (h[j] - h[i] - STATE_GUARD)
-        else:
-            real = q * scale / (2.0 ** (h[i] + STATE_GUARD) * inputs[names.index(src)].unit)
-        out.append(QTerm(src, q, real, g))
-    return QRow(name, a, tuple(out), int(math.ceil(total)))
+def _kept(k_full: int, drop: int) -> int:
+    """``k_full`` to its top digits: rounded (half away from zero) to a multiple of 256^drop."""
+    q = 256**drop
+    return _round_half_away(k_full / q) * q if drop else k_full
 
 
-def _realised(rows: list[QRow], n: int, inputs: tuple[QInput, ...]) -> tuple[np.ndarray, np.ndarray]:
-    M = np.eye(n)
-    G = np.zeros((n, len(inputs)))
-    names = [inp.name for inp in inputs]
-    for i, row in enumerate(rows):
-        for t in row.terms:
-            if t.source.startswith("hi"):
-                M[i, int(t.source[2:])] += t.real
+def _next_drop(k_full: int, drop: int) -> int | None:
+    """The next number of low digits to give up that leaves fewer digits (None: one is left)."""
+    have = len(digits(_kept(k_full, drop)))
+    for e in range(drop + 1, 9):
+        left = len(digits(_kept(k_full, e)))
+        if left == 0:
+            return None
+        if left < have:
+            return e
+    return None
+
+
+@dataclass
+class _Plan:
+    """The parts of a filter's fixed point that the precision search varies (internal)."""
+
+    frac: list[int]
+    direct: list[bool]
+    full: dict  # (row, operand) -> (k_full, scale): coefficient = k / scale
+    drop: dict  # (row, operand) -> low digits given up
+
+
+class _FilterDesign:
+    """One filter's fixed point, built and checked (quantise_filter)."""
+
+    def __init__(self, tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray, out_frac: dict[int, int],
+                 start_gain: dict[int, float]):
+        self.tag, self.f, self.inputs = tag, f, inputs
+        self.M, self.G = np.array(f.M), np.array(f.G)
+        self.n, self.m = self.G.shape
+        self.vmax = np.array([inp.bound * inp.unit for inp in inputs])
+        self.z0 = z0_bound
+        self.out_frac = out_frac
+        self.start_gain = start_gain  # state -> SI start per LSB of its calibration mean
+        self.relations = find_relations(self.M, self.G)
+        self.pair = {r.state: r for r in self.relations}
+        self.paired_inputs = {r.input for r in self.relations}
+        self.units = [inputs[self.pair[j].input].unit if j in self.pair else 1.0 for j in range(self.n)]
+        # operands: every state (with its paired input), then the inputs no state takes
+        ops = [(j, self.pair[j].input if j in self.pair else None, self.pair[j].sigma if j in self.pair else 0)
+               for j in range(self.n)]
+        ops += [(None, k, 0) for k in range(self.m) if k not in self.paired_inputs]
+        self.op_specs = ops
+        # the output weight of each state: its LSB in the controller's format (0: no output)
+        self.lsb = np.array([2.0 ** out_frac[i] if i in out_frac else 0.0 for i in range(self.n)])
+
+    # -- the integer rows of a plan --------------------------------------------------------
+    def _op_real(self, o: int) -> float:
+        """SI value of one LSB of operand o (per state operand: of X_j)."""
+        j, k, _ = self.op_specs[o]
+        return self.units[j] if j is not None else self.inputs[k].unit
+
+    def constants(self, frac: list[int], direct: list[bool]) -> dict:
+        """Every row's constants at full precision: (row, operand) -> (k_full, scale)."""
+        D = self.M - np.eye(self.n)
+        out = {}
+        for i in range(self.n):
+            C = self.M if direct[i] else D
+            for o, (j, k, _) in enumerate(self.op_specs):
+                c = C[i, j] if j is not None else self.G[i, k]
+                if c == 0:
+                    continue
+                # k O is in units of 2^-(8R) of X_i: per LSB of the operand
+                if j is not None:
+                    scale = self.units[j] / self.units[i] * 2.0 ** (frac[i] + 8 * FRAC_BYTES - frac[j])
+                else:
+                    scale = self.inputs[k].unit / self.units[i] * 2.0 ** (frac[i] + 8 * FRAC_BYTES)
+                kf = _round_half_away(c * scale)
+                if kf != 0:
+                    out[(i, o)] = (kf, scale)
+        return out
+
+    def realised(self, plan: _Plan) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
+        Mq = np.zeros((n, n))
+        Gq = np.zeros((n, self.m))
+        for i in range(n):
+            if not plan.direct[i]:
+                Mq[i, i] += 1.0
+        for (i, o), (kf, scale) in plan.full.items():
+            c = _kept(kf, plan.drop.get((i, o), 0)) / scale
+            j, k, _ = self.op_specs[o]
+            if j is not None:
+                Mq[i, j] += c
             else:
-                G[i, names.index(t.source)] = t.real
-    return M, G
+                Gq[i, k] = c
+        for r in self.relations:  # the input through its state's operand (and the exact extra term)
+            Gq[:, r.input] = r.sigma * (Mq - np.eye(n))[:, r.state] + r.extra * np.eye(n)[:, r.state]
+        return Mq, Gq
+
+    def noise(self, frac: list[int]) -> np.ndarray:
+        """Per period, each row's one rounding: half an LSB of its state (SI)."""
+        return np.array([0.5 * self.units[i] * 2.0 ** -frac[i] for i in range(self.n)])
+
+    def start_error(self, frac: list[int]) -> np.ndarray:
+        """|z_C(start) - z_design(start)| (SI) from the start scales' rounding."""
+        out = np.zeros(self.n)
+        for i, gain in self.start_gain.items():
+            sc = _start_scale(self.f.states[i], gain / self.units[i] * 2.0 ** frac[i])
+            out[i] = sc.error * self.units[i] * 2.0 ** -frac[i]
+        return out
+
+    def bounds(self, plan: _Plan) -> dict:
+        Mq, Gq = self.realised(plan)
+        rho = float(np.max(np.abs(np.linalg.eigvals(Mq))))
+        if rho >= 1:
+            raise QuantisationError(f"estimator {self.tag}: the quantised filter has spectral radius {rho:.6f} >= 1")
+        noise = _neumann_vec(Mq, self.noise(plan.frac))
+        const = impulse_l1_difference(Mq, Gq, self.M, self.G, self.vmax)
+        start = _sup_start(Mq, self.M, self.start_error(plan.frac), self.z0)
+        state = impulse_l1(Mq, Gq, self.vmax) + _sup_start(Mq, Mq, self.z0 + self.start_error(plan.frac), 0 * self.z0) + noise
+        return {"Mq": Mq, "Gq": Gq, "rho": rho, "noise": noise, "const": const, "start": start,
+                "error": const + start + noise, "state": state}
+
+    def lsb_error(self, b: dict) -> np.ndarray:
+        return b["error"] * self.lsb
+
+    def formats(self, state_bound: np.ndarray) -> list[int]:
+        """Each state's int32 format: the finest holding it and its operand (state + paired input)."""
+        out = []
+        for j in range(self.n):
+            ob = state_bound[j] + (self.vmax[self.pair[j].input] if j in self.pair else 0.0)
+            out.append(_frac_holding_i32(ob / self.units[j]))
+        return out
+
+    # -- precision: the fewest digits that keep the bound ---------------------------------
+    def sensitivities(self, plan: _Plan) -> dict:
+        """First-order growth of each output's error (LSB) per unit change of each constant's coefficient."""
+        Mq, Gq = self.realised(plan)
+        out = {}
+        for (i, o), (kf, scale) in plan.full.items():
+            c = abs(kf / scale)
+            eps = 1e-6 * c
+            j, k, _ = self.op_specs[o]
+            Mp, Gp = Mq.copy(), Gq.copy()
+            if j is not None:
+                Mp[i, j] += eps
+            else:
+                Gp[i, k] += eps
+            for r in self.relations:
+                Gp[:, r.input] = r.sigma * (Mp - np.eye(self.n))[:, r.state] + r.extra * np.eye(self.n)[:, r.state]
+            out[(i, o)] = impulse_l1_difference(Mp, Gp, Mq, Gq, self.vmax) * self.lsb / eps
+        return out
+
+    def drop_digits(self, plan: _Plan, target: float) -> None:
+        """Give up low digits (each one saves a byte product per operand byte on AVR) while the
+        proven bound stays within ``target`` on every output: first-order estimates choose, the
+        exact bound decides."""
+        exact = self.lsb_error(self.bounds(plan))
+        if np.max(exact) > target:
+            worst = self.f.states[int(np.argmax(exact))]
+            raise QuantisationError(
+                f"estimator {self.tag}: even at full precision (2^-{8 * FRAC_BYTES} of each state's LSB) the proven error "
+                f"is {np.max(exact):.3g} LSB of {worst} (budget {target:g}): the filter is too slow or too sensitive "
+                "for int32 states")
+        sens = self.sensitivities(plan)
+        forbidden: set = set()
+        for _ in range(4):  # a few passes: each restarts from the exact bound
+            est = exact.copy()
+            accepted = []
+            while True:
+                best = None
+                for key, (kf, scale) in plan.full.items():
+                    d = plan.drop.get(key, 0)
+                    e = _next_drop(kf, d)
+                    if e is None or (key, e) in forbidden:
+                        continue
+                    grow = sens[key] * (abs(_kept(kf, e) - kf) - abs(_kept(kf, d) - kf)) / scale
+                    new = est + np.maximum(grow, 0.0)
+                    if np.max(new) > target:
+                        continue
+                    saved = self.op_width(key[1]) * (len(digits(_kept(kf, d))) - len(digits(_kept(kf, e))))
+                    cost = float(np.max(new - est)) / saved
+                    if best is None or cost < best[0]:
+                        best = (cost, key, e, new)
+                if best is None:
+                    break
+                _, key, e, est = best
+                accepted.append((key, plan.drop.get(key, 0)))
+                plan.drop[key] = e
+            new_exact = self.lsb_error(self.bounds(plan))
+            while np.max(new_exact) > target and accepted:  # undo the last steps until the exact bound holds
+                key, before = accepted.pop()
+                forbidden.add((key, plan.drop[key]))
+                plan.drop[key] = before
+                new_exact = self.lsb_error(self.bounds(plan))
+            if not accepted:
+                break
+            exact = new_exact
+
+    def op_width(self, o: int) -> int:
+        return 4 if self.op_specs[o][0] is not None else 2
+
+    # -- the whole filter -------------------------------------------------------------------
+    def design(self) -> _Plan:
+        """Formats from the bounds, constants, the precision search; repeated until the formats
+        hold the realised filter's bounds."""
+        n = self.n
+        D = self.M - np.eye(n)
+        direct = []
+        for i in range(n):  # the form whose own coefficient is nearer 0, unless the other keeps a relation's input out
+            rel = self.pair.get(i)
+            if rel is not None and rel.extra == 0:
+                direct.append(False)
+            elif rel is not None and rel.extra == rel.sigma:
+                direct.append(True)
+            else:
+                direct.append(bool(abs(self.M[i, i]) < abs(D[i, i])))
+        state = impulse_l1(self.M, self.G, self.vmax) + _sup_start(self.M, self.M, np.zeros(n), self.z0)
+        frac = self.formats(state * 1.001)
+        for _ in range(16):
+            plan = _Plan(frac, direct, self.constants(frac, direct), {})
+            self.drop_digits(plan, FILTER_ERROR_LSB)
+            b = self.bounds(plan)
+            new = self.formats(b["state"])
+            if all(a <= c for a, c in zip(frac, new)):  # the formats hold the realised bounds
+                self.plan, self.b = plan, b
+                return plan
+            frac = [min(a, c) for a, c in zip(frac, new)]
+        raise QuantisationError(f"estimator {self.tag}: the state formats do not settle")  # pragma: no cover
 
 
-def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray,
-                    outputs: dict[int, QSignal]) -> QFilter:
-    """Formats and constants of one filter, iterated until the bounds hold with the realised constants.
+def _operand_bound(des: _FilterDesign, o: int, state_bound: np.ndarray, frac: list[int]) -> int:
+    j, k, sigma = des.op_specs[o]
+    if j is None:
+        return des.inputs[k].bound
+    b = state_bound[j] / des.units[j] * 2.0 ** frac[j]
+    if k is not None:
+        b += des.inputs[k].bound * 2.0 ** frac[j]
+    return int(math.ceil(b)) + 1
+
+
+def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray, outputs: dict[int, QSignal],
+                    counters: dict[int, tuple[str, float, int]], start_gain: dict[int, float]) -> QFilter:
+    """One filter's fixed point: its relations kept exact, each state's int32 format, every row's
+    integer constants to the precision the proven bound against the designed filter needs.
+
+    ``counters``: state -> (counter name, SI per counter tick, |counter| bound) for the outputs that add
+    the encoders' count (theta, phi).
 
     Raises
     ------
     QuantisationError
-        If the realised filter is not stable, or a state's bound leaves no int16 format.
+        If the realised filter is not stable, a state's bound leaves no int32 format, or the
+        bound against the design cannot be met.
     """
-    M, G = np.array(f.M), np.array(f.G)
-    n = M.shape[0]
-    vmax = np.array([inp.bound * inp.unit for inp in inputs])  # SI
-    bound = _neumann(M, vmax, G) + _neumann(M, z0_bound, sup=True)
-    # finer than the output needs buys nothing (the arithmetic is exact to 2^-16 of it anyway)
-    cap = [outputs[i].frac + SHIFT_MAX - STATE_GUARD if i in outputs else SHIFT_MAX - STATE_GUARD for i in range(n)]
-    h = [min(c, _frac_holding(b)) for c, b in zip(cap, bound)]
-    for _ in range(32):
-        rows = [_row(i, f.states[i], M - np.eye(n), G, h, inputs) for i in range(n)]
-        Mq, Gq = _realised(rows, n, inputs)
-        rho = float(np.max(np.abs(np.linalg.eigvals(Mq))))
-        if rho >= 1:
-            raise QuantisationError(f"estimator {tag}: the quantised filter has spectral radius {rho:.6f} >= 1")
-        # per period: each finer accumulator rounded once (1/2 LSB of Q(a)), then the update (1/2 LSB)
-        w = np.array([(sum(1 for g in r.groups if g) * 2.0 ** (-r.shift - 1) + (0.5 if r.shift > 0 else 0.0))
-                      * 2.0 ** -(h[i] + STATE_GUARD) for i, r in enumerate(rows)])
-        err = _neumann(Mq, w)
-        bound = _neumann(Mq, vmax, Gq) + _neumann(Mq, z0_bound, sup=True) + err
-        new = [min(hh, _frac_holding(b)) for hh, b in zip(h, bound)]
-        if new == h:
-            break
-        h = new
-    else:  # pragma: no cover - the formats only ever get coarser
-        raise QuantisationError(f"estimator {tag}: the state formats do not settle")
+    des = _FilterDesign(tag, f, inputs, z0_bound, {i: s.frac for i, s in outputs.items()}, start_gain)
+    plan = des.design()
+    b = des.b
+    frac = plan.frac
+    operands = []
+    for o, (j, k, sigma) in enumerate(des.op_specs):
+        if j is None:
+            name = inputs[k].name
+        elif k is None:
+            name = f.states[j]
+        else:
+            name = f"{f.states[j]}_{'plus' if sigma > 0 else 'minus'}_{inputs[k].name}"
+        operands.append(QOperand(name, j, k, sigma, _operand_bound(des, o, b["state"], frac)))
+    rows = []
+    for i in range(des.n):
+        terms = []
+        inc = 0.0
+        for (ii, o), (kf, scale) in sorted(plan.full.items()):
+            if ii != i:
+                continue
+            kq = _kept(kf, plan.drop.get((ii, o), 0))
+            terms.append(QTerm(o, kq, kf, kq / scale))
+            inc += abs(kq) * operands[o].bound
+        rel = des.pair.get(i)
+        extra = rel.extra - (rel.sigma if plan.direct[i] else 0) if rel is not None else 0
+        if extra:  # the relation's input once more, alone: an exact term (a multiple of 2^(8R))
+            k = extra * 2 ** (frac[i] + 8 * FRAC_BYTES)
+            operands.append(QOperand(inputs[rel.input].name, None, rel.input, 0, inputs[rel.input].bound))
+            terms.append(QTerm(len(operands) - 1, k, k, float(extra)))
+            inc += abs(k) * inputs[rel.input].bound
+        inc_bound = int(math.ceil(inc / 2.0 ** (8 * FRAC_BYTES))) + 1
+        if inc_bound > INT32_MAX:
+            raise QuantisationError(f"estimator {tag}: row {f.states[i]}'s update can reach {inc_bound}, beyond int32")
+        rows.append(QRow(i, plan.direct[i], FRAC_BYTES, tuple(terms), inc_bound))
     outs = []
+    err = b["error"]
     for i, sig in outputs.items():
-        shift = h[i] + STATE_GUARD - sig.frac
-        if not 0 < shift <= SHIFT_MAX:
-            raise QuantisationError(f"estimator {tag}: state {f.states[i]} in Q{h[i] + STATE_GUARD} cannot feed "
-                                    f"{sig.name} in Q{sig.frac}")
-        outs.append(QOutput(sig.name, i, shift, float(err[i] * 2.0**sig.frac + 0.5)))
-    return QFilter(tag, f.states, tuple(h), inputs, tuple(rows), tuple(map(tuple, Mq)), tuple(map(tuple, Gq)),
-                   tuple(bound), tuple(err), tuple(outs), rho)
+        g = 2.0**sig.frac  # output LSB per SI
+        per_x = des.units[i] * 2.0 ** -frac[i] * g  # output LSB per LSB of X_i
+        if i not in counters and per_x == 2.0 ** round(math.log2(per_x)) and 0 < -round(math.log2(per_x)) <= SHIFT_MAX:
+            outs.append(QOutput(sig.name, sig.frac, i, -round(math.log2(per_x)), None, 0, 0, 0, 0,
+                                float(err[i] * g + 0.5)))
+            continue
+        cname, tick, cbound = counters.get(i, (None, 0.0, 0))
+        sc = 2.0 ** (8 * OUTPUT_FRAC_BYTES)
+        xb = int(math.ceil(b["state"][i] / des.units[i] * 2.0 ** frac[i])) + 1
+        kc_full = _round_half_away(tick * g * sc)
+        best = None
+        for skip in range(3):  # a product form within 8 accumulator bytes: leave the state's low bytes out
+            per_o = per_x * 256**skip  # output LSB per LSB of the operand floor(X / 256^skip)
+            kz_full = _round_half_away(per_o * sc)
+            ob = xb // 256**skip + 1
+
+            def conv(dc: int, dz: int) -> float:
+                return (abs(_kept(kc_full, dc) / sc - tick * g) * cbound + abs(_kept(kz_full, dz) / sc - per_o) * ob
+                        + per_o * (1 - 256.0**-skip) * 256**skip / 256**skip * (1 if skip else 0))
+
+            for dc in range(8):
+                for dz in range(8):
+                    kc, kz = _kept(kc_full, dc), _kept(kz_full, dz)
+                    if (kc_full and not kc) or not kz or conv(dc, dz) > CONVERSION_ERROR_LSB:
+                        continue
+                    lo = min([p for p, _ in digits(kc)] + [p for p, _ in digits(kz)])
+                    if lo < 0 or (abs(kc) * cbound + abs(kz) * ob) / sc + 1 > INT32_MAX:
+                        continue
+                    cost = (2 * len(digits(kc)) + (4 - skip) * len(digits(kz)), conv(dc, dz))
+                    if best is None or cost < best[0]:
+                        best = (cost, skip, kc, kz, conv(dc, dz), per_o)
+        if best is None:
+            raise QuantisationError(f"estimator {tag}: {sig.name} cannot be converted within {CONVERSION_ERROR_LSB} LSB")
+        _, skip, kc, kz, cerr, per_o = best
+        error = err[i] * g * (kz / sc / per_o) + cerr + 0.5
+        outs.append(QOutput(sig.name, sig.frac, i, 0, cname, kc, kz, skip, OUTPUT_FRAC_BYTES, float(error)))
+    starts = tuple(_start_scale(f.states[i], start_gain[i] / des.units[i] * 2.0 ** frac[i]) if i in start_gain else None
+                   for i in range(des.n))
+    parts = {"constants": tuple(map(float, b["const"])), "start": tuple(map(float, b["start"])),
+             "roundings": tuple(map(float, b["noise"]))}
+    return QFilter(tag, f.states, inputs, des.relations, tuple(des.units), tuple(frac), tuple(operands), tuple(rows),
+                   tuple(map(tuple, b["Mq"])), tuple(map(tuple, b["Gq"])), tuple(map(float, b["state"])),
+                   tuple(map(float, err)), parts, tuple(outs), b["rho"], starts)
 
 
 def _start_scale(name: str, gain: float) -> Scale:
-    """Calibration mean (int16) -> int32 state: ``X = mean m 2^-s`` (s may be negative: a left shift)."""
+    """Calibration mean (int16) -> int32 state: ``X = mean m 2^-s`` (s may be negative: a left shift);
+    exact when the gain is a power of two."""
     if gain == 0:
         raise QuantisationError(f"estimator {name}: zero start factor")
     e = int(math.floor(math.log2(abs(gain)))) - 14
@@ -340,10 +724,11 @@ class QEstimator:
     balance: QFilter | None  # Kalman
     steering: QFilter | None
     complementary: dict | None  # the baseline's constants
+    emit: str = "profile"  # the Kalman filter's C on AVR: "speed", "size" or "profile" (the build profile chooses)
 
     @property
-    def macs(self) -> int:
-        return (self.balance.macs + self.steering.macs) if self.balance else 0
+    def muls(self) -> int:
+        return (self.balance.muls + self.steering.muls) if self.balance else 0
 
 
 def quantise_estimator(gains: Gains, signals: dict[str, QSignal], duty_frac: int, duty_limit_q: int) -> QEstimator:
@@ -352,7 +737,8 @@ def quantise_estimator(gains: Gains, signals: dict[str, QSignal], duty_frac: int
     Raises
     ------
     QuantisationError
-        If a counter, conversion or filter state has no int16 / int32 representation.
+        If a counter, conversion or filter state has no int16 / int32 representation, or the
+        Kalman filter cannot be held within its proven bound of the design.
     """
     est, sens, plant, act = gains.estimator, gains.sensors, gains.plant, gains.actuator
     cnt = counters(gains, signals)
@@ -362,25 +748,26 @@ def quantise_estimator(gains: Gains, signals: dict[str, QSignal], duty_frac: int
         return QEstimator(est.kind, cnt, est.calibration_log2, gyro_range, acc_range, None, None,
                           complementary_constants(gains, signals, cnt))
     cpr = sens.encoder_cpr
+    theta_tick = math.pi / cpr
+    phi_tick = 2 * math.pi * plant.R / (plant.W * cpr)
     b_inputs = (
         QInput("u_bal", volts, duty_limit_q, "(duty_l + duty_r) >> 1 applied over the last period, u1 = 2 x duty"),
-        QInput("step", math.pi / cpr, cnt.step_lim, "ticks_l + ticks_r this period"),
+        QInput("step", theta_tick, cnt.step_lim, "ticks_l + ticks_r this period"),
         QInput("gyro_y", 1.0 / sens.gyro_lsb_per_rad_s, 32768, "pitch-rate gyro, raw"),
         QInput("acc_x", plant.g / sens.acc_lsb_per_g, 32768, "accelerometer x, raw"),
     )
     s_inputs = (
         QInput("u_str", volts, duty_limit_q, "(duty_r - duty_l) >> 1 applied over the last period, u2 = 2 x duty"),
-        QInput("dstep", 2 * math.pi * plant.R / (plant.W * cpr), cnt.dstep_lim, "ticks_r - ticks_l this period"),
+        QInput("dstep", phi_tick, cnt.dstep_lim, "ticks_r - ticks_l this period"),
     )
     psi0_max, bias0_max = 32768 / sens.acc_lsb_per_g, 32768 / sens.gyro_lsb_per_rad_s
     bal = quantise_filter("bal", est.balance, b_inputs, np.array([0.0, psi0_max, 0.0, 0.0, bias0_max]),
-                          {0: signals["theta"], 1: signals["psi"], 2: signals["dtheta"], 3: signals["dpsi"]})
-    st = quantise_filter("st", est.steering, s_inputs, np.zeros(2), {0: signals["phi"], 1: signals["dphi"]})
-    h = bal.hi_frac
-    bal = dataclasses.replace(bal, start=(None, _start_scale("psi", 2.0 ** (h[1] + STATE_GUARD) / sens.acc_lsb_per_g),
-                                          None, None,
-                                          _start_scale("gyro_bias", 2.0 ** (h[4] + STATE_GUARD) / sens.gyro_lsb_per_rad_s)))
-    return QEstimator("kalman", cnt, est.calibration_log2, gyro_range, acc_range, bal, st, None)
+                          {0: signals["theta"], 1: signals["psi"], 2: signals["dtheta"], 3: signals["dpsi"]},
+                          {0: ("sum", theta_tick, cnt.sum_lim)},
+                          {1: 1.0 / sens.acc_lsb_per_g, 4: 1.0 / sens.gyro_lsb_per_rad_s})
+    st = quantise_filter("st", est.steering, s_inputs, np.zeros(2), {0: signals["phi"], 1: signals["dphi"]},
+                         {0: ("dif", phi_tick, cnt.dif_lim)}, {})
+    return QEstimator("kalman", cnt, est.calibration_log2, gyro_range, acc_range, bal, st, None, est.settings.emit)
 
 
 # --------------------------------------------------------------------------
@@ -430,67 +817,119 @@ def complementary_constants(gains: Gains, signals: dict[str, QSignal], cnt: Coun
 
 
 # --------------------------------------------------------------------------
-# The exact reference of the fixed-point filter
+# References: the C's integer arithmetic, and the designed filter
 # --------------------------------------------------------------------------
 def _rshift_round(v: int, n: int) -> int:
     """twsbr_rshift_round_q31: floor((v + 2^(n-1)) / 2^n)."""
     return (v + (1 << (n - 1))) >> n if n > 0 else v
 
 
-def _sat(v: float, lim: int) -> float:
+def _sat(v, lim: int):
     return -lim if v < -lim else lim if v > lim else v
 
 
-class ExactKalman:
-    """The realised (quantised) Kalman filters of a :class:`QEstimator` in double precision,
-    over the same integer inputs as the C (counters, clamps, calibration start and duty
-    halving are integer operations, done here exactly as there).  :meth:`period` returns the
-    six outputs in LSB of their Q-formats, clamped, unrounded: the C's outputs must lie
-    within :attr:`bounds` LSB of them."""
+class _Counters:
+    """The encoders' bookkeeping of the C (wrapping increments, clamps), in integers."""
 
-    def __init__(self, q: QEstimator, signals: dict[str, QSignal]):
-        if q.kind != "kalman":
-            raise ValueError("ExactKalman: the estimator is not a Kalman filter")
-        self.q, self.c = q, q.counters
-        self.bal, self.st = q.balance, q.steering
-        self.Mb, self.Ms = np.array(self.bal.M_q), np.array(self.st.M_q)
-        self.Gb = np.array(self.bal.G_q) * np.array([i.unit for i in self.bal.inputs])  # per input LSB
-        self.Gs = np.array(self.st.G_q) * np.array([i.unit for i in self.st.inputs])
-        self.out = {o.state: (f, o) for f in (self.bal, self.st) for o in f.outputs}
-        self.frac = {n: signals[n].frac for n in STATE}
-        self.lim = {n: signals[n].limit_q for n in STATE}
-        extra = {"theta": self.c.theta.error, "phi": self.c.phi.error}
-        self.bounds = {n: o.error_lsb + extra.get(n, 0.0) for n, (_, o) in self.out.items()}
+    def __init__(self, c: Counters):
+        self.c = c
 
-    def start(self, raw, gyro_mean: int, acc_mean: int) -> None:
-        self.zb = np.zeros(len(self.bal.states))
-        self.zs = np.zeros(len(self.st.states))
-        for i, sc in enumerate(self.bal.start):
-            if sc is None:
-                continue
-            mean = acc_mean if self.bal.states[i] == "psi" else gyro_mean
-            X = _rshift_round(mean * sc.m, sc.s) if sc.s >= 1 else mean * sc.m * 2 ** -sc.s
-            self.zb[i] = X / 2.0 ** (self.bal.hi_frac[i] + STATE_GUARD)
+    def start(self, raw) -> None:
         self.prev = (raw["enc_l"], raw["enc_r"])
         self.sum = self.dif = 0
-        self.u = (0, 0)
 
-    def period(self, raw, duty_l: int, duty_r: int) -> dict[str, float]:
+    def step(self, raw) -> tuple[int, int]:
         c = self.c
-        u_bal, u_str = _rshift_round(duty_l + duty_r, 1), _rshift_round(duty_r - duty_l, 1)
         dl, dr = wrap_delta(raw["enc_l"], self.prev[0]), wrap_delta(raw["enc_r"], self.prev[1])
         self.prev = (raw["enc_l"], raw["enc_r"])
         step, dstep = int(_sat(dl + dr, c.step_lim)), int(_sat(dr - dl, c.dstep_lim))
         self.sum = int(_sat(self.sum + step, c.sum_lim))
         self.dif = int(_sat(self.dif + dstep, c.dif_lim))
-        self.zb = self.Mb @ self.zb + self.Gb @ np.array([u_bal, step, raw["gyro_y"], raw["acc_x"]], dtype=float)
-        self.zs = self.Ms @ self.zs + self.Gs @ np.array([u_str, dstep], dtype=float)
+        return step, dstep
+
+
+def _start_value(sc: Scale, mean: int) -> int:
+    return _rshift_round(mean * sc.m, sc.s) if sc.s >= 1 else mean * sc.m * 2 ** -sc.s
+
+
+class IntKalman:
+    """The C's Kalman filters in Python integers, bit for bit (codegen's model of the templates):
+    :meth:`period` returns the six outputs the C returns."""
+
+    def __init__(self, q: QEstimator, signals: dict[str, QSignal]):
+        if q.kind != "kalman":
+            raise ValueError("IntKalman: the estimator is not a Kalman filter")
+        self.q, self.cnt = q, _Counters(q.counters)
+        self.lim = {n: signals[n].limit_q for n in STATE}
+
+    def start(self, raw, gyro_mean: int, acc_mean: int) -> None:
+        self.X = {}
+        for f in (self.q.balance, self.q.steering):
+            x = [0] * len(f.states)
+            for i, sc in enumerate(f.start):
+                if sc is not None:
+                    x[i] = _start_value(sc, acc_mean if f.states[i] == "psi" else gyro_mean)
+            self.X[f.tag] = x
+        self.cnt.start(raw)
+        self.u = (0, 0)
+
+    def period(self, raw, duty_l: int, duty_r: int) -> dict[str, int]:
+        u_bal, u_str = _rshift_round(duty_l + duty_r, 1), _rshift_round(duty_r - duty_l, 1)
+        step, dstep = self.cnt.step(raw)
+        vs = {"bal": [u_bal, step, raw["gyro_y"], raw["acc_x"]], "st": [u_str, dstep]}
         out = {}
-        for name, (f, o) in self.out.items():
-            z = (self.zb if f is self.bal else self.zs)[o.index] * 2.0 ** self.frac[name]
-            if name == "theta":
-                z += self.sum * c.theta.gain
-            elif name == "phi":
-                z += self.dif * c.phi.gain
-            out[name] = _sat(z, self.lim[name])
+        for f in (self.q.balance, self.q.steering):
+            X, v = self.X[f.tag], vs[f.tag]
+            ops = [X[o.state] + (o.sigma * v[o.input] << f.frac[o.state] if o.input is not None else 0)
+                   if o.state is not None else v[o.input] for o in f.operands]
+            new = []
+            for r in f.rows:
+                y = sum(t.k * ops[t.operand] for t in r.terms) + (1 << (8 * r.frac_bytes - 1))
+                new.append((0 if r.direct else X[r.state]) + (y >> (8 * r.frac_bytes)))
+            self.X[f.tag] = new
+            for o in f.outputs:
+                if o.shift:
+                    y = _rshift_round(new[o.state], o.shift)
+                else:
+                    c = self.cnt.sum if o.counter == "sum" else self.cnt.dif if o.counter == "dif" else 0
+                    y = (o.k_counter * c + o.k_state * (new[o.state] >> (8 * o.skip)) + (1 << (8 * o.frac_bytes - 1))) >> (
+                        8 * o.frac_bytes)
+                out[o.signal] = int(_sat(y, self.lim[o.signal]))
+        return out
+
+
+class DesignKalman:
+    """The designed filters (gains.json's M and G) in double precision on the C's integer inputs
+    (the same counters, clamps and duty halving), started from the calibration as designed:
+    :meth:`period` returns the six outputs in LSB of their Q-formats, clamped, unrounded.  The C's
+    outputs lie within :attr:`bounds` LSB of them (the proven bound)."""
+
+    def __init__(self, gains: Gains, q: QEstimator, signals: dict[str, QSignal]):
+        if q.kind != "kalman":
+            raise ValueError("DesignKalman: the estimator is not a Kalman filter")
+        est = gains.estimator
+        self.q, self.cnt = q, _Counters(q.counters)
+        self.f = {"bal": (np.array(est.balance.M), np.array(est.balance.G) * np.array([i.unit for i in q.balance.inputs])),
+                  "st": (np.array(est.steering.M), np.array(est.steering.G) * np.array([i.unit for i in q.steering.inputs]))}
+        self.frac = {n: signals[n].frac for n in STATE}
+        self.lim = {n: signals[n].limit_q for n in STATE}
+        self.acc_lsb, self.gyro_unit = gains.sensors.acc_lsb_per_g, 1.0 / gains.sensors.gyro_lsb_per_rad_s
+        self.ticks = {"sum": q.balance.inputs[1].unit, "dif": q.steering.inputs[1].unit}
+        self.bounds = {o.signal: o.error_lsb for f in (q.balance, q.steering) for o in f.outputs}
+
+    def start(self, raw, gyro_mean: int, acc_mean: int) -> None:
+        self.z = {"bal": np.array([0.0, acc_mean / self.acc_lsb, 0.0, 0.0, gyro_mean * self.gyro_unit]), "st": np.zeros(2)}
+        self.cnt.start(raw)
+
+    def period(self, raw, duty_l: int, duty_r: int) -> dict[str, float]:
+        u_bal, u_str = _rshift_round(duty_l + duty_r, 1), _rshift_round(duty_r - duty_l, 1)
+        step, dstep = self.cnt.step(raw)
+        vs = {"bal": np.array([u_bal, step, raw["gyro_y"], raw["acc_x"]], dtype=float), "st": np.array([u_str, dstep], float)}
+        out = {}
+        for f in (self.q.balance, self.q.steering):
+            M, G = self.f[f.tag]
+            z = self.z[f.tag] = M @ self.z[f.tag] + G @ vs[f.tag]
+            for o in f.outputs:
+                y = z[o.state] + (getattr(self.cnt, o.counter) * self.ticks[o.counter] if o.counter else 0.0)
+                out[o.signal] = _sat(y * 2.0 ** self.frac[o.signal], self.lim[o.signal])
         return out

@@ -22,8 +22,9 @@ from twsbr.fsutil import write_atomic
 from twsbr.qformat import INPUTS
 
 from .board import board_context
-from .estimator import STATE_GUARD, QFilter
+from .estimator import RELATION_TOL
 from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
+from .rows import FRAC_BYTES, Program, Row, Slot, Term, avr_cycles, avr_step, byte_products, c_operand, c_slot, c_step, digits_of, table_bytes
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
 TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
 CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_est.h", "twsbr_est.c",
@@ -154,39 +155,135 @@ FILTER_UNITS = {"theta_minus_enc": "rad", "psi": "rad", "dtheta": "rad/s", "dpsi
                 "phi_minus_enc": "rad", "dphi": "rad/s"}
 
 
-def _filter_context(f: QFilter, tag: str, var: str, v: str, name: str) -> dict:
-    """A filter's tables: per row, its terms grouped by accumulator (a state term's low half
-    two accumulators finer than its high half), as indices into the inputs ``v[]``:
-    the states' high halves, their low halves, then the integer inputs."""
-    n = len(f.states)
-    src_index = {f"hi{j}": j for j in range(n)} | {f"lo{j}": n + j for j in range(n)}
-    src_index |= {inp.name: 2 * n + k for k, inp in enumerate(f.inputs)}
-    rows, offset = [], 0
-    for i, row in enumerate(f.rows):
-        groups: dict[int, list] = {g: [] for g in range(4)}
-        for t in row.terms:
-            groups[t.group].append((t.q, src_index[t.source]))
-            if t.source.startswith("hi"):
-                groups[t.group + 2].append((t.q, src_index["lo" + t.source[2:]]))
-        terms = [t for g in range(4) for t in groups[g]]
-        spans, at = [], offset
-        for g in range(4):
-            if groups[g]:
-                spans.append({"shift": str(8 * g), "offset": str(at), "n": str(len(groups[g]))})
-            at += len(groups[g])
-        rows.append({
-            "state": row.state, "index": str(i), "a": str(row.shift), "bound": str(row.acc_bound),
-            "terms": [f"{{{2 * src}, {q}}}" for q, src in terms], "groups": spans,
-            "op": "rshift" if row.shift > 0 else ("shl" if row.shift < 0 else "add"), "amount": str(abs(row.shift)),
-        })
-        offset += len(terms)
-    states = [{"name": s, "q": str(h + STATE_GUARD), "bound": _f(b, 4), "unit": FILTER_UNITS[s]}
-              for s, h, b in zip(f.states, f.hi_frac, f.state_bound)]
-    z_max = [f"{math.ceil(b * 2.0 ** (h + STATE_GUARD))}L" for h, b in zip(f.hi_frac, f.state_bound)]
-    sources = [f"hi({s})" for s in f.states] + [f"lo({s})" for s in f.states] + [inp.name for inp in f.inputs]
-    return {"name": name, "tag": tag, "var": var, "v": v, "n": str(n), "rows": rows, "states": states, "z_max": z_max,
-            "n_terms": str(offset), "n_sources": str(len(sources)),
-            "sources_doc": ", ".join(sources), "states_doc": ", ".join(f"{s['name']} Q{s['q']}" for s in states)}
+IN_BAL = {"u_bal": 0, "step": 1, "gyro_y": 2, "acc_x": 3}  # the estimator's int16 inputs in[] (twsbr_est.c)
+IN_ST = {"u_str": 4, "dstep": 5}
+IN_COUNTERS = {"sum": 6, "dif": 7}
+STATE_BASE = {"bal": 0, "st": 5}  # the steering filter's states follow the balance filter's in z[]
+
+
+def estimator_program(fp: FixedPoint) -> Program:
+    """The Kalman filters' period as one program of rows (codegen/rows.py): the operand block,
+    the filter rows, the output rows."""
+    e = fp.estimator
+    slots, rows, outputs = [], [], []
+    for f, base, ins in ((e.balance, STATE_BASE["bal"], IN_BAL), (e.steering, STATE_BASE["st"], IN_ST)):
+        slot = []
+        for op in f.operands:
+            if op.state is None:
+                slot.append(len(slots))
+                slots.append(Slot(op.name, None, ins[f.inputs[op.input].name]))
+            else:
+                v = ins[f.inputs[op.input].name] if op.input is not None else None
+                slot.append(len(slots))
+                slots.append(Slot(op.name, base + op.state, v, op.sigma, f.frac[op.state] if v is not None else 0))
+        for r in f.rows:
+            terms = tuple(Term(t.k, slot=slot[t.operand], width=slots[slot[t.operand]].bytes) for t in r.terms)
+            rows.append(Row(f"{f.tag} {f.states[r.state]}: {'M' if r.direct else 'M - I'} row, |inc| <= {r.inc_bound}",
+                            terms, base + r.state, not r.direct))
+    counter_slot = {}
+    for name, k in IN_COUNTERS.items():
+        counter_slot[name] = len(slots)
+        slots.append(Slot(name, None, k))
+    for f, base in ((e.balance, STATE_BASE["bal"]), (e.steering, STATE_BASE["st"])):
+        for o in f.outputs:
+            if o.shift:  # round(X / 2^shift): the product with 2^(32 - shift)
+                terms = (Term(1 << (8 * FRAC_BYTES - o.shift), state=base + o.state),)
+            else:
+                terms = (Term(o.k_state, state=base + o.state, skip=o.skip),)
+                if o.counter:
+                    terms += (Term(o.k_counter, slot=counter_slot[o.counter], width=2),)
+            outputs.append(Row(f"{o.signal} in Q{o.frac}", terms))
+    return Program(tuple(slots), tuple(rows), tuple(outputs), tuple(list(IN_BAL) + list(IN_ST) + list(IN_COUNTERS)),
+                   len(e.balance.states) + len(e.steering.states))
+
+
+def _kalman_context(gains: Gains, fp: FixedPoint) -> dict:
+    """The Kalman filters' program, tables and docs (codegen/estimator.py, codegen/rows.py)."""
+    e = fp.estimator
+    prog = estimator_program(fp)
+    # the size form: the outputs' states get slots of their own after the program's, filled after the filter rows
+    out_slots, out_prep = {}, []
+    for r in prog.outputs:
+        for t in r.terms:
+            if t.state is not None and (t.state, t.skip) not in out_slots:
+                out_slots[(t.state, t.skip)] = len(prog.slots) + len(out_slots)
+                out_prep.append(f"o[{out_slots[(t.state, t.skip)]}] = {c_operand(t)};")
+
+    def slot_of(t: Term) -> int:
+        return t.slot if t.slot is not None else out_slots[(t.state, t.skip)]
+
+    table, table_out = table_bytes(list(prog.rows), slot_of), table_bytes(list(prog.outputs), slot_of)
+    asm = avr_step(prog)
+    defines = []
+    filters = ((e.balance, "balance", STATE_BASE["bal"]), (e.steering, "steering", STATE_BASE["st"]))
+    for f, name, base in filters:
+        for r in f.rows:
+            sname = f.states[r.state]
+            for t in r.terms:
+                op = f.operands[t.operand]
+                sym = f"TWSBR_EST_K_{f.tag.upper()}_{sname.upper()}_{op.name.upper()}"
+                if op.state is not None:
+                    what, col = ("M" if r.direct else "(M - I)"), f.states[op.state]
+                elif op.input is not None and any(rel.input == op.input for rel in f.relations):
+                    what, col = "exactly", f"{op.name} (the relation's input in the row of its state)"
+                else:
+                    what, col = "G", op.name
+                defines.append(f"#define {sym} ((int64_t){t.k}LL) /* {what}[{sname}, {col}] = {_f(t.real, 9)}, "
+                               f"{len(digits_of(t.k))} of {len(digits_of(t.full))} bytes */")
+        for o in f.outputs:
+            if not o.shift:
+                defines.append(f"#define TWSBR_EST_K_{o.signal.upper()}_STATE ((int64_t){o.k_state}LL) /* {f.states[o.state]} "
+                               f"without its {o.skip} low byte(s) -> {o.signal} */")
+                if o.counter:
+                    defines.append(f"#define TWSBR_EST_K_{o.signal.upper()}_{o.counter.upper()} ((int64_t){o.k_counter}LL) "
+                                   f"/* encoder ticks -> {o.signal} */")
+    ctx = {
+        "slots": [s.doc for s in prog.slots], "n_slots": str(len(prog.slots)),
+        "n_all_slots": str(len(prog.slots) + len(out_slots)),
+        "n_states": str(prog.n_states), "n_rows": str(len(prog.rows)), "n_out_rows": str(len(prog.outputs)),
+        "defines": defines,
+        "c_step": c_step(prog),
+        "size_prep": [f"o[{i}] = {c_slot(s)}; /* {s.doc} */" for i, s in enumerate(prog.slots)],
+        "size_apply": [f"z[{r.state}] = twsbr_est_i32({f'(uint32_t)z[{r.state}] + ' if r.delta else ''}(uint32_t)inc[{k}]);"
+                       for k, r in enumerate(prog.rows)],
+        "size_out_prep": out_prep,
+        "asm": asm, "asm_cycles": str(avr_cycles(asm)),
+        "table": [", ".join(str(b) for b in table[i:i + 16]) for i in range(0, len(table), 16)],
+        "table_out": [", ".join(str(b) for b in table_out[i:i + 16]) for i in range(0, len(table_out), 16)],
+        "table_len": str(len(table)), "table_out_len": str(len(table_out)),
+        "muls": str(byte_products(prog)),
+        "digit_count": str(sum(len(digits_of(t.k)) for r in prog.rows + prog.outputs for t in r.terms)),
+        "outs": [f"x->{o.signal} = twsbr_sat_i32_i16(out[{k}], TWSBR_LIM_{o.signal.upper()});"
+                 for k, o in enumerate(o for f, _, _ in filters for o in f.outputs)],
+        "n_outputs": str(len(prog.outputs)),
+    }
+    fctx = []
+    for f, name, base in filters:
+        inputs_named = tuple(i.name for i in f.inputs)
+        unit_of = {r.state: f"LSB of {f.inputs[r.input].name}" for r in f.relations}
+        states = [{"name": s, "q": str(p), "unit": unit_of.get(j, FILTER_UNITS[s]), "bound": _f(b, 4), "si": FILTER_UNITS[s],
+                   "err": _f(err, 3)}
+                  for j, (s, p, b, err) in enumerate(zip(f.states, f.frac, f.state_bound, f.design_error))]
+        z_max = [f"{math.ceil(b / u * 2.0 ** p) + 1}L" for b, u, p in zip(f.state_bound, f.units, f.frac)]
+        fctx.append({"name": name, "base": str(base), "n": str(len(f.states)), "states": states, "z_max": z_max,
+                     "relations": [r.describe(f.states, inputs_named) for r in f.relations],
+                     "states_doc": ", ".join(f"{s['name']} Q{s['q']} ({s['unit']})" for s in states),
+                     "spectral_radius": _f(f.spectral_radius, 6)})
+    ctx["bal"], ctx["st"] = fctx
+    ctx["relation_tol"] = f"{RELATION_TOL:.0e}"
+    ctx["outputs"] = [{"name": o.signal, "error": f"{math.ceil(o.error_lsb * 1000) / 1000:.3f}",
+                       "error_milli": str(math.ceil(o.error_lsb * 1000))}
+                      for f in (e.balance, e.steering) for o in f.outputs]
+    ctx["error_max"] = f"{math.ceil(max(o.error_lsb for f in (e.balance, e.steering) for o in f.outputs) * 1000) / 1000:.3f}"
+    starts = []
+    for i, sc in enumerate(e.balance.start):
+        if sc is None:
+            continue
+        mean = "acc_mean" if e.balance.states[i] == "psi" else "gyro_mean"
+        starts.append({"index": str(i), "mean": mean, "m": str(sc.m), "s": str(sc.s), "shift_right": sc.s >= 1,
+                       "mul": str(2 ** max(0, -sc.s)) + "L", "doc": f"{e.balance.states[i]} from the calibration's {mean}"})
+    ctx["starts"] = starts
+    return ctx
 
 
 def _estimator_context(gains: Gains, fp: FixedPoint) -> dict:
@@ -197,34 +294,13 @@ def _estimator_context(gains: Gains, fp: FixedPoint) -> dict:
         "kalman": e.kind == "kalman",
         "kind_doc": ("steady-state Kalman filter designed from the model, with a gyro-bias state" if e.kind == "kalman"
                      else "complementary filter (the baseline), calibrated gyro bias"),
+        "emit": e.emit,
         "step_lim": str(c.step_lim), "dstep_lim": str(c.dstep_lim), "sum_lim": str(c.sum_lim), "dif_lim": str(c.dif_lim),
         "theta_m": str(c.theta.m), "theta_s": str(c.theta.s), "theta_frac": str(fp.signals["theta"].frac),
         "phi_m": str(c.phi.m), "phi_s": str(c.phi.s), "phi_frac": str(fp.signals["phi"].frac),
     }
     if e.kind == "kalman":
-        ctx["macs"] = str(e.macs)
-        ctx["bal"] = _filter_context(e.balance, "bal", "z", "v", "balance")
-        ctx["st"] = _filter_context(e.steering, "st", "zs", "vs", "steering")
-        outs = []
-        for f, var in ((e.balance, "z"), (e.steering, "zs")):
-            for o in f.outputs:
-                plus = None
-                if o.state == "theta":
-                    plus = f"twsbr_scale(e->sum, (int16_t){c.theta.m}, {c.theta.s}u)"
-                elif o.state == "phi":
-                    plus = f"twsbr_scale(e->dif, (int16_t){c.phi.m}, {c.phi.s}u)"
-                extra = (c.theta.error if o.state == "theta" else c.phi.error if o.state == "phi" else 0.0)
-                outs.append({"name": o.state, "NAME": o.state.upper(), "var": var, "index": str(o.index), "shift": str(o.shift),
-                             "plus": plus, "error": _f(o.error_lsb + extra, 3)})
-        ctx["outputs"] = outs
-        starts = []
-        for i, sc in enumerate(e.balance.start):
-            if sc is None:
-                continue
-            mean = "acc_mean" if e.balance.states[i] == "psi" else "gyro_mean"
-            starts.append({"index": str(i), "mean": mean, "m": str(sc.m), "s": str(sc.s), "shift_right": sc.s >= 1,
-                           "mul": str(2 ** max(0, -sc.s)) + "L", "doc": f"{e.balance.states[i]} from the calibration's {mean}"})
-        ctx["starts"] = starts
+        ctx.update(_kalman_context(gains, fp))
     else:
         k = e.complementary
         ctx.update({

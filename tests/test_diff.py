@@ -145,7 +145,7 @@ def test_a_sensors_only_change_moves_only_the_estimator(base, encoder_2048):
         base_step_lim := math.ceil(60.0 * 0.01 * 1320 / math.pi) + 1, math.ceil(60.0 * 0.01 * 2048 / math.pi) + 1)
     assert base_step_lim < emitted["TWSBR_EST_STEP_LIM"].new
     # the control laws' constants are untouched: only the estimator's (its file's symbols and tables)
-    assert all(k.startswith(("TWSBR_EST_", "twsbr_bal_", "twsbr_st_")) for k in emitted)
+    assert all(k.startswith(("TWSBR_EST_", "twsbr_est_")) for k in emitted)
     assert d.changed
 
 

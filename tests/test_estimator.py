@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from twsbr.cli import main
-from twsbr.codegen.build import build_host_program
-from twsbr.codegen.estimator import ExactKalman
+from twsbr.codegen.build import build_avr_program, build_host_program
+from twsbr.codegen.estimator import RELATION_TOL, DesignKalman, IntKalman, find_relations
 from twsbr.codegen.gains import gains_of
 from twsbr.codegen.observer import balance_measurements, noise_model, standard_form
 from twsbr.codegen.pipeline import synthesize
 from twsbr.codegen.quantise import quantise
-from twsbr.codegen.render import render
+from twsbr.codegen.render import render, render_files
 from twsbr.codegen.verify import loop_through_estimator, local_gain
 from twsbr.errors import VerificationError
 from twsbr.hil.metrics import score
@@ -97,15 +97,58 @@ def test_the_loop_through_the_kalman_filter_has_the_laws_and_the_filters_eigenva
 
 
 # --------------------------------------------------------------------------
-# Fixed point: C against the exact reference
+# Fixed point: the structure kept, the C against the designed filter
 # --------------------------------------------------------------------------
-def _sequence(fp, rng) -> np.ndarray:
-    """10^5 periods in thirds: a robot near upright, anything in range, extremes held; a restart
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_relations_found_hold_in_the_designed_filter_and_exactly_in_the_realised_one(robots, name):
+    """The designed filter's exact structure: the wheels' angle enters no dynamics and only the
+    encoders' reading (so the increment enters as theta_minus_enc - step), the gyro bias is a random
+    walk read by the gyro alone with coefficient 1 (so the gyro enters as bias - gyro).  The
+    generator finds those relations numerically, each to its stated tolerance, and the realised
+    filter keeps them exactly (the input enters only through its state's integer difference)."""
+    g = robots[name]
+    fp = quantise(g, g.pair())
+    for f, designed in ((fp.estimator.balance, g.estimator.balance), (fp.estimator.steering, g.estimator.steering)):
+        M, G = np.array(designed.M), np.array(designed.G)
+        D = M - np.eye(len(M))
+        assert f.relations == find_relations(M, G)
+        for r in f.relations:
+            want = r.sigma * D[:, r.state] + r.extra * np.eye(len(M))[:, r.state]
+            assert np.max(np.abs(G[:, r.input] - want)) <= RELATION_TOL * max(np.max(np.abs(G[:, r.input])), np.max(np.abs(D[:, r.state])))
+            Mq, Gq = np.array(f.M_q), np.array(f.G_q)
+            assert np.array_equal(Gq[:, r.input], r.sigma * (Mq - np.eye(len(M)))[:, r.state] + r.extra * np.eye(len(M))[:, r.state])
+            assert f.units[r.state] == f.inputs[r.input].unit  # the state counted in its input's LSB: the difference is exact
+        pairs = {(f.states[r.state], f.inputs[r.input].name) for r in f.relations}
+        expected = {("theta_minus_enc", "step"), ("gyro_bias", "gyro_y")} if f.tag == "bal" else {("phi_minus_enc", "dstep")}
+        assert pairs == expected
+    text = render_files(g, fp)["twsbr_est.c"]
+    assert "theta_minus_enc - step" in text and "gyro_bias - gyro_y" in text and "phi_minus_enc - dstep" in text
+
+
+def test_a_filter_without_the_relations_is_still_held_within_its_proven_bound(paper_gains, tmp_path):
+    """Any designed filter of this form, not only today's: with the gyro's column moved off the
+    bias column by 1e-6 (no relation within the tolerance) the generator finds one relation fewer,
+    and the C still lies within the bound it proves against that filter, for any readings."""
+    g = paper_gains
+    f = g.estimator.balance
+    G = np.array(f.G)
+    G[:, 2] *= 1 + 1e-6
+    moved = dataclasses.replace(f, G=tuple(map(tuple, G)))
+    g2 = dataclasses.replace(g, estimator=dataclasses.replace(g.estimator, balance=moved))
+    fp = quantise(g2, g2.pair())
+    assert [g2.estimator.balance.inputs[r.input] for r in fp.estimator.balance.relations] == ["dtheta_enc"]
+    err = _against_design(g2, fp, 20_000, 3, tmp_path)
+    bounds = np.array([DesignKalman(g2, fp.estimator, fp.signals).bounds[n] for n in STATE])
+    assert np.all(err <= bounds), dict(zip(STATE, err))
+
+
+def _sequence(fp, rng, n: int = N_PERIODS) -> np.ndarray:
+    """n periods in thirds: a robot near upright, anything in range, extremes held; a restart
     from a random calibration every 5000 periods."""
     c = fp.estimator.counters
     dq = fp.duty_limit * 2**fp.duty_frac
     recs, enc = [], [0, 0]
-    for k in range(N_PERIODS):
+    for k in range(n):
         if k % 5000 == 0:
             gm, am = (int(v) for v in rng.integers(-32768, 32768, 2)) if k % 10000 else (
                 int(rng.integers(-300, 300)), int(rng.integers(-2000, 2000)))
@@ -129,33 +172,144 @@ def _sequence(fp, rng) -> np.ndarray:
     return np.array(recs, dtype=np.int16)
 
 
-@pytest.mark.parametrize("name", ROBOTS)
-def test_the_estimators_c_matches_its_exact_reference_within_its_stated_bound(robots, name, tmp_path):
-    """10^5 periods under ASan + UBSan (any report aborts): every output within the bound the
-    generator proved (and wrote into twsbr_est.c) of the same filter in exact arithmetic."""
-    g = robots[name]
-    fp = quantise(g, g.pair())
-    gen = render(g, fp, tmp_path / "gen").dir
-    exe = build_host_program(gen, [EVAL], tmp_path / "est_eval", sanitize=True)
-    recs = _sequence(fp, np.random.default_rng(ROBOTS.index(name)))
-    proc = subprocess.run([str(exe)], input=recs.tobytes(), capture_output=True)
-    assert proc.returncode == 0 and not proc.stderr, proc.stderr.decode()[-2000:]
-    got = np.frombuffer(proc.stdout, dtype=np.int16).reshape(-1, 6)
-    ref = ExactKalman(fp.estimator, fp.signals)
-    want = []
+def _replay(ref, recs: np.ndarray) -> np.ndarray:
+    """A reference's outputs over est_eval records."""
+    out = []
     for r in recs.tolist():
         raw = dict(zip(("enc_l", "enc_r", "gyro_y", "acc_x", "acc_z"), r[1:6]))
         if r[0] == 0:
             ref.start(raw, r[6], r[7])
         else:
-            out = ref.period(raw, r[6], r[7])
-            want.append([out[n] for n in STATE])
-    err = np.abs(got - np.array(want)).max(axis=0)
+            o = ref.period(raw, r[6], r[7])
+            out.append([o[n] for n in STATE])
+    return np.array(out)
+
+
+def _run_c(gen: Path, recs: np.ndarray, work: Path, size: bool = False) -> np.ndarray:
+    """The generated estimator (host build, ASan + UBSan: any report aborts) over est_eval records."""
+    exe = build_host_program(gen, [EVAL], work / ("est_eval_size" if size else "est_eval"), sanitize=True,
+                             defines=("TWSBR_EST_SIZE=1",) if size else ())
+    proc = subprocess.run([str(exe)], input=recs.tobytes(), capture_output=True)
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr.decode()[-2000:]
+    return np.frombuffer(proc.stdout, dtype=np.int16).reshape(-1, 6)
+
+
+def _against_design(g, fp, n: int, seed: int, work: Path) -> np.ndarray:
+    """Worst |C - designed filter| per output over n adversarial periods; the C's speed and size
+    forms and the generator's integer model agree bit for bit on the way."""
+    gen = render(g, fp, work / "gen").dir
+    recs = _sequence(fp, np.random.default_rng(seed), n)
+    got = _run_c(gen, recs, work)
+    assert np.array_equal(got, _run_c(gen, recs, work, size=True))
+    assert np.array_equal(got, _replay(IntKalman(fp.estimator, fp.signals), recs))
+    return np.abs(got - _replay(DesignKalman(g, fp.estimator, fp.signals), recs)).max(axis=0)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_estimators_c_is_within_its_proven_bound_of_the_designed_filter(robots, name, tmp_path):
+    """10^5 periods of any readings, duties and calibrations under ASan + UBSan: every output of the
+    C within the bound the generator proved against the designed filter in double precision (and
+    printed in twsbr_est.h and twsbr_est.c), that bound at most 1.5 LSB; both forms of the C and the
+    generator's integer model the same, bit for bit."""
+    g = robots[name]
+    fp = quantise(g, g.pair())
+    err = _against_design(g, fp, N_PERIODS, ROBOTS.index(name), tmp_path)
+    ref = DesignKalman(g, fp.estimator, fp.signals)
     bounds = np.array([ref.bounds[n] for n in STATE])
-    assert len(got) == N_PERIODS and np.all(err <= bounds), dict(zip(STATE, err))
-    assert np.all(bounds < 1.25)  # the filter is exact to about its output rounding
-    text = (gen / "twsbr_est.c").read_text()
-    assert all(f"{n} {ref.bounds[n]:.3g}" in text for n in STATE)  # the C states the bound it was tested against
+    assert np.all(err <= bounds), dict(zip(STATE, err))
+    assert np.all(bounds <= 1.5), dict(zip(STATE, bounds))
+    files = render_files(g, fp)
+    for n in STATE:  # the C states the bound it was tested against (rounded up)
+        printed = f"{n} {math.ceil(ref.bounds[n] * 1000) / 1000:.3f}"
+        assert printed in files["twsbr_est.c"] and printed in files["twsbr_est.h"]
+
+
+def _closed_loop_records(g, fp, gen: Path, periods: int) -> np.ndarray:
+    """est_eval records of closed-loop sensor-mode runs of the firmware (in-process): the readings
+    it got and the duties it applied, each run from its own boot calibration; sensor scenarios with
+    other seeds, gyro biases, a drifting bias and initial pitches until ``periods`` periods."""
+    from twsbr.plant.estimators import calibration_of
+
+    names = ("exp1_sensor", "exp2_sensor", "exp3_M_sensor", "exp3_H_sensor", "steering_sensor")
+    rng = np.random.default_rng(7)
+    recs, total, k = [], 0, 0
+    scale = 2.0**fp.duty_frac
+    while total < periods:
+        base = load_scenario(SCEN / f"{names[k % len(names)]}.toml")
+        sc = dataclasses.replace(base, duration=20.0, noise_seed=100 + k, gyro_bias=float(rng.uniform(-600, 600)),
+                                 gyro_drift=float(rng.uniform(-3, 3)), name=f"{base.name}_{k}",
+                                 x0=(0.0, float(rng.uniform(-0.15, 0.15))) + tuple(base.x0[2:]))
+        k += 1
+        with firmware_controller("sil", g, fp, gen, sc) as ctrl:
+            rec = _Recorder(ctrl)
+            firmware_run(g, sc, rec)
+        cal = calibration_of(g)
+        for raw in rec.held:
+            cal.feed(raw)
+        assert cal.done
+        last = rec.held[-1]
+        recs.append([0, last["enc_l"], last["enc_r"], last["gyro_y"], last["acc_x"], last["acc_z"], cal.gyro_mean,
+                     cal.acc_mean])
+        prev = (0, 0)
+        for raw, (dl, dr) in zip(rec.raw, rec.duty):
+            recs.append([1, raw["enc_l"], raw["enc_r"], raw["gyro_y"], raw["acc_x"], raw["acc_z"], prev[0], prev[1]])
+            prev = (int(round(dl * scale)), int(round(dr * scale)))
+        total += len(rec.raw)
+    return np.array(recs, dtype=np.int16)
+
+
+class _Recorder:
+    """A controller that passes everything to the firmware and keeps what its estimator saw."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.held, self.raw, self.duty = ctrl, [], [], []
+        for a in ("balance", "steering", "target", "transport", "realtime", "hold"):
+            setattr(self, a, getattr(ctrl, a))
+
+    def start(self, obs, held=()):
+        self.held = list(held)
+        self.ctrl.start(obs, held)
+
+    def step(self, obs):
+        cmd = self.ctrl.step(obs)
+        if obs.raw is None or not np.isfinite(cmd.duty_l):
+            return cmd
+        self.raw.append(dict(obs.raw))
+        self.duty.append((cmd.duty_l, cmd.duty_r))
+        return cmd
+
+    def finish(self):
+        self.ctrl.finish()
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_on_closed_loop_runs_the_c_is_within_one_lsb_of_the_designed_filter(robots, name, tmp_path):
+    """10^5 periods of closed-loop sensor-mode runs of the firmware per robot (its readings and the
+    duties it applied, replayed through the same C under ASan + UBSan): every output within 1 LSB of
+    the designed filter in double precision on the same readings."""
+    g = robots[name]
+    fp = quantise(g, g.pair())
+    gen = render(g, fp, tmp_path / "gen").dir
+    recs = _closed_loop_records(g, fp, gen, N_PERIODS)
+    got = _run_c(gen, recs, tmp_path)
+    assert len(got) >= N_PERIODS
+    err = np.abs(got - _replay(DesignKalman(g, fp.estimator, fp.signals), recs)).max(axis=0)
+    assert np.all(err <= 1.0), dict(zip(STATE, err))
+
+
+def test_the_avr_forms_are_bit_identical_to_the_host_build(paper_gains, tmp_path, sim_tools):
+    """The speed form's straight-line assembly and the size form's table loop on the ATmega328P in
+    simavr give the host build's outputs, bit for bit, over adversarial periods."""
+    g = paper_gains
+    fp = quantise(g, g.pair())
+    gen = render(g, fp, tmp_path / "gen").dir
+    recs = _sequence(fp, np.random.default_rng(5), 2500)
+    host = _run_c(gen, recs, tmp_path).tobytes()
+    for form, defines in (("speed", ("TWSBR_EST_SIZE=0",)), ("size", ("TWSBR_EST_SIZE=1",))):
+        elf = build_avr_program(gen, [ROOT / "tests/c/est_eval_avr.c"], tmp_path / f"est_{form}.elf", with_float=False,
+                                defines=defines)
+        out = subprocess.run([str(sim_tools[1]), str(elf), "60"], input=recs.tobytes(), capture_output=True, check=True)
+        assert out.stdout == host, form
 
 
 # --------------------------------------------------------------------------

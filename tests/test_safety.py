@@ -56,10 +56,11 @@ def test_the_complementary_filter_survives_any_sensor_input_held_forever(est_hol
 @pytest.mark.parametrize("gyro, acc_x", HELD)
 def test_the_kalman_filter_survives_any_sensor_input_held_forever(est_hold, gyro, acc_x):
     """The same for the shipped filter: no clamp inside, its state bounds proven for any
-    input; under ASan + UBSan it runs 10^5 periods and ends where its exact reference does."""
+    input; under ASan + UBSan it runs 10^5 periods and ends where the designed filter does,
+    within the proven bound."""
     import numpy as np
 
-    from twsbr.codegen.estimator import ExactKalman
+    from twsbr.codegen.estimator import DesignKalman
     from twsbr.codegen.quantise import quantise
     from twsbr.contract import load_gains
 
@@ -69,7 +70,7 @@ def test_the_kalman_filter_survives_any_sensor_input_held_forever(est_hold, gyro
                           text=True)
     assert proc.returncode == 0 and not proc.stderr, proc.stderr[-2000:]
     lo, hi, last = map(int, proc.stdout.split()[1:])
-    ref = ExactKalman(fp.estimator, fp.signals)
+    ref = DesignKalman(doc, fp.estimator, fp.signals)
     raw = {"enc_l": 0, "enc_r": 0, "gyro_y": gyro, "acc_x": acc_x, "acc_z": 0}
     ref.start(raw, gyro, acc_x)
     for _ in range(5000):  # the filter settles in a few hundred periods (spectral radius < 0.98)

@@ -239,6 +239,7 @@ SENSORS: dict[str, Field] = {
     "rate_tau": Field("complementary filter: low-pass time constant of the encoder rates, s", 0.03, "positive", hi=1e3),
 }
 ESTIMATOR_KINDS = ("kalman", "complementary")
+ESTIMATOR_EMITS = ("profile", "speed", "size")
 CALIBRATION_LOG2_MAX = 12  # 4096 samples: the firmware's int32 sums of int16 readings cannot overflow
 ESTIMATOR: dict[str, Field] = {
     "kind": Field("'kalman': steady-state Kalman filter designed from the model; 'complementary': the baseline filter",
@@ -251,6 +252,9 @@ ESTIMATOR: dict[str, Field] = {
                         "positive", hi=100.0),
     "still_acc": Field("largest accelerometer excursion (max - min) while calibrating, g", 0.05, "positive", hi=4.0),
     "check_gyro_bias": Field("constant gyro bias of the sensor-mode check at T, rad/s", 0.035, "nonnegative", hi=10.0),
+    "emit": Field("the Kalman filter's C on the AVR: 'speed' (straight-line rows with immediate constants), 'size' (a table "
+                  "and one loop: the same arithmetic), 'profile' (the build profile chooses: speed for hil, size for the "
+                  "standalone profiles)", "profile", "choice", choices=ESTIMATOR_EMITS),
 }
 T_FIELD = Field("controller sample period, s", 0.01, "positive", lo=5e-4, hi=0.1)
 
@@ -465,6 +469,7 @@ class EstimatorSettings:
     still_rate: float
     still_acc: float
     check_gyro_bias: float
+    emit: str = "profile"
 
     def calibration_log2(self, T: float) -> int:
         """log2 of the calibration's sample count: the fewest 2^k periods covering calibration_time."""
@@ -1051,6 +1056,9 @@ def _filter(r: _Reader, raw: Any, path: str, states: tuple[str, ...], inputs: tu
 
 
 def _estimator(r: _Reader, doc: dict, T: float) -> Estimator:
+    if isinstance(doc.get("estimator"), dict) and "emit" not in doc["estimator"]:
+        # a file from before [estimator] emit existed (a git revision `twsbr diff` reads): its default
+        doc = {**doc, "estimator": {**doc["estimator"], "emit": ESTIMATOR["emit"].default}}
     settings = EstimatorSettings(**r.block(doc, "estimator", ESTIMATOR))
     d = r.table(doc["estimator"], "estimator", ("calibration_log2", "noise", "balance", "steering"), "part of the estimator block")
     log2 = settings.calibration_log2(T)

@@ -11,7 +11,7 @@
  *  - every output is within its envelope, |x_i| <= TWSBR_LIM_*, and the tick sums within
  *    their clamps;
  *  - Kalman: every filter state within the bound the generator proved for it
- *    (TWSBR_EST_Z_MAX, TWSBR_EST_ZS_MAX); complementary: the pitch integrator within its clamp;
+ *    (TWSBR_EST_Z_MAX); complementary: the pitch integrator within its clamp;
  *  - the steering estimate comes from the wheels' difference and the duties' difference
  *    alone: while both wheels have moved alike and the duties been equal since the start,
  *    phi and dphi stay 0 (also when both step by 2^15 at once: equal is equal).
@@ -48,13 +48,10 @@ static void fuzz_check_limits(const twsbr_est_t *e, const twsbr_state_q_t *x)
     FUZZ_CHECK(fuzz_abs(e->dif) <= TWSBR_EST_DIF_LIM, "|ticks_r - ticks_l| <= TWSBR_EST_DIF_LIM");
 #if TWSBR_EST_KALMAN
     {
-        static const int32_t z_max[] = TWSBR_EST_Z_MAX, zs_max[] = TWSBR_EST_ZS_MAX;
+        static const int32_t z_max[TWSBR_EST_STATES] = TWSBR_EST_Z_MAX;
         size_t i;
-        for (i = 0; i < sizeof z_max / sizeof z_max[0]; ++i) {
-            FUZZ_CHECK(e->z[i] <= z_max[i] && e->z[i] >= -z_max[i], "a balance filter state within its proven bound");
-        }
-        for (i = 0; i < sizeof zs_max / sizeof zs_max[0]; ++i) {
-            FUZZ_CHECK(e->zs[i] <= zs_max[i] && e->zs[i] >= -zs_max[i], "a steering filter state within its proven bound");
+        for (i = 0; i < TWSBR_EST_STATES; ++i) {
+            FUZZ_CHECK(e->z[i] <= z_max[i] && e->z[i] >= -z_max[i], "a filter state within its proven bound");
         }
     }
 #else
