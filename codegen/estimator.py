@@ -47,6 +47,8 @@ from twsbr.errors import QuantisationError
 from twsbr.plant.estimators import still_limits, wrap_delta
 from twsbr.qformat import STATE, QSignal
 
+from . import rows
+
 PSI_EXTRA = 8  # complementary filter: psi is integrated with 8 more fractional bits than its output
 INT32_MAX = 2**31 - 1
 SHIFT_MAX = 30  # twsbr_rshift_round_q31 takes 0 < n < 31
@@ -352,12 +354,15 @@ def _sup_start(Ma: np.ndarray, Mb: np.ndarray, delta: np.ndarray, z0: np.ndarray
     return acc
 
 
+STATE_MARGIN = 2**16 + 2  # below INT32_MAX: an output's rounding half (at most 2^16) added to a state stays inside
+
+
 def _frac_holding_i32(bound: float) -> int:
-    """Finest Q(p) with bound * 2^p + 2 <= INT32_MAX."""
+    """Finest Q(p) with bound * 2^p + STATE_MARGIN <= INT32_MAX."""
     if not (bound > 0 and math.isfinite(bound)):
         raise QuantisationError(f"estimator: a state bound of {bound!r}")
-    p = int(math.floor(math.log2((INT32_MAX - 2) / bound)))
-    while bound * 2.0**p + 2 > INT32_MAX:
+    p = int(math.floor(math.log2((INT32_MAX - STATE_MARGIN) / bound)))
+    while bound * 2.0**p + STATE_MARGIN > INT32_MAX:
         p -= 1
     return p
 
@@ -462,9 +467,14 @@ class _FilterDesign:
             Gq[:, r.input] = r.sigma * (Mq - np.eye(n))[:, r.state] + r.extra * np.eye(n)[:, r.state]
         return Mq, Gq
 
-    def noise(self, frac: list[int]) -> np.ndarray:
-        """Per period, each row's one rounding: half an LSB of its state (SI)."""
-        return np.array([0.5 * self.units[i] * 2.0 ** -frac[i] for i in range(self.n)])
+    def noise(self, plan: _Plan) -> np.ndarray:
+        """Per period, each row's one rounding (half an LSB of its state) and the byte products it
+        leaves out (below 2^-16 of that LSB), SI."""
+        left = np.zeros(self.n)
+        for (i, o), (kf, _) in plan.full.items():
+            left[i] += rows.Term(_kept(kf, plan.drop.get((i, o), 0)), width=self.op_width(o)).left_out(rows.LOW_COLUMN)
+        return np.array([(0.5 + left[i] / 2.0 ** (8 * FRAC_BYTES)) * self.units[i] * 2.0 ** -plan.frac[i]
+                         for i in range(self.n)])
 
     def start_error(self, frac: list[int]) -> np.ndarray:
         """|z_C(start) - z_design(start)| (SI) from the start scales' rounding."""
@@ -479,7 +489,7 @@ class _FilterDesign:
         rho = float(np.max(np.abs(np.linalg.eigvals(Mq))))
         if rho >= 1:
             raise QuantisationError(f"estimator {self.tag}: the quantised filter has spectral radius {rho:.6f} >= 1")
-        noise = _neumann_vec(Mq, self.noise(plan.frac))
+        noise = _neumann_vec(Mq, self.noise(plan))
         const = impulse_l1_difference(Mq, Gq, self.M, self.G, self.vmax)
         start = _sup_start(Mq, self.M, self.start_error(plan.frac), self.z0)
         state = impulse_l1(Mq, Gq, self.vmax) + _sup_start(Mq, Mq, self.z0 + self.start_error(plan.frac), 0 * self.z0) + noise
@@ -771,6 +781,56 @@ def quantise_estimator(gains: Gains, signals: dict[str, QSignal], duty_frac: int
 
 
 # --------------------------------------------------------------------------
+# The period as one program of rows (codegen/rows.py)
+# --------------------------------------------------------------------------
+IN_BAL = {"u_bal": 0, "step": 1, "gyro_y": 2, "acc_x": 3}  # the int16 inputs in[] of twsbr_est.c
+IN_ST = {"u_str": 4, "dstep": 5}
+IN_COUNTERS = {"sum": 6, "dif": 7}
+STATE_BASE = {"bal": 0, "st": 5}  # the steering filter's states follow the balance filter's in z[]
+
+
+def program(q: QEstimator, signals: dict[str, QSignal]) -> rows.Program:
+    """The Kalman filters' period: the operand block, the filter rows, the output rows (in the
+    order of twsbr_state_q_t's fields)."""
+    slots, frows, outputs = [], [], []
+    for f, ins in ((q.balance, IN_BAL), (q.steering, IN_ST)):
+        base = STATE_BASE[f.tag]
+        slot = []
+        for op in f.operands:
+            slot.append(len(slots))
+            if op.state is None:
+                slots.append(rows.Slot(op.name, None, ins[f.inputs[op.input].name]))
+            else:
+                v = ins[f.inputs[op.input].name] if op.input is not None else None
+                slots.append(rows.Slot(op.name, base + op.state, v, op.sigma, f.frac[op.state] if v is not None else 0))
+        for r in f.rows:
+            terms = tuple(rows.Term(t.k, slot=slot[t.operand], width=slots[slot[t.operand]].bytes) for t in r.terms)
+            frows.append(rows.Row(f"{f.tag} {f.states[r.state]}: {'M' if r.direct else 'M - I'} row, |inc| <= {r.inc_bound}",
+                                  terms, base + r.state, not r.direct, rows.LOW_COLUMN))
+    counter_slot = {}
+    for name, k in IN_COUNTERS.items():
+        counter_slot[name] = len(slots)
+        slots.append(rows.Slot(name, None, k))
+    by_signal = {o.signal: (f, o) for f in (q.balance, q.steering) for o in f.outputs}
+    for n, name in enumerate(STATE):
+        f, o = by_signal[name]
+        base = STATE_BASE[f.tag]
+        common = {"field": name, "offset": 2 * n, "limit": signals[name].limit_q}
+        if o.shift:  # round(X / 2^shift): the product with 2^(32 - shift)
+            outputs.append(rows.Row(f"{name} in Q{o.frac}: X >> {o.shift}", (rows.Term(1 << (8 * FRAC_BYTES - o.shift),
+                                                                                        state=base + o.state),),
+                                    shift=o.shift, **common))
+            continue
+        terms = (rows.Term(o.k_state, state=base + o.state, skip=o.skip),)
+        if o.counter:
+            terms += (rows.Term(o.k_counter, slot=counter_slot[o.counter], width=2),)
+        outputs.append(rows.Row(f"{name} in Q{o.frac}: {f.states[o.state]} and the {o.counter} of the encoders", terms,
+                                **common))
+    return rows.Program(tuple(slots), tuple(frows), tuple(outputs), tuple(list(IN_BAL) + list(IN_ST) + list(IN_COUNTERS)),
+                        len(q.balance.states) + len(q.steering.states))
+
+
+# --------------------------------------------------------------------------
 # The complementary filter (baseline)
 # --------------------------------------------------------------------------
 def complementary_constants(gains: Gains, signals: dict[str, QSignal], cnt: Counters) -> dict:
@@ -853,49 +913,29 @@ def _start_value(sc: Scale, mean: int) -> int:
 
 
 class IntKalman:
-    """The C's Kalman filters in Python integers, bit for bit (codegen's model of the templates):
-    :meth:`period` returns the six outputs the C returns."""
+    """The C's Kalman filters in Python integers, bit for bit (:func:`program` run by
+    :func:`codegen.rows.run`): :meth:`period` returns the six outputs the C returns."""
 
     def __init__(self, q: QEstimator, signals: dict[str, QSignal]):
         if q.kind != "kalman":
             raise ValueError("IntKalman: the estimator is not a Kalman filter")
         self.q, self.cnt = q, _Counters(q.counters)
-        self.lim = {n: signals[n].limit_q for n in STATE}
+        self.prog = program(q, signals)
 
     def start(self, raw, gyro_mean: int, acc_mean: int) -> None:
-        self.X = {}
+        self.z = [0] * self.prog.n_states
         for f in (self.q.balance, self.q.steering):
-            x = [0] * len(f.states)
             for i, sc in enumerate(f.start):
                 if sc is not None:
-                    x[i] = _start_value(sc, acc_mean if f.states[i] == "psi" else gyro_mean)
-            self.X[f.tag] = x
+                    self.z[STATE_BASE[f.tag] + i] = _start_value(sc, acc_mean if f.states[i] == "psi" else gyro_mean)
         self.cnt.start(raw)
-        self.u = (0, 0)
 
     def period(self, raw, duty_l: int, duty_r: int) -> dict[str, int]:
         u_bal, u_str = _rshift_round(duty_l + duty_r, 1), _rshift_round(duty_r - duty_l, 1)
         step, dstep = self.cnt.step(raw)
-        vs = {"bal": [u_bal, step, raw["gyro_y"], raw["acc_x"]], "st": [u_str, dstep]}
-        out = {}
-        for f in (self.q.balance, self.q.steering):
-            X, v = self.X[f.tag], vs[f.tag]
-            ops = [X[o.state] + (o.sigma * v[o.input] << f.frac[o.state] if o.input is not None else 0)
-                   if o.state is not None else v[o.input] for o in f.operands]
-            new = []
-            for r in f.rows:
-                y = sum(t.k * ops[t.operand] for t in r.terms) + (1 << (8 * r.frac_bytes - 1))
-                new.append((0 if r.direct else X[r.state]) + (y >> (8 * r.frac_bytes)))
-            self.X[f.tag] = new
-            for o in f.outputs:
-                if o.shift:
-                    y = _rshift_round(new[o.state], o.shift)
-                else:
-                    c = self.cnt.sum if o.counter == "sum" else self.cnt.dif if o.counter == "dif" else 0
-                    y = (o.k_counter * c + o.k_state * (new[o.state] >> (8 * o.skip)) + (1 << (8 * o.frac_bytes - 1))) >> (
-                        8 * o.frac_bytes)
-                out[o.signal] = int(_sat(y, self.lim[o.signal]))
-        return out
+        inputs = [u_bal, step, raw["gyro_y"], raw["acc_x"], u_str, dstep, self.cnt.sum, self.cnt.dif]
+        self.z, out = rows.run(self.prog, self.z, inputs)
+        return dict(zip(STATE, out))
 
 
 class DesignKalman:

@@ -22,9 +22,9 @@ from twsbr.fsutil import write_atomic
 from twsbr.qformat import INPUTS
 
 from .board import board_context
-from .estimator import RELATION_TOL
+from .estimator import RELATION_TOL, STATE_BASE, program
 from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
-from .rows import FRAC_BYTES, Program, Row, Slot, Term, avr_cycles, avr_step, byte_products, c_operand, c_slot, c_step, digits_of, table_bytes
+from .rows import AvrLayout, Term, avr_cycles, avr_step, byte_products, c_operand, c_step, digits_of, slot_table, table_bytes
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
 TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
 CONTROLLER_OUTPUTS = ("twsbr_params.h", "twsbr_ctrl.h", "twsbr_ctrl_q.c", "twsbr_ctrl_f.c", "twsbr_est.h", "twsbr_est.c",
@@ -155,65 +155,45 @@ FILTER_UNITS = {"theta_minus_enc": "rad", "psi": "rad", "dtheta": "rad/s", "dpsi
                 "phi_minus_enc": "rad", "dphi": "rad/s"}
 
 
-IN_BAL = {"u_bal": 0, "step": 1, "gyro_y": 2, "acc_x": 3}  # the estimator's int16 inputs in[] (twsbr_est.c)
-IN_ST = {"u_str": 4, "dstep": 5}
-IN_COUNTERS = {"sum": 6, "dif": 7}
-STATE_BASE = {"bal": 0, "st": 5}  # the steering filter's states follow the balance filter's in z[]
-
-
-def estimator_program(fp: FixedPoint) -> Program:
-    """The Kalman filters' period as one program of rows (codegen/rows.py): the operand block,
-    the filter rows, the output rows."""
-    e = fp.estimator
-    slots, rows, outputs = [], [], []
-    for f, base, ins in ((e.balance, STATE_BASE["bal"], IN_BAL), (e.steering, STATE_BASE["st"], IN_ST)):
-        slot = []
-        for op in f.operands:
-            if op.state is None:
-                slot.append(len(slots))
-                slots.append(Slot(op.name, None, ins[f.inputs[op.input].name]))
-            else:
-                v = ins[f.inputs[op.input].name] if op.input is not None else None
-                slot.append(len(slots))
-                slots.append(Slot(op.name, base + op.state, v, op.sigma, f.frac[op.state] if v is not None else 0))
-        for r in f.rows:
-            terms = tuple(Term(t.k, slot=slot[t.operand], width=slots[slot[t.operand]].bytes) for t in r.terms)
-            rows.append(Row(f"{f.tag} {f.states[r.state]}: {'M' if r.direct else 'M - I'} row, |inc| <= {r.inc_bound}",
-                            terms, base + r.state, not r.direct))
-    counter_slot = {}
-    for name, k in IN_COUNTERS.items():
-        counter_slot[name] = len(slots)
-        slots.append(Slot(name, None, k))
-    for f, base in ((e.balance, STATE_BASE["bal"]), (e.steering, STATE_BASE["st"])):
-        for o in f.outputs:
-            if o.shift:  # round(X / 2^shift): the product with 2^(32 - shift)
-                terms = (Term(1 << (8 * FRAC_BYTES - o.shift), state=base + o.state),)
-            else:
-                terms = (Term(o.k_state, state=base + o.state, skip=o.skip),)
-                if o.counter:
-                    terms += (Term(o.k_counter, slot=counter_slot[o.counter], width=2),)
-            outputs.append(Row(f"{o.signal} in Q{o.frac}", terms))
-    return Program(tuple(slots), tuple(rows), tuple(outputs), tuple(list(IN_BAL) + list(IN_ST) + list(IN_COUNTERS)),
-                   len(e.balance.states) + len(e.steering.states))
-
-
 def _kalman_context(gains: Gains, fp: FixedPoint) -> dict:
     """The Kalman filters' program, tables and docs (codegen/estimator.py, codegen/rows.py)."""
     e = fp.estimator
-    prog = estimator_program(fp)
-    # the size form: the outputs' states get slots of their own after the program's, filled after the filter rows
+    prog = program(e, fp.signals)
+    # the size form: the outputs that round a state are C; the others' states get slots of their own after
+    # the program's, filled after the filter rows
+    if [r.state for r in prog.rows] != list(range(prog.n_states)):
+        raise AssertionError("the filter rows are not the states in order")  # pragma: no cover - estimator.program
+    products = [r for r in prog.outputs if not r.shift]
     out_slots, out_prep = {}, []
-    for r in prog.outputs:
+    for r in products:
         for t in r.terms:
             if t.state is not None and (t.state, t.skip) not in out_slots:
                 out_slots[(t.state, t.skip)] = len(prog.slots) + len(out_slots)
                 out_prep.append(f"o[{out_slots[(t.state, t.skip)]}] = {c_operand(t)};")
+    size_outs, k = [], 0
+    for r in prog.outputs:
+        if r.shift:
+            size_outs.append(f"x->{r.field} = twsbr_sat_i32_i16(twsbr_rshift_round_q31(z[{r.terms[0].state}], {r.shift}u), "
+                             f"(int16_t){r.limit});")
+        else:
+            size_outs.append(f"x->{r.field} = twsbr_sat_i32_i16(out[{k}], (int16_t){r.limit});")
+            k += 1
 
     def slot_of(t: Term) -> int:
         return t.slot if t.slot is not None else out_slots[(t.state, t.skip)]
 
-    table, table_out = table_bytes(list(prog.rows), slot_of), table_bytes(list(prog.outputs), slot_of)
-    asm = avr_step(prog)
+    slots_tab = slot_table(prog)
+    table, table_out = table_bytes(list(prog.rows), slot_of), table_bytes(products, slot_of)
+    z0 = 4 * prog.n_states  # twsbr_est_t (twsbr_est.h.j2): z[], u_bal, u_str, prev_l, prev_r, sum, dif, step, dstep
+    st = {"z": 0, "u_bal": z0, "u_str": z0 + 2, "prev_l": z0 + 4, "prev_r": z0 + 6, "sum": z0 + 8, "dif": z0 + 10,
+          "step": z0 + 12, "dstep": z0 + 14}
+    raw = {"enc_l": 0, "enc_r": 2, "gyro_y": 4, "acc_x": 6}
+    where = {"u_bal": ("Y", st["u_bal"]), "step": ("Y", st["step"]), "gyro_y": ("Z", raw["gyro_y"]), "acc_x": ("Z", raw["acc_x"]),
+             "u_str": ("Y", st["u_str"]), "dstep": ("Y", st["dstep"]), "sum": ("Y", st["sum"]), "dif": ("Y", st["dif"])}
+    c = e.counters
+    layout = AvrLayout(st["z"], st["prev_l"], st["prev_r"], st["sum"], st["dif"], st["step"], st["dstep"], raw["enc_l"],
+                       raw["enc_r"], tuple(where[n] for n in prog.inputs), c.step_lim, c.dstep_lim, c.sum_lim, c.dif_lim)
+    asm = avr_step(prog, layout)
     defines = []
     filters = ((e.balance, "balance", STATE_BASE["bal"]), (e.steering, "steering", STATE_BASE["st"]))
     for f, name, base in filters:
@@ -240,21 +220,20 @@ def _kalman_context(gains: Gains, fp: FixedPoint) -> dict:
     ctx = {
         "slots": [s.doc for s in prog.slots], "n_slots": str(len(prog.slots)),
         "n_all_slots": str(len(prog.slots) + len(out_slots)),
-        "n_states": str(prog.n_states), "n_rows": str(len(prog.rows)), "n_out_rows": str(len(prog.outputs)),
+        "n_states": str(prog.n_states), "n_rows": str(len(prog.rows)), "n_out_rows": str(len(products)),
+        "slot_table": [", ".join(str(b) for b in slots_tab[i:i + 15]) for i in range(0, len(slots_tab), 15)],
+        "slot_table_len": str(len(slots_tab)), "size_outs": size_outs,
+        "delta_mask": str(sum(1 << k for k, r in enumerate(prog.rows) if r.delta)),
         "defines": defines,
         "c_step": c_step(prog),
-        "size_prep": [f"o[{i}] = {c_slot(s)}; /* {s.doc} */" for i, s in enumerate(prog.slots)],
-        "size_apply": [f"z[{r.state}] = twsbr_est_i32({f'(uint32_t)z[{r.state}] + ' if r.delta else ''}(uint32_t)inc[{k}]);"
-                       for k, r in enumerate(prog.rows)],
         "size_out_prep": out_prep,
-        "asm": asm, "asm_cycles": str(avr_cycles(asm)),
+        "asm": asm, "asm_cycles": str(avr_cycles(asm)), "layout": {**st, **raw},
+        "block_bytes": str(sum(sl.bytes for sl in prog.slots)),
         "table": [", ".join(str(b) for b in table[i:i + 16]) for i in range(0, len(table), 16)],
         "table_out": [", ".join(str(b) for b in table_out[i:i + 16]) for i in range(0, len(table_out), 16)],
         "table_len": str(len(table)), "table_out_len": str(len(table_out)),
         "muls": str(byte_products(prog)),
         "digit_count": str(sum(len(digits_of(t.k)) for r in prog.rows + prog.outputs for t in r.terms)),
-        "outs": [f"x->{o.signal} = twsbr_sat_i32_i16(out[{k}], TWSBR_LIM_{o.signal.upper()});"
-                 for k, o in enumerate(o for f, _, _ in filters for o in f.outputs)],
         "n_outputs": str(len(prog.outputs)),
     }
     fctx = []

@@ -17,7 +17,7 @@
  * The estimator: raw sensors -> the controller's state, every period (docs/sensors.md).
  *
  *   kind     steady-state Kalman filter designed from the model, with a gyro-bias state
- *   cost     417 byte products (8 x 8 bits) per period; 3180 cycles of rows on the ATmega328P (speed form)
+ *   cost     368 byte products (8 x 8 bits) per period; 3071 cycles of rows on the ATmega328P (speed form)
  *   accuracy |output - the designed filter| <= 0.919 LSB for any readings (proven; per output in twsbr_est.c):
  *            theta 0.520, psi 0.919, dtheta 0.705, dpsi 0.577, phi 0.509, dphi 0.698
  *
@@ -45,7 +45,7 @@
 #define TWSBR_EST_ERR_DPHI_MILLI_LSB 698
 /* proven bounds of the filters' int32 states z[] (codegen/estimator.py), for checks and tests */
 #define TWSBR_EST_STATES 7
-#define TWSBR_EST_Z_MAX { 1285941702L, 1121209040L, 1329894602L, 1265773037L, 891349764L, 505714640L, 1830178457L }
+#define TWSBR_EST_Z_MAX { 1285941704L, 1121209042L, 1329894604L, 1265773039L, 891349766L, 505714640L, 1830178457L }
 #define TWSBR_EST_STEP_LIM ((int16_t)254) /* per-period ticks_l + ticks_r, clamped */
 #define TWSBR_EST_DSTEP_LIM ((int16_t)126) /* per-period ticks_r - ticks_l, clamped */
 #define TWSBR_EST_SUM_LIM ((int16_t)21010) /* ticks_l + ticks_r since the start, clamped */
@@ -63,6 +63,7 @@ typedef struct {
     int16_t u_bal, u_str;   /* (duty_l + duty_r) / 2, (duty_r - duty_l) / 2 applied over the last period */
     int16_t prev_l, prev_r; /* last encoder counters */
     int16_t sum, dif;       /* ticks_l + ticks_r, ticks_r - ticks_l since the start (clamped) */
+    int16_t step, dstep;    /* this period's increments of sum and dif (clamped) */
 } twsbr_est_t;
 
 void twsbr_est_start(twsbr_est_t *e, const twsbr_raw_t *r, int16_t gyro_mean, int16_t acc_mean);
