@@ -129,6 +129,7 @@ def counters(gains: Gains, signals: dict[str, QSignal]) -> Counters:
 RELATION_TOL = 1e-9  # a column relation holds if it does to this, relative to the columns' largest entry
 FRAC_BYTES = 4  # a filter row accumulates in units of 2^-32 of its state's LSB (one rounding, at the end)
 OUTPUT_FRAC_BYTES = 4  # the tick-to-angle outputs likewise, in 2^-32 of the output's LSB
+LOW_COLUMN_MAX = 3  # a filter row's products start at accumulator column 2 or 3 (2^-16 or 2^-8 of its state's LSB)
 FILTER_ERROR_LSB = 0.5  # the filter's share of the proven bound per output (constants, roundings, start), LSB
 CONVERSION_ERROR_LSB = 0.05  # theta's and phi's tick-to-angle constants, LSB
 BLOCK = 64  # powers of M are formed 64 at a time
@@ -246,6 +247,7 @@ class QRow:
     frac_bytes: int  # R
     terms: tuple[QTerm, ...]
     inc_bound: int  # |inc| for any input and state in range
+    low: int = 2  # the first accumulator column whose byte products it forms (codegen/rows.py)
 
 
 @dataclass(frozen=True)
@@ -397,6 +399,10 @@ class _Plan:
     direct: list[bool]
     full: dict  # (row, operand) -> (k_full, scale): coefficient = k / scale
     drop: dict  # (row, operand) -> low digits given up
+    low: list[int] = dataclasses.field(default_factory=list)  # per row: its first accumulator column with products
+
+    def low_of(self, i: int) -> int:
+        return self.low[i] if self.low else rows.LOW_COLUMN
 
 
 class _FilterDesign:
@@ -472,7 +478,7 @@ class _FilterDesign:
         leaves out (below 2^-16 of that LSB), SI."""
         left = np.zeros(self.n)
         for (i, o), (kf, _) in plan.full.items():
-            left[i] += rows.Term(_kept(kf, plan.drop.get((i, o), 0)), width=self.op_width(o)).left_out(rows.LOW_COLUMN)
+            left[i] += rows.Term(_kept(kf, plan.drop.get((i, o), 0)), width=self.op_width(o)).left_out(plan.low_of(i))
         return np.array([(0.5 + left[i] / 2.0 ** (8 * FRAC_BYTES)) * self.units[i] * 2.0 ** -plan.frac[i]
                          for i in range(self.n)])
 
@@ -572,6 +578,31 @@ class _FilterDesign:
                 break
             exact = new_exact
 
+    def products(self, plan: _Plan, i: int) -> int:
+        """Row i's byte products on AVR."""
+        return sum(len(rows.Term(_kept(kf, plan.drop.get((ii, o), 0)), width=self.op_width(o)).products(plan.low_of(i)))
+                   for (ii, o), (kf, _) in plan.full.items() if ii == i)
+
+    def raise_low(self, plan: _Plan, target: float) -> None:
+        """Rows whose products may start a column higher (each column fewer leaves out products worth
+        up to 2^-8 (column 2) of the state's LSB each): while the exact bound holds, the one that
+        saves the most products first."""
+        while True:
+            best = None
+            for i in range(self.n):
+                if plan.low[i] >= LOW_COLUMN_MAX:
+                    continue
+                before = self.products(plan, i)
+                plan.low[i] += 1
+                saved = before - self.products(plan, i)
+                ok = saved > 0 and np.max(self.lsb_error(self.bounds(plan))) <= target
+                plan.low[i] -= 1
+                if ok and (best is None or saved > best[0]):
+                    best = (saved, i)
+            if best is None:
+                return
+            plan.low[best[1]] += 1
+
     def op_width(self, o: int) -> int:
         return 4 if self.op_specs[o][0] is not None else 2
 
@@ -593,7 +624,8 @@ class _FilterDesign:
         state = impulse_l1(self.M, self.G, self.vmax) + _sup_start(self.M, self.M, np.zeros(n), self.z0)
         frac = self.formats(state * 1.001)
         for _ in range(16):
-            plan = _Plan(frac, direct, self.constants(frac, direct), {})
+            plan = _Plan(frac, direct, self.constants(frac, direct), {}, [rows.LOW_COLUMN] * n)
+            self.raise_low(plan, FILTER_ERROR_LSB)
             self.drop_digits(plan, FILTER_ERROR_LSB)
             b = self.bounds(plan)
             new = self.formats(b["state"])
@@ -641,7 +673,7 @@ def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: n
         else:
             name = f"{f.states[j]}_{'plus' if sigma > 0 else 'minus'}_{inputs[k].name}"
         operands.append(QOperand(name, j, k, sigma, _operand_bound(des, o, b["state"], frac)))
-    rows = []
+    qrows = []
     for i in range(des.n):
         terms = []
         inc = 0.0
@@ -661,7 +693,7 @@ def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: n
         inc_bound = int(math.ceil(inc / 2.0 ** (8 * FRAC_BYTES))) + 1
         if inc_bound > INT32_MAX:
             raise QuantisationError(f"estimator {tag}: row {f.states[i]}'s update can reach {inc_bound}, beyond int32")
-        rows.append(QRow(i, plan.direct[i], FRAC_BYTES, tuple(terms), inc_bound))
+        qrows.append(QRow(i, plan.direct[i], FRAC_BYTES, tuple(terms), inc_bound, plan.low_of(i)))
     outs = []
     err = b["error"]
     for i, sig in outputs.items():
@@ -705,7 +737,7 @@ def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: n
                    for i in range(des.n))
     parts = {"constants": tuple(map(float, b["const"])), "start": tuple(map(float, b["start"])),
              "roundings": tuple(map(float, b["noise"]))}
-    return QFilter(tag, f.states, inputs, des.relations, tuple(des.units), tuple(frac), tuple(operands), tuple(rows),
+    return QFilter(tag, f.states, inputs, des.relations, tuple(des.units), tuple(frac), tuple(operands), tuple(qrows),
                    tuple(map(tuple, b["Mq"])), tuple(map(tuple, b["Gq"])), tuple(map(float, b["state"])),
                    tuple(map(float, err)), parts, tuple(outs), b["rho"], starts)
 
@@ -806,7 +838,7 @@ def program(q: QEstimator, signals: dict[str, QSignal]) -> rows.Program:
         for r in f.rows:
             terms = tuple(rows.Term(t.k, slot=slot[t.operand], width=slots[slot[t.operand]].bytes) for t in r.terms)
             frows.append(rows.Row(f"{f.tag} {f.states[r.state]}: {'M' if r.direct else 'M - I'} row, |inc| <= {r.inc_bound}",
-                                  terms, base + r.state, not r.direct, rows.LOW_COLUMN))
+                                  terms, base + r.state, not r.direct, r.low))
     counter_slot = {}
     for name, k in IN_COUNTERS.items():
         counter_slot[name] = len(slots)

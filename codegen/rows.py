@@ -440,9 +440,8 @@ def _store(row: Row, acc: tuple, z0: int) -> list[str]:
 def _avr_rows(rows: list[Row], block: dict[int, int], z0: int) -> list[str]:
     """One filter row, or two sharing their operands' loads (each loaded once for both)."""
     accs = (ACC_A, ACC_B)[:len(rows)]
-    first = max(r.low for r in rows)
-    if any(r.first_byte < 2 or r.low != first for r in rows):
-        raise ValueError("a filter row whose products start below accumulator byte 2")
+    if len(rows) > 1 and rows[1].first_byte < 2:
+        raise ValueError(f"{rows[1].name}: its products start below accumulator byte 2")
     out = [f"; {r.name}" for r in rows]
     for r, acc in zip(rows, accs):
         out += _init(acc, r.c0, r.first_byte)
@@ -452,14 +451,14 @@ def _avr_rows(rows: list[Row], block: dict[int, int], z0: int) -> list[str]:
             if t.slot not in slots:
                 slots.append(t.slot)
     for s in slots:
-        terms = [(next((t for t in r.terms if t.slot == s), None), acc) for r, acc in zip(rows, accs)]
-        nbytes = max(t.bytes for t, _ in terms if t is not None)
+        terms = [(next((t for t in r.terms if t.slot == s), None), acc, r.low) for r, acc in zip(rows, accs)]
+        nbytes = max(t.bytes for t, _, _ in terms if t is not None)
         regs = OPR[:nbytes]
         out += [f"ldd {reg}, Z+{block[s] + i}" for i, reg in enumerate(regs)]
-        for t, acc in terms:
+        for t, acc, low in terms:
             if t is not None:
                 for pos, d in digits_of(t.k):
-                    out += _digit_lines(acc, regs[:t.bytes], pos, d, t.k < 0, first)
+                    out += _digit_lines(acc, regs[:t.bytes], pos, d, t.k < 0, low)
     for r, acc in zip(rows, accs):
         out += _store(r, acc, z0)
     return out
@@ -557,9 +556,9 @@ def table_bytes(rows: list[Row], slot_of) -> list[int]:
     """The rows as the size form's loop reads them, by byte position from the top (Horner: the
     accumulator moves up a byte before each position's products are added at its bottom).  Per
     row: its top position ``t`` (0..7); for positions t down to 0 a count byte ``adds << 4 |
-    subtractions``, then each digit as ``4 * slot + m, digit`` (additions first; bit b of ``m``
-    set: the operand's byte b forms no product, being below the row's ``low`` column); then
-    ``c0`` (8 bytes, little-endian).  ``slot_of`` maps a term to its block slot."""
+    subtractions``, then each digit as ``4 * slot + f, digit`` (additions first; the operand's
+    bytes below ``f`` form no product, being below the row's ``low`` column); then ``c0`` (8
+    bytes, little-endian).  ``slot_of`` maps a term to its block slot."""
     out: list[int] = []
     for row in rows:
         per: dict[int, dict[bool, list]] = {}
@@ -567,9 +566,9 @@ def table_bytes(rows: list[Row], slot_of) -> list[int]:
             for q, d in digits_of(t.k):
                 first = max(0, row.low - q)
                 if first < t.bytes and q < ACC_BYTES:
-                    if first > 2 or slot_of(t) > 63:
+                    if first > 3 or slot_of(t) > 63:
                         raise ValueError(f"{row.name}: a product the table cannot hold (slot {slot_of(t)}, first byte {first})")
-                    per.setdefault(q, {True: [], False: []})[t.k > 0].append((4 * slot_of(t) + (1 << first) - 1, d))
+                    per.setdefault(q, {True: [], False: []})[t.k > 0].append((4 * slot_of(t) + first, d))
         top = max(per, default=0)
         out.append(top)
         for pos in range(top, -1, -1):

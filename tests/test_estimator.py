@@ -297,10 +297,11 @@ def test_on_closed_loop_runs_the_c_is_within_one_lsb_of_the_designed_filter(robo
     assert np.all(err <= 1.0), dict(zip(STATE, err))
 
 
-def test_the_avr_forms_are_bit_identical_to_the_host_build(paper_gains, tmp_path, sim_tools):
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_avr_forms_are_bit_identical_to_the_host_build(robots, name, tmp_path, sim_tools):
     """The speed form's straight-line assembly and the size form's table loop on the ATmega328P in
     simavr give the host build's outputs, bit for bit, over adversarial periods."""
-    g = paper_gains
+    g = robots[name]
     fp = quantise(g, g.pair())
     gen = render(g, fp, tmp_path / "gen").dir
     recs = _sequence(fp, np.random.default_rng(5), 2500)

@@ -17,9 +17,9 @@
  * The estimator: raw sensors -> the controller's state, every period (docs/sensors.md).
  *
  *   kind     steady-state Kalman filter designed from the model, with a gyro-bias state
- *   cost     368 byte products (8 x 8 bits) per period; 3071 cycles of rows on the ATmega328P (speed form)
- *   accuracy |output - the designed filter| <= 0.919 LSB for any readings (proven; per output in twsbr_est.c):
- *            theta 0.520, psi 0.919, dtheta 0.705, dpsi 0.577, phi 0.509, dphi 0.698
+ *   cost     315 byte products (8 x 8 bits) per period; 2839 cycles of rows on the ATmega328P (speed form)
+ *   accuracy |output - the designed filter| <= 0.978 LSB for any readings (proven; per output in twsbr_est.c):
+ *            theta 0.523, psi 0.978, dtheta 0.770, dpsi 0.553, phi 0.509, dphi 0.698
  *
  * twsbr_est_start() begins from the boot calibration (the robot held still: the gyro's mean is
  * its bias, the accelerometer's mean its pitch); twsbr_est_update() is one period;
@@ -37,15 +37,15 @@
 #endif
 #endif
 /* the proven bound of every output against the designed filter, LSB of its Q-format (x 1000) */
-#define TWSBR_EST_ERR_THETA_MILLI_LSB 520
-#define TWSBR_EST_ERR_PSI_MILLI_LSB 919
-#define TWSBR_EST_ERR_DTHETA_MILLI_LSB 705
-#define TWSBR_EST_ERR_DPSI_MILLI_LSB 577
+#define TWSBR_EST_ERR_THETA_MILLI_LSB 523
+#define TWSBR_EST_ERR_PSI_MILLI_LSB 978
+#define TWSBR_EST_ERR_DTHETA_MILLI_LSB 770
+#define TWSBR_EST_ERR_DPSI_MILLI_LSB 553
 #define TWSBR_EST_ERR_PHI_MILLI_LSB 509
 #define TWSBR_EST_ERR_DPHI_MILLI_LSB 698
 /* proven bounds of the filters' int32 states z[] (codegen/estimator.py), for checks and tests */
 #define TWSBR_EST_STATES 7
-#define TWSBR_EST_Z_MAX { 1285941704L, 1121209042L, 1329894604L, 1265773039L, 891349766L, 505714640L, 1830178457L }
+#define TWSBR_EST_Z_MAX { 1285942065L, 1121209507L, 1329894774L, 1265772911L, 891349666L, 505714642L, 1830178460L }
 #define TWSBR_EST_STEP_LIM ((int16_t)254) /* per-period ticks_l + ticks_r, clamped */
 #define TWSBR_EST_DSTEP_LIM ((int16_t)126) /* per-period ticks_r - ticks_l, clamped */
 #define TWSBR_EST_SUM_LIM ((int16_t)21010) /* ticks_l + ticks_r since the start, clamped */
