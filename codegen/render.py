@@ -23,6 +23,7 @@ from twsbr.qformat import INPUTS
 
 from .board import board_context
 from .estimator import RELATION_TOL, STATE_BASE, program
+from .law_avr import law_lines
 from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
 from .rows import AvrLayout, Term, avr_cycles, avr_step, byte_products, c_operand, c_step, digits_of, slot_table, table_bytes
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
@@ -384,6 +385,9 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
         st = gains.controller(fp.steering_name)
         ctx["steering"] = _law_context("st", fp.steering, fp, st)
         ctx["steering_stable"] = "yes" if st.stable_at_T else "NO (rendered with --force)"
+    law_asm = law_lines(fp)
+    ctx["law_asm"] = law_asm or []
+    ctx["law_asm_cycles"] = str(avr_cycles(law_asm)) if law_asm else "0"
     ctx["b"] = board_context(gains, fp)  # the [board] table: twsbr_board.h
     return ctx
 

@@ -284,13 +284,14 @@ SAVED = ("r2", "r3", "r4", "r5", "r6", "r7", "r8", "r9", "r10", "r11", "r12", "r
 
 
 def _digit_lines(acc: tuple, regs: tuple[str, ...], pos: int, d: int, neg: bool, low: int) -> list[str]:
-    """acc[..7] +-= d * (regs as a little-endian unsigned number) * 256^pos, modulo 2^64, without
-    the products below column ``low``."""
+    """acc[..] +-= d * (regs as a little-endian unsigned number) * 256^pos, modulo 2^(8 len(acc)),
+    without the products below column ``low``.  The row is formed in ROW (the first two only for
+    a two-byte operand) and r1."""
     first = max(0, low - pos)  # the operand bytes below it form nothing
     regs = regs[first:]
     pos += first
     w = len(regs)
-    n = min(w + 1, ACC_BYTES - pos)  # bytes of the row that land inside the accumulator
+    n = min(w + 1, len(acc) - pos)  # bytes of the row that land inside the accumulator
     if w == 0 or n <= 0:
         return []
     if d == 1:  # the operand itself
@@ -326,7 +327,7 @@ def _digit_lines(acc: tuple, regs: tuple[str, ...], pos: int, d: int, neg: bool,
     op, chain = ("sub", "sbc") if neg else ("add", "adc")
     for c in range(n):
         out.append(f"{op if c == 0 else chain} {acc[pos + c]}, {row[c]}")
-    for c in range(pos + n, ACC_BYTES):
+    for c in range(pos + n, len(acc)):
         out.append(f"{chain} {acc[c]}, {ZERO}")
     return out
 
@@ -539,7 +540,7 @@ def avr_step(p: Program, L: AvrLayout) -> list[str]:
 _CYCLES = {"push": 2, "pop": 2, "movw": 1, "clr": 1, "ldi": 1, "ldd": 2, "mul": 2, "mov": 1, "add": 1, "adc": 1,
            "sub": 1, "sbc": 1, "st": 2, "std": 2, "ret": 4, "eor": 1, "com": 1, "lsl": 1, "rol": 1, "adiw": 2,
            "sbrc": 2, "asr": 1, "ror": 1, "subi": 1, "sbci": 1, "cpi": 1, "cpc": 1, "brlt": 2, "brge": 2, "rjmp": 2,
-           "brvs": 2}
+           "brvs": 2, "ori": 1, "or": 1, "sbrs": 2, "breq": 2, "sbiw": 2}
 
 
 def avr_cycles(lines: list[str]) -> int:

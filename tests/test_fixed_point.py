@@ -23,7 +23,7 @@ from twsbr.codegen.render import render, render_files
 from twsbr.contract import parse_gains
 from twsbr.errors import QuantisationError, SelectionError
 from twsbr.plant.laws import duties, sliding_variable
-from twsbr.plant.robot import parse_robot, replace_design
+from twsbr.plant.robot import load_robot, parse_robot, replace_design
 from twsbr.qformat import INPUTS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -264,15 +264,40 @@ def test_avr_and_cortex_m_builds_are_warning_free(tmp_path):
     assert arm.flash > 0
 
 
-def test_avr_arithmetic_is_bit_identical_to_host(tmp_path, sim_tools):
-    """The AVR201 multiply-accumulate and every kernel give the host's exact integers."""
-    gen = ROOT / "firmware/generated"
+LAW_VARIANTS = {  # every form the AVR's step takes: int16 and int32 mixing, sat, sgn, tanh (C), linear, no steering
+    "lmi_smc+steering": ("paper", None, "lmi_smc", "steering"),
+    "lmi_smc_d+steering_d": ("paper", None, "lmi_smc_d", "steering_d"),
+    "dlqr+steering_lqr": ("paper", None, "dlqr", "steering_lqr"),
+    "pp alone": ("paper", None, "pp", None),
+    "sgn": ("paper", "sgn", "lmi_smc", "steering"),
+    "tanh": ("paper", "tanh", "lmi_smc", "steering"),
+    "heavy": ("heavy", None, "lmi_smc", "steering"),
+}
+
+
+@pytest.mark.parametrize("variant", LAW_VARIANTS)
+def test_avr_step_is_bit_identical_to_the_host_build(variant, paper_robot, paper_gains, tmp_path, sim_tools):
+    """The step on the ATmega328P (straight-line assembly: codegen/law_avr.py; the C for tanh) gives
+    the host build's exact integers on full-range states and on states near the clamps."""
+    robot_name, switching, balance, steering = LAW_VARIANTS[variant]
+    if switching:
+        doc = gains_of(synthesize(replace_design(paper_robot, "lmi_smc", switching=switching), [balance, steering]))
+    elif robot_name == "paper":
+        doc = paper_gains
+    else:
+        doc = gains_of(synthesize(load_robot(ROOT / f"robots/{robot_name}.toml"), [balance, steering]))
+    fp = _fp(doc, balance, steering)
+    gen = render(doc, fp, tmp_path / "gen").dir
+    assert ("__asm__" in (gen / "twsbr_ctrl_q.c").read_text()) == (switching != "tanh")
     avr = build_avr_program(gen, [ROOT / "tests/c/ctrl_eval_avr.c"], tmp_path / "eval.elf", with_float=False)
     host = build_host_program(gen, [EVAL], tmp_path / "eval_host")
-    Q = np.random.default_rng(11).integers(-32768, 32768, size=(3000, 9)).astype("<i2")
+    rng = np.random.default_rng(11)
+    lims = np.array([fp.signals[n].limit_q for n in INPUTS])
+    near = rng.integers(-1, 2, size=(1000, 9)) * lims + rng.integers(-3, 4, size=(1000, 9))  # at the envelope's edges
+    Q = np.vstack([rng.integers(-32768, 32768, size=(2000, 9)), np.clip(near, -32768, 32767)]).astype("<i2")
     a = subprocess.run([str(sim_tools[1]), str(avr), "30"], input=Q.tobytes(), capture_output=True, check=True)
     b = subprocess.run([str(host)], input=Q.tobytes(), capture_output=True, check=True)
-    assert len(a.stdout) == len(b.stdout) == 3000 * 8
+    assert len(a.stdout) == len(b.stdout) == len(Q) * 8
     assert a.stdout == b.stdout
 
 
