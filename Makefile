@@ -53,6 +53,7 @@ flash: setup                    ## build the .hex of PROFILE and flash it: make 
 
 bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr
 	$(PY) bench/bench_step.py
+	$(PY) bench/bench_estimator.py
 	$(PY) bench/bench_hil.py
 	$(PY) bench/bench_sweep.py
 

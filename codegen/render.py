@@ -233,7 +233,7 @@ def _kalman_context(gains: Gains, fp: FixedPoint) -> dict:
         "table": [", ".join(str(b) for b in table[i:i + 16]) for i in range(0, len(table), 16)],
         "table_out": [", ".join(str(b) for b in table_out[i:i + 16]) for i in range(0, len(table_out), 16)],
         "table_len": str(len(table)), "table_out_len": str(len(table_out)),
-        "muls": str(byte_products(prog)),
+        "muls": str(byte_products(prog)), "lows": ", ".join(str(r.low) for r in prog.rows),
         "digit_count": str(sum(len(digits_of(t.k)) for r in prog.rows + prog.outputs for t in r.terms)),
         "n_outputs": str(len(prog.outputs)),
     }

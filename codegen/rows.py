@@ -10,8 +10,9 @@ difference, exact) or ``v + 2^15`` for an int16 input, so that every byte produc
 constant ``c0``.  The output rows read the new states (``X_j + 2^31``, or without its low byte
 ``floor(X_j / 2^8) + 2^23``) and the encoder counters.  ``|k_t|`` is a sum of bytes ("digits")
 ``d 256^pos``; a product of a digit and an operand byte lands in accumulator column ``pos + b``.
-A filter row forms the products of columns ``low`` and up (``low`` = 2: what it leaves out is
-below 2^-8 of the state's LSB each, counted in the proven bound); output rows form every product.
+A filter row forms the products of columns ``low`` and up (``low`` = 2: each product it leaves out
+is under 2^-8 of the state's LSB; 3: under 1 LSB; the generator counts them in the proven bound);
+output rows form every product.
 Everything is computed modulo 2^64, which is exact for ``inc``: the accumulator's bytes 4..7,
 proven inside int32 by the generator.
 

@@ -3,11 +3,14 @@
 Experiment 1 runs in simavr on the fixed-point and the float build of the same
 controller pair; the firmware times each controller step and each ISR with
 Timer1 (clk/8: 8-cycle resolution) and reports them in every command and
-telemetry frame.  Flash and RAM come from avr-size.
+telemetry frame.  The same scenario from raw readings (sensor mode) times the
+estimator and the law together (the firmware adds the estimator's cycles of the
+period to the step's).  Flash and RAM come from avr-size.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -31,12 +34,17 @@ def measure(gains: Gains, sc: Scenario, pair: Pair, work: Path) -> dict:
     balance, steering = pair.names
     out = {"balance": balance, "steering": steering, "scenario": sc.name, "cpu": "ATmega328P @ 16 MHz (simavr)",
            "period_cycles": int(period_cycles), "builds": {}}
-    for variant, use_float in (("fixed", False), ("float", True)):
+    sensor = dataclasses.replace(sc, mode="sensor", name=f"{sc.name} from raw readings") if sc.mode != "sensor" else sc
+    ideal = sc if sc.mode != "sensor" else None
+    runs = [("fixed", False, ideal), ("float", True, ideal), ("fixed, sensor mode", False, sensor)]
+    for variant, use_float, scen in runs:
+        if scen is None:
+            continue
         tgt = SimavrTarget(gen, gains.T, use_float=use_float)
         link = tgt.start()
         try:
-            ctrl = LinkController(link, gains, fp, "simavr", "serial", with_reference=sc.reference != "zero")
-            run = firmware_run(gains, sc, ctrl)
+            ctrl = LinkController(link, gains, fp, "simavr", "serial", with_reference=scen.reference != "zero")
+            run = firmware_run(gains, scen, ctrl)
         finally:
             tgt.stop()
         c = run.cycles[run.cycles > 0]
@@ -46,21 +54,29 @@ def measure(gains: Gains, sc: Scenario, pair: Pair, work: Path) -> dict:
             "isr_cycles_max": int(run.isr_cycles.max()),
             "flash_bytes": tgt.image.flash,
             "ram_bytes_static": tgt.image.ram,
-            "emulated_realtime_factor": sc.duration / run.wall_time,
+            "emulated_realtime_factor": scen.duration / run.wall_time,
         }
-    fx, fl = out["builds"]["fixed"], out["builds"]["float"]
-    out["float_over_fixed_median"] = fl["step_cycles"]["median"] / fx["step_cycles"]["median"]
+    b = out["builds"]
+    if "fixed" in b:
+        out["float_over_fixed_median"] = b["float"]["step_cycles"]["median"] / b["fixed"]["step_cycles"]["median"]
+        # the estimator alone: the sensor-mode step (estimator + law) less the law's, medians
+        out["estimator_cycles_median"] = (b["fixed, sensor mode"]["step_cycles"]["median"]
+                                          - b["fixed"]["step_cycles"]["median"])
     return out
 
 
 def format_report(r: dict) -> str:
     lines = [f"{r['balance']} + {r['steering']} on {r['cpu']}, {r['scenario']}, period {r['period_cycles']} cycles",
-             f"{'build':6s} {'step cycles min/median/max':>28s} {'share':>7s} {'ISR max':>8s} {'flash':>7s} {'RAM':>5s} {'x real time':>12s}"]
+             f"{'build':18s} {'step cycles min/median/max':>28s} {'share':>7s} {'ISR max':>8s} {'flash':>7s} {'RAM':>5s} "
+             f"{'x real time':>12s}"]
     for name, b in r["builds"].items():
         s = b["step_cycles"]
-        lines.append(f"{name:6s} {s['min']:>10d} {s['median']:>8d} {s['max']:>8d} {b['step_share_of_period']:>7.2%} {b['isr_cycles_max']:>8d} "
-                     f"{b['flash_bytes']:>7d} {b['ram_bytes_static']:>5d} {b['emulated_realtime_factor']:>12.1f}")
-    lines.append(f"float / fixed (median): {r['float_over_fixed_median']:.1f}x")
+        lines.append(f"{name:18s} {s['min']:>10d} {s['median']:>8d} {s['max']:>8d} {b['step_share_of_period']:>7.2%} "
+                     f"{b['isr_cycles_max']:>8d} {b['flash_bytes']:>7d} {b['ram_bytes_static']:>5d} "
+                     f"{b['emulated_realtime_factor']:>12.1f}")
+    if "float_over_fixed_median" in r:
+        lines.append(f"float / fixed (median): {r['float_over_fixed_median']:.1f}x; in sensor mode the step is the "
+                     f"estimator and the law: the estimator {r['estimator_cycles_median']} cycles (medians' difference)")
     return "\n".join(lines)
 
 

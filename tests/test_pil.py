@@ -146,7 +146,10 @@ def test_target_report(doc, tmp_path):
 
     sc = parse_scenario('[scenario]\nname = "short"\nduration = 1.0\nx0 = [0, 0.1, 0.3, 0.3, 0, 0]\n')
     r = measure(doc, sc, doc.pair("lmi_smc", "steering"), tmp_path)
-    fx, fl = r["builds"]["fixed"], r["builds"]["float"]
+    fx, fl, fs = r["builds"]["fixed"], r["builds"]["float"], r["builds"]["fixed, sensor mode"]
     assert fx["step_cycles"]["median"] < fl["step_cycles"]["median"]
     assert fx["flash_bytes"] < fl["flash_bytes"] and fx["step_share_of_period"] < 0.01
+    # from raw readings the firmware's step is the estimator and the law: more, and within the period
+    assert fx["step_cycles"]["max"] < fs["step_cycles"]["min"] and fs["step_cycles"]["max"] < r["period_cycles"]
+    assert r["estimator_cycles_median"] == fs["step_cycles"]["median"] - fx["step_cycles"]["median"] > 0
     assert "float / fixed" in format_report(r)

@@ -70,19 +70,24 @@ static void twsbr_est_count(twsbr_est_t *e, const twsbr_raw_t *r, int16_t *step,
  *   state    z_i is an int32 X_i in Q(p_i) of its unit; |z_i| for any int16 readings, any duties, any calibration:
  *            balance: theta_minus_enc Q17 of LSB of step (|.| <= 23.35 rad), psi Q27 of rad (|.| <= 8.354 rad), dtheta Q22 of rad/s (|.| <= 317.1 rad/s), dpsi Q26 of rad/s (|.| <= 18.86 rad/s), gyro_bias Q13 of LSB of gyro_y (|.| <= 14.5 rad/s)
  *            steering: phi_minus_enc Q23 of LSB of dstep (|.| <= 0.04857 rad), dphi Q27 of rad/s (|.| <= 13.64 rad/s)
- *   rows     X_i = (X_i or 0) + floor((sum_t k_t O_t + 2^31) / 2^32): each product exact, one rounding per
- *            row (k_t: the M - I, or for a row whose own coefficient is nearer 0 the M, and G entries, in
- *            2^-32 of X_i's LSB, to the bytes the proven bound needs).  The operands O_t are the states,
- *            the relations' differences and the other inputs, in a block of uint32 slots with an offset
- *            (O + 2^31, or + 2^15 for an int16) so that every byte product is unsigned; the offsets' share
- *            is in each row's initial constant, and the sum is taken modulo 2^64: exact for the result,
- *            which is proven inside int32.  315 byte products (8 x 8 bits) a period, 133 constant bytes.
+ *   rows     X_i = (X_i or 0) + floor((sum_t k_t O_t + 2^31) / 2^32), one rounding per row: k_t are the
+ *            M - I (or, for a row whose own coefficient is nearer 0, the M) and G entries in 2^-32 of X_i's
+ *            LSB, each to the bytes ("digits") the proven bound needs; every product of a digit and an
+ *            operand byte is formed exactly, but for those in the accumulator's columns below the row's
+ *            first (2: each under 2^-8 of X_i's LSB; 3, where the bound permits: each under 1 LSB), which
+ *            it leaves out (in the bound).  The
+ *            operands O_t are the states, the relations' differences and the other inputs, in a block of
+ *            uint32 slots with an offset (O + 2^31, or + 2^15 for an int16) so that every byte product is
+ *            unsigned; the offsets' share is in each row's initial constant, and the sum is taken modulo
+ *            2^64: exact for the result, which is proven inside int32.  315 byte products (8 x 8 bits) a
+ *            period, 133 constant bytes; the rows' first columns 3, 3, 3, 3, 3, 3, 3.
  *   accuracy |output - the designed filter (double precision, same integer inputs)| <= theta 0.523, psi 0.978, dtheta 0.770, dpsi 0.553, phi 0.509, dphi 0.698 LSB
  *            of the outputs' Q-formats for any readings, duties and calibration, before the clamp to the envelope
  *            (the constants' worst case over any input sequence, the rounding of each row, the start, the
  *            output's rounding and conversion)
- *   form     TWSBR_EST_SIZE (twsbr_est.h): 0 straight-line rows (2839 cycles on the ATmega328P), 1 one loop
- *            over a table of the same products; the same arithmetic, bit for bit
+ *   form     TWSBR_EST_SIZE (twsbr_est.h): 0 straight-line code (on the ATmega328P at most 2839 cycles a
+ *            period, counters, block, rows and clamped outputs), 1 one loop over a table of the same products;
+ *            the same arithmetic, bit for bit
  */
 #define TWSBR_EST_K_BAL_THETA_MINUS_ENC_THETA_MINUS_ENC_MINUS_STEP ((int64_t)3784289536LL) /* M[theta_minus_enc, theta_minus_enc] = 0.881098568, 3 of 4 bytes */
 #define TWSBR_EST_K_BAL_THETA_MINUS_ENC_PSI ((int64_t)13018232LL) /* M[theta_minus_enc, psi] = 0.00738699906, 3 of 3 bytes */

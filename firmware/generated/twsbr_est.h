@@ -17,7 +17,7 @@
  * The estimator: raw sensors -> the controller's state, every period (docs/sensors.md).
  *
  *   kind     steady-state Kalman filter designed from the model, with a gyro-bias state
- *   cost     315 byte products (8 x 8 bits) per period; 2839 cycles of rows on the ATmega328P (speed form)
+ *   cost     315 byte products (8 x 8 bits) per period; at most 2839 cycles on the ATmega328P (speed form)
  *   accuracy |output - the designed filter| <= 0.978 LSB for any readings (proven; per output in twsbr_est.c):
  *            theta 0.523, psi 0.978, dtheta 0.770, dpsi 0.553, phi 0.509, dphi 0.698
  *
