@@ -9,29 +9,31 @@ allow in one period) accumulate into ``sum`` and ``dif`` (clamped to the envelop
 angles); ``theta_enc = sum pi / cpr``, ``phi_enc = dif 2 pi R / (W cpr)``.  Every
 conversion ``y = round(x m / 2^s)`` has int16 ``x`` and ``m`` (:class:`Scale`).
 
-Kalman filter (:class:`QFilter`), for ``z[k] = M z[k-1] + G v[k]``:
+Kalman filter (:class:`QFilter`), for ``z[k] = M z[k-1] + G v[k]``, held to the filter
+synth designed (not only to its own quantisation):
 
-* each state ``z_i`` is an int32 ``X_i`` in ``Q(h_i + 16)``, so its rounded high half
-  ``hi_i = round(X_i / 2^16)`` is an int16 in ``Q(h_i)``; ``h_i`` is the finest format
-  that holds the state's proven bound (below);
-* row ``i`` accumulates ``acc = sum_j c_ij X_j / 2^16 + sum_k g_ik v_k`` and updates
-  ``X_i += round(acc / 2^a_i)``: the identity part of ``M`` is kept in the int32 state, only
-  ``M - I`` multiplies, and it multiplies the whole int32 state as two int16 x int16
-  products, ``c hi_j + round(sum c lo_j / 2^16)`` with ``X_j = hi_j 2^16 + lo_j``, because
-  the filter's slow modes add up any rounding of the states (by up to ``sum_k |M^k|``,
-  hundreds of times) and high halves alone would cost hundreds of output LSB;
+* the designed filter's exact relations (:func:`find_relations`: a column of ``G`` that is
+  a column of ``M - I``, or its negative, plus at most a unit vector, to ``RELATION_TOL``)
+  are kept exact: the input enters through its state as the integer difference
+  ``z_j + sigma v_k``, the state counted in the input's LSB;
+* each state is an int32 ``X_i`` in ``Q(p_i)`` of its unit, the finest format holding the
+  realised filter's bound for any input (and the difference, and an output's rounding half);
+* row ``i`` is ``X_i = (X_i or 0) + floor((sum_t k_t O_t + 2^31) / 2^32)``: the ``M - I``
+  (or ``M``) and ``G`` entries as integers in 2^-32 of ``X_i``'s LSB, each to the bytes the
+  bound needs, the byte products formed exactly from the row's first accumulator column (2
+  or 3) up, one rounding (the code: codegen/rows.py; :func:`program`);
 * the inputs ``v`` are integers: ``(duty_l + duty_r) >> 1`` (the balance input the motors
   got over the last period, Q(duty_frac)), ``step``, ``gyro_y``, ``acc_x`` (raw LSB); the
   steering filter takes ``(duty_r - duty_l) >> 1`` and ``dstep``.
 
 Range: no input of the int16 ranges above (and no start from any calibration) can take a
-state past its bound: ``|z| <= sup_k |M^k| |z0| + sum_k |M^k G| v_max + e`` with the
-realised (quantised) ``M`` and ``G``, so the filter needs no clamp inside and cannot
-overflow.  Error: with ``w_i`` the roundings of row ``i`` per period (the low halves' sum,
-1/2 LSB of the accumulator, and the update, 1/2 LSB of ``Q(h_i + 16)``), the C state
-differs from the exact filter over the same constants by at most ``e = sum_k |M^k| w``;
-the outputs (rounded to the law's Q-formats, clamped to the envelope) by
-``e 2^f + 1/2`` LSB.  Both bounds are stated in ``twsbr_est.c`` and tested.
+state past its bound: ``|z| <= sup_k |Mq^k| |z0| + sum_k |Mq^k Gq| v_max + e`` with the
+realised ``Mq`` and ``Gq``, so the filter needs no clamp inside and cannot overflow.  Error
+against the design, for any inputs: ``sum_k |Mq^k Gq - M^k G| v_max`` (the constants), the
+start, ``sum_k |Mq^k| w`` (each row's rounding and the products it leaves out), then the
+output's rounding and, for theta and phi, the tick-to-angle constants: stated per output in
+``twsbr_est.h`` and ``twsbr_est.c`` and tested (:class:`DesignKalman`; :class:`IntKalman`
+is the C bit for bit).
 """
 
 from __future__ import annotations

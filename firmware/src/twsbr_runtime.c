@@ -157,11 +157,13 @@ static void step(twsbr_rt_t *rt)
     t0 = hal_cycles_now();
 #endif
     twsbr_ctrl_step(&rt->x, &rt->r, &out);
-#if TWSBR_HAS_LINK
-    {   /* the step's cycles: the law's, and in sensor mode the estimator's of this period too */
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
+    {   /* the step's cycles: the law's, and from raw samples the estimator's of this period too */
         const uint32_t c = (uint32_t)hal_cycles_since(t0) + (rt->sensed ? rt->est_cycles : 0u);
         rt->step_cycles = (uint16_t)(c > 0xFFFFu ? 0xFFFFu : c);
     }
+#elif TWSBR_HAS_LINK
+    rt->step_cycles = hal_cycles_since(t0);
 #endif
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     apply_gains(rt, &out);
@@ -197,11 +199,11 @@ static void recalibrate(twsbr_rt_t *rt)
  * robot cannot be armed), then the estimator */
 static void sense(twsbr_rt_t *rt, const twsbr_raw_t *raw)
 {
-#if TWSBR_HAS_LINK
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     rt->est_cycles = 0;
 #endif
     if (rt->cal.done) {
-#if TWSBR_HAS_LINK
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
         const uint16_t t0 = hal_cycles_now();
         twsbr_est_update(&rt->est, raw, &rt->x);
         rt->est_cycles = hal_cycles_since(t0);

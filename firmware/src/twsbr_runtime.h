@@ -33,8 +33,8 @@ typedef struct {
     uint8_t tx_seq, ack;
     uint8_t stale; /* periods without a sample: the link's periods in lockstep, the timer's otherwise */
     uint16_t beat; /* timer periods to the next heartbeat while no sample arrives */
-    uint16_t step_cycles; /* the last step's: the law's, plus the estimator's in sensor mode */
-#if TWSBR_HAS_LINK
+    uint16_t step_cycles; /* the last step's: the law's (HIL profile: plus the estimator's from raw samples) */
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     uint16_t est_cycles; /* the estimator's of this period (0 while calibrating) */
 #endif
     uint8_t auto_arm; /* standalone: arm when calibrated upright (a disarm command holds it off) */
