@@ -39,6 +39,7 @@ is the C bit for bit).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -650,6 +651,19 @@ def _operand_bound(des: _FilterDesign, o: int, state_bound: np.ndarray, frac: li
 
 def quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray, outputs: dict[int, QSignal],
                     counters: dict[int, tuple[str, float, int]], start_gain: dict[int, float]) -> QFilter:
+    """:func:`_quantise_filter`, remembered: the precision search takes a few tenths of a second and
+    a process renders the same filter many times (a sweep, the tests)."""
+    return _quantise_filter_cached(tag, f, inputs, tuple(map(float, z0_bound)), tuple(sorted(outputs.items())),
+                                   tuple(sorted(counters.items())), tuple(sorted(start_gain.items())))
+
+
+@functools.lru_cache(maxsize=64)
+def _quantise_filter_cached(tag, f, inputs, z0, outputs, counters, start_gain) -> QFilter:
+    return _quantise_filter(tag, f, inputs, np.array(z0), dict(outputs), dict(counters), dict(start_gain))
+
+
+def _quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray, outputs: dict[int, QSignal],
+                     counters: dict[int, tuple[str, float, int]], start_gain: dict[int, float]) -> QFilter:
     """One filter's fixed point: its relations kept exact, each state's int32 format, every row's
     integer constants to the precision the proven bound against the designed filter needs.
 
