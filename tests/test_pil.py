@@ -21,7 +21,7 @@ from stk500_board import Stk500Board, read_ihex  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "firmware/generated"
-SCENARIOS = ["exp1", "exp2", "exp3_M", "exp3_H", "steering", "exp1_sensor", "steering_sensor"]
+SCENARIOS = sorted(p.stem for p in (ROOT / "scenarios").glob("*.toml"))  # every one, ideal and sensor mode
 TIMING_KEYS = {"step_cycles", "wall_time_s", "realtime_factor", "target", "transport"}
 
 
@@ -33,7 +33,8 @@ def doc():
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_simavr_commands_equal_the_host_build(doc, name, tmp_path):
     """Same C, same integer arithmetic, on the ideal state and from raw readings (calibration,
-    estimator): any difference would be a portability bug."""
+    estimator): any difference would be a portability bug (the AVR runs the law and the
+    estimator as assembly, the host their C)."""
     sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     pair = doc.pair("lmi_smc", "steering")
     avr = hil_session(doc, sc, pair, tmp_path / "avr", target="simavr", compare=False)
