@@ -130,7 +130,7 @@ def counters(gains: Gains, signals: dict[str, QSignal]) -> Counters:
 # Kalman filter: the designed filter's structure, found numerically
 # --------------------------------------------------------------------------
 RELATION_TOL = 1e-9  # a column relation holds if it does to this, relative to the columns' largest entry
-FRAC_BYTES = 4  # a filter row accumulates in units of 2^-32 of its state's LSB (one rounding, at the end)
+FRAC_BYTES = rows.FRAC_BYTES  # a filter row accumulates in units of 2^-32 of its state's LSB (one rounding, at the end)
 OUTPUT_FRAC_BYTES = 4  # the tick-to-angle outputs likewise, in 2^-32 of the output's LSB
 LOW_COLUMN_MAX = 3  # a filter row's products start at accumulator column 2 or 3 (2^-16 or 2^-8 of its state's LSB)
 FILTER_ERROR_LSB = 0.5  # the filter's share of the proven bound per output (constants, roundings, start), LSB
@@ -217,17 +217,6 @@ class QOperand:
         return 4 if self.state is not None else 2
 
 
-def digits(k: int) -> tuple[tuple[int, int], ...]:
-    """``|k|`` in base 256: its nonzero digits as ``(byte position, value)``."""
-    out, a, pos = [], abs(k), 0
-    while a:
-        if a & 0xFF:
-            out.append((pos, a & 0xFF))
-        a >>= 8
-        pos += 1
-    return tuple(out)
-
-
 @dataclass(frozen=True)
 class QTerm:
     operand: int  # index into the filter's operands
@@ -236,8 +225,8 @@ class QTerm:
     real: float  # the realised coefficient, SI (the M - I, M or G entry it stands for)
 
     @property
-    def digits(self) -> tuple[tuple[int, int], ...]:
-        return digits(self.k)
+    def digits(self) -> list[tuple[int, int]]:
+        return rows.digits_of(self.k)
 
 
 @dataclass(frozen=True)
@@ -293,7 +282,8 @@ class QFilter:
     @property
     def muls(self) -> int:
         """Byte products (8 x 8 -> 16 bit) of one period's rows on AVR."""
-        return sum(len(t.digits) * self.operands[t.operand].width for r in self.rows for t in r.terms)
+        return sum(len(rows.Term(t.k, width=self.operands[t.operand].width).products(r.low)) for r in self.rows
+                   for t in r.terms)
 
     @property
     def digit_count(self) -> int:
@@ -384,9 +374,9 @@ def _kept(k_full: int, drop: int) -> int:
 
 def _next_drop(k_full: int, drop: int) -> int | None:
     """The next number of low digits to give up that leaves fewer digits (None: one is left)."""
-    have = len(digits(_kept(k_full, drop)))
+    have = len(rows.digits_of(_kept(k_full, drop)))
     for e in range(drop + 1, 9):
-        left = len(digits(_kept(k_full, e)))
+        left = len(rows.digits_of(_kept(k_full, e)))
         if left == 0:
             return None
         if left < have:
@@ -562,7 +552,7 @@ class _FilterDesign:
                     new = est + np.maximum(grow, 0.0)
                     if np.max(new) > target:
                         continue
-                    saved = self.op_width(key[1]) * (len(digits(_kept(kf, d))) - len(digits(_kept(kf, e))))
+                    saved = self.op_width(key[1]) * (len(rows.digits_of(_kept(kf, d))) - len(rows.digits_of(_kept(kf, e))))
                     cost = float(np.max(new - est)) / saved
                     if best is None or cost < best[0]:
                         best = (cost, key, e, new)
@@ -738,10 +728,10 @@ def _quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: 
                     kc, kz = _kept(kc_full, dc), _kept(kz_full, dz)
                     if (kc_full and not kc) or not kz or conv(dc, dz) > CONVERSION_ERROR_LSB:
                         continue
-                    lo = min([p for p, _ in digits(kc)] + [p for p, _ in digits(kz)])
+                    lo = min([p for p, _ in rows.digits_of(kc)] + [p for p, _ in rows.digits_of(kz)])
                     if lo < 0 or (abs(kc) * cbound + abs(kz) * ob) / sc + 1 > INT32_MAX:
                         continue
-                    cost = (2 * len(digits(kc)) + (4 - skip) * len(digits(kz)), conv(dc, dz))
+                    cost = (2 * len(rows.digits_of(kc)) + (4 - skip) * len(rows.digits_of(kz)), conv(dc, dz))
                     if best is None or cost < best[0]:
                         best = (cost, skip, kc, kz, conv(dc, dz), per_o)
         if best is None:

@@ -36,14 +36,6 @@ ACC_BYTES = 8
 FRAC_BYTES = 4  # inc = the accumulator's bytes 4..7
 LOW_COLUMN = 2  # a filter row forms its products from accumulator column 2 (2^16 below the state's LSB) up
 MASK64 = (1 << 64) - 1
-# the AVR code's registers: accumulator byte i in r(18 + i), operand bytes r2..r5, the row r6..r9
-# (+ r1), the digit r16 (LDI needs r16..r31), a zero r17, 0x80 in r10 (the offset of a top byte);
-# Y = the states, Z = the inputs and then the operand block, X = the block and then the outputs
-ACC = tuple(f"r{18 + i}" for i in range(ACC_BYTES))
-OPR = ("r2", "r3", "r4", "r5")
-ROW = ("r6", "r7", "r8", "r9")
-DIGIT, ZERO, TOP = "r16", "r17", "r10"
-SAVED = ("r2", "r3", "r4", "r5", "r6", "r7", "r8", "r9", "r10", "r12", "r13", "r14", "r15", "r16", "r17", "r28", "r29")
 
 
 @dataclass(frozen=True)
