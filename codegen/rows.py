@@ -102,10 +102,11 @@ class Row:
 
     @property
     def first_byte(self) -> int:
-        """The lowest accumulator byte that can ever be nonzero (bytes below stay 0: no carry)."""
+        """The lowest accumulator byte the code needs: no product lands below it, so nothing there
+        can carry upwards (c0's bytes below ``low`` stay what they are and change nothing)."""
         cols = [p + b for t in self.terms for p, _, b in t.products(self.low)]
         c0 = self.c0
-        cols += [i for i in range(ACC_BYTES) if (c0 >> (8 * i)) & 0xFF]
+        cols += [i for i in range(self.low, ACC_BYTES) if (c0 >> (8 * i)) & 0xFF]
         return min(cols + [FRAC_BYTES])
 
     def left_out(self) -> int:
