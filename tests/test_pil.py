@@ -21,7 +21,7 @@ from stk500_board import Stk500Board, read_ihex  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "firmware/generated"
-SCENARIOS = ["exp1", "exp2", "exp3_M", "exp3_H", "steering", "exp1_sensor", "steering_sensor"]
+SCENARIOS = sorted(p.stem for p in (ROOT / "scenarios").glob("*.toml"))  # every one, ideal and sensor mode
 TIMING_KEYS = {"step_cycles", "wall_time_s", "realtime_factor", "target", "transport"}
 
 
@@ -33,7 +33,8 @@ def doc():
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_simavr_commands_equal_the_host_build(doc, name, tmp_path):
     """Same C, same integer arithmetic, on the ideal state and from raw readings (calibration,
-    estimator): any difference would be a portability bug."""
+    estimator): any difference would be a portability bug (the AVR runs the law and the
+    estimator as assembly, the host their C)."""
     sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     pair = doc.pair("lmi_smc", "steering")
     avr = hil_session(doc, sc, pair, tmp_path / "avr", target="simavr", compare=False)
@@ -146,7 +147,10 @@ def test_target_report(doc, tmp_path):
 
     sc = parse_scenario('[scenario]\nname = "short"\nduration = 1.0\nx0 = [0, 0.1, 0.3, 0.3, 0, 0]\n')
     r = measure(doc, sc, doc.pair("lmi_smc", "steering"), tmp_path)
-    fx, fl = r["builds"]["fixed"], r["builds"]["float"]
+    fx, fl, fs = r["builds"]["fixed"], r["builds"]["float"], r["builds"]["fixed, sensor mode"]
     assert fx["step_cycles"]["median"] < fl["step_cycles"]["median"]
     assert fx["flash_bytes"] < fl["flash_bytes"] and fx["step_share_of_period"] < 0.01
+    # from raw readings the firmware's step is the estimator and the law: more, and within the period
+    assert fx["step_cycles"]["max"] < fs["step_cycles"]["min"] and fs["step_cycles"]["max"] < r["period_cycles"]
+    assert r["estimator_cycles_median"] == fs["step_cycles"]["median"] - fx["step_cycles"]["median"] > 0
     assert "float / fixed" in format_report(r)

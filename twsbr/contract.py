@@ -257,6 +257,7 @@ SENSORS: dict[str, Field] = {
                       "boot calibration cannot tell it from a lean", 0.0, "number", lo=-0.5, hi=0.5),
 }
 ESTIMATOR_KINDS = ("kalman", "complementary")
+ESTIMATOR_EMITS = ("profile", "speed", "size")
 CALIBRATION_LOG2_MAX = 12  # 4096 samples: the firmware's int32 sums of int16 readings cannot overflow
 ESTIMATOR: dict[str, Field] = {
     "kind": Field("'kalman': steady-state Kalman filter designed from the model; 'complementary': the baseline filter",
@@ -277,6 +278,9 @@ ESTIMATOR: dict[str, Field] = {
                              "positive", lo=1e-3, hi=1e4),
     "bias_walk_scale": Field("factor on the gyro bias random walk the filter assumes (below 1: a steadier bias)", 1.0,
                              "positive", lo=1e-4, hi=1e4),
+    "emit": Field("the Kalman filter's C on the AVR: 'speed' (straight-line rows with immediate constants), 'size' (a table "
+                  "and one loop: the same arithmetic), 'profile' (the build profile chooses: speed for hil, size for the "
+                  "standalone profiles)", "profile", "choice", choices=ESTIMATOR_EMITS),
 }
 T_FIELD = Field("controller sample period, s", 0.01, "positive", lo=5e-4, hi=0.1)
 
@@ -515,6 +519,7 @@ class EstimatorSettings:
     model_noise: float = 0.0
     acc_noise_scale: float = 1.0
     bias_walk_scale: float = 1.0
+    emit: str = "profile"
 
     def calibration_log2(self, T: float) -> int:
         """log2 of the calibration's sample count: the fewest 2^k periods covering calibration_time."""
@@ -1281,6 +1286,9 @@ def _filter(r: _Reader, raw: Any, path: str, states: tuple[str, ...], inputs: tu
 
 
 def _estimator(r: _Reader, doc: dict, T: float) -> Estimator:
+    if isinstance(doc.get("estimator"), dict) and "emit" not in doc["estimator"]:
+        # a file from before [estimator] emit existed (a git revision `twsbr diff` reads): its default
+        doc = {**doc, "estimator": {**doc["estimator"], "emit": ESTIMATOR["emit"].default}}
     settings = EstimatorSettings(**r.block(doc, "estimator", ESTIMATOR))
     d = r.table(doc["estimator"], "estimator", ("calibration_log2", "noise", "balance", "steering"), "part of the estimator block")
     log2 = settings.calibration_log2(T)
