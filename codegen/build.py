@@ -309,6 +309,18 @@ def build_sil_library(gen_dir: Path, out_dir: Path) -> Path:
     return out
 
 
+def build_fine_library(src_dir: Path, out_dir: Path) -> Path:
+    """The fine-step kernel of the paper's setting (hil/finestep.py: the double-precision
+    loop traced into C) as a shared library for ctypes.  No FP contraction: the C must do
+    Python's operations, each rounded."""
+    out = Path(out_dir) / "libtwsbr_fine.so"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [tool("gcc"), *STRICT, "-O2", "-ffp-contract=off", "-shared", "-fPIC", str(Path(src_dir) / "twsbr_fine.c"), "-lm",
+           "-o", str(out)]
+    run(cmd, "fine-step kernel")
+    return out
+
+
 def build_sim_tools(out_dir: Path) -> tuple[Path, Path]:
     """Our libsimavr harness and its virtual board: the shared library (ctypes) and the command-line runner."""
     out_dir = Path(out_dir)
@@ -382,6 +394,11 @@ def host_firmware(gen_dir: Path, sanitize: bool = False) -> Path:
 def sil_library(gen_dir: Path) -> Path:
     """:func:`build_sil_library`, cached."""
     return cached("sil", gen_dir, "gcc", lambda d: build_sil_library(gen_dir, d), "libtwsbr_sil.so")
+
+
+def fine_library(src_dir: Path) -> Path:
+    """:func:`build_fine_library`, cached."""
+    return cached("fine", src_dir, "gcc", lambda d: build_fine_library(src_dir, d), "libtwsbr_fine.so")
 
 
 def avr_firmware(gen_dir: Path, link: str = "serial", use_float: bool = False, profile: str = "hil") -> Image:
