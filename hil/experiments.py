@@ -42,6 +42,12 @@ STEERING_OF = {"pp": "steering_pp", "pp_d": "steering_pp", "lqr": "steering_lqr"
 STEERING_PLANTS = {"derived": "steering", "printed": "steering_eq39"}  # steering plant -> tracking scenario
 STEERING_CHANGED = ("steering_M", "steering_H")  # tracking on the robots of experiment 3
 SECTION5 = ("sec5_floor", "sec5_sensor", "sec5_noise", "sec5_long")
+# The paper's setting (hil/finestep.py): the runs below again, the double-precision law sampled every
+# 0.1 ms instead of the firmware every T, under the label prefix CT.  Only continuous-time designs:
+# the discrete ones (_d, dlqr) are designed for the 10 ms hold.
+CT = "ct/"
+CT_BALANCE = ("pp", "lqr", "lmi_smc", "lmi_hinf", "scale/lmi_smc", "printed/lmi_hinf")
+CT_SCENARIOS = (*CONDITIONS, *STEERING_PLANTS.values())
 
 
 @dataclass(frozen=True)
@@ -53,8 +59,9 @@ class Group:
     balance: str
     steering: str | None
     scenarios: tuple[Scenario, ...]
-    target: str = "host"
+    target: str = "host"  # or "python" (the double-precision law at T), "fine" (the law at ``step``)
     force: bool = False
+    step: float | None = None  # target "fine": the law's period, s
 
 
 @dataclass(frozen=True)
@@ -100,10 +107,33 @@ def _result(group: Group, sc: Scenario, run, via: str | None = None) -> Result:
     return Result(group.label, sc.name, group.balance, group.steering, m, run.t, run.x, run.v, run.s, run.ref, via=via)
 
 
+def _run_fine(group: Group) -> list[Result]:
+    """The double-precision law every ``group.step`` (the paper's setting), scored on every
+    sample; the trajectories kept on the firmware's grid (the figures need no more)."""
+    from twsbr.plant.loop import auto_substeps
+
+    from .finestep import fine_run
+
+    pair = _pair(group)
+    g = group.gains
+    stride = max(1, int(round(g.T / group.step)))
+    out = []
+    for sc in group.scenarios:
+        run = fine_run(g.plant, sc, pair.balance.law, pair.steering.law if pair.steering else None, g.actuator, group.step,
+                       auto_substeps(g.plant, group.step), names=pair.names)
+        r = _result(group, sc, run)
+        r.metrics["step"] = group.step
+        out.append(dataclasses.replace(r, t=r.t[::stride], x=r.x[::stride], v=r.v[::stride], s=r.s[::stride],
+                                       ref=r.ref[::stride]))
+    return out
+
+
 def run_group(group: Group) -> list[Result]:
     """Render and build the pair once, run every scenario (picklable: runs in a worker)."""
     if group.target == "python":
         return _run_python(group)
+    if group.target == "fine":
+        return _run_fine(group)
     gains, pair = group.gains, _pair(group)
     with tempfile.TemporaryDirectory(prefix="twsbr_batch_") as tmp:
         work = Path(tmp)
@@ -192,10 +222,12 @@ def _scenario(name: str, duration: float | None) -> Scenario:
 
 
 def reproduction_plan(robot: Robot, target: str = "host", controllers=None, duration: float | None = None,
-                      switching: bool = True, fidelity: bool = True) -> tuple[Gains, list[Group]]:
+                      switching: bool = True, fidelity: bool = True,
+                      paper_step: float | None = None) -> tuple[Gains, list[Group]]:
     """The groups of the paper's results section: every balance law on experiments 1, 2, 3-H
-    and 3-M, each family's steering law on the tracking run, the switching functions of Fig. 3
-    and (``fidelity``) the runs of :func:`fidelity_groups`."""
+    and 3-M, each family's steering law on the tracking run, the switching functions of Fig. 3,
+    (``fidelity``) the runs of :func:`fidelity_groups` and (``paper_step``, s) their twins in
+    the paper's setting (:func:`paper_setting_groups`)."""
     gains = _gains(robot)
     controllers = tuple(controllers or BALANCE)
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
@@ -213,7 +245,21 @@ def reproduction_plan(robot: Robot, target: str = "host", controllers=None, dura
             groups.append(Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering",
                                 (conds[0],), target, force=True))
     groups += fidelity_groups(robot, gains, steer, target, duration) if fidelity else []
+    groups += paper_setting_groups(groups, paper_step) if paper_step else []
     return gains, groups
+
+
+def paper_setting_groups(groups: list[Group], step: float) -> list[Group]:
+    """The paper's setting: each group of a continuous-time balance law (:data:`CT_BALANCE`),
+    of a switching function and of a steering law again, on its ideal-state runs of
+    :data:`CT_SCENARIOS`, with the double-precision law every ``step`` (label prefix :data:`CT`)."""
+    out = []
+    for g in groups:
+        if g.label in CT_BALANCE or g.label.startswith(("switching/", "steering/", "steering39/")):
+            scs = tuple(sc for sc in g.scenarios if sc.name in CT_SCENARIOS)
+            if scs:
+                out.append(dataclasses.replace(g, label=CT + g.label, scenarios=scs, target="fine", step=step))
+    return out
 
 
 def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: float | None) -> list[Group]:

@@ -26,7 +26,8 @@ from twsbr.plant.model import linear_model
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import load_scenario
 
-from .experiments import BALANCE, CONDITIONS, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS, Result
+from .experiments import (BALANCE, CONDITIONS, CT, CT_BALANCE, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS,
+                          Result)
 from .metrics import DEFAULT_RULE, RULES, WEIGHTS, check_rule, cwpei, normalisers, per
 from .report import png_bytes
 
@@ -40,6 +41,10 @@ STEER_FIGS = {10: "steering_pp", 11: "steering_lqr", 12: "steering", 13: "steeri
 VARIANTS = {"scale/lmi_smc": ("lmi_smc", "steering"), "printed/lmi_hinf": ("lmi_hinf", "steering_hinf")}
 PLANT_OF = {v: k for k, v in STEERING_PLANTS.items()}  # tracking scenario -> steering plant
 SMC_LAWS = ("lmi_smc", "lmi_smc_d", "scale/lmi_smc")  # rows with a sliding surface: Fig. 8 (f)
+# designs the paper does not give (the discrete-time variants, the steering baselines): ours, marked so
+OURS = ("pp_d", "dlqr", "lmi_smc_d", "lmi_hinf_d", "steering_d", "steering_pp", "steering_lqr", "steering_hinf")
+# the paper's setting: each balance law with the steering law of its IASA
+CT_LABELS = {b: STEERING_OF[b] if b in STEERING_OF else VARIANTS[b][1] for b in CT_BALANCE}
 
 
 def _index(results: list[Result]) -> dict:
@@ -53,12 +58,14 @@ def _ok(r: Result | None) -> bool:
 # --------------------------------------------------------------------------
 # tables
 # --------------------------------------------------------------------------
-def table3(results: list[Result], rule: str = DEFAULT_RULE, labels=None) -> list[dict]:
+def table3(results: list[Result], rule: str = DEFAULT_RULE, labels=None, prefix: str = "") -> list[dict]:
     """Rows of our Table 3: IATE, IAPE and N1 from each balance run, IASA and N3 from
     the family's steering run, CWPEI under every rule and ``CWPEI`` under ``rule``.
 
     ``labels`` maps a run label to the steering law whose run gives its IASA (default:
-    the balance laws of :data:`BALANCE` with :data:`STEERING_OF`).
+    the balance laws of :data:`BALANCE` with :data:`STEERING_OF`); ``prefix`` selects a
+    setting's runs (:data:`CT`: the paper's continuous-time setting), the rows keep the
+    unprefixed names.
 
     Raises
     ------
@@ -70,13 +77,13 @@ def table3(results: list[Result], rule: str = DEFAULT_RULE, labels=None) -> list
     labels = labels or {b: STEERING_OF[b] for b in BALANCE}
     rows = []
     for b, steering in labels.items():
-        steer = idx.get((f"steering/{steering}", "steering"))
+        steer = idx.get((f"{prefix}steering/{steering}", "steering"))
         ms = steer.metrics if steer is not None else {}
-        steer_s = idx.get((f"steering/{steering}", "steering" + SENSOR))
+        steer_s = idx.get((f"{prefix}steering/{steering}", "steering" + SENSOR))
         ms_s = steer_s.metrics if steer_s is not None else {}
         paper_name = VARIANTS.get(b, (b,))[0]
         for cond in CONDITIONS:
-            r = idx.get((b, cond))
+            r = idx.get((prefix + b, cond))
             if r is None:
                 continue
             m = r.metrics
@@ -92,7 +99,7 @@ def table3(results: list[Result], rule: str = DEFAULT_RULE, labels=None) -> list
                             "N1": m["max_abs_balance_error"], "N3": n3_run, "CWPEI_by_rule": by_rule, "CWPEI": by_rule[rule],
                             "peak_voltage": m["peak_voltage"], "time_at_limit": m["time_at_limit"],
                             "tv_u1": m["chattering"]["total_variation_u1"], "settling": m["settling_time_psi"]})
-            rs = idx.get((b, cond + SENSOR))  # the same run from raw readings, through the estimator
+            rs = idx.get((prefix + b, cond + SENSOR))  # the same run from raw readings, through the estimator
             if rs is not None:
                 msr = rs.metrics
                 if msr and not msr.get("fell", True):
@@ -127,26 +134,42 @@ def _second_half(r: Result) -> slice:
     return slice(len(r.t) // 2, len(r.t))
 
 
+def setting_of(r: Result) -> tuple[str, str]:
+    """``(setting, label)``: ``"10 ms"`` for the firmware's runs, the fine step for those of the
+    paper's setting (:data:`CT`), and the label without its prefix."""
+    if r.label.startswith(CT):
+        return f"{1e3 * r.metrics.get('step', float('nan')):g} ms", r.label[len(CT):]
+    return "10 ms", r.label
+
+
+def ours(name: str) -> str:
+    """A design name, marked when the paper gives no such design (it is ours)."""
+    return f"{name} (ours)" if name in OURS else name
+
+
 def steering_table(results: list[Result]) -> list[dict]:
-    """Every tracking run: the law, the steering plant, the robot, IASA, N3 and how well it tracks."""
+    """Every tracking run: the law, the setting, the steering plant, the robot, the mode,
+    IASA, N3 and how well it tracks."""
     rows = []
     for r in sorted(results, key=lambda r: (r.label, r.scenario)):
-        if not r.label.startswith(("steering/", "steering39/")):
+        setting, label = setting_of(r)
+        if not label.startswith(("steering/", "steering39/")):
             continue
-        law = r.label.split("/", 1)[1]
-        row = {"law": law, "scenario": r.scenario, "plant": PLANT_OF.get(r.scenario, "derived"),
+        law = label.split("/", 1)[1]
+        row = {"law": law, "name": ours(law), "setting": setting, "scenario": r.scenario,
+               "plant": PLANT_OF.get(r.scenario, "derived"),
                "robot": {"steering_M": "M x 1.5", "steering_H": "H x 1.43"}.get(r.scenario, "nominal"),
-               "error": r.error, "via": r.via, "fell": not _ok(r)}
+               "mode": "sensor" if r.scenario.endswith(SENSOR) else "ideal", "error": r.error, "via": r.via, "fell": not _ok(r)}
         if r.metrics:
             h = _second_half(r)
-            u2 = r.v[:, 1] - r.v[:, 0]
             row.update({"IASA": r.metrics["IASA"], "N3": r.metrics["max_abs_yaw_error"],
                         "amplitude": float(np.max(np.abs(r.x[h, 4]))),  # of phi_r = sin t: 1 when it tracks
                         "error_late": float(np.max(np.abs(r.x[h, 4] - r.ref[h, 0]))),
-                        "peak_u2": float(np.max(np.abs(u2))), "tv_u2": float(np.sum(np.abs(np.diff(u2))))})
+                        "peak_u2": r.metrics["peak_u2"], "tv_u2": r.metrics["chattering"]["total_variation_u2"]})
         rows.append(row)
     order = {"derived": 0, "printed": 1}
-    return sorted(rows, key=lambda x: (x["robot"] != "nominal", x["robot"], order[x["plant"]], x["law"]))
+    return sorted(rows, key=lambda x: (x["robot"] != "nominal", x["robot"], x["mode"], x["setting"] != "10 ms",
+                                       order[x["plant"]], x["law"]))
 
 
 def switching_table(results: list[Result], Delta: float) -> list[dict]:
@@ -159,11 +182,28 @@ def switching_table(results: list[Result], Delta: float) -> list[dict]:
         if r is None or not r.metrics:
             continue
         m = r.metrics
+        ct = idx.get((CT + ("lmi_smc" if sw == "sat" and r.label == "lmi_smc" else f"switching/{sw}"), "exp1"))
+        mc = ct.metrics if ct is not None and ct.metrics else {}
         rows.append({"switching": sw, "CWPEI": m["CWPEI_percent"], "rule": m["normalisers"]["rule"],
                      "tv_u1": m["chattering"]["total_variation_u1"], "band": m["sliding_band"],
                      "Delta": None if sw == "sgn" else Delta, "peak": m["peak_voltage"], "settling": m["settling_time_psi"],
-                     "final_psi": m["final_abs_psi"], "fell": m["fell"]})
+                     "final_psi": m["final_abs_psi"], "fell": m["fell"],
+                     "ct_CWPEI": mc.get("CWPEI_percent"), "ct_tv_u1": mc["chattering"]["total_variation_u1"] if mc else None,
+                     "ct_band": mc.get("sliding_band")})
     return rows
+
+
+def settings_table(rows: list[dict], ct_rows: list[dict]) -> list[dict]:
+    """Table 3 in both settings, one row per controller and experiment run in both: the
+    firmware every T (10 ms) and the paper's setting (the law in double precision at the fine step)."""
+    ct = {(r["controller"], r["condition"]): r for r in ct_rows}
+    out = []
+    for r in rows:
+        c = ct.get((r["controller"], r["condition"]))
+        if c is None:
+            continue
+        out.append({"controller": r["controller"], "condition": r["condition"], "ms": r, "ct": c, "paper": r.get("paper")})
+    return out
 
 
 def section5_table(results: list[Result]) -> list[dict]:
@@ -443,6 +483,29 @@ def _gaps(robot: Robot, t3: dict, pers: dict, steer: list[dict], audit_rows) -> 
     }
 
 
+def _ct_gaps(t3: dict, ct: dict, ct_pers: dict, pers: dict) -> dict:
+    """The numbers behind the claims about the 10 ms hold (None where a run is missing)."""
+    def cell(rows, ctrl, cond, key):
+        r = rows.get((ctrl, cond))
+        return r.get(key) if r and not r["fell"] else None
+
+    def ratio(a, b):
+        return a / b if a is not None and b else None
+
+    def per_(table, b):
+        return _pct(table[b]["per"]["per-run"]) if b in table else "-"
+
+    return {
+        "tv_scaled": _f(cell(ct, "scale/lmi_smc", "exp1", "tv_u1"), 3),
+        "tv_ratio": _f(ratio(cell(t3, "scale/lmi_smc", "exp1", "tv_u1"), cell(ct, "scale/lmi_smc", "exp1", "tv_u1")), 3),
+        "tv": _f(cell(ct, "lmi_smc", "exp1", "tv_u1"), 3),
+        "per": {b: per_(ct_pers, b) for b in CT_BALANCE}, "per_ms": {b: per_(pers, b) for b in CT_BALANCE},
+        "iape_ratio_scaled": _f(ratio(cell(ct, "scale/lmi_smc", "exp2", "IAPE"), cell(ct, "scale/lmi_smc", "exp1", "IAPE")), 3),
+        "lqr_iate": _f(cell(ct, "lqr", "exp1", "IATE"), 3), "lqr_peak": _f(cell(ct, "lqr", "exp1", "peak_voltage"), 3),
+        "pp_iate": _f(cell(ct, "pp", "exp1", "IATE"), 3), "hinf_iate": _f(cell(ct, "printed/lmi_hinf", "exp1", "IATE"), 3),
+    }
+
+
 def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, target: str, seconds: float,
                  rule: str = DEFAULT_RULE) -> Path:
     """docs/reproduction/README.md, results.json and the figures, with Table 3 and Per
@@ -459,6 +522,9 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     variants = table3(results, rule, {k: v[1] for k, v in VARIANTS.items()})
     pers = per_table(rows)
     var_pers = per_table(variants)
+    ct_rows = table3(results, rule, CT_LABELS, prefix=CT)
+    ct_pers = per_table(ct_rows)
+    both = settings_table(rows + variants, ct_rows)
     steer = steering_table(results)
     sw = switching_table(results, robot.design["lmi_smc"]["Delta"])
     sec5 = section5_table(results)
@@ -473,6 +539,9 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     consistent = [row.as_dict() for row in audit_rows if row.section == "Table 3" and row.agrees]
     t3 = {(r["controller"], r["condition"]): r for r in rows + variants}
     gaps = _gaps(robot, t3, {p["controller"]: p for p in pers + var_pers}, steer, audit_rows)
+    gaps["ct"] = _ct_gaps(t3, {(r["controller"], r["condition"]): r for r in ct_rows}, {p["controller"]: p for p in ct_pers},
+                          {p["controller"]: p for p in pers + var_pers})
+    step = next((r.metrics["step"] for r in results if r.label.startswith(CT) and r.metrics), None)
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(resources.templates() / "reproduction")), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
 
@@ -486,6 +555,14 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
                 "sensor": (r["sensor"]["outcome"] if r["sensor"]["CWPEI"] is None else _f(r["sensor"]["CWPEI"], 4) + " %")
                 if "sensor" in r else "",
                 "error": r["error"], "via": r["via"]}
+
+    def fmt_both(b):
+        def side(r):
+            return {k: _f(r.get(k)) for k in ("IATE", "IAPE", "IASA")} | {
+                "CWPEI": "fell" if r["fell"] else _f(r["CWPEI"], 4) + " %", "tv_u1": _f(r.get("tv_u1"), 4),
+                "peak": _f(r.get("peak_voltage"), 3), "via": r["via"]}
+        return {"controller": b["controller"], "condition": b["condition"], "ms": side(b["ms"]), "ct": side(b["ct"]),
+                "paper": {k: _f(v, 4) for k, v in b["paper"].items()} if b["paper"] else None}
 
     def fmt_per(p):
         return {"controller": p["controller"], "per": {k: _pct(p["per"][k]) for k in RULES},
@@ -509,8 +586,13 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
         "variants": [fmt_row(r) for r in variants],
         "pers": [fmt_per(p) for p in pers],
         "var_pers": [fmt_per(p) for p in var_pers],
+        "step": f"{1e3 * step:g} ms" if step else None,
+        "both": [fmt_both(b) for b in both],
+        "both_pers": [{"controller": p["controller"], "ms": fmt_per(p), "ct": fmt_per(c)}
+                      for p in pers + var_pers for c in ct_pers if c["controller"] == p["controller"]],
         "steer": [{**s, **{k: _f(s.get(k), 3) for k in ("IASA", "N3", "amplitude", "error_late", "peak_u2", "tv_u2")}} for s in steer],
-        "switching": [{**s, **{k: _f(s.get(k), 4) for k in ("CWPEI", "tv_u1", "band", "Delta", "peak", "settling", "final_psi")}}
+        "switching": [{**s, **{k: _f(s.get(k), 4) for k in ("CWPEI", "tv_u1", "band", "Delta", "peak", "settling", "final_psi",
+                                                             "ct_CWPEI", "ct_tv_u1", "ct_band")}}
                       for s in sw],
         "sec5": [{**s, **{k: _f(s.get(k), 3) for k in ("duration", "IATE", "CWPEI", "N1", "final_psi", "peak", "tv_u1",
                                                        "theta_end", "traction", "mu_static", "mu_kinetic")}} for s in sec5],
@@ -527,6 +609,6 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     text = env.get_template("README.md.j2").render(**ctx)
     write_atomic(out / "README.md", text)
     doc = {"rule": rule, "table3": rows, "variants": variants, "per": pers + var_pers, "peaks": peaks, "steering": steer,
-           "switching": sw, "section5": sec5}
+           "switching": sw, "section5": sec5, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
     write_atomic(out / "results.json", json.dumps(doc, indent=2, sort_keys=True, default=lambda o: None) + "\n")
     return out / "README.md"

@@ -482,7 +482,7 @@ def cmd_reproduce(args, out: Out) -> int:
     robot = api.load_robot(args.robot)
     t0 = time.perf_counter()
     gains, groups = reproduction_plan(robot, args.target, args.controller, args.duration, switching=not args.no_switching,
-                                      fidelity=not args.no_fidelity)
+                                      fidelity=not args.no_fidelity, paper_step=args.paper_step if args.paper_setting else None)
     with output_dir(args.output):
         results = run_batch(groups, args.workers, progress=None if not out.quiet else False)
         seconds = time.perf_counter() - t0
@@ -829,6 +829,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the runs behind the gap analysis (paper's P scale, printed gains, Eq. 39 steering, section 5)")
     p.add_argument("--cwpei-rule", default="per-run", choices=("per-run", "fixed"),
                    help="normalisers of Eq. 70 for the headline Table 3 and Per (default per-run); the report shows both")
+    p.add_argument("--paper-setting", action=argparse.BooleanOptionalAction, default=True,
+                   help="also run the continuous-time laws in double precision at a fine step, the paper's Simulink setting, "
+                        "beside the 10 ms firmware (default on)")
+    p.add_argument("--paper-step", type=_number(0, 1e-3), default=1e-4,
+                   help="the fine step of --paper-setting, s (default 1e-4: 0.1 ms)")
     p.add_argument("--workers", type=_count(1, 256), help="parallel runs (default: one per core)")
     _json(p)
     p.set_defaults(func=cmd_reproduce)
