@@ -28,7 +28,7 @@ from twsbr.plant.robot import Robot, replace_design
 from twsbr.plant.scenario import Scenario, load_scenario
 
 from .controllers import LinkController
-from .metrics import outcome, score, traction
+from .metrics import drive, outcome, score, traction
 from .pool import default_workers, process_pool
 from .session import firmware_run, reference_run
 from .simavr import SimavrTarget
@@ -41,7 +41,8 @@ STEERING_OF = {"pp": "steering_pp", "pp_d": "steering_pp", "lqr": "steering_lqr"
                "lmi_smc": "steering", "lmi_smc_d": "steering_d", "lmi_hinf": "steering_hinf", "lmi_hinf_d": "steering_hinf"}
 STEERING_PLANTS = {"derived": "steering", "printed": "steering_eq39"}  # steering plant -> tracking scenario
 STEERING_CHANGED = ("steering_M", "steering_H")  # tracking on the robots of experiment 3
-SECTION5 = ("sec5_floor", "sec5_sensor", "sec5_noise", "sec5_long")
+SECTION5 = ("sec5_floor", "sec5_sensor", "sec5_noise", "sec5_long")  # experiment 1's recovery, section 5's floor and noise
+DRIVE = "sec5_drive"  # section 5's drive: 5 m in 10 s
 # The paper's setting (hil/finestep.py): the runs below again, the double-precision law sampled every
 # 0.1 ms instead of the firmware every T, under the label prefix CT.  Only continuous-time designs:
 # the discrete ones (_d, dlqr) are designed for the 10 ms hold.
@@ -101,6 +102,8 @@ def _result(group: Group, sc: Scenario, run, via: str | None = None) -> Result:
     if sc.mu_static is not None:  # the plant after any change: a floor scenario asks what it demands
         plant = (sc.changed_plant(group.gains.plant) or (0.0, group.gains.plant))[1]
         m["floor"] = traction(run, plant, sc.mu_static, sc.mu_kinetic if sc.mu_kinetic is not None else sc.mu_static)
+    if sc.drives:
+        m["drive"] = drive(run, sc, group.gains.plant.R)
     m["outcome"] = outcome(run, m, group.gains.safety.tip_over)
     m["fell"] = m["outcome"] == "fell"
     m["realtime_factor"] = sc.duration / run.wall_time if run.wall_time else None
@@ -285,7 +288,7 @@ def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: fl
                          (_scenario(STEERING_PLANTS["derived"], duration),), target, force=True),
                    Group("steering39/steering_sgn", _gains(sgn, ["lmi_smc", "steering"], matrices="printed"), "lmi_smc",
                          "steering", track39, target, force=True)]
-    sec5 = tuple(_scenario(c, duration) for c in SECTION5)
+    sec5 = tuple(_scenario(c, duration) for c in (*SECTION5, DRIVE))
     groups.append(Group("sec5/lmi_smc", gains, "lmi_smc", "steering", sec5, target, force=True))
     return groups
 

@@ -184,6 +184,27 @@ def traction(run, plant, mu_static: float, mu_kinetic: float) -> dict:
     return {"mu_static": mu_static, "mu_kinetic": mu_kinetic, "peak_ratio": ratio, "slips": ratio >= mu_static}
 
 
+def drive(run, scenario, R: float) -> dict:
+    """A [drive] run (section 5): the path of the axle's centre, ``dx_m = R dtheta cos(phi)``,
+    ``dy_m = R dtheta sin(phi)`` (Eq. 3, trapezoidal), against the ramp at its end time
+    ``t_end`` (at the last sample, and where the ramp is then, when the run is shorter)."""
+    ok = np.all(np.isfinite(run.x), axis=1)
+    t, x = run.t[ok], run.x[ok]
+    v = R * x[:, 2]
+    xm = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.cos(x[1:, 4]) + v[:-1] * np.cos(x[:-1, 4])) * np.diff(t))])
+    ym = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] * np.sin(x[1:, 4]) + v[:-1] * np.sin(x[:-1, 4])) * np.diff(t))])
+    t_end = scenario.drive_start + scenario.drive_distance / abs(scenario.drive_speed) if scenario.drive_speed else 0.0
+    at = min(t_end, float(t[-1])) if len(t) else 0.0
+    target = R * scenario.theta_ref(at, R)[0] if at < t_end else float(np.copysign(scenario.drive_distance, scenario.drive_speed))
+    reached = float(np.interp(at, t, xm)) if len(t) else 0.0
+    return {"distance_m": scenario.drive_distance, "target_m": target, "t_end": t_end, "at_s": at, "reached_m": reached,
+            "error_percent": 100.0 * (reached - target) / abs(target) if target else float("nan"),
+            "final_m": float(xm[-1]) if len(t) else 0.0, "lateral_max_m": float(np.max(np.abs(ym))) if len(t) else 0.0,
+            "speed_set": float(scenario.drive_speed or 0.0), "speed_peak": float(np.max(np.abs(v))) if len(t) else 0.0,
+            "speed_final": float(v[-1]) if len(t) else 0.0, "peak_abs_psi": float(np.max(np.abs(x[:, 1]))) if len(t) else 0.0,
+            "peak_abs_phi": float(np.max(np.abs(x[:, 4]))) if len(t) else 0.0}
+
+
 def per(cwpei_values) -> float:
     """Eq. 71: relative spread of CWPEI over a set of runs (a fraction)."""
     vals = [float(v) for v in cwpei_values]

@@ -10,6 +10,7 @@ PNG files alike).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -26,7 +27,7 @@ from twsbr.plant.model import linear_model
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import load_scenario
 
-from .experiments import (BALANCE, CONDITIONS, CT, CT_BALANCE, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS,
+from .experiments import (BALANCE, CONDITIONS, CT, CT_BALANCE, DRIVE, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS,
                           Result)
 from .metrics import DEFAULT_RULE, RULES, WEIGHTS, check_rule, cwpei, normalisers, per
 from .report import png_bytes
@@ -224,6 +225,18 @@ def section5_table(results: list[Result]) -> list[dict]:
     return rows
 
 
+def drive_table(results: list[Result]) -> list[dict]:
+    """Section 5's drive: where the robot got at the ramp's end, how it leaned, what it asked of the floor."""
+    r = _index(results).get(("sec5/lmi_smc", DRIVE))
+    if r is None or not r.metrics:
+        return []
+    m = r.metrics
+    d, fl = m["drive"], m.get("floor") or {}
+    return [{"scenario": DRIVE, "via": r.via, "outcome": m["outcome"], **d, "traction": fl.get("peak_ratio"),
+             "mu_static": fl.get("mu_static"), "mu_kinetic": fl.get("mu_kinetic"), "slips": fl.get("slips"),
+             "peak": m["peak_voltage"], "within_5_percent": abs(d["error_percent"]) <= 5.0}]
+
+
 # --------------------------------------------------------------------------
 # figures
 # --------------------------------------------------------------------------
@@ -241,6 +254,20 @@ STEER_PANELS = [
     ("(c) steering input", "u2 = v_r - v_l [V]", lambda r: (r.t[:-1], r.v[:, 1] - r.v[:, 0])),
 ]
 STYLES = ("-", "--", "-.", ":")
+SEC5_AXIS = 10.0  # s: the section-5 runs this long share a figure; longer ones get their own axis
+
+
+def DRIVE_PANELS(R: float) -> list:
+    """Fig. 17's panels (b)-(g) of a drive, and the input; roll, (a), is not in the planar model."""
+    return [
+        ("(b) displacement", "x_m = R theta [m]", lambda r: (r.t, R * r.x[:, 0])),
+        ("(c) speed", "R dtheta [m/s]", lambda r: (r.t, R * r.x[:, 2])),
+        ("(d) body pitch", "psi [rad]", lambda r: (r.t, r.x[:, 1])),
+        ("(e) pitch rate", "dpsi [rad/s]", lambda r: (r.t, r.x[:, 3])),
+        ("(f) yaw", "phi [rad]", lambda r: (r.t, r.x[:, 4])),
+        ("(g) yaw rate", "dphi [rad/s]", lambda r: (r.t, r.x[:, 5])),
+        ("control input", "u1 = v_l + v_r [V]", lambda r: (r.t[:-1], r.v[:, 0] + r.v[:, 1])),
+    ]
 
 
 def _pyplot():
@@ -336,15 +363,35 @@ def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[s
                                   v=np.full((len(first.t) - 1, 2), np.nan))
             put(f"fig{num}_{s}.png", _fig(STEER_PANELS, {**runs, "reference sin t, cos t": ref},
                                           f"Fig. {num}: trajectory tracking, {s}, on both steering plants"))
-    scale = {f"lmi_smc, b1'Pb1 = {lab}": idx.get((lbl, "exp2")) for lbl, lab in (("lmi_smc", "1"), ("scale/lmi_smc", "paper's"))}
-    scale = {k: r for k, r in scale.items() if _ok(r)}
+    b1 = np.array(gains.model.B1)[:, :1]
+    bpb = {"lmi_smc": 1.0, "scale/lmi_smc": float((b1.T @ paper.SEC41_P @ b1)[0, 0])}  # b1'Pb1 of each scale
+    scale = {}
+    for lbl, lab in (("lmi_smc", "1"), ("scale/lmi_smc", "paper's")):
+        for prefix, setting in (("", "10 ms"), (CT, "0.1 ms")):
+            r = idx.get((prefix + lbl, "exp2"))
+            if _ok(r):  # s over b1'Pb1: the same surface at either scale, in V s (else one trace flattens the other)
+                scale[f"b1'Pb1 = {lab}, {setting_of(r)[0] if prefix else setting}"] = dataclasses.replace(r, s=r.s / bpb[lbl])
     if scale:
-        put("fig8s_scale.png", _fig([PANELS[2], PANELS[4], PANELS[5]], scale,
-                                    "LMI-SMC at two scales of P, experiment 2", ncols=3))
+        put("fig8s_scale.png", _fig([PANELS[2], PANELS[4], ("(f) sliding surface over b1'Pb1", "s / (b1'Pb1) [V s]",
+                                                            PANELS[5][2])], scale,
+                                    "LMI-SMC at two scales of P, experiment 2, every 10 ms and in the paper's setting", ncols=3))
     sec5 = {name: idx.get(("sec5/lmi_smc", name)) for name in SECTION5}
     sec5 = {k: r for k, r in sec5.items() if r is not None and len(r.t)}
-    if sec5:
-        put("fig17_section5.png", _fig(PANELS[:5], sec5, "Fig. 17 (section 5): LMI-SMC with floor friction and sensor noise"))
+    short = {k: r for k, r in sec5.items() if r.t[-1] <= SEC5_AXIS + 1e-9}  # one time axis per length of transient
+    if short:
+        put("fig17_section5.png", _fig(PANELS[:5], short, "Section 5's floor and noise: experiment 1's recovery, LMI-SMC"))
+    for k, r in sec5.items():
+        if k not in short:
+            put(f"fig17_{k}.png", _fig(PANELS[:5], {k: r}, f"Section 5's floor and noise: {k}, {r.t[-1]:g} s"))
+    dr = idx.get(("sec5/lmi_smc", DRIVE))
+    if dr is not None and len(dr.t):
+        R = gains.plant.R
+        sc = load_scenario(resources.scenario(DRIVE))
+        ramp = np.array([sc.theta_ref(t, R) for t in dr.t])
+        ref = SimpleNamespace(t=dr.t, x=np.column_stack([ramp[:, 0], np.zeros(len(dr.t)), ramp[:, 1], np.zeros((len(dr.t), 3))]),
+                              v=np.full((len(dr.t) - 1, 2), np.nan))
+        put("fig17_drive.png", _fig(DRIVE_PANELS(R), {"LMI-SMC through the firmware": dr, "the ramp (reference)": ref},
+                                    "Fig. 17 (section 5): LMI-SMC drives 5 m in 10 s at 0.5 m/s; roll (a) is not in the planar model"))
     rows = table3(results, rule)
     if rows:
         plt = _pyplot()
@@ -528,6 +575,7 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     steer = steering_table(results)
     sw = switching_table(results, robot.design["lmi_smc"]["Delta"])
     sec5 = section5_table(results)
+    drives = drive_table(results)
     figs = figures(results, out, gains, rule)
     limit = gains.actuator.limit
     peaks = [{"controller": r["controller"], "condition": r["condition"], "peak": _f(r.get("peak_voltage"), 4),
@@ -596,6 +644,10 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
                       for s in sw],
         "sec5": [{**s, **{k: _f(s.get(k), 3) for k in ("duration", "IATE", "CWPEI", "N1", "final_psi", "peak", "tv_u1",
                                                        "theta_end", "traction", "mu_static", "mu_kinetic")}} for s in sec5],
+        "drive": [{**d, **{k: _f(d.get(k), 4) for k in ("distance_m", "target_m", "t_end", "at_s", "reached_m", "error_percent",
+                                                        "final_m", "speed_set", "speed_peak", "speed_final", "peak_abs_psi",
+                                                        "peak_abs_phi", "traction", "mu_static", "mu_kinetic", "peak")}}
+                  for d in drives],
         "sec5_paper": {"mu_k": _f(paper.SEC5_MU_KINETIC), "mu_s": _f(paper.SEC5_MU_STATIC), "distance": _f(paper.SEC5_DISTANCE[0]),
                        "reached": _f(paper.SEC5_DISTANCE[1]), "duration": _f(paper.SEC5_DURATION), "roll": _f(paper.SEC5_ROLL)},
         "peaks": peaks,
@@ -609,6 +661,6 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     text = env.get_template("README.md.j2").render(**ctx)
     write_atomic(out / "README.md", text)
     doc = {"rule": rule, "table3": rows, "variants": variants, "per": pers + var_pers, "peaks": peaks, "steering": steer,
-           "switching": sw, "section5": sec5, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
+           "switching": sw, "section5": sec5, "drive": drives, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
     write_atomic(out / "results.json", json.dumps(doc, indent=2, sort_keys=True, default=lambda o: None) + "\n")
     return out / "README.md"

@@ -26,7 +26,8 @@ from twsbr.plant.scenario import Scenario
 from twsbr.plant.sensors import SensorModel
 
 from .controllers import LinkController
-from .metrics import faults_seen, outcome, score
+from .drive import with_drive
+from .metrics import drive, faults_seen, outcome, score
 from .report import plot_worker, write_run
 from .targets import HostTarget
 
@@ -147,14 +148,16 @@ def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
         ctrl = EstimatorController(gains, pair.balance.law, steering, pair.names)
     else:
         ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names)
-    return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc), sensor_model(gains, sc))
+    return run_loop(gains.plant, sc, with_drive(ctrl, sc, gains.plant.R), period(gains, sc), substeps_of(gains, sc),
+                    sensor_model(gains, sc))
 
 
 def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None, plant=None) -> Run:
     """The scenario with a firmware behind ``controller`` (a link or in-process), on the gains'
     plant or on ``plant`` (a sweep's draw)."""
     plant = plant or gains.plant
-    return run_loop(plant, sc, controller, period(gains, sc), substeps_of(gains, sc), sensor_model(gains, sc, plant), on_step)
+    return run_loop(plant, sc, with_drive(controller, sc, gains.plant.R), period(gains, sc), substeps_of(gains, sc),
+                    sensor_model(gains, sc, plant), on_step)
 
 
 @contextmanager
@@ -246,6 +249,8 @@ def hil_session(
             "realtime_factor": sc.duration / run.wall_time if run.wall_time > 0 else None,
             "link_counters": run.link,
         }
+        if sc.drives:
+            extra["drive"] = drive(run, sc, gains.plant.R)
         if compare and not realtime:
             ref = reference_run(gains, sc, pair)
             ok = np.all(np.isfinite(run.x), axis=1) & np.all(np.isfinite(ref.x), axis=1)

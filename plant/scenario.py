@@ -34,6 +34,11 @@
     mu_static = 0.5                       # rolls without slipping, the score says how much
     mu_kinetic = 0.3                      # traction each run asked for against these
 
+    [drive]                               # optional: a balance reference, the wheels driven along a line
+    speed = 0.5                           # m/s: theta_r = speed / R (t - start), dtheta_r = speed / R
+    distance = 5.0                        # m: then theta_r stays at distance / R, dtheta_r = 0
+    start = 0.0                           # s
+
     [scoring]                             # normalisers of Eq. 70 (hil/metrics.py)
     rule = "per-run"                      # or "fixed": n_pitch and n_yaw for every run
     n_pitch = 0.1                         # rad: max(|e_wheel|, |e_pitch|) of the fixed rule
@@ -97,6 +102,9 @@ class Scenario:
     steering_plant: str = "derived"
     mu_static: float | None = None
     mu_kinetic: float | None = None
+    drive_speed: float | None = None  # [drive]: m/s, None when the balance reference is zero
+    drive_distance: float = 0.0  # m
+    drive_start: float = 0.0  # s
     source: str = "<scenario>"
 
     def __hash__(self) -> int:
@@ -115,6 +123,22 @@ class Scenario:
         if self.reference == "sine":
             return math.sin(t), math.cos(t), -math.sin(t)
         return 0.0, 0.0, 0.0
+
+    @property
+    def drives(self) -> bool:
+        """Whether the balance reference is the [drive] ramp (else it is zero)."""
+        return self.drive_speed is not None
+
+    def theta_ref(self, t: float, R: float) -> tuple[float, float]:
+        """``[theta_r, dtheta_r]`` at ``t`` for wheels of radius ``R``: the [drive] ramp
+        (``speed`` m/s from ``start`` until ``distance`` m are covered), or zero."""
+        if self.drive_speed is None or t <= self.drive_start or self.drive_speed == 0.0:
+            return 0.0, 0.0
+        w = self.drive_speed / R
+        t_end = self.drive_start + self.drive_distance / abs(self.drive_speed)
+        if t >= t_end:
+            return math.copysign(self.drive_distance, self.drive_speed) / R, 0.0
+        return w * (t - self.drive_start), w
 
     def changed_plant(self, plant: Plant) -> tuple[float, Plant] | None:
         """The plant change of ``[plant_change]`` applied to ``plant``: (time, plant), or None."""
@@ -149,6 +173,11 @@ def _scenario_fields() -> dict[str, dict[str, Field]]:
                                lo=-32767.0, hi=32767.0),
             "gyro_drift": Field("drift of the gyro bias after boot, raw LSB/s (the estimator's bias state tracks it)", 0.0,
                                 "number", lo=-1000.0, hi=1000.0),
+        },
+        "drive": {
+            "speed": Field("driving speed along the ground, m/s (negative: backwards)", None, "number", lo=-20.0, hi=20.0),
+            "distance": Field("distance to drive, m", None, "positive", hi=1e4),
+            "start": Field("time the drive starts, s", 0.0, "nonnegative", hi=MAX_DURATION),
         },
         "floor": {
             "mu_static": Field("static friction coefficient of the floor", None, "positive", hi=10.0),
@@ -222,7 +251,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             raise ScenarioError(f"{source}: [{table}] unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(allowed))}")
     if "scenario" not in raw:
         raise ScenarioError(f"{source}: missing table [scenario]")
-    sc, ch, noise, floor, scoring = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "floor", "scoring"))
+    sc, ch, noise, floor, scoring, drive = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "floor", "scoring",
+                                                                     "drive"))
     v = {k: _value("scenario", sc, k, source) for k in _TABLES["scenario"] if k != "T"}
     dist = raw.get("disturbance", {})
     mu = {k: check_value(f"{source}: [floor] {k}", _TABLES["floor"][k], floor[k], ScenarioError) if k in floor else None
@@ -254,6 +284,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         steering_plant=v["steering_plant"],
         mu_static=mu["mu_static"],
         mu_kinetic=mu["mu_kinetic"],
+        drive_speed=_value("drive", drive, "speed", source) if drive else None,
+        drive_distance=_value("drive", drive, "distance", source) if drive else 0.0,
+        drive_start=_value("drive", drive, "start", source) if drive else 0.0,
         source=source,
     )
 

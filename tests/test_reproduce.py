@@ -234,3 +234,34 @@ def test_sweep_command_through_the_firmware(tmp_path, capsys):
     (tmp_path / "wide.toml").write_text("[ranges]\nM = [4.0, 8.0]\nH = [2.0, 4.0]\n")
     assert main(["sweep", "-n", "4", "--duration", "2", "--gains", str(gains), "--ranges", str(tmp_path / "wide.toml"),
                  "--min-balanced", "1.0", "-o", str(tmp_path)]) == 1
+
+
+def test_section5_drive_through_the_firmware_reaches_5_m():
+    robot = parse_robot(default_robot().read_text())
+    gains = gains_of(synthesize(robot, ["lmi_smc", "steering"]))
+    sc = load_scenario(resources.scenario("sec5_drive"))
+    assert sc.drives and sc.drive_speed == 0.5 and sc.drive_distance == 5.0 and sc.duration == 10.0
+    (res,) = run_group(Group("sec5/lmi_smc", gains, "lmi_smc", "steering", (sc,)))  # the host build over a pty
+    assert res.via is None and res.error is None and res.metrics["outcome"] == "balanced"
+    assert res.t[-1] == pytest.approx(10.0)
+    assert not np.any(res.x[:, 4])  # no yaw: the path is the straight line x_m = R theta
+    reached = gains.plant.R * res.x[-1, 0]
+    assert abs(reached - 5.0) <= 0.05 * 5.0, reached
+    assert res.metrics["drive"]["reached_m"] == pytest.approx(reached, rel=1e-3)
+    # the firmware was given the error state: the wheel angle itself left its fixed-point envelope long ago
+    assert res.x[-1, 0] > 2 * gains.envelope.theta
+    assert res.metrics["floor"]["slips"] is False  # and no wheel would slip on the Simscape floor
+
+
+def test_a_drive_is_refused_in_sensor_mode():
+    from twsbr.errors import TwsbrError
+    from twsbr.hil.drive import with_drive
+
+    sc = dataclasses.replace(load_scenario(resources.scenario("sec5_drive")), mode="sensor")
+    with pytest.raises(TwsbrError, match="ideal state only"):
+        with_drive(object(), sc, 0.03)
+    ramp = load_scenario(resources.scenario("sec5_drive"))
+    R = 0.0325
+    assert ramp.theta_ref(0.0, R) == (0.0, 0.0)
+    assert ramp.theta_ref(4.0, R) == pytest.approx((0.5 * 4.0 / R, 0.5 / R))
+    assert ramp.theta_ref(12.0, R) == pytest.approx((5.0 / R, 0.0))
