@@ -49,6 +49,7 @@ DRIVE = "sec5_drive"  # section 5's drive: 5 m in 10 s
 CT = "ct/"
 CT_BALANCE = ("pp", "lqr", "lmi_smc", "lmi_hinf", "scale/lmi_smc", "printed/lmi_hinf")
 CT_SCENARIOS = (*CONDITIONS, *STEERING_PLANTS.values())
+READINGS = "readings/"  # label prefix of the readings search's results
 
 
 @dataclass(frozen=True)
@@ -131,12 +132,23 @@ def _run_fine(group: Group) -> list[Result]:
     return out
 
 
+def _run_readings(group: Group) -> list[Result]:
+    """The readings search of one like-for-like case (hil/readings.py): one Result holding it."""
+    from .readings import search
+
+    data = search(group.label.split("/", 1)[1], group.gains, _pair(group).balance.law)
+    return [Result(group.label, "readings", group.balance, None, {"readings": data}, np.zeros(0), np.zeros((0, 6)),
+                   np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)))]
+
+
 def run_group(group: Group) -> list[Result]:
     """Render and build the pair once, run every scenario (picklable: runs in a worker)."""
     if group.target == "python":
         return _run_python(group)
     if group.target == "fine":
         return _run_fine(group)
+    if group.target == "readings":
+        return _run_readings(group)
     gains, pair = group.gains, _pair(group)
     with tempfile.TemporaryDirectory(prefix="twsbr_batch_") as tmp:
         work = Path(tmp)
@@ -290,5 +302,9 @@ def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: fl
                          "steering", track39, target, force=True)]
     sec5 = tuple(_scenario(c, duration) for c in (*SECTION5, DRIVE))
     groups.append(Group("sec5/lmi_smc", gains, "lmi_smc", "steering", sec5, target, force=True))
+    # the two like-for-like cases under every reading of Eqs. 67-71 and of the set-up (hil/readings.py)
+    groups.append(Group(READINGS + "pp", gains, "pp", None, (), "readings", force=True))
+    if "lmi_hinf" in names:
+        groups.append(Group(READINGS + "printed/lmi_hinf", printed, "lmi_hinf", None, (), "readings", force=True))
     return groups
 

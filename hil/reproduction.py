@@ -27,7 +27,8 @@ from twsbr.plant.model import linear_model
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import load_scenario
 
-from .experiments import (BALANCE, CONDITIONS, CT, CT_BALANCE, DRIVE, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS,
+from . import readings
+from .experiments import (BALANCE, CONDITIONS, CT, CT_BALANCE, DRIVE, READINGS, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS,
                           Result)
 from .metrics import DEFAULT_RULE, RULES, WEIGHTS, check_rule, cwpei, normalisers, per
 from .report import png_bytes
@@ -223,6 +224,33 @@ def section5_table(results: list[Result]) -> list[dict]:
                      "theta_end": float(r.x[-1, 0]), "traction": fl.get("peak_ratio"), "mu_static": fl.get("mu_static"),
                      "mu_kinetic": fl.get("mu_kinetic"), "slips": fl.get("slips"), "fell": m["fell"]})
     return rows
+
+
+def readings_table(results: list[Result]) -> dict | None:
+    """The readings search (hil/readings.py) of the like-for-like cases that ran, as rows."""
+    data = {}
+    for r in results:
+        if r.label.startswith(READINGS) and r.metrics:
+            data.update(r.metrics["readings"])
+    if not data:
+        return None
+    out = readings.rows(data)
+    # the error's weighted mean time IAPE / IATE: what no scale of e_wheel or of the angles moves
+    mean_times = []
+    for (label, exp), runs in data.items():
+        paper_name = dict(readings.CASES)[label]
+        iate, iape = paper.TABLE3[(exp, paper_name)][:2]
+        vals = []
+        for rd in readings.readings_of(exp):
+            ints = runs.get(rd.setup(exp))
+            if ints and rd.norm == "none":  # normalised by the window, the ratio is no longer a time
+                a, b = readings.metrics(ints, rd)
+                vals.append(b / a)
+        if vals:
+            mean_times.append({"case": f"{paper_name} exp. {exp}", "paper": iape / iate, "lo": min(vals), "hi": max(vals),
+                               "inside": min(vals) <= iape / iate <= max(vals), "n": len(vals)})
+    out["mean_time"] = mean_times
+    return out
 
 
 def drive_table(results: list[Result]) -> list[dict]:
@@ -530,6 +558,21 @@ def _gaps(robot: Robot, t3: dict, pers: dict, steer: list[dict], audit_rows) -> 
     }
 
 
+def _fmt_readings(reads: dict) -> dict:
+    def row(e):
+        verdict = ("both" if e["both"] else "IATE" if e["IATE_ok"] else "IAPE" if e["IAPE_ok"] else "neither")
+        return {"case": e["case"], "reading": e["reading"], "IATE": _f(e["IATE"]), "paper_IATE": _f(e["paper_IATE"], 4),
+                "rel_IATE": f"{100 * e['rel_IATE']:+.0f} %", "IAPE": _f(e["IAPE"]), "paper_IAPE": _f(e["paper_IAPE"], 5),
+                "rel_IAPE": f"{100 * e['rel_IAPE']:+.0f} %", "verdict": verdict}
+
+    best = [{**row(b), "n": b["n"], "n_IATE": b["n_IATE"], "n_IAPE": b["n_IAPE"], "n_both": b["n_both"],
+             "best_IATE": row(b["best_IATE"]), "best_IAPE": row(b["best_IAPE"])} for b in reads["best"]]
+    return {"one": [row(e) for e in reads["one"]], "best": best, "tolerance": f"{100 * reads['tolerance']:g} %",
+            "axes": reads["axes"], "n_both": sum(b["n_both"] for b in reads["best"]), "n": sum(b["n"] for b in reads["best"]),
+            "n_cases": len(best),
+            "mean_time": [{**m, "paper": _f(m["paper"], 3), "lo": _f(m["lo"], 3), "hi": _f(m["hi"], 3)} for m in reads["mean_time"]]}
+
+
 def _ct_gaps(t3: dict, ct: dict, ct_pers: dict, pers: dict) -> dict:
     """The numbers behind the claims about the 10 ms hold (None where a run is missing)."""
     def cell(rows, ctrl, cond, key):
@@ -576,6 +619,7 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     sw = switching_table(results, robot.design["lmi_smc"]["Delta"])
     sec5 = section5_table(results)
     drives = drive_table(results)
+    reads = readings_table(results)
     figs = figures(results, out, gains, rule)
     limit = gains.actuator.limit
     peaks = [{"controller": r["controller"], "condition": r["condition"], "peak": _f(r.get("peak_voltage"), 4),
@@ -644,6 +688,7 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
                       for s in sw],
         "sec5": [{**s, **{k: _f(s.get(k), 3) for k in ("duration", "IATE", "CWPEI", "N1", "final_psi", "peak", "tv_u1",
                                                        "theta_end", "traction", "mu_static", "mu_kinetic")}} for s in sec5],
+        "readings": _fmt_readings(reads) if reads else None,
         "drive": [{**d, **{k: _f(d.get(k), 4) for k in ("distance_m", "target_m", "t_end", "at_s", "reached_m", "error_percent",
                                                         "final_m", "speed_set", "speed_peak", "speed_final", "peak_abs_psi",
                                                         "peak_abs_phi", "traction", "mu_static", "mu_kinetic", "peak")}}
@@ -661,6 +706,6 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     text = env.get_template("README.md.j2").render(**ctx)
     write_atomic(out / "README.md", text)
     doc = {"rule": rule, "table3": rows, "variants": variants, "per": pers + var_pers, "peaks": peaks, "steering": steer,
-           "switching": sw, "section5": sec5, "drive": drives, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
+           "switching": sw, "section5": sec5, "drive": drives, "readings": reads, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
     write_atomic(out / "results.json", json.dumps(doc, indent=2, sort_keys=True, default=lambda o: None) + "\n")
     return out / "README.md"
