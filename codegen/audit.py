@@ -7,6 +7,7 @@ the other column and the verdict are computed from the robot file every time.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from decimal import ROUND_HALF_UP, Decimal
 
@@ -241,6 +242,35 @@ def _table3_rows(duration: float, n_pitch: float, n_yaw: float) -> list[Row]:
         rows.append(Row("Table 3", f"CWPEI {ctrl} exp. {exp} from printed IATE/IAPE/IASA, rule fixed", f"{printed:.2f} %",
                         f"{_eq70(iate, iape, iasa, t, n_pitch, n_yaw):.2f} %", ok,
                         f"N1 = {n_pitch:g} rad, N3 = {n_yaw:g} rad, t = {t:g} s; with input rounding {lo:.2f}..{hi:.2f} %"))
+    for v in per_run_intervals(duration):
+        iasa, ok = paper.TABLE3[(v["exp"], v["ctrl"])][2], v["consistent"]
+        n3 = (f"N3 {v['rho3'][0] * iasa / t:.3g}..{v['rho3'][1] * iasa / t:.3g} rad" if math.isfinite(v["rho3"][1])
+              else f"N3 >= {v['rho3'][0] * iasa / t:.3g} rad")
+        n1 = f"N1 {v['N1'][0]:.3g}..{v['N1'][1]:.3g} rad" if ok else "no N1"
+        rows.append(Row("Table 3", f"CWPEI {v['ctrl']} exp. {v['exp']} from printed IATE/IAPE/IASA, rule per-run",
+                        f"{v['printed']:.2f} %", f"consistent: {n1}, {n3}" if ok else "inconsistent", ok,
+                        f"maxima not printed: N1 >= {v['n1_min']:.3g} rad (initial pitch, mean error), "
+                        f"yaw term {100 * v['Y'][0]:.2f}..{100 * v['Y'][1]:.2f} %"))
+    rows.append(_constant_fit_row())
+    return rows
+
+
+def per_run_intervals(duration: float) -> list[dict]:
+    """For every printed Table 3 row, the normalisers of Eq. 70 under the ``per-run`` rule
+    that are consistent with its printed IATE, IAPE, IASA and CWPEI (the module's
+    :func:`_table3_rows` has the argument), also as shape ratios ``max / mean``:
+
+    * ``rho1 = N1 t / IATE``: the largest ``max(|theta|, |psi|)`` over the mean of
+      ``|theta| + |psi|`` (at least ``n1_min t / IATE``, a hard bound);
+    * ``rho3 = N3 t / IASA``: the largest yaw error over its mean (at least 1: a constant error).
+
+    ``Y`` is the yaw term's interval (shared by a controller's rows), ``N1`` and ``rho1`` the
+    balance normaliser's for that ``Y``; ``consistent`` is False when no ``Y`` fits every row.
+    """
+    w1, w2, w3 = paper.CWPEI_WEIGHTS
+    t = duration
+    n0 = max(abs(paper.SEC41_X0[0]), abs(paper.SEC41_X0[1]))
+    out = []
     for ctrl in dict.fromkeys(c for _, c in paper.TABLE3):
         mine = [(e, v) for (e, c), v in paper.TABLE3.items() if c == ctrl]
         y_lo, y_hi = 0.0, min(w3, min(v[3] / 100 for _, v in mine))
@@ -251,18 +281,14 @@ def _table3_rows(duration: float, n_pitch: float, n_yaw: float) -> list[Row]:
             bounds[e] = (B, n1_min)
             y_lo = max(y_lo, printed / 100 - B / n1_min)
         ok = y_lo < y_hi
-        iasa = mine[0][1][2]
-        n3 = f"N3 {w3 * iasa / (y_hi * t):.3g}..{w3 * iasa / (y_lo * t):.3g} rad" if y_lo > 0 else f"N3 >= {w3 * iasa / (y_hi * t):.3g} rad"
-        for e, (iate, iape, _, printed) in mine:
+        for e, (iate, iape, iasa, printed) in mine:
             B, n1_min = bounds[e]
             c = printed / 100
-            top = f"{B / (c - y_hi):.3g}" if c > y_hi else "inf"  # Y -> CWPEI: N1 unbounded
-            n1 = f"N1 {B / (c - y_lo):.3g}..{top} rad" if ok else "no N1"
-            rows.append(Row("Table 3", f"CWPEI {ctrl} exp. {e} from printed IATE/IAPE/IASA, rule per-run", f"{printed:.2f} %",
-                            f"consistent: {n1}, {n3}" if ok else "inconsistent", ok,
-                            f"maxima not printed: N1 >= {n1_min:.3g} rad (initial pitch, mean error), yaw term {100 * y_lo:.2f}..{100 * y_hi:.2f} %"))
-    rows.append(_constant_fit_row())
-    return rows
+            n1 = (B / (c - y_lo), B / (c - y_hi) if c > y_hi else math.inf)  # Y -> CWPEI: N1 unbounded
+            out.append({"ctrl": ctrl, "exp": e, "printed": printed, "consistent": ok, "Y": (y_lo, y_hi), "B": B,
+                        "n1_min": n1_min, "N1": n1, "rho1": (n1[0] * t / iate, n1[1] * t / iate), "rho1_bound": n1_min * t / iate,
+                        "rho3": (w3 / y_hi, w3 / y_lo if y_lo > 0 else math.inf), "rho3_bound": 1.0})
+    return out
 
 
 def _constant_fit_row() -> Row:

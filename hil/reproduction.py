@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from twsbr import resources
 from twsbr.codegen import paper
-from twsbr.codegen.audit import audit, printed_bPb
+from twsbr.codegen.audit import audit, per_run_intervals, printed_bPb
 from twsbr.contract import Gains
 from twsbr.fsutil import write_atomic
 from twsbr.plant.model import linear_model
@@ -251,6 +252,56 @@ def readings_table(results: list[Result]) -> dict | None:
                                "inside": min(vals) <= iape / iate <= max(vals), "n": len(vals)})
     out["mean_time"] = mean_times
     return out
+
+
+def cwpei_shapes(rows: list[dict], ct_rows: list[dict], steer: list[dict], duration: float) -> list[dict]:
+    """The sharper per-run CWPEI test: for each printed Table 3 row, the shape ratios ``max /
+    mean`` its CWPEI allows (codegen/audit.py ``per_run_intervals``) against those of our runs.
+
+    ``rho1 = N1 t / IATE`` (balance) and ``rho3 = N3 t / IASA`` (yaw) of the controller's own
+    runs (10 ms; and the paper's setting); ``needs_rho1``: the balance ratio the printed row
+    then requires with our yaw ratio.  A row passes *only at an edge* of a ratio when the
+    ratio's interval holds none of the ratios of any of our runs, of any controller and
+    setting: it needs an error flatter than the flattest we see (towards the hard bounds
+    ``rho3 >= 1``, a yaw error everywhere as large as its mean; ``rho1 >= 0.5``), or peakier
+    than the peakiest.  Returns the rows and the ranges of ``rho1`` and ``rho3`` over our runs.
+    """
+    w3 = WEIGHTS[2]
+    mine = {(r["controller"], r["condition"]): r for r in rows if not r["fell"] and "IATE" in r}
+    mine_ct = {(r["controller"], r["condition"]): r for r in ct_rows if not r["fell"] and "IATE" in r}
+    every1 = [r["N1"] * r["duration"] / r["IATE"] for r in [*mine.values(), *mine_ct.values()] if r["IATE"]]
+    every3 = [s["N3"] * duration / s["IASA"] for s in steer if s.get("IASA") and s["mode"] == "ideal"]
+    out = []
+    for v in per_run_intervals(duration):
+        cond = {p: c for c, p in PAPER_ROW.items()}[v["exp"]]
+        r, rc = mine.get((v["ctrl"], cond)), mine_ct.get((v["ctrl"], cond))
+
+        def ratios(r):
+            return (r["N1"] * r["duration"] / r["IATE"], r["N3"] * r["duration"] / r["IASA"]) if r else (None, None)
+
+        o1, o3 = ratios(r)
+        c1, c3 = ratios(rc)
+
+        def inside(x, iv):
+            return x is not None and iv[0] <= x <= iv[1]
+
+        def edge(iv, every):  # the interval lies beyond every run of ours: flatter than the flattest, or peakier
+            return v["consistent"] and bool(every) and (iv[1] < min(every) or iv[0] > max(every))
+
+        iate = paper.TABLE3[(v["exp"], v["ctrl"])][0]
+        need = predicted = None
+        if o3 is not None:
+            y = w3 / o3
+            c = v["printed"] / 100
+            need = (v["B"] / (c - y)) * duration / iate if c > y else math.inf
+            predicted = 100 * (v["B"] / (o1 * iate / duration) + y)  # Eq. 70 of the printed inputs, our maxima's shapes
+        out.append({"ctrl": v["ctrl"], "exp": v["exp"], "printed": v["printed"], "consistent": v["consistent"],
+                    "rho1": v["rho1"], "rho1_bound": v["rho1_bound"], "rho3": v["rho3"], "ours_rho1": o1, "ours_rho3": o3,
+                    "ct_rho1": c1, "ct_rho3": c3, "inside1": inside(o1, v["rho1"]), "inside3": inside(o3, v["rho3"]),
+                    "ct_inside1": inside(c1, v["rho1"]), "ct_inside3": inside(c3, v["rho3"]), "needs_rho1": need,
+                    "predicted": predicted,
+                    "edge1": edge(v["rho1"], every1), "edge3": edge(v["rho3"], every3)})
+    return out, (min(every1, default=None), max(every1, default=None)), (min(every3, default=None), max(every3, default=None))
 
 
 def drive_table(results: list[Result]) -> list[dict]:
@@ -558,6 +609,19 @@ def _gaps(robot: Robot, t3: dict, pers: dict, steer: list[dict], audit_rows) -> 
     }
 
 
+def _fmt_shape(v: dict) -> dict:
+    def iv(a):
+        return f"{_f(a[0], 3)}..{_f(a[1], 3)}" if math.isfinite(a[1]) else f">= {_f(a[0], 3)}"
+
+    marks = [m for m, on in (("balance", v["edge1"]), ("yaw", v["edge3"])) if on]
+    verdict = "inconsistent" if not v["consistent"] else ("inside" if v["inside1"] and v["inside3"] else "outside")
+    return {"row": f"{v['ctrl']} exp. {v['exp']}", "printed": f"{v['printed']:.2f} %", "rho1": iv(v["rho1"]),
+            "ours_rho1": f"{_f(v['ours_rho1'], 3)} / {_f(v['ct_rho1'], 3)}", "rho3": iv(v["rho3"]),
+            "ours_rho3": f"{_f(v['ours_rho3'], 3)} / {_f(v['ct_rho3'], 3)}", "needs_rho1": _f(v["needs_rho1"], 3),
+            "predicted": _f(v["predicted"], 4) + " %" if v["predicted"] is not None else "-",
+            "verdict": verdict + (f"; only at an edge ({', '.join(marks)})" if marks else "")}
+
+
 def _fmt_readings(reads: dict) -> dict:
     def row(e):
         verdict = ("both" if e["both"] else "IATE" if e["IATE_ok"] else "IAPE" if e["IAPE_ok"] else "neither")
@@ -620,6 +684,8 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     sec5 = section5_table(results)
     drives = drive_table(results)
     reads = readings_table(results)
+    exp1 = load_scenario(resources.scenario("exp1"))
+    shapes, range1, range3 = cwpei_shapes(rows, ct_rows, steer, exp1.duration)
     figs = figures(results, out, gains, rule)
     limit = gains.actuator.limit
     peaks = [{"controller": r["controller"], "condition": r["condition"], "peak": _f(r.get("peak_voltage"), 4),
@@ -689,6 +755,10 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
         "sec5": [{**s, **{k: _f(s.get(k), 3) for k in ("duration", "IATE", "CWPEI", "N1", "final_psi", "peak", "tv_u1",
                                                        "theta_end", "traction", "mu_static", "mu_kinetic")}} for s in sec5],
         "readings": _fmt_readings(reads) if reads else None,
+        "shapes": [_fmt_shape(v) for v in shapes],
+        "shape_ranges": {"rho1": f"{_f(range1[0], 3)}..{_f(range1[1], 3)}", "rho3": f"{_f(range3[0], 3)}..{_f(range3[1], 3)}"},
+        "shape_counts": {"inside": sum(v["inside1"] and v["inside3"] for v in shapes), "n": len(shapes),
+                         "edge": [f"{v['ctrl']} exp. {v['exp']}" for v in shapes if v["edge1"] or v["edge3"]]},
         "drive": [{**d, **{k: _f(d.get(k), 4) for k in ("distance_m", "target_m", "t_end", "at_s", "reached_m", "error_percent",
                                                         "final_m", "speed_set", "speed_peak", "speed_final", "peak_abs_psi",
                                                         "peak_abs_phi", "traction", "mu_static", "mu_kinetic", "peak")}}
@@ -706,6 +776,6 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     text = env.get_template("README.md.j2").render(**ctx)
     write_atomic(out / "README.md", text)
     doc = {"rule": rule, "table3": rows, "variants": variants, "per": pers + var_pers, "peaks": peaks, "steering": steer,
-           "switching": sw, "section5": sec5, "drive": drives, "readings": reads, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
+           "switching": sw, "section5": sec5, "drive": drives, "readings": reads, "cwpei_shapes": shapes, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
     write_atomic(out / "results.json", json.dumps(doc, indent=2, sort_keys=True, default=lambda o: None) + "\n")
     return out / "README.md"
