@@ -344,10 +344,34 @@ def _text_rows() -> list[Row]:
         per = (max(vals) - min(vals)) / max(vals)
         rows.append(Row("Eq. 71", f"Per {name} from Table 3's CWPEI", f"{printed:.2%}", f"{per:.2%}", abs(per - printed) < 5e-5,
                         f"over {len(vals)} printed CWPEI values"))
+    rows += [_per_reference_row(name, printed) for name, printed in paper.PER.items()]
+    nominal = {}
+    for name, printed in paper.PER.items():
+        mine = {e: v[3] for (e, c), v in paper.TABLE3.items() if c == name}
+        nominal[name] = abs((max(mine.values()) - mine["1"]) / max(mine.values()) - printed) < 5e-5
+    rows.append(Row("Eq. 71", "Per of every controller with experiment 1 as the reference", "4 printed Per",
+                    f"reproduces {sum(nominal.values())} of {len(nominal)}", all(nominal.values()),
+                    "(max CWPEI - CWPEI of exp. 1) / max CWPEI: the fluctuation from the nominal run reads every printed Per"))
     rows.append(Row("Sec. 4.1.3", "experiment 3 wheel mass", f"m = {paper.EXP3['m']} kg", "m = 0.051 kg (Table 1)", False, "experiment 3's text contradicts Table 1"))
     rows.append(Row("Sec. 4.1.3", "experiment 3 payload", f"M {paper.EXP3['M'][0]} -> {paper.EXP3['M'][1]} kg", "M = 0.703 kg (Table 1)", False, "docs/assumptions.md: how our experiment 3 applies the change"))
     rows.append(Row("Sec. 4.1.3", "experiment 3 height", f"H {paper.EXP3['H'][0]} -> {paper.EXP3['H'][1]} m", "H = 0.112 m (Table 1)", False, "docs/assumptions.md"))
     return rows
+
+
+def _per_reference_row(name: str, printed: float) -> Row:
+    """Which printed CWPEI the printed Per is measured from: Eq. 71 takes the minimum; a
+    printed Per that another row reproduces (to its two decimals) took that row instead."""
+    mine = {e: v[3] for (e, c), v in paper.TABLE3.items() if c == name}
+    top = max(mine.values())
+    low = min(mine, key=mine.get)
+    fits = [e for e, v in mine.items() if abs((top - v) / top - printed) < 5e-5]
+    ours = ", ".join(f"exp. {e} ({mine[e]:.2f} %)" for e in fits) or "no row"
+    agrees = low in fits
+    detail = (f"Eq. 71's minimum, exp. {low} ({mine[low]:.2f} %)" if agrees else
+              f"Eq. 71's minimum is exp. {low} ({mine[low]:.2f} %), which gives {(top - mine[low]) / top:.2%}: "
+              f"the printed Per is measured from {ours} instead")
+    return Row("Eq. 71", f"Per {name}: the CWPEI it is measured from", f"{printed:.2%} (min over the 4 rows)",
+               f"{ours} reproduces it" if fits else "no printed row reproduces it", agrees, detail)
 
 
 def audit(robot: Robot) -> list[Row]:

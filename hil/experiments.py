@@ -10,11 +10,13 @@ process pool.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import sys
 import tempfile
 from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -181,19 +183,22 @@ def run_group(group: Group) -> list[Result]:
         return out
 
 
-def run_batch(groups: list[Group], workers: int | None = None, progress: bool | None = None) -> list[Result]:
-    """All groups on a process pool; a progress bar on a terminal."""
+def run_batch(groups: Iterable[Group], workers: int | None = None, progress: bool | None = None) -> list[Result]:
+    """All groups on a process pool; a progress bar on a terminal.  ``groups`` may be built
+    while the first ones run (a generator: :func:`reproduction_plan`'s)."""
     workers = workers or default_workers()  # lockstep does not mind a busy machine: one run per core
-    total = sum(len(g.scenarios) for g in groups)
     bar = sys.stderr.isatty() if progress is None else progress
     results: list[Result] = []
-    done = 0
-    with process_pool(min(workers, len(groups))) as pool:
-        futures = [pool.submit(run_group, g) for g in groups]
+    total = 0
+    with process_pool(workers) as pool:
+        futures = []
+        for g in groups:
+            futures.append(pool.submit(run_group, g))
+            total += len(g.scenarios) or 1
         for fut in as_completed(futures):
             results += fut.result()
-            done = len(results)
             if bar:
+                done = len(results)
                 pct = int(100 * done / total)
                 sys.stderr.write(f"\rruns [{'#' * (pct // 4):<25s}] {done}/{total}")
                 sys.stderr.flush()
@@ -238,30 +243,42 @@ def _scenario(name: str, duration: float | None) -> Scenario:
 
 def reproduction_plan(robot: Robot, target: str = "host", controllers=None, duration: float | None = None,
                       switching: bool = True, fidelity: bool = True,
-                      paper_step: float | None = None) -> tuple[Gains, list[Group]]:
+                      paper_step: float | None = None) -> tuple[Gains, Iterator[Group]]:
     """The groups of the paper's results section: every balance law on experiments 1, 2, 3-H
     and 3-M, each family's steering law on the tracking run, the switching functions of Fig. 3,
     (``fidelity``) the runs of :func:`fidelity_groups` and (``paper_step``, s) their twins in
-    the paper's setting (:func:`paper_setting_groups`)."""
+    the paper's setting (:func:`paper_setting_groups`).
+
+    Returns the main gains and the groups as a generator: the groups of the main gains come
+    first, and the variants' designs are made while :func:`run_batch` runs those."""
     gains = _gains(robot)
     controllers = tuple(controllers or BALANCE)
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
     sensed = tuple(_scenario(c + SENSOR, duration) for c in CONDITIONS)
-    groups = [Group(b, gains, b, "steering", conds + sensed, target, force=True) for b in controllers]
     steer = sorted({STEERING_OF[b] for b in controllers})
     track = (_scenario("steering", duration), _scenario("steering" + SENSOR, duration))
     track += tuple(_scenario(c, duration) for c in STEERING_CHANGED) if fidelity else ()
-    groups += [Group(f"steering/{s}", gains, "lmi_smc", s, track, target, force=True) for s in steer]
-    if switching:
-        for sw in SWITCHING_FUNCTIONS:
-            if sw == gains.controller("lmi_smc").law.switching:
-                continue  # already among the balance runs
-            r = replace_design(robot, "lmi_smc", switching=sw)
-            groups.append(Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering",
-                                (conds[0],), target, force=True))
-    groups += fidelity_groups(robot, gains, steer, target, duration) if fidelity else []
-    groups += paper_setting_groups(groups, paper_step) if paper_step else []
-    return gains, groups
+
+    def variants() -> Iterator[Group]:
+        if switching:
+            for sw in SWITCHING_FUNCTIONS:
+                if sw == gains.controller("lmi_smc").law.switching:
+                    continue  # already among the balance runs
+                r = replace_design(robot, "lmi_smc", switching=sw)
+                yield Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering", (conds[0],), target,
+                            force=True)
+        if fidelity:
+            yield from fidelity_groups(robot, gains, steer, target, duration)
+
+    def plan() -> Iterator[Group]:
+        main = [Group(b, gains, b, "steering", conds + sensed, target, force=True) for b in controllers]
+        main += [Group(f"steering/{s}", gains, "lmi_smc", s, track, target, force=True) for s in steer]
+        for g in itertools.chain(main, variants()):
+            yield g
+            if paper_step:
+                yield from paper_setting_groups([g], paper_step)
+
+    return gains, plan()
 
 
 def paper_setting_groups(groups: list[Group], step: float) -> list[Group]:
@@ -277,34 +294,35 @@ def paper_setting_groups(groups: list[Group], step: float) -> list[Group]:
     return out
 
 
-def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: float | None) -> list[Group]:
-    """The runs that show where the paper's numbers come from (docs/reproduction):
-    LMI-SMC at the paper's scale of P, the printed gains that work, the steering laws
-    designed on and run against the printed Eq. 39, and section 5.  (The steering laws
-    on the changed robots of experiment 3 run in the steering groups.)"""
+def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: float | None) -> Iterator[Group]:
+    """The runs that show where the paper's numbers come from (docs/reproduction), each
+    yielded as soon as its gains are designed: section 5, the readings search of the two
+    like-for-like cases, LMI-SMC at the paper's scale of P, the printed gains that work, the
+    steering laws designed on and run against the printed Eq. 39.  (The steering laws on the
+    changed robots of experiment 3 run in the steering groups.)"""
     from twsbr.codegen.audit import printed_bPb
     from twsbr.plant.model import linear_model
 
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
+    sec5 = tuple(_scenario(c, duration) for c in (*SECTION5, DRIVE))
+    yield Group("sec5/lmi_smc", gains, "lmi_smc", "steering", sec5, target, force=True)
+    # the two like-for-like cases under every reading of Eqs. 67-71 and of the set-up (hil/readings.py)
+    yield Group(READINGS + "pp", gains, "pp", None, (), "readings", force=True)
     bpb = printed_bPb(linear_model(robot.plant, robot.T, robot.matrices))
     scaled = _gains(replace_design(robot, "lmi_smc", bPb=bpb), ["lmi_smc", "steering"])
-    groups = [Group("scale/lmi_smc", scaled, "lmi_smc", "steering", conds, target, force=True)]
+    yield Group("scale/lmi_smc", scaled, "lmi_smc", "steering", conds, target, force=True)
     printed, names = _printed_gains(robot)
-    groups += [Group(f"printed/{n}", printed, n, "steering", conds, target, force=True) for n in names]
+    for n in names:
+        yield Group(f"printed/{n}", printed, n, "steering", conds, target, force=True)
+    if "lmi_hinf" in names:
+        yield Group(READINGS + "printed/lmi_hinf", printed, "lmi_hinf", None, (), "readings", force=True)
     on39 = _gains(robot, ["lmi_smc", *steer], matrices="printed")  # designed as the paper did, on Eq. 39
     track39 = (_scenario(STEERING_PLANTS["printed"], duration),)
-    groups += [Group(f"steering39/{s}", on39, "lmi_smc", s, track39, target, force=True) for s in steer]
+    for s in steer:
+        yield Group(f"steering39/{s}", on39, "lmi_smc", s, track39, target, force=True)
     if "steering" in steer:  # Eq. 60 switches with sgn: the steering law as printed, on both plants
         sgn = replace_design(robot, "steering", switching="sgn")
-        groups += [Group("steering/steering_sgn", _gains(sgn, ["lmi_smc", "steering"]), "lmi_smc", "steering",
-                         (_scenario(STEERING_PLANTS["derived"], duration),), target, force=True),
-                   Group("steering39/steering_sgn", _gains(sgn, ["lmi_smc", "steering"], matrices="printed"), "lmi_smc",
-                         "steering", track39, target, force=True)]
-    sec5 = tuple(_scenario(c, duration) for c in (*SECTION5, DRIVE))
-    groups.append(Group("sec5/lmi_smc", gains, "lmi_smc", "steering", sec5, target, force=True))
-    # the two like-for-like cases under every reading of Eqs. 67-71 and of the set-up (hil/readings.py)
-    groups.append(Group(READINGS + "pp", gains, "pp", None, (), "readings", force=True))
-    if "lmi_hinf" in names:
-        groups.append(Group(READINGS + "printed/lmi_hinf", printed, "lmi_hinf", None, (), "readings", force=True))
-    return groups
-
+        yield Group("steering/steering_sgn", _gains(sgn, ["lmi_smc", "steering"]), "lmi_smc", "steering",
+                    (_scenario(STEERING_PLANTS["derived"], duration),), target, force=True)
+        yield Group("steering39/steering_sgn", _gains(sgn, ["lmi_smc", "steering"], matrices="printed"), "lmi_smc",
+                    "steering", track39, target, force=True)

@@ -32,6 +32,7 @@ from . import readings
 from .experiments import (BALANCE, CONDITIONS, CT, CT_BALANCE, DRIVE, READINGS, SECTION5, SENSOR, STEERING_CHANGED, STEERING_OF, STEERING_PLANTS,
                           Result)
 from .metrics import DEFAULT_RULE, RULES, WEIGHTS, check_rule, cwpei, normalisers, per
+from .pool import default_workers, process_pool
 from .report import png_bytes
 
 __all__ = ["cwpei", "per_table", "table3", "write_report"]
@@ -128,7 +129,12 @@ def per_table(rows: list[dict]) -> list[dict]:
         good = [r for r in mine if not r["fell"] and "CWPEI" in r]
         fell = [r["condition"] + (" (void)" if r["error"] else "") for r in mine if r["fell"]]
         pers = {k: per([r["CWPEI_by_rule"][k] for r in good]) if len(good) > 1 else float("nan") for k in RULES}
-        out.append({"controller": b, "per": pers, "n": len(good), "fell": fell,
+        nominal = next((r for r in good if r["condition"] == "exp1"), None)
+        top = {k: max((r["CWPEI_by_rule"][k] for r in good), default=float("nan")) for k in RULES}
+        # the reading of Eq. 71 that gives every printed Per (audit): the fluctuation from experiment 1
+        from1 = {k: abs(top[k] - nominal["CWPEI_by_rule"][k]) / top[k] if nominal and len(good) > 1 else float("nan")
+                 for k in RULES}
+        out.append({"controller": b, "per": pers, "per_exp1": from1, "n": len(good), "fell": fell,
                     "paper": paper.PER.get(b) if b not in VARIANTS else None, "via": any(r["via"] for r in mine)})
     return out
 
@@ -388,7 +394,9 @@ def _fig(panels, runs: dict, title: str, ncols: int = 2) -> bytes:
     for a in ax.ravel()[len(panels):]:
         a.axis("off")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    # a fixed layout: tight_layout draws every figure twice (a third of the report's time)
+    fig.subplots_adjust(left=0.08 if ncols < 3 else 0.06, right=0.98, bottom=0.35 / nrows + 0.02, top=1 - 0.3 / nrows - 0.02,
+                        hspace=0.55, wspace=0.28)
     return png_bytes(fig)
 
 
@@ -400,24 +408,23 @@ def _forced(gains: Gains, name: str, r: Result) -> bool:
 def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[str, str]:
     """The paper's Figs. 3-14 and 17 as PNG files; returns {file stem: file name}."""
     idx = _index(results)
-    files = {}
+    jobs = []
 
-    def put(name: str, data: bytes) -> None:
-        write_atomic(out / name, data)
-        files[name[:-4]] = name
+    def want(name: str, panels: tuple, runs: dict, title: str, ncols: int = 2) -> None:
+        jobs.append(("panels", name, panels, runs, title, ncols))
 
     sw = {"sat (default)" if lbl == "lmi_smc" else lbl.split("/")[1]: r for (lbl, sc), r in idx.items()
           if sc == "exp1" and (lbl == "lmi_smc" or lbl.startswith("switching/")) and _ok(r)}
     if sw:
-        put("fig3_switching.png", _fig(PANELS, dict(sorted(sw.items())), "Fig. 3: switching functions of LMI-SMC, experiment 1"))
+        want("fig3_switching.png", ("balance", 6), dict(sorted(sw.items())), "Fig. 3: switching functions of LMI-SMC, experiment 1")
     for num, cond, title in ((4, "exp1", "experiment 1"), (5, "exp2", "experiment 2, f = 0.3 sin t")):
         runs = {b: idx[(b, cond)] for b in BALANCE if _ok(idx.get((b, cond)))}
         shown = {b: r for b, r in runs.items() if not _forced(gains, b, r)}
         apart = {b: r for b, r in runs.items() if _forced(gains, b, r)}
         if shown:
-            put(f"fig{num}_{cond}.png", _fig(PANELS, shown, f"Fig. {num}: controllers that work at T, {title}"))
+            want(f"fig{num}_{cond}.png", ("balance", 6), shown, f"Fig. {num}: controllers that work at T, {title}")
         if apart:
-            put(f"fig{num}_{cond}_forced.png", _fig(PANELS[:5], apart, f"Fig. {num}, apart: laws that fail at T, forced, {title}"))
+            want(f"fig{num}_{cond}_forced.png", ("balance", 5), apart, f"Fig. {num}, apart: laws that fail at T, forced, {title}")
     for fam, (num, cont, disc) in FAMILY_FIGS.items():
         shown, apart = {}, {}
         for name in (cont, disc):
@@ -425,11 +432,11 @@ def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[s
                 r = idx.get((name, cond))
                 if _ok(r):
                     (apart if _forced(gains, name, r) else shown)[f"{name} {lab}"] = r
-        panels = PANELS if fam == "lmi_smc" else PANELS[:5]
+        panels = ("balance", 6 if fam == "lmi_smc" else 5)
         if shown:
-            put(f"fig{num}_{fam}.png", _fig(panels, shown, f"Fig. {num}: {fam} after the robot's parameters change"))
+            want(f"fig{num}_{fam}.png", panels, shown, f"Fig. {num}: {fam} after the robot's parameters change")
         if apart:
-            put(f"fig{num}_{fam}_forced.png", _fig(PANELS[:5], apart, f"Fig. {num}, apart: {fam} laws that fail at T, forced"))
+            want(f"fig{num}_{fam}_forced.png", ("balance", 5), apart, f"Fig. {num}, apart: {fam} laws that fail at T, forced")
     for num, s in STEER_FIGS.items():
         runs = {}
         for prefix, plant in (("steering", "Eq. 31 plant"), ("steering39", "Eq. 39 plant")):
@@ -440,8 +447,8 @@ def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[s
             first = next(iter(runs.values()))
             ref = SimpleNamespace(t=first.t, x=np.column_stack([np.zeros((len(first.t), 4)), first.ref[:, :2]]),
                                   v=np.full((len(first.t) - 1, 2), np.nan))
-            put(f"fig{num}_{s}.png", _fig(STEER_PANELS, {**runs, "reference sin t, cos t": ref},
-                                          f"Fig. {num}: trajectory tracking, {s}, on both steering plants"))
+            want(f"fig{num}_{s}.png", ("steer", None), {**runs, "reference sin t, cos t": ref},
+                 f"Fig. {num}: trajectory tracking, {ours(s)}, on both steering plants")
     b1 = np.array(gains.model.B1)[:, :1]
     bpb = {"lmi_smc": 1.0, "scale/lmi_smc": float((b1.T @ paper.SEC41_P @ b1)[0, 0])}  # b1'Pb1 of each scale
     scale = {}
@@ -451,17 +458,16 @@ def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[s
             if _ok(r):  # s over b1'Pb1: the same surface at either scale, in V s (else one trace flattens the other)
                 scale[f"b1'Pb1 = {lab}, {setting_of(r)[0] if prefix else setting}"] = dataclasses.replace(r, s=r.s / bpb[lbl])
     if scale:
-        put("fig8s_scale.png", _fig([PANELS[2], PANELS[4], ("(f) sliding surface over b1'Pb1", "s / (b1'Pb1) [V s]",
-                                                            PANELS[5][2])], scale,
-                                    "LMI-SMC at two scales of P, experiment 2, every 10 ms and in the paper's setting", ncols=3))
+        want("fig8s_scale.png", ("scale", None), scale,
+             "LMI-SMC at two scales of P, experiment 2, every 10 ms and in the paper's setting", ncols=3)
     sec5 = {name: idx.get(("sec5/lmi_smc", name)) for name in SECTION5}
     sec5 = {k: r for k, r in sec5.items() if r is not None and len(r.t)}
     short = {k: r for k, r in sec5.items() if r.t[-1] <= SEC5_AXIS + 1e-9}  # one time axis per length of transient
     if short:
-        put("fig17_section5.png", _fig(PANELS[:5], short, "Section 5's floor and noise: experiment 1's recovery, LMI-SMC"))
+        want("fig17_section5.png", ("balance", 5), short, "Section 5's floor and noise: experiment 1's recovery, LMI-SMC")
     for k, r in sec5.items():
         if k not in short:
-            put(f"fig17_{k}.png", _fig(PANELS[:5], {k: r}, f"Section 5's floor and noise: {k}, {r.t[-1]:g} s"))
+            want(f"fig17_{k}.png", ("balance", 5), {k: r}, f"Section 5's floor and noise: {k}, {r.t[-1]:g} s")
     dr = idx.get(("sec5/lmi_smc", DRIVE))
     if dr is not None and len(dr.t):
         R = gains.plant.R
@@ -469,32 +475,70 @@ def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[s
         ramp = np.array([sc.theta_ref(t, R) for t in dr.t])
         ref = SimpleNamespace(t=dr.t, x=np.column_stack([ramp[:, 0], np.zeros(len(dr.t)), ramp[:, 1], np.zeros((len(dr.t), 3))]),
                               v=np.full((len(dr.t) - 1, 2), np.nan))
-        put("fig17_drive.png", _fig(DRIVE_PANELS(R), {"LMI-SMC through the firmware": dr, "the ramp (reference)": ref},
-                                    "Fig. 17 (section 5): LMI-SMC drives 5 m in 10 s at 0.5 m/s; roll (a) is not in the planar model"))
+        want("fig17_drive.png", ("drive", R), {"LMI-SMC through the firmware": dr, "the ramp (reference)": ref},
+             "Fig. 17 (section 5): LMI-SMC drives 5 m in 10 s at 0.5 m/s; roll (a) is not in the planar model")
     rows = table3(results, rule)
     if rows:
-        plt = _pyplot()
-        fig, axes = plt.subplots(1, len(RULES), figsize=(12, 4), squeeze=False)
-        ctrls = [b for b in BALANCE if any(r["controller"] == b for r in rows)]
-        colours = _colours(len(CONDITIONS))
-        w = 0.8 / len(CONDITIONS)
-        for ax, k in zip(axes[0], RULES):
-            for j, cond in enumerate(CONDITIONS):
-                vals = []
-                for b in ctrls:
-                    r = next((r for r in rows if r["controller"] == b and r["condition"] == cond), None)
-                    vals.append(r["CWPEI_by_rule"][k] if r and not r["fell"] else 0.0)
-                ax.bar(np.arange(len(ctrls)) + j * w, vals, w, label=cond, color=colours[j])
-            ax.set_xticks(np.arange(len(ctrls)) + 0.4 - w / 2)
-            ax.set_xticklabels(ctrls, fontsize=7, rotation=30)
-            ax.set_ylabel("CWPEI [%]", fontsize=8)
-            ax.set_title(f"rule {k}" + (" (headline)" if k == rule else ""), fontsize=9)
-            ax.legend(fontsize=7)
-            ax.grid(alpha=0.3, axis="y")
-        fig.suptitle("Fig. 14: CWPEI in the robustness test (0 = the robot fell)", fontsize=10)
-        fig.tight_layout()
-        put("fig14_cwpei.png", png_bytes(fig))
+        jobs.append(("cwpei", "fig14_cwpei.png", rows, rule))
+    files = {}
+    for name, data in _render(jobs):
+        write_atomic(out / name, data)
+        files[name[:-4]] = name
     return files
+
+
+def _panels(spec: tuple) -> list:
+    """The panels of a figure by name (lambdas do not cross to a worker; names do)."""
+    kind, arg = spec
+    if kind == "balance":
+        return PANELS[:arg]
+    if kind == "steer":
+        return STEER_PANELS
+    if kind == "scale":  # s over b1'Pb1: the same surface at either scale (else one trace flattens the other)
+        return [PANELS[2], PANELS[4], ("(f) sliding surface over b1'Pb1", "s / (b1'Pb1) [V s]", PANELS[5][2])]
+    return DRIVE_PANELS(arg)
+
+
+def _draw(job: tuple) -> tuple[str, bytes]:
+    """One figure's PNG (in a worker: a pure function of the job)."""
+    if job[0] == "panels":
+        _, name, spec, runs, title, ncols = job
+        return name, _fig(_panels(spec), runs, title, ncols)
+    _, name, rows, rule = job
+    return name, _cwpei_figure(rows, rule)
+
+
+def _render(jobs: list) -> list[tuple[str, bytes]]:
+    """Every figure, on both cores when there are (a figure takes about a second to draw)."""
+    workers = min(default_workers(), len(jobs))
+    if workers < 2:
+        return [_draw(j) for j in jobs]
+    with process_pool(workers) as pool:
+        return list(pool.map(_draw, jobs))
+
+
+def _cwpei_figure(rows: list[dict], rule: str) -> bytes:
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(RULES), figsize=(12, 4), squeeze=False)
+    ctrls = [b for b in BALANCE if any(r["controller"] == b for r in rows)]
+    colours = _colours(len(CONDITIONS))
+    w = 0.8 / len(CONDITIONS)
+    for ax, k in zip(axes[0], RULES):
+        for j, cond in enumerate(CONDITIONS):
+            vals = []
+            for b in ctrls:
+                r = next((r for r in rows if r["controller"] == b and r["condition"] == cond), None)
+                vals.append(r["CWPEI_by_rule"][k] if r and not r["fell"] else 0.0)
+            ax.bar(np.arange(len(ctrls)) + j * w, vals, w, label=cond, color=colours[j])
+        ax.set_xticks(np.arange(len(ctrls)) + 0.4 - w / 2)
+        ax.set_xticklabels([ours(b) for b in ctrls], fontsize=7, rotation=30)
+        ax.set_ylabel("CWPEI [%]", fontsize=8)
+        ax.set_title(f"rule {k}" + (" (headline)" if k == rule else ""), fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle("Fig. 14: CWPEI in the robustness test (0 = the robot fell)", fontsize=10)
+    fig.tight_layout()
+    return png_bytes(fig)
 
 
 # --------------------------------------------------------------------------
@@ -609,6 +653,53 @@ def _gaps(robot: Robot, t3: dict, pers: dict, steer: list[dict], audit_rows) -> 
     }
 
 
+def claims(results: list[Result], pers: dict, ct_pers: dict, fails_at_T=(), bpb: str = "281.9") -> list[dict]:
+    """The paper's claims about its comparison, each against our runs: the ranking by Per at
+    each scale of P and in each setting, and Fig. 4's overshoots.  ``pers``, ``ct_pers``:
+    controller -> :func:`per_table` row, 10 ms and the paper's setting; ``fails_at_T``: the
+    laws that fail the check at T (ranked with the paper's four, marked, not with ours);
+    ``bpb``: the paper's scale of P as printed in the rows."""
+    out = []
+    four = ("pp", "lqr", "lmi_smc", "lmi_hinf")
+
+    def ranking(table, scale: str, setting: str, extra=()):
+        smc = "lmi_smc" if scale == "1" else "scale/lmi_smc"
+        names = [n for n in (*four, *extra) if (n if n != "lmi_smc" else smc) in table
+                 and not (extra and setting == "10 ms" and n in fails_at_T)]
+        vals = {n: table[n if n != "lmi_smc" else smc]["per"]["per-run"] for n in names}
+        vals = {n: v for n, v in vals.items() if np.isfinite(v)}
+        if "lmi_smc" not in vals:
+            return
+        best = min(vals, key=vals.get)
+        forced = setting == "10 ms"
+        shown = ", ".join(f"{ours(n)}{' (fails at T)' if forced and n in fails_at_T else ''} {_pct(v)}"
+                          for n, v in sorted(vals.items(), key=lambda kv: kv[1]))
+        who = "the paper's four" if not extra else "and every law that works at T (ours too)"
+        out.append({"claim": "LMI-SMC has the smallest Per (Sec. 4.3, Fig. 14)", "where": f"{setting}, b1'Pb1 = {scale}, {who}",
+                    "paper": "5.76 %, the smallest", "ours": shown, "holds": best == "lmi_smc"})
+
+    for scale in ("1", bpb):
+        ranking(pers, scale, "10 ms")
+        ranking(pers, scale, "10 ms", ("pp_d", "dlqr", "lmi_hinf_d"))
+        ranking(ct_pers, scale, "0.1 ms")
+    idx = _index(results)
+    for prefix, setting in (("", "10 ms"), (CT, "0.1 ms")):
+        runs = {b: idx.get((prefix + b, "exp1")) for b in four}
+        runs = {b: r for b, r in runs.items() if _ok(r)}
+        if len(runs) < 2:
+            continue
+        theta = {b: float(np.max(np.abs(r.x[:, 0]))) for b, r in runs.items()}
+        psi = {b: float(max(0.0, -np.min(np.sign(r.x[0, 1]) * r.x[:, 1]))) for b, r in runs.items()}  # past zero
+        for what, vals, paper_says, smallest, largest in (
+                ("theta", theta, "LMI-SMC the smallest, LMI-H-infinity the largest", "lmi_smc", "lmi_hinf"),
+                ("psi", psi, "LMI-SMC the smallest, PP the largest", "lmi_smc", "pp")):
+            order = sorted(vals, key=vals.get)
+            out.append({"claim": f"Fig. 4: overshoot of {what} in experiment 1", "where": f"{setting}, the paper's four",
+                        "paper": paper_says, "ours": ", ".join(f"{b} {_f(vals[b], 3)} rad" for b in order),
+                        "holds": order[0] == smallest and order[-1] == largest})
+    return out
+
+
 def _fmt_shape(v: dict) -> dict:
     def iv(a):
         return f"{_f(a[0], 3)}..{_f(a[1], 3)}" if math.isfinite(a[1]) else f">= {_f(a[0], 3)}"
@@ -688,7 +779,7 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     shapes, range1, range3 = cwpei_shapes(rows, ct_rows, steer, exp1.duration)
     figs = figures(results, out, gains, rule)
     limit = gains.actuator.limit
-    peaks = [{"controller": r["controller"], "condition": r["condition"], "peak": _f(r.get("peak_voltage"), 4),
+    peaks = [{"controller": r["controller"], "name": ours(r["controller"]), "condition": r["condition"], "peak": _f(r.get("peak_voltage"), 4),
               "over": "void" if r["error"] else ("fell" if r["fell"] else ("at the limit" if r.get("peak_voltage", 0) >= limit - 1e-9 else "no")),
               "fell": r["fell"]}
              for r in rows if r["condition"] in ("exp1", "exp2")]
@@ -700,11 +791,14 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     gaps["ct"] = _ct_gaps(t3, {(r["controller"], r["condition"]): r for r in ct_rows}, {p["controller"]: p for p in ct_pers},
                           {p["controller"]: p for p in pers + var_pers})
     step = next((r.metrics["step"] for r in results if r.label.startswith(CT) and r.metrics), None)
+    claim_rows = claims(results, {p["controller"]: p for p in pers + var_pers}, {p["controller"]: p for p in ct_pers},
+                        [n for n, c in gains.controllers.items() if not c.stable_at_T], gaps["bPb_paper"])
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(resources.templates() / "reproduction")), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
 
     def fmt_row(r):
-        return {"controller": r["controller"], "condition": r["condition"], "fell": r["fell"],
+        return {"controller": r["controller"], "name": ours(r["controller"]), "condition": r["condition"], "fell": r["fell"],
+                "iasa_ours": (STEERING_OF.get(r["controller"]) or VARIANTS.get(r["controller"], (None, None))[1]) in OURS,
                 "IATE": _f(r.get("IATE")), "IAPE": _f(r.get("IAPE")), "IASA": _f(r.get("IASA")),
                 "N1": _f(r.get("N1")), "N3": _f(r.get("N3")),
                 "CWPEI": {k: _f(r["CWPEI_by_rule"][k], 4) for k in RULES} if "CWPEI_by_rule" in r else None,
@@ -720,10 +814,12 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
                 "CWPEI": "fell" if r["fell"] else _f(r["CWPEI"], 4) + " %", "tv_u1": _f(r.get("tv_u1"), 4),
                 "peak": _f(r.get("peak_voltage"), 3), "via": r["via"]}
         return {"controller": b["controller"], "condition": b["condition"], "ms": side(b["ms"]), "ct": side(b["ct"]),
+                "iasa_ours": (STEERING_OF.get(b["controller"]) or VARIANTS.get(b["controller"], (None, None))[1]) in OURS,
                 "paper": {k: _f(v, 4) for k, v in b["paper"].items()} if b["paper"] else None}
 
     def fmt_per(p):
-        return {"controller": p["controller"], "per": {k: _pct(p["per"][k]) for k in RULES},
+        return {"controller": p["controller"], "name": ours(p["controller"]), "per": {k: _pct(p["per"][k]) for k in RULES},
+                "per_exp1": {k: _pct(p["per_exp1"][k]) for k in RULES},
                 "paper": _pct(p["paper"]) if p["paper"] is not None else "-", "fell": ", ".join(p["fell"]) or "none",
                 "via": p["via"]}
 
@@ -755,6 +851,7 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
         "sec5": [{**s, **{k: _f(s.get(k), 3) for k in ("duration", "IATE", "CWPEI", "N1", "final_psi", "peak", "tv_u1",
                                                        "theta_end", "traction", "mu_static", "mu_kinetic")}} for s in sec5],
         "readings": _fmt_readings(reads) if reads else None,
+        "claims": claim_rows,
         "shapes": [_fmt_shape(v) for v in shapes],
         "shape_ranges": {"rho1": f"{_f(range1[0], 3)}..{_f(range1[1], 3)}", "rho3": f"{_f(range3[0], 3)}..{_f(range3[1], 3)}"},
         "shape_counts": {"inside": sum(v["inside1"] and v["inside3"] for v in shapes), "n": len(shapes),
@@ -776,6 +873,6 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     text = env.get_template("README.md.j2").render(**ctx)
     write_atomic(out / "README.md", text)
     doc = {"rule": rule, "table3": rows, "variants": variants, "per": pers + var_pers, "peaks": peaks, "steering": steer,
-           "switching": sw, "section5": sec5, "drive": drives, "readings": reads, "cwpei_shapes": shapes, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
+           "switching": sw, "section5": sec5, "drive": drives, "readings": reads, "cwpei_shapes": shapes, "claims": claim_rows, "paper_setting": {"step": step, "table3": ct_rows, "per": ct_pers}}
     write_atomic(out / "results.json", json.dumps(doc, indent=2, sort_keys=True, default=lambda o: None) + "\n")
     return out / "README.md"
