@@ -287,6 +287,8 @@ def paper_setting_groups(groups: list[Group], step: float) -> list[Group]:
     :data:`CT_SCENARIOS`, with the double-precision law every ``step`` (label prefix :data:`CT`)."""
     out = []
     for g in groups:
+        if g.label.endswith("_d"):  # a discrete-time design: made for the 10 ms hold
+            continue
         if g.label in CT_BALANCE or g.label.startswith(("switching/", "steering/", "steering39/")):
             scs = tuple(sc for sc in g.scenarios if sc.name in CT_SCENARIOS)
             if scs:

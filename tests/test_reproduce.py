@@ -31,7 +31,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _reduced(robot, out: Path):
-    doc, groups = reproduction_plan(robot, controllers=["lmi_smc", "pp_d"], duration=3.0, switching=False, fidelity=False)
+    doc, groups = reproduction_plan(robot, controllers=["lmi_smc", "pp_d"], duration=3.0, switching=False, fidelity=False,
+                                    paper_step=1e-4)
     results = run_batch(groups, progress=False)
     return doc, results, write_report(robot, doc, results, out, "host", 1.0)
 
@@ -43,7 +44,7 @@ def nominal(tmp_path_factory):
 
 
 def _row(text: str, controller: str, cond: str) -> list[str]:
-    for line in text.splitlines():
+    for line in text[text.index("## Table 3"):].splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
         if cells[:2] == [controller, cond]:
             return cells
@@ -265,3 +266,34 @@ def test_a_drive_is_refused_in_sensor_mode():
     assert ramp.theta_ref(0.0, R) == (0.0, 0.0)
     assert ramp.theta_ref(4.0, R) == pytest.approx((0.5 * 4.0 / R, 0.5 / R))
     assert ramp.theta_ref(12.0, R) == pytest.approx((5.0 / R, 0.0))
+
+
+def test_the_report_has_both_settings_side_by_side(nominal):
+    robot, doc, results, readme = nominal
+    text = readme.read_text()
+    assert "## Both settings" in text
+    idx = {(r.label, r.scenario): r for r in results}
+    ms, ct = idx[("lmi_smc", "exp1")], idx[("ct/lmi_smc", "exp1")]
+    assert ct.metrics["step"] == 1e-4 and ms.metrics.get("step") is None
+    section = text[text.index("## Both settings"):text.index("## Assumptions")]
+    row = next(line for line in section.splitlines() if line.startswith("| lmi_smc | exp1 |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    tv = [ms.metrics["chattering"]["total_variation_u1"], ct.metrics["chattering"]["total_variation_u1"]]
+    assert [float(cells[10]), float(cells[11])] == pytest.approx(tv, rel=1e-3)
+    assert "pp_d" not in section  # a discrete-time design has no continuous-time twin
+
+
+def test_the_paper_scale_chatters_only_at_10_ms():
+    from twsbr.codegen.audit import printed_bPb
+
+    robot = parse_robot(default_robot().read_text())
+    bpb = printed_bPb(linear_model(robot.plant, robot.T))
+    g = gains_of(synthesize(replace_design(robot, "lmi_smc", bPb=bpb), ["lmi_smc", "steering"]))
+    group = Group("scale/lmi_smc", g, "lmi_smc", "steering", (load_scenario(resources.scenario("exp1")),), force=True)
+    (ms,) = run_group(group)  # every 10 ms (no fixed-point firmware carries this scale: the double-precision law)
+    (ct,) = run_group(dataclasses.replace(group, target="fine", step=1e-4))  # the paper's setting
+    assert not ms.metrics["fell"] and not ct.metrics["fell"]
+    tv_ms, tv_ct = (r.metrics["chattering"]["total_variation_u1"] for r in (ms, ct))
+    assert tv_ct * 10 <= tv_ms, (tv_ms, tv_ct)
+    # the chattering measure is the total variation of the applied u1 over the run, at the law's own period
+    assert len(ct.t) == len(ms.t)  # kept on the firmware's grid, scored on every 0.1 ms sample
