@@ -395,7 +395,8 @@ def _fig(panels, runs: dict, title: str, ncols: int = 2) -> bytes:
         a.axis("off")
     fig.suptitle(title, fontsize=10)
     # a fixed layout: tight_layout draws every figure twice (a third of the report's time)
-    fig.subplots_adjust(left=0.08 if ncols < 3 else 0.06, right=0.98, bottom=0.35 / nrows + 0.02, top=1 - 0.3 / nrows - 0.02,
+    height = 3.2 * nrows  # inches: margins for the suptitle and the last axis labels, whatever the rows
+    fig.subplots_adjust(left=0.08 if ncols < 3 else 0.06, right=0.98, bottom=0.5 / height, top=1 - 0.65 / height,
                         hspace=0.55, wspace=0.28)
     return png_bytes(fig)
 
@@ -419,8 +420,8 @@ def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[s
         want("fig3_switching.png", ("balance", 6), dict(sorted(sw.items())), "Fig. 3: switching functions of LMI-SMC, experiment 1")
     for num, cond, title in ((4, "exp1", "experiment 1"), (5, "exp2", "experiment 2, f = 0.3 sin t")):
         runs = {b: idx[(b, cond)] for b in BALANCE if _ok(idx.get((b, cond)))}
-        shown = {b: r for b, r in runs.items() if not _forced(gains, b, r)}
-        apart = {b: r for b, r in runs.items() if _forced(gains, b, r)}
+        shown = {ours(b): r for b, r in runs.items() if not _forced(gains, b, r)}
+        apart = {ours(b): r for b, r in runs.items() if _forced(gains, b, r)}
         if shown:
             want(f"fig{num}_{cond}.png", ("balance", 6), shown, f"Fig. {num}: controllers that work at T, {title}")
         if apart:
@@ -431,7 +432,7 @@ def figures(results: list[Result], out: Path, gains: Gains, rule: str) -> dict[s
             for cond, lab in (("exp1", "N"), ("exp3_M", "M"), ("exp3_H", "H")):
                 r = idx.get((name, cond))
                 if _ok(r):
-                    (apart if _forced(gains, name, r) else shown)[f"{name} {lab}"] = r
+                    (apart if _forced(gains, name, r) else shown)[f"{ours(name)} {lab}"] = r
         panels = ("balance", 6 if fam == "lmi_smc" else 5)
         if shown:
             want(f"fig{num}_{fam}.png", panels, shown, f"Fig. {num}: {fam} after the robot's parameters change")
