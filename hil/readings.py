@@ -131,13 +131,19 @@ def _integrals(run, R: float, W: float) -> dict:
     half = W * phi / (2 * R)  # Eq. 1: phi = R/W (theta_r - theta_l)
     wheel = {"theta": np.abs(th), "R theta": np.abs(R * th), "dtheta": np.abs(dth),
              "per wheel": np.abs(th - half) + np.abs(th + half)}
+    dt = np.diff(t)
+
+    def running(e):  # the trapezoidal integral from 0 to each sample, of e and of t e
+        return (np.concatenate([[0.0], np.cumsum(0.5 * (e[1:] + e[:-1]) * dt)]),
+                np.concatenate([[0.0], np.cumsum(0.5 * (t[1:] * e[1:] + t[:-1] * e[:-1]) * dt)]))
+
+    pitch = running(np.abs(psi))
+    sums = {name: running(e) for name, e in wheel.items()}
     out = {}
     for w in AXES["window"]:
-        n = int(round(w / run.T)) + 1
-        tt = t[:n]
-        ap, pp = np.trapezoid(np.abs(psi[:n]), tt), np.trapezoid(tt * np.abs(psi[:n]), tt)
-        for name, e in wheel.items():
-            out[(name, w)] = (float(np.trapezoid(e[:n], tt)), float(np.trapezoid(tt * e[:n], tt)), float(ap), float(pp))
+        n = int(round(w / run.T))
+        for name, (a, p) in sums.items():
+            out[(name, w)] = (float(a[n]), float(p[n]), float(pitch[0][n]), float(pitch[1][n]))
     return out
 
 
