@@ -63,7 +63,8 @@ class Group:
     balance: str
     steering: str | None
     scenarios: tuple[Scenario, ...]
-    target: str = "host"  # or "python" (the double-precision law at T), "fine" (the law at ``step``)
+    target: str = "host"  # or "simavr"; "python" (the double-precision law at T), "fine" (the law every
+    # ``step``: the paper's setting), "readings" (the readings search of the case the label names)
     force: bool = False
     step: float | None = None  # target "fine": the law's period, s
 

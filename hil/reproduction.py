@@ -827,7 +827,7 @@ def write_report(robot: Robot, gains: Gains, results: list[Result], out: Path, t
     ctx = {
         "robot": robot.name,
         "target": target,
-        "n_runs": len(results),
+        "n_runs": sum(1 for r in results if not r.label.startswith(READINGS)),
         "seconds": f"{seconds:.0f}",
         "limit": _f(limit),
         "weights": " / ".join(str(w) for w in WEIGHTS),
