@@ -603,8 +603,9 @@ def _gaps(robot: Robot, t3: dict, pers: dict, steer: list[dict], audit_rows) -> 
     def ratio(a, b):
         return a / b if a is not None and b else None
 
-    def srow(law, plant, robot_="nominal"):
-        return next((s for s in steer if s["law"] == law and s["plant"] == plant and s["robot"] == robot_ and "IASA" in s), {})
+    def srow(law, plant, robot_="nominal", setting="10 ms"):
+        return next((s for s in steer if s["law"] == law and s["plant"] == plant and s["robot"] == robot_ and "IASA" in s
+                     and s["mode"] == "ideal" and s["setting"] == setting), {})
 
     smc = [t3.get(("lmi_smc", c)) for c in CONDITIONS]
     smc = [r for r in smc if r and not r["fell"]]
@@ -641,6 +642,9 @@ def _gaps(robot: Robot, t3: dict, pers: dict, steer: list[dict], audit_rows) -> 
         "scaled_via": bool(t3.get(("scale/lmi_smc", "exp1"), {}).get("via")),
         "bPb_paper": _f(printed_bPb(linear_model(robot.plant, robot.T, robot.matrices)), 4),
         "iasa": {law: {p: _f(srow(law, p).get("IASA")) for p in STEERING_PLANTS} for law in ("steering", "steering_sgn")},
+        "iasa_ct": {law: {p: _f(next((s.get("IASA") for s in steer if s["law"] == law and s["plant"] == p and s["robot"] == "nominal"
+                                      and s["mode"] == "ideal" and s["setting"] != "10 ms" and "IASA" in s), None))
+                          for p in STEERING_PLANTS} for law in ("steering", "steering_sgn")},
         "iasa_paper": _f(paper.TABLE3[("1", "lmi_smc")][2]),
         "iasa_ratio": _f(ratio(srow("steering", "derived").get("IASA"), paper.TABLE3[("1", "lmi_smc")][2]), 3),
         "iasa_ratio_sgn39": _f(ratio(srow("steering_sgn", "printed").get("IASA"), paper.TABLE3[("1", "lmi_smc")][2]), 3),
