@@ -87,8 +87,10 @@ def _sensor(sc):
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
 def test_sil_commands_what_the_host_build_commands(doc, fp, path):
-    """The same C in-process and over a pty: the same duties period by period, ideal and sensor mode."""
-    for sc in (load_scenario(path), _sensor(load_scenario(path))):
+    """The same C in-process and over a pty: the same duties period by period, ideal and sensor mode
+    (a [drive] runs on the ideal state only: hil/drive.py)."""
+    sc = load_scenario(path)
+    for sc in (sc,) if sc.drives else (sc, _sensor(sc)):
         host, sil = _run(doc, fp, sc, "host"), _run(doc, fp, sc, "sil")
         np.testing.assert_array_equal(sil.duty, host.duty, err_msg=sc.name)
         np.testing.assert_array_equal(sil.x, host.x, err_msg=sc.name)
