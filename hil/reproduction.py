@@ -514,6 +514,7 @@ def _render(jobs: list) -> list[tuple[str, bytes]]:
     workers = min(default_workers(), len(jobs))
     if workers < 2:
         return [_draw(j) for j in jobs]
+    _pyplot()  # imported once, before the workers fork: not once in each
     with process_pool(workers) as pool:
         return list(pool.map(_draw, jobs))
 
