@@ -10,11 +10,13 @@ process pool.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import sys
 import tempfile
 from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -28,7 +30,7 @@ from twsbr.plant.robot import Robot, replace_design
 from twsbr.plant.scenario import Scenario, load_scenario
 
 from .controllers import LinkController
-from .metrics import outcome, score, traction
+from .metrics import drive, outcome, score, traction
 from .pool import default_workers, process_pool
 from .session import firmware_run, reference_run
 from .simavr import SimavrTarget
@@ -41,7 +43,15 @@ STEERING_OF = {"pp": "steering_pp", "pp_d": "steering_pp", "lqr": "steering_lqr"
                "lmi_smc": "steering", "lmi_smc_d": "steering_d", "lmi_hinf": "steering_hinf", "lmi_hinf_d": "steering_hinf"}
 STEERING_PLANTS = {"derived": "steering", "printed": "steering_eq39"}  # steering plant -> tracking scenario
 STEERING_CHANGED = ("steering_M", "steering_H")  # tracking on the robots of experiment 3
-SECTION5 = ("sec5_floor", "sec5_sensor", "sec5_noise", "sec5_long")
+SECTION5 = ("sec5_floor", "sec5_sensor", "sec5_noise", "sec5_long")  # experiment 1's recovery, section 5's floor and noise
+DRIVE = "sec5_drive"  # section 5's drive: 5 m in 10 s
+# The paper's setting (hil/finestep.py): the runs below again, the double-precision law sampled every
+# 0.1 ms instead of the firmware every T, under the label prefix CT.  Only continuous-time designs:
+# the discrete ones (_d, dlqr) are designed for the 10 ms hold.
+CT = "ct/"
+CT_BALANCE = ("pp", "lqr", "lmi_smc", "lmi_hinf", "scale/lmi_smc", "printed/lmi_hinf")
+CT_SCENARIOS = (*CONDITIONS, *STEERING_PLANTS.values())
+READINGS = "readings/"  # label prefix of the readings search's results
 
 
 @dataclass(frozen=True)
@@ -53,8 +63,10 @@ class Group:
     balance: str
     steering: str | None
     scenarios: tuple[Scenario, ...]
-    target: str = "host"
+    target: str = "host"  # or "simavr"; "python" (the double-precision law at T), "fine" (the law every
+    # ``step``: the paper's setting), "readings" (the readings search of the case the label names)
     force: bool = False
+    step: float | None = None  # target "fine": the law's period, s
 
 
 @dataclass(frozen=True)
@@ -94,16 +106,52 @@ def _result(group: Group, sc: Scenario, run, via: str | None = None) -> Result:
     if sc.mu_static is not None:  # the plant after any change: a floor scenario asks what it demands
         plant = (sc.changed_plant(group.gains.plant) or (0.0, group.gains.plant))[1]
         m["floor"] = traction(run, plant, sc.mu_static, sc.mu_kinetic if sc.mu_kinetic is not None else sc.mu_static)
+    if sc.drives:
+        m["drive"] = drive(run, sc, group.gains.plant.R)
     m["outcome"] = outcome(run, m, group.gains.safety.tip_over)
     m["fell"] = m["outcome"] == "fell"
     m["realtime_factor"] = sc.duration / run.wall_time if run.wall_time else None
     return Result(group.label, sc.name, group.balance, group.steering, m, run.t, run.x, run.v, run.s, run.ref, via=via)
 
 
+def _run_fine(group: Group) -> list[Result]:
+    """The double-precision law every ``group.step`` (the paper's setting), scored on every
+    sample; the trajectories kept on the firmware's grid (the figures need no more)."""
+    from twsbr.plant.loop import auto_substeps
+
+    from .finestep import fine_run
+
+    pair = _pair(group)
+    g = group.gains
+    stride = max(1, int(round(g.T / group.step)))
+    out = []
+    for sc in group.scenarios:
+        run = fine_run(g.plant, sc, pair.balance.law, pair.steering.law if pair.steering else None, g.actuator, group.step,
+                       auto_substeps(g.plant, group.step), names=pair.names)
+        r = _result(group, sc, run)
+        r.metrics["step"] = group.step
+        out.append(dataclasses.replace(r, t=r.t[::stride], x=r.x[::stride], v=r.v[::stride], s=r.s[::stride],
+                                       ref=r.ref[::stride]))
+    return out
+
+
+def _run_readings(group: Group) -> list[Result]:
+    """The readings search of one like-for-like case (hil/readings.py): one Result holding it."""
+    from .readings import search
+
+    data = search(group.label.split("/", 1)[1], group.gains, _pair(group).balance.law)
+    return [Result(group.label, "readings", group.balance, None, {"readings": data}, np.zeros(0), np.zeros((0, 6)),
+                   np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3)))]
+
+
 def run_group(group: Group) -> list[Result]:
     """Render and build the pair once, run every scenario (picklable: runs in a worker)."""
     if group.target == "python":
         return _run_python(group)
+    if group.target == "fine":
+        return _run_fine(group)
+    if group.target == "readings":
+        return _run_readings(group)
     gains, pair = group.gains, _pair(group)
     with tempfile.TemporaryDirectory(prefix="twsbr_batch_") as tmp:
         work = Path(tmp)
@@ -136,19 +184,22 @@ def run_group(group: Group) -> list[Result]:
         return out
 
 
-def run_batch(groups: list[Group], workers: int | None = None, progress: bool | None = None) -> list[Result]:
-    """All groups on a process pool; a progress bar on a terminal."""
+def run_batch(groups: Iterable[Group], workers: int | None = None, progress: bool | None = None) -> list[Result]:
+    """All groups on a process pool; a progress bar on a terminal.  ``groups`` may be built
+    while the first ones run (a generator: :func:`reproduction_plan`'s)."""
     workers = workers or default_workers()  # lockstep does not mind a busy machine: one run per core
-    total = sum(len(g.scenarios) for g in groups)
     bar = sys.stderr.isatty() if progress is None else progress
     results: list[Result] = []
-    done = 0
-    with process_pool(min(workers, len(groups))) as pool:
-        futures = [pool.submit(run_group, g) for g in groups]
+    total = 0
+    with process_pool(workers) as pool:
+        futures = []
+        for g in groups:
+            futures.append(pool.submit(run_group, g))
+            total += len(g.scenarios) or 1
         for fut in as_completed(futures):
             results += fut.result()
-            done = len(results)
             if bar:
+                done = len(results)
                 pct = int(100 * done / total)
                 sys.stderr.write(f"\rruns [{'#' * (pct // 4):<25s}] {done}/{total}")
                 sys.stderr.flush()
@@ -196,54 +247,89 @@ def _scenario(name: str, duration: float | None) -> Scenario:
 
 
 def reproduction_plan(robot: Robot, target: str = "host", controllers=None, duration: float | None = None,
-                      switching: bool = True, fidelity: bool = True) -> tuple[Gains, list[Group]]:
+                      switching: bool = True, fidelity: bool = True,
+                      paper_step: float | None = None) -> tuple[Gains, Iterator[Group]]:
     """The groups of the paper's results section: every balance law on experiments 1, 2, 3-H
-    and 3-M, each family's steering law on the tracking run, the switching functions of Fig. 3
-    and (``fidelity``) the runs of :func:`fidelity_groups`."""
+    and 3-M, each family's steering law on the tracking run, the switching functions of Fig. 3,
+    (``fidelity``) the runs of :func:`fidelity_groups` and (``paper_step``, s) their twins in
+    the paper's setting (:func:`paper_setting_groups`).
+
+    Returns the main gains and the groups as a generator: the groups of the main gains come
+    first, and the variants' designs are made while :func:`run_batch` runs those."""
     gains = _gains(robot)
     controllers = tuple(controllers or BALANCE)
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
     sensed = tuple(_scenario(c + SENSOR, duration) for c in CONDITIONS)
-    groups = [Group(b, gains, b, "steering", conds + sensed, target, force=True) for b in controllers]
     steer = sorted({STEERING_OF[b] for b in controllers})
     track = (_scenario("steering", duration), _scenario("steering" + SENSOR, duration))
     track += tuple(_scenario(c, duration) for c in STEERING_CHANGED) if fidelity else ()
-    groups += [Group(f"steering/{s}", gains, "lmi_smc", s, track, target, force=True) for s in steer]
-    if switching:
-        for sw in SWITCHING_FUNCTIONS:
-            if sw == gains.controller("lmi_smc").law.switching:
-                continue  # already among the balance runs
-            r = replace_design(robot, "lmi_smc", switching=sw)
-            groups.append(Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering",
-                                (conds[0],), target, force=True))
-    groups += fidelity_groups(robot, gains, steer, target, duration) if fidelity else []
-    return gains, groups
+
+    def variants() -> Iterator[Group]:
+        if switching:
+            for sw in SWITCHING_FUNCTIONS:
+                if sw == gains.controller("lmi_smc").law.switching:
+                    continue  # already among the balance runs
+                r = replace_design(robot, "lmi_smc", switching=sw)
+                yield Group(f"switching/{sw}", _gains(r, ["lmi_smc", "steering"]), "lmi_smc", "steering", (conds[0],), target,
+                            force=True)
+        if fidelity:
+            yield from fidelity_groups(robot, gains, steer, target, duration)
+
+    def plan() -> Iterator[Group]:
+        main = [Group(b, gains, b, "steering", conds + sensed, target, force=True) for b in controllers]
+        main += [Group(f"steering/{s}", gains, "lmi_smc", s, track, target, force=True) for s in steer]
+        for g in itertools.chain(main, variants()):
+            yield g
+            if paper_step:
+                yield from paper_setting_groups([g], paper_step)
+
+    return gains, plan()
 
 
-def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: float | None) -> list[Group]:
-    """The runs that show where the paper's numbers come from (docs/reproduction):
-    LMI-SMC at the paper's scale of P, the printed gains that work, the steering laws
-    designed on and run against the printed Eq. 39, and section 5.  (The steering laws
-    on the changed robots of experiment 3 run in the steering groups.)"""
+def paper_setting_groups(groups: list[Group], step: float) -> list[Group]:
+    """The paper's setting: each group of a continuous-time balance law (:data:`CT_BALANCE`),
+    of a switching function and of a steering law again, on its ideal-state runs of
+    :data:`CT_SCENARIOS`, with the double-precision law every ``step`` (label prefix :data:`CT`)."""
+    out = []
+    for g in groups:
+        if g.label.endswith("_d"):  # a discrete-time design: made for the 10 ms hold
+            continue
+        if g.label in CT_BALANCE or g.label.startswith(("switching/", "steering/", "steering39/")):
+            scs = tuple(sc for sc in g.scenarios if sc.name in CT_SCENARIOS)
+            if scs:
+                out.append(dataclasses.replace(g, label=CT + g.label, scenarios=scs, target="fine", step=step))
+    return out
+
+
+def fidelity_groups(robot: Robot, gains: Gains, steer, target: str, duration: float | None) -> Iterator[Group]:
+    """The runs that show where the paper's numbers come from (docs/reproduction), each
+    yielded as soon as its gains are designed: section 5, the readings search of the two
+    like-for-like cases, LMI-SMC at the paper's scale of P, the printed gains that work, the
+    steering laws designed on and run against the printed Eq. 39.  (The steering laws on the
+    changed robots of experiment 3 run in the steering groups.)"""
     from twsbr.codegen.audit import printed_bPb
     from twsbr.plant.model import linear_model
 
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
+    sec5 = tuple(_scenario(c, duration) for c in (*SECTION5, DRIVE))
+    yield Group("sec5/lmi_smc", gains, "lmi_smc", "steering", sec5, target, force=True)
+    # the two like-for-like cases under every reading of Eqs. 67-71 and of the set-up (hil/readings.py)
+    yield Group(READINGS + "pp", gains, "pp", None, (), "readings", force=True)
     bpb = printed_bPb(linear_model(robot.plant, robot.T, robot.matrices))
     scaled = _gains(replace_design(robot, "lmi_smc", bPb=bpb), ["lmi_smc", "steering"])
-    groups = [Group("scale/lmi_smc", scaled, "lmi_smc", "steering", conds, target, force=True)]
+    yield Group("scale/lmi_smc", scaled, "lmi_smc", "steering", conds, target, force=True)
     printed, names = _printed_gains(robot)
-    groups += [Group(f"printed/{n}", printed, n, "steering", conds, target, force=True) for n in names]
+    for n in names:
+        yield Group(f"printed/{n}", printed, n, "steering", conds, target, force=True)
+    if "lmi_hinf" in names:
+        yield Group(READINGS + "printed/lmi_hinf", printed, "lmi_hinf", None, (), "readings", force=True)
     on39 = _gains(robot, ["lmi_smc", *steer], matrices="printed")  # designed as the paper did, on Eq. 39
     track39 = (_scenario(STEERING_PLANTS["printed"], duration),)
-    groups += [Group(f"steering39/{s}", on39, "lmi_smc", s, track39, target, force=True) for s in steer]
+    for s in steer:
+        yield Group(f"steering39/{s}", on39, "lmi_smc", s, track39, target, force=True)
     if "steering" in steer:  # Eq. 60 switches with sgn: the steering law as printed, on both plants
         sgn = replace_design(robot, "steering", switching="sgn")
-        groups += [Group("steering/steering_sgn", _gains(sgn, ["lmi_smc", "steering"]), "lmi_smc", "steering",
-                         (_scenario(STEERING_PLANTS["derived"], duration),), target, force=True),
-                   Group("steering39/steering_sgn", _gains(sgn, ["lmi_smc", "steering"], matrices="printed"), "lmi_smc",
-                         "steering", track39, target, force=True)]
-    sec5 = tuple(_scenario(c, duration) for c in SECTION5)
-    groups.append(Group("sec5/lmi_smc", gains, "lmi_smc", "steering", sec5, target, force=True))
-    return groups
-
+        yield Group("steering/steering_sgn", _gains(sgn, ["lmi_smc", "steering"]), "lmi_smc", "steering",
+                    (_scenario(STEERING_PLANTS["derived"], duration),), target, force=True)
+        yield Group("steering39/steering_sgn", _gains(sgn, ["lmi_smc", "steering"], matrices="printed"), "lmi_smc",
+                    "steering", track39, target, force=True)

@@ -28,7 +28,8 @@ from twsbr.plant.scenario import Scenario
 from twsbr.plant.sensors import SensorModel
 
 from .controllers import LinkController
-from .metrics import faults_seen, outcome, score
+from .drive import with_drive
+from .metrics import drive, faults_seen, outcome, score
 from .report import plot_worker, write_run
 from .targets import HostTarget
 
@@ -174,8 +175,8 @@ def reference_run(gains: Gains, sc: Scenario, pair: Pair) -> Run:
     else:
         ctrl = LawController(pair.balance.law, steering, gains.actuator, pair.names)
     e = run_effects(gains, sc)
-    return run_loop(gains.plant, sc, ctrl, period(gains, sc), substeps_of(gains, sc, e), sensor_model(gains, sc, effects=e),
-                    effects=e)
+    return run_loop(gains.plant, sc, with_drive(ctrl, sc, gains.plant.R), period(gains, sc), substeps_of(gains, sc, e),
+                    sensor_model(gains, sc, effects=e), effects=e)
 
 
 def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None, plant=None, supply=None,
@@ -184,8 +185,8 @@ def firmware_run(gains: Gains, sc: Scenario, controller, on_step=None, plant=Non
     plant or on ``plant`` and ``supply`` (a sweep's draw, with the sweep's ``substeps``)."""
     plant = plant or gains.plant
     e = run_effects(gains, sc, plant, supply)
-    return run_loop(plant, sc, controller, period(gains, sc), substeps or substeps_of(gains, sc, e, [plant]),
-                    sensor_model(gains, sc, plant, e), on_step, effects=e)
+    return run_loop(plant, sc, with_drive(controller, sc, gains.plant.R), period(gains, sc),
+                    substeps or substeps_of(gains, sc, e, [plant]), sensor_model(gains, sc, plant, e), on_step, effects=e)
 
 
 @contextmanager
@@ -277,6 +278,8 @@ def hil_session(
             "realtime_factor": sc.duration / run.wall_time if run.wall_time > 0 else None,
             "link_counters": run.link,
         }
+        if sc.drives:
+            extra["drive"] = drive(run, sc, gains.plant.R)
         if compare and not realtime:
             ref = reference_run(gains, sc, pair)
             ok = np.all(np.isfinite(run.x), axis=1) & np.all(np.isfinite(ref.x), axis=1)

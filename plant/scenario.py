@@ -49,6 +49,11 @@
     jitter = 0.001                        # s: the sampling instant is late by up to this
     seed = 1
 
+    [drive]                               # optional: a balance reference, the wheels driven along a line
+    speed = 0.5                           # m/s: theta_r = speed / R (t - start), dtheta_r = speed / R
+    distance = 5.0                        # m: then theta_r stays at distance / R, dtheta_r = 0
+    start = 0.0                           # s
+
     [scoring]                             # normalisers of Eq. 70 (hil/metrics.py)
     rule = "per-run"                      # or "fixed": n_pitch and n_yaw for every run
     n_pitch = 0.1                         # rad: max(|e_wheel|, |e_pitch|) of the fixed rule
@@ -116,6 +121,10 @@ class Scenario:
     missed: float = 0.0  # [timing]
     jitter: float = 0.0
     timing_seed: int = 1
+
+    drive_speed: float | None = None  # [drive]: m/s, None when the balance reference is zero
+    drive_distance: float = 0.0  # m
+    drive_start: float = 0.0  # s
     source: str = "<scenario>"
 
     def __hash__(self) -> int:
@@ -134,6 +143,22 @@ class Scenario:
         if self.reference == "sine":
             return math.sin(t), math.cos(t), -math.sin(t)
         return 0.0, 0.0, 0.0
+
+    @property
+    def drives(self) -> bool:
+        """Whether the balance reference is the [drive] ramp (else it is zero)."""
+        return self.drive_speed is not None
+
+    def theta_ref(self, t: float, R: float) -> tuple[float, float]:
+        """``[theta_r, dtheta_r]`` at ``t`` for wheels of radius ``R``: the [drive] ramp
+        (``speed`` m/s from ``start`` until ``distance`` m are covered), or zero."""
+        if self.drive_speed is None or t <= self.drive_start or self.drive_speed == 0.0:
+            return 0.0, 0.0
+        w = self.drive_speed / R
+        t_end = self.drive_start + self.drive_distance / abs(self.drive_speed)
+        if t >= t_end:
+            return math.copysign(self.drive_distance, self.drive_speed) / R, 0.0
+        return w * (t - self.drive_start), w
 
     def changed_plant(self, plant: Plant) -> tuple[float, Plant] | None:
         """The plant change of ``[plant_change]`` applied to ``plant``: (time, plant), or None."""
@@ -168,6 +193,11 @@ def _scenario_fields() -> dict[str, dict[str, Field]]:
                                lo=-32767.0, hi=32767.0),
             "gyro_drift": Field("drift of the gyro bias after boot, raw LSB/s (the estimator's bias state tracks it)", 0.0,
                                 "number", lo=-1000.0, hi=1000.0),
+        },
+        "drive": {
+            "speed": Field("driving speed along the ground, m/s (negative: backwards)", None, "number", lo=-20.0, hi=20.0),
+            "distance": Field("distance to drive, m", None, "positive", hi=1e4),
+            "start": Field("time the drive starts, s", 0.0, "nonnegative", hi=MAX_DURATION),
         },
         "floor": {
             "mu_static": Field("static friction coefficient of the floor", None, "positive", hi=10.0),
@@ -259,8 +289,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             raise ScenarioError(f"{source}: [{table}] unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(allowed))}")
     if "scenario" not in raw:
         raise ScenarioError(f"{source}: missing table [scenario]")
-    sc, ch, noise, floor, scoring, timing = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "floor", "scoring",
-                                                                       "timing"))
+    sc, ch, noise, floor, scoring, timing, drive = (raw.get(t, {}) for t in ("scenario", "plant_change", "noise", "floor",
+                                                                              "scoring", "timing", "drive"))
     effects = {k: check_value(f"{source}: [effects] {k}", _TABLES["effects"][k], v, ScenarioError)
                for k, v in raw.get("effects", {}).items()}
     v = {k: _value("scenario", sc, k, source) for k in _TABLES["scenario"] if k != "T"}
@@ -298,6 +328,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         missed=_value("timing", timing, "missed", source),
         jitter=_value("timing", timing, "jitter", source),
         timing_seed=_value("timing", timing, "seed", source),
+        drive_speed=_value("drive", drive, "speed", source) if drive else None,
+        drive_distance=_value("drive", drive, "distance", source) if drive else 0.0,
+        drive_start=_value("drive", drive, "start", source) if drive else 0.0,
         source=source,
     )
 
