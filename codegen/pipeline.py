@@ -47,7 +47,8 @@ def _validate_names(names) -> tuple[str, ...]:
     return names
 
 
-def synthesize(robot: Robot, names=None, matrices: str | None = None, solvers: tuple[str, ...] | None = None) -> Synthesis:
+def synthesize(robot: Robot, names=None, matrices: str | None = None, solvers: tuple[str, ...] | None = None,
+               box: bool = True) -> Synthesis:
     """Design and check controllers for a robot.
 
     Parameters
@@ -59,6 +60,10 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None, solvers: t
         Override the robot file's ``[model] matrices``.
     solvers : tuple of str, optional
         The LMI solvers to try, in order (default: :data:`twsbr.codegen.synth.SOLVERS`).
+    box : bool
+        Design and judge over the robot's ``[uncertainty]`` (the default).  Without it (a study of
+        designs at the point, e.g. the reproduction's variants) the box designs are not made, the
+        estimator has the file's knobs and no controller is judged robust.
 
     Raises
     ------
@@ -75,7 +80,7 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None, solvers: t
             raise SynthesisError(f"solver {unknown[0]!r} is not installed; expected one of {', '.join(cvxpy.installed_solvers())}")
     token = SOLVERS.set(tuple(solvers)) if solvers else None
     try:
-        return _synthesize(robot, names, matrices)
+        return _synthesize(robot, names, matrices, box)
     finally:
         if token is not None:
             SOLVERS.reset(token)
@@ -86,9 +91,10 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None, solvers: t
 NUMERIC = (SynthesisError, np.linalg.LinAlgError, ValueError, ArithmeticError)
 
 
-def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> Synthesis:
+def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None, with_box: bool) -> Synthesis:
     model = linear_model(robot.plant, robot.T, matrices or robot.matrices)
-    box = make_box(robot)
+    box = make_box(robot) if with_box else None
+    plants = box.n if box is not None else 0
     wanted = list(names)
     if any(n in STEERING_CONTROLLERS for n in names):
         wanted += [n for n in STEERING_CHECK_BALANCE if n not in wanted]
@@ -99,6 +105,9 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
 
     def design(name: str) -> bool:
         spec = DESIGNS[name]
+        if spec.box and box is None:
+            failed[name] = "designed over [uncertainty]: this synthesis has no box"
+            return False
         try:
             if name == "lmi_smc_r":
                 d, tuned[name] = design_lmi_smc_r(robot, box, robot.design[spec.table])
@@ -156,17 +165,17 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
     for n in keep:
         if n not in works:
             robust[n] = RobustCheck(False, ("it fails at T on the file's robot, ideal or in sensor mode",), None, None,
-                                    FrozenMap({}), box.n, 0, 0, None)
+                                    FrozenMap({}), plants, 0, 0, None)
     robust.update(_judged(robot, estimator, box, {n: designs[n].law for n in keep if n in works and
-                                                   designs[n].subsystem == "balance"}))
+                                                   designs[n].subsystem == "balance"}, plants=plants))
     balance = _select(robot.firmware.balance, "balance", keep, works, robust, designs,
                       estimator.tuning.law if estimator.tuning else None)
     steering_laws = {n: designs[n].law for n in keep if n in works and designs[n].subsystem == "steering"}
     if balance in designs:
-        robust.update(_judged(robot, estimator, box, steering_laws, designs[balance].law))
+        robust.update(_judged(robot, estimator, box, steering_laws, designs[balance].law, plants=plants))
     else:
         robust.update({n: RobustCheck(False, ("no balance law to hold the robot up over the box",), None, None,
-                                      FrozenMap({}), box.n, 0, 0, None) for n in steering_laws})
+                                      FrozenMap({}), plants, 0, 0, None) for n in steering_laws})
     steering = _select(robot.firmware.steering, "steering", keep, works, robust, designs)
     return Synthesis(
         robot,
@@ -178,20 +187,23 @@ def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> S
         estimator,
         sensor,
         robust,
-        box.n,
+        plants,
         Selection(balance or robot.firmware.balance, steering or robot.firmware.steering),
     )
 
 
-def _judged(robot: Robot, estimator, box, laws: dict, balance_law=None) -> dict[str, RobustCheck]:
-    """:func:`robust_checks`, a numerical failure recorded as each law's verdict."""
+def _judged(robot: Robot, estimator, box, laws: dict, balance_law=None, plants: int = 0) -> dict[str, RobustCheck]:
+    """:func:`robust_checks`, a numerical failure recorded as each law's verdict (without a box: none judged)."""
     if not laws:
         return {}
+    if box is None:
+        return {n: RobustCheck(False, ("not checked over [uncertainty]: synthesized without the box",), None, None,
+                               FrozenMap({}), 0, 0, 0, None) for n in laws}
     try:
         return robust_checks(robot, estimator, laws, box, balance_law)
     except NUMERIC as exc:
         why = (f"its check over [uncertainty] failed numerically: {type(exc).__name__}: {exc}",)
-        return {n: RobustCheck(False, why, None, None, FrozenMap({}), box.n, 0, 0, None) for n in laws}
+        return {n: RobustCheck(False, why, None, None, FrozenMap({}), plants, 0, 0, None) for n in laws}
 
 
 def _select(wanted: str, subsystem: str, keep, works, robust, designs, tuned_for: str | None = None) -> str | None:
@@ -223,7 +235,7 @@ def _estimator(robot: Robot, box, designs: dict, checks: dict, keep, tuned: dict
     target = next((n for n in ([wanted] if wanted != AUTO else []) + ["lmi_smc_r"] + balance
                    if n in balance and checks[n].stable_at_T), None)
     try:
-        if target is None:
+        if target is None or box is None:
             return design_estimator(robot)
         if tuned.get(target) is not None:
             t = tuned[target]

@@ -41,7 +41,7 @@ from twsbr.contract import Actuator, Envelope, Estimator, Law, Plant, SensorChec
 from twsbr.plant.effects import Effects, effects_of
 from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.laws import law_columns
-from twsbr.plant.loop import LawController, Run, batch_plant, run_batch, run_loop
+from twsbr.plant.loop import LawController, Run, auto_substeps, batch_plant, run_batch, run_loop
 from twsbr.plant.model import LinearModel
 from twsbr.plant.robot import Robot
 from twsbr.plant.scenario import Scenario
@@ -340,12 +340,12 @@ def sensor_checks(robot: Robot, estimator: Estimator, laws: dict[str, Law],
     kinds = {name: law.switching if not law.is_linear else "none" for name, law in laws.items()}
     for kind in sorted(set(kinds.values())):
         group = [name for name in laws if kinds[name] == kind]
-        columns = law_columns([laws[name] for name in group])
+        mine = [laws[name] for name in group]
+        held = [balance_for_steering] * len(group)
         if sub == "balance":
-            out = sensor_runs(robot, setup, columns, None, "balance", len(group))
+            out = sensor_runs(robot, setup, mine, None, "balance")
         else:
-            out = sensor_runs(robot, setup, law_columns([balance_for_steering] * len(group)), columns, "steering",
-                              len(group))
+            out = sensor_runs(robot, setup, held, mine, "steering")
         runs.update(zip(group, out))
     checks = {}
     for name, law in laws.items():
@@ -372,11 +372,18 @@ def sensor_checks(robot: Robot, estimator: Estimator, laws: dict[str, Law],
     return checks
 
 
-def sensor_runs(robot: Robot, setup, balance, steering, subsystem: str, n: int) -> list[Run]:
-    """``n`` sensor-mode runs of the check on the file's robot, batched (the laws as columns)."""
+def sensor_runs(robot: Robot, setup, balance: list[Law], steering: list[Law] | None, subsystem: str) -> list[Run]:
+    """The check's sensor-mode runs on the file's robot, one per law (pair): batched with the laws as
+    columns, or a single run alone (the scalar loop is the faster for one)."""
     sc = sensor_scenario(robot, subsystem)
-    plants = [robot.plant] * n
     model = setup._replace(actuator=model_actuator(robot))  # no dead band: no compensation
-    ctl = EstimatorController(model, balance, steering)
-    return run_batch(plants, sc, ctl, robot.T, robot.verify["substeps"], sensors=sensor_model(setup, plant=batch_plant(plants)),
-                     effects=model_effects(robot, True))
+    effects = model_effects(robot, True)
+    substeps = auto_substeps(robot.plant, robot.T, effects)  # as HIL runs and sweeps choose them
+    n = len(balance)
+    if n == 1:
+        ctl = EstimatorController(model, balance[0], steering[0] if steering else None)
+        return [run_loop(robot.plant, sc, ctl, robot.T, substeps, sensor_model(setup), effects=effects)]
+    plants = [robot.plant] * n
+    ctl = EstimatorController(model, law_columns(balance), law_columns(steering) if steering else None)
+    return run_batch(plants, sc, ctl, robot.T, substeps, sensors=sensor_model(setup, plant=batch_plant(plants)),
+                     effects=effects)

@@ -32,7 +32,7 @@ from twsbr.plant.scenario import Scenario, load_scenario
 from .controllers import LinkController
 from .metrics import drive, outcome, score, traction
 from .pool import default_workers, process_pool
-from .session import firmware_run, reference_run
+from .session import firmware_controller, firmware_run, reference_run
 from .simavr import SimavrTarget
 from .targets import HostTarget
 CONDITIONS = ("exp1", "exp2", "exp3_H", "exp3_M")  # Table 3's rows: 1, 2, 3-H, 3-M
@@ -63,7 +63,7 @@ class Group:
     balance: str
     steering: str | None
     scenarios: tuple[Scenario, ...]
-    target: str = "host"  # or "simavr"; "python" (the double-precision law at T), "fine" (the law every
+    target: str = "host"  # or "sil", "simavr"; "python" (the double-precision law at T), "fine" (the law every
     # ``step``: the paper's setting), "readings" (the readings search of the case the label names)
     force: bool = False
     step: float | None = None  # target "fine": the law's period, s
@@ -162,6 +162,16 @@ def run_group(group: Group) -> list[Result]:
                 return _run_python(group, via=f"python double-precision law, no fixed-point firmware: {exc}")
             return [_void(group, sc, f"no firmware: {exc}") for sc in group.scenarios]
         gen = render(gains, fp, work / "firmware").dir
+        if group.target == "sil":  # the same C in-process: ideal state and sensor mode
+            out = []
+            for sc in group.scenarios:
+                try:
+                    with firmware_controller("sil", gains, fp, gen, sc) as ctrl:
+                        run, err = firmware_run(gains, sc, ctrl), None
+                except Exception as exc:  # a diverging forced controller can void a run: report, do not abort the batch
+                    run, err = None, f"{type(exc).__name__}: {exc}"
+                out.append(_void(group, sc, err) if run is None else _result(group, sc, run))
+            return out
         if group.target == "simavr":
             image = avr_firmware(gen)
             make = lambda: SimavrTarget(gen, gains.T, image=image)  # noqa: E731
@@ -208,11 +218,12 @@ def run_batch(groups: Iterable[Group], workers: int | None = None, progress: boo
     return results
 
 
-def _gains(robot: Robot, names=None, matrices: str | None = None) -> Gains:
+def _gains(robot: Robot, names=None, matrices: str | None = None, box: bool = False) -> Gains:
+    """The gains of a study at the point (no box: the reproduction's variants run the paper's designs)."""
     from twsbr.codegen.gains import gains_of
     from twsbr.codegen.pipeline import synthesize
 
-    return gains_of(synthesize(robot, names, matrices))
+    return gains_of(synthesize(robot, names, matrices, box=box))
 
 
 def _printed_gains(robot: Robot) -> tuple[Gains, list[str]]:
@@ -223,19 +234,17 @@ def _printed_gains(robot: Robot) -> tuple[Gains, list[str]]:
     from twsbr.codegen.audit import printed_gain_laws
     from twsbr.codegen.gains import gains_of
     from twsbr.codegen.pipeline import synthesize
-    from twsbr.codegen.robust import make_box, robust_checks
     from twsbr.codegen.synth import Design, _linear_law
     from twsbr.codegen.verify import check, sensor_check
 
-    syn = synthesize(robot, ["lmi_smc", "steering", "steering_hinf", "steering_pp", "steering_lqr"])
+    syn = synthesize(robot, ["lmi_smc", "steering", "steering_hinf", "steering_pp", "steering_lqr"], box=False)
     designs, checks, sensor, robust = dict(syn.designs), dict(syn.checks), dict(syn.sensor_checks), dict(syn.robust_checks)
     names = []
-    box = make_box(robot)
     for name, (K, convention) in printed_gain_laws(syn.model).items():
         d = Design(name, name, "balance", False, {"K": list(K), "printed": convention}, _linear_law("balance", K))
         designs[name], checks[name] = d, check(d, syn.model, robot)
         sensor[name] = sensor_check(robot, syn.estimator, d.law)
-        robust.update(robust_checks(robot, syn.estimator, {name: d.law}, box, runs=0))  # the linear loop over the box
+        robust[name] = next(iter(syn.robust_checks.values()))  # not judged: a study at the point
         names.append(name)
     return gains_of(dataclasses.replace(syn, designs=designs, checks=checks, sensor_checks=sensor,
                                         robust_checks=robust)), names
@@ -256,7 +265,7 @@ def reproduction_plan(robot: Robot, target: str = "host", controllers=None, dura
 
     Returns the main gains and the groups as a generator: the groups of the main gains come
     first, and the variants' designs are made while :func:`run_batch` runs those."""
-    gains = _gains(robot)
+    gains = _gains(robot, box=True)  # the robot's own gains, judged over its box
     controllers = tuple(controllers or BALANCE)
     conds = tuple(_scenario(c, duration) for c in CONDITIONS)
     sensed = tuple(_scenario(c + SENSOR, duration) for c in CONDITIONS)

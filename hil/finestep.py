@@ -228,13 +228,17 @@ def linear_parameters(A1, B1, A2, B2) -> list[float]:
 
 
 PLANT_FIELDS = tuple(Plant.__dataclass_fields__)
+# beyond Table 1: the paper's plant has none of them (its friction, a given centre of mass or inertia),
+# and the kernel is the paper's setting; they enter it as the zeros they are there
+PAPER_ZEROS = ("fc", "fs", "com_height", "pitch_inertia")
 
 
 def _symbolic_plant(tape: _Tape) -> Plant:
-    """A Plant whose fields are the kernel's parameters ``p[i]`` (its properties then trace too)."""
+    """A Plant whose fields are the kernel's parameters ``p[i]`` (its properties then trace too),
+    but for :data:`PAPER_ZEROS`, which are 0."""
     p = object.__new__(Plant)
     for i, name in enumerate(PLANT_FIELDS):
-        object.__setattr__(p, name, Sym(tape, f"p[{i}]", True))
+        object.__setattr__(p, name, 0.0 if name in PAPER_ZEROS else Sym(tape, f"p[{i}]", True))
     return p
 
 
@@ -390,6 +394,12 @@ def fine_run(plant: Plant, scenario: Scenario, balance: Law, steering: Law | Non
         kind, p_nom, p_chg, t_change = 2, linear_parameters(*linear), None, 0.0
     else:
         kind = PLANT_KINDS.index(scenario.steering_plant)
+        given = [n for n in PAPER_ZEROS if getattr(plant, n)]
+        if given:
+            raise FineStepError(f"the paper's setting runs the paper's plant: this one gives {', '.join(given)} "
+                                "(the fine-step kernel holds them at 0)")
+        if scenario.effects or scenario.missed or scenario.jitter:
+            raise FineStepError(f"scenario {scenario.name}: the paper's setting has no [effects] or [timing]")
         p_nom = [float(getattr(plant, n)) for n in PLANT_FIELDS]
         change = scenario.changed_plant(plant)
         p_chg = [float(getattr(change[1], n)) for n in PLANT_FIELDS] if change else None

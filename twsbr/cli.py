@@ -859,7 +859,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", parents=common, help="the paper's results section through the firmware: Table 3, Per, figures")
     _robot(p)
     p.add_argument("-o", "--output", type=Path, default=Path("docs/reproduction"), help="report directory (default docs/reproduction)")
-    p.add_argument("--target", default="host", choices=("host", "simavr"), help="the host build (default) or the AVR binary in simavr")
+    p.add_argument("--target", default="sil", choices=("sil", "host", "simavr"),
+                   help="the generated C in-process (default), the host build over a pty, or the AVR binary in simavr")
     p.add_argument("--controller", action="append", help="balance controller (repeat for more; default all of Table 3 and variants)")
     p.add_argument("--duration", type=_number(0, MAX_SECONDS), help="shorten every run to this many seconds")
     p.add_argument("--no-switching", action="store_true", help="skip the switching-function runs of Fig. 3")
