@@ -56,6 +56,7 @@ bench: setup                    ## benchmarks (not tests): AVR cycles per step i
 	$(PY) bench/bench_estimator.py
 	$(PY) bench/bench_hil.py
 	$(PY) bench/bench_sweep.py
+	$(PY) bench/bench_robust.py
 
 test: setup                     ## the test suite
 	$(PY) -m pytest -q
