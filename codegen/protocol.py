@@ -17,6 +17,12 @@ The CRC covers the bytes as they travel (after COBS), in UART bit order (the
 reflected CRC, sent LSB first), so any burst of up to 16 bits is detected; a
 damaged delimiter or a new zero byte changes the frame length, which is fixed,
 and is rejected for that.
+
+Sessions: the firmware's ``hello`` names a nonce it chose; the harness opens a session
+with a ``mode`` message carrying that nonce, and from then on every other frame's CRC
+is sent XORed with the nonce (the session key), both ways.  The hellos themselves are
+sent with key 0.  A frame of an earlier session (another key) fails the CRC; a hello
+with a stale nonce is refused; the firmware picks a new nonce for the next session.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ class Message:
     direction: str  # "host" (plant/harness -> firmware) or "fw" (firmware -> harness)
     fields: tuple[tuple[str, str], ...]
     doc: str
-    hello: bool = False  # the peer's first message: accepted whatever its sequence number, which restarts the window
+    hello: bool = False  # a session's first message: sent with key 0, accepted whatever its seq (it restarts the window)
 
     @property
     def size(self) -> int:
@@ -64,8 +70,10 @@ SCHEMA: tuple[Message, ...] = (
     Message("reference", 0x05, "host", (("phi_r", "i16"), ("dphi_r", "i16"), ("ddphi_r", "i16")),
             "steering reference (Q-formats of twsbr_params.h), held until the next one"),
     Message("arm", 0x06, "host", (("arm", "u8"),), "1 arms (if no fault and |psi| small), 0 disarms; any other value is refused"),
-    Message("mode", 0x07, "host", (("mode", "u8"),),
-            "0 lockstep, 1 real-time, 2 standalone, 3 check (board-check); disarms; the harness's hello: restarts the sequence window", hello=True),
+    Message("mode", 0x07, "host", (("mode", "u8"), ("nonce", "u16")),
+            "0 lockstep, 1 real-time, 2 standalone, 3 check (board-check); the harness's hello: accepted only with the nonce "
+            "of the firmware's hello (the session key from then on); a change of mode disarms and calibrates afresh",
+            hello=True),
     Message("heartbeat_host", 0x08, "host", (("status", "u8"),), "keeps the link alive without data"),
     Message("advance", 0x09, "host", (("periods", "u8"),),
             "lockstep: this many periods pass without a sample; the link-loss watchdog counts them"),
@@ -74,10 +82,11 @@ SCHEMA: tuple[Message, ...] = (
     Message("gain", 0x0B, "host", (("balance", "u8"), ("steering", "u8")),
             "standalone+telemetry: each law's output in 1/128 (128 as designed, 0 off; above 128 refused), until the next one or a reset"),
     Message("command", 0x10, "fw", (("ack", "u8"), ("duty_l", "i16"), ("duty_r", "i16"), ("cycles", "u16")),
-            "wheel duties of the step answering sensor sample ack; cycles the step took"),
-    Message("telemetry", 0x11, "fw", (("ack", "u8"), ("sigma", "i16"), ("status", "u8"), ("faults", "u8"), ("isr_cycles", "u16")),
+            "wheel duties of the period; ack: the seq of the last message the firmware accepted before it (in lockstep "
+            "the sample's); cycles the step took"),
+    Message("telemetry", 0x11, "fw", (("sigma", "i16"), ("status", "u8"), ("faults", "u16"), ("isr_cycles", "u16")),
             "sliding variable (s/Delta), status and fault bits, timer-ISR cycles"),
-    Message("heartbeat_fw", 0x12, "fw", (("status", "u8"), ("faults", "u8"), ("rx_bad", "u16")),
+    Message("heartbeat_fw", 0x12, "fw", (("status", "u8"), ("faults", "u16"), ("rx_bad", "u16")),
             "sent when no sample arrives; rx_bad counts rejected frames"),
     Message("estimate_a", 0x13, "fw", (("theta", "i16"), ("psi", "i16"), ("dtheta", "i16")),
             "standalone+telemetry: the estimator's state the step used (Q-formats of twsbr_params.h)"),
@@ -87,14 +96,45 @@ SCHEMA: tuple[Message, ...] = (
             "check mode: the HAL's readings of the period: encoder counters and the pitch-rate gyro"),
     Message("sensors_b", 0x16, "fw", (("acc_x", "i16"), ("acc_z", "i16"), ("gyro_z", "i16")),
             "check mode: accelerometer and the yaw-rate gyro (about the body's up axis)"),
+    Message("hello", 0x17, "fw", (("nonce", "u16"), ("caps", "u16"), ("profile", "u8"), ("reset", "u8"), ("mode", "u8")),
+            "the firmware's hello: the nonce of the next session, what the image does (capability bits, build profile), "
+            "why it last reset and its mode; the answer to a mode message with another nonce (once a period)",
+            hello=True),
 )
 
 # status bits (telemetry.status, heartbeat_fw.status)
 STATUS = {"armed": 0x01, "mode_realtime": 0x02, "mode_standalone": 0x04, "state_fresh": 0x08, "calibrated": 0x10,
           "mode_check": 0x20, "auto_arm": 0x40}
-# fault bits (telemetry.faults, heartbeat_fw.faults); latched until re-arm
-FAULTS = {"link_loss": 0x01, "tip_over": 0x02, "saturated": 0x04, "overrun": 0x08, "arm_refused": 0x10, "sensor": 0x20}
+# fault bits (telemetry.faults, heartbeat_fw.faults); latched until an accepted arm (saturated: not latched)
+FAULTS = {"link_loss": 0x0001, "tip_over": 0x0002, "saturated": 0x0004, "overrun": 0x0008, "arm_refused": 0x0010,
+          "imu_silent": 0x0020, "watchdog": 0x0040, "imu_frozen": 0x0080, "imu_reset": 0x0100, "imu_full_scale": 0x0200,
+          "encoder_stuck": 0x0400, "calibration": 0x0800}
+# what each fault means, for messages (docs/protocol.md)
+FAULT_DOC = {
+    "link_loss": "link_timeout periods without a sample (HIL)",
+    "tip_over": "|pitch| beyond [safety] tip_over (estimate, integrated gyro or the accelerometer at rest)",
+    "saturated": "the law asked for more than the supply",
+    "overrun": "a period was missed: the step did not finish within T",
+    "arm_refused": "a command the firmware refused",
+    "imu_silent": "the MPU-6050 did not answer",
+    "watchdog": "the watchdog reset the firmware (a step that never finished)",
+    "imu_frozen": "the IMU's readings did not change for 10 periods",
+    "imu_reset": "the MPU-6050 reset: its configuration or WHO_AM_I read back wrong",
+    "imu_full_scale": "an IMU reading held at full scale",
+    "encoder_stuck": "an encoder did not count while the duty said its wheel must turn",
+    "calibration": "the calibration's gyro bias is at or near full scale",
+}
+# the faults that hold arming off until an arm command (a reset in the standalone profile)
+HOLDING_FAULTS = ("overrun", "imu_silent", "watchdog", "imu_frozen", "imu_reset", "imu_full_scale", "encoder_stuck",
+                  "calibration")
 MODES = {"lockstep": 0, "realtime": 1, "standalone": 2, "check": 3}
+# capability bits of the hello: what the image takes
+CAPS = {"lockstep": 0x01, "realtime": 0x02, "standalone": 0x04, "check": 0x08, "gain": 0x10, "samples": 0x20,
+        "estimate": 0x40}
+# build profiles (the hello's profile byte; twsbr.codegen.build.PROFILES)
+PROFILES = {"hil": 0, "standalone": 1, "standalone+telemetry": 2}
+# reset causes (the hello's reset byte): the ATmega328P's MCUSR bits
+RESETS = {"power_on": 0x01, "external": 0x02, "brown_out": 0x04, "watchdog": 0x08}
 GAIN_ONE = 128  # the gain message's unit: a gain of GAIN_ONE is the design's, none is stronger
 
 
@@ -104,6 +144,8 @@ def _check_schema() -> None:
     for m in SCHEMA:
         assert m.size <= PAYLOAD_MAX, f"{m.name}: {m.size} payload bytes > {PAYLOAD_MAX}"
         assert 0 < m.id < 0x80
+    assert set(FAULT_DOC) == set(FAULTS) and set(HOLDING_FAULTS) <= set(FAULTS)
+    assert max(FAULTS.values()) <= 0xFFFF
 
 
 _check_schema()

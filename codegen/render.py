@@ -23,6 +23,7 @@ from twsbr.qformat import INPUTS
 
 from .board import board_context
 from .estimator import STATE_GUARD, QFilter
+from .guard import guard_context
 from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
 TANH_T_FRAC = 12  # |s/Delta| enters the tanh table in Q12
@@ -330,6 +331,7 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
         ctx["steering"] = _law_context("st", fp.steering, fp, st)
         ctx["steering_stable"] = "yes" if st.stable_at_T else "NO (rendered with --force)"
     ctx["b"] = board_context(gains, fp)  # the [board] table: twsbr_board.h
+    ctx["guard"] = guard_context(gains, fp)  # the runtime's guards: twsbr_params.h
     return ctx
 
 
@@ -346,7 +348,9 @@ def protocol_context() -> dict:
 
     from . import protocol as pr
 
-    canonical = json.dumps([asdict(m) for m in pr.SCHEMA], sort_keys=True).encode()
+    canonical = json.dumps({"schema": [asdict(m) for m in pr.SCHEMA], "status": pr.STATUS, "faults": pr.FAULTS,
+                            "modes": pr.MODES, "caps": pr.CAPS, "resets": pr.RESETS, "gain_one": pr.GAIN_ONE},
+                           sort_keys=True).encode()
     messages = []
     for m in pr.SCHEMA:
         fields, off = [], 0
@@ -385,6 +389,8 @@ def protocol_context() -> dict:
         "status": [(k.upper(), v) for k, v in pr.STATUS.items()],
         "faults": [(k.upper(), v) for k, v in pr.FAULTS.items()],
         "modes": [(k.upper(), v) for k, v in pr.MODES.items()],
+        "caps": [(k.upper(), v) for k, v in pr.CAPS.items()],
+        "resets": [(k.upper(), v) for k, v in pr.RESETS.items()],
         "gain_one": pr.GAIN_ONE,
     }
 

@@ -1,11 +1,15 @@
 """Bring-up of a flashed robot over its serial port: find the port, watch the telemetry, arm and
 disarm, check the wiring against the robot file (docs/board.md, "Bring-up").
 
-All of it talks to the ``standalone+telemetry`` firmware in its framing (docs/protocol.md):
-each period that firmware sends a command and a telemetry frame, and then either its
-estimate (standalone mode) or the HAL's raw readings (check mode).  Time is counted in the
-firmware's periods (its frames), never on the host's clock, except for one liveness
-timeout: a port that stays silent is an error.
+All of it talks to the ``standalone+telemetry`` firmware in its framing (docs/protocol.md),
+in a session of its own: the firmware's hello (which names the image: another one is the wrong
+image for bring-up) gives the nonce the session's mode message returns, and every frame of the
+session carries it, so that nothing a port buffered from before counts.  Each period that
+firmware sends a command and a telemetry frame, and then either its estimate (standalone
+mode) or the HAL's raw readings (check mode); the command frame acks the last message the
+firmware took, so a command is confirmed only by a period newer than it.  Time is counted in
+the firmware's periods (its frames); every wait has a deadline on the host's clock as well
+(``--timeout``), whatever the port brings meanwhile.
 
 ``board-check`` (:func:`board_check`) drives each wheel alone with a short open-loop pulse
 while the robot stands upright on the floor, held lightly (it may rock), and compares what
@@ -20,12 +24,15 @@ from __future__ import annotations
 
 import csv
 import math
+import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from twsbr.codegen.protocol import FAULTS, GAIN_ONE, MODES, STATUS
+from twsbr.codegen.protocol import CAPS, FAULTS, GAIN_ONE, MODES, PROFILES, STATUS
 from twsbr.contract import Gains
 from twsbr.errors import CheckFailed, TwsbrError
+from twsbr.fsutil import atomic_writer
 from twsbr.plant.loop import auto_substeps, rk4_period
 from twsbr.plant.model import make_derivative
 from twsbr.plant.sensors import SensorModel
@@ -33,7 +40,8 @@ from twsbr.qformat import STATE, signals_for
 
 from .transport import LinkError, SerialLink
 
-SILENCE_S = 5.0  # s without a frame before a port counts as silent
+SILENCE_S = 5.0  # s any wait may take (--timeout): for the hello, for each period
+BRINGUP_IMAGE = "standalone+telemetry"
 # USB serial bridges of Arduino-class boards: (VID, PID) -> what it is
 KNOWN_BRIDGES = {
     (0x2341, None): "Arduino",
@@ -91,12 +99,23 @@ def find_port(port: str | None = None, ports=None) -> str:
 # --------------------------------------------------------------------------
 # periods of telemetry
 # --------------------------------------------------------------------------
+def newer(ack: int, seq: int) -> bool:
+    """``ack`` is ``seq`` or a later sequence number (modulo 256, within the window of 127)."""
+    return ((ack - seq) & 0xFF) < 128
+
+
+def image_name(profile: int) -> str:
+    return next((n for n, v in PROFILES.items() if v == profile), f"unknown (profile {profile})")
+
+
 @dataclass
 class Period:
     """One period of the firmware, from its frames: the duties it applied (Q(duty_frac) steps),
-    its status and fault bits, and its estimate (SI units) or its raw readings."""
+    the seq of the last message it had taken (``ack``), its status and fault bits, and its
+    estimate (SI units) or its raw readings."""
 
     duty: tuple[int, int]
+    ack: int = 0
     status: int = 0
     faults: int = 0
     sigma: int = 0
@@ -115,16 +134,19 @@ class Period:
 
 
 class Telemetry:
-    """The firmware's periods over a serial link (``gains`` gives the estimate's Q-formats)."""
+    """The firmware's periods over a serial link (``gains`` gives the estimate's Q-formats), in a
+    session :meth:`connect` opens.  Every wait ends within ``timeout`` seconds of ``clock``."""
 
-    def __init__(self, port: str, baud: int, gains: Gains, silence: float = SILENCE_S):
+    def __init__(self, port: str, baud: int, gains: Gains, timeout: float = SILENCE_S, clock=time.monotonic):
         try:
             self.link = SerialLink(port, baudrate=baud)
         except LinkError as exc:
             raise BringupError(str(exc)) from None
-        self.port, self.silence = port, silence
+        self.port, self.timeout, self.clock = port, timeout, clock
         sig = signals_for(gains.envelope)
         self.scale = {n: 2.0 ** -sig[n].frac for n in STATE}
+        self.hello = None  # the firmware's hello of the session
+        self.opened = 0  # the seq of the mode message that opened it
         self._frames: list = []
 
     def close(self) -> None:
@@ -136,12 +158,39 @@ class Telemetry:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def send(self, name: str, **fields) -> None:
-        self.link.send([(name, fields)])
+    def send(self, name: str, **fields) -> int:
+        """Send one message; its sequence number (a period that acks it saw it)."""
+        return self.link.send([(name, fields)])[0]
 
-    def hello(self, mode: str) -> None:
-        """The mode message: the firmware's sequence window restarts with it (a new session)."""
-        self.send("mode", mode=MODES[mode])
+    def connect(self, mode: str | None = None, need: tuple[str, ...] = ()):
+        """Open a session: the firmware's hello, which must name the standalone+telemetry image with
+        the capabilities ``need``, then the mode message with its nonce, for ``mode`` (default: the
+        mode the firmware is in: connecting changes nothing, a balancing robot stays armed).
+
+        Raises
+        ------
+        BringupError
+            If no hello arrives within the timeout, or it names another image or one without a
+            capability asked for.
+        """
+        try:
+            hello = self.link.request_hello(self.timeout, self.port)
+        except LinkError as exc:
+            raise BringupError(f"{exc} (bring-up talks to the {BRINGUP_IMAGE} image: make flash "
+                               f"PROFILE={BRINGUP_IMAGE})") from None
+        image = image_name(hello["profile"])
+        if image != BRINGUP_IMAGE:
+            default = " (what `make flash` flashes by default)" if image == "hil" else ""
+            raise BringupError(f"the firmware at {self.port} is the {image} image{default}: bring-up talks to the "
+                               f"{BRINGUP_IMAGE} image (make flash PROFILE={BRINGUP_IMAGE})")
+        missing = [c for c in need if not hello["caps"] & CAPS[c]]
+        if missing:
+            raise BringupError(f"the firmware at {self.port} ({image} image) has no {' or '.join(missing)} command: "
+                               "flash an image of this twsbr")
+        self._frames.clear()
+        self.opened = self.send("mode", mode=MODES[mode] if mode else hello["mode"], nonce=hello["nonce"])
+        self.hello = hello
+        return hello
 
     def drain(self) -> None:
         """Forget the frames that arrived before now: the periods read next are the firmware's
@@ -151,23 +200,35 @@ class Telemetry:
             if not self.link.receive(256, 0.0):
                 return
 
-    def _frame(self):
-        if not self._frames:
-            got = self.link.receive(1, self.silence)
-            if not got:
-                raise BringupError(f"no telemetry from {self.port} for {self.silence:g} s: is the standalone+telemetry "
-                                   "image flashed, and the baud rate the [board]'s?")
-            self._frames += got
-        return self._frames.pop(0)
+    def _frame(self, deadline: float, seen: Counter):
+        while not self._frames:
+            left = deadline - self.clock()
+            if left <= 0:
+                what = ", ".join(f"{n} x {k}" for n, k in seen.items()) or "nothing of the session"
+                raise BringupError(f"no complete period from {self.port} within {self.timeout:g} s (it sent {what}): is the "
+                                   f"{BRINGUP_IMAGE} image flashed, and the baud rate the [board]'s?")
+            self._frames += self.link.receive(1, min(left, 0.1))
+        f = self._frames.pop(0)
+        seen[f.name] += 1
+        return f
 
     def period(self) -> Period:
-        """The next complete period (its command frame, then what follows it)."""
-        f = self._frame()
+        """The next complete period (its command frame, then what follows it), within the timeout.
+
+        Raises
+        ------
+        BringupError
+            If none arrives within ``timeout`` seconds, whatever else does (naming what did).
+        """
+        if self.hello is None:
+            self.connect()
+        deadline, seen = self.clock() + self.timeout, Counter()
+        f = self._frame(deadline, seen)
         while f.name != "command":
-            f = self._frame()
-        p = Period((f["duty_l"], f["duty_r"]))
+            f = self._frame(deadline, seen)
+        p = Period((f["duty_l"], f["duty_r"]), f["ack"])
         while True:
-            f = self._frame()
+            f = self._frame(deadline, seen)
             if f.name == "command":
                 self._frames.insert(0, f)
                 return p
@@ -179,6 +240,20 @@ class Telemetry:
                 p.raw.update(f.fields)
             if len(p.estimate) == 6 or len(p.raw) == 6:
                 return p
+
+    def after(self, seq: int, limit: int = 400) -> Period:
+        """The first period that acks ``seq`` (the firmware took it), within ``limit`` periods.
+
+        Raises
+        ------
+        BringupError
+            If none does.
+        """
+        for _ in range(limit):
+            p = self.period()
+            if newer(p.ack, seq):
+                return p
+        raise BringupError(f"the firmware at {self.port} did not take the command within {limit} periods")
 
     def periods(self, n: int):
         for _ in range(n):
@@ -193,14 +268,33 @@ MONITOR_COLUMNS = ("k", "status", "faults", "duty_l", "duty_r", "theta", "psi", 
 
 def monitor(tel: Telemetry, periods: int, csv_path: Path | None = None, every: int = 10, say=print,
             plot: bool = False) -> list[Period]:
-    """``periods`` periods of telemetry: a line every ``every`` of them, every one into ``csv_path``."""
-    rows: list[Period] = []
-    writer, fh = None, None
-    fig = None
-    if csv_path is not None:
-        fh = open(csv_path, "w", newline="", encoding="utf-8")
+    """``periods`` periods of telemetry: a line every ``every`` of them, every one into ``csv_path``
+    (written atomically: the whole file once the periods are in, or those seen before Ctrl-C).
+
+    Raises
+    ------
+    OutputError
+        If ``csv_path`` cannot be written (a directory, a missing one, a full disk).
+    """
+    if csv_path is None:
+        return _monitor(tel, periods, None, every, say, plot)
+    interrupted = False
+    with atomic_writer(csv_path, newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(MONITOR_COLUMNS)
+        try:
+            rows = _monitor(tel, periods, writer, every, say, plot)
+        except KeyboardInterrupt:
+            interrupted = True
+    if interrupted:
+        raise KeyboardInterrupt
+    return rows
+
+
+def _monitor(tel: Telemetry, periods: int, writer, every: int, say, plot: bool) -> list[Period]:
+    rows: list[Period] = []
+    fig = None
+    tel.connect()  # the mode it is in: a balancing robot stays armed
     if plot:
         import matplotlib.pyplot as plt
 
@@ -210,45 +304,42 @@ def monitor(tel: Telemetry, periods: int, csv_path: Path | None = None, every: i
         ax.set_xlabel("period")
         ax.set_ylabel("psi, rad")
     say(f"{'k':>6s} {'status':24s} {'psi':>9s} {'dpsi':>8s} {'theta':>8s} {'duty l/r':>13s} faults")
-    try:
-        for k in range(periods):
-            p = tel.period()
-            rows.append(p)
-            e = p.estimate
-            if writer is not None:
-                writer.writerow([k, "|".join(p.flags()), "|".join(p.fault_names()), *p.duty,
-                                 *(f"{e.get(n, math.nan):.6g}" for n in STATE)])
-            if k % every == 0:
-                say(f"{k:6d} {','.join(p.flags()) or '-':24s} {e.get('psi', math.nan):9.4f} {e.get('dpsi', math.nan):8.3f} "
-                    f"{e.get('theta', math.nan):8.3f} {p.duty[0]:6d}/{p.duty[1]:<6d} {','.join(p.fault_names()) or '-'}")
-            if fig is not None and k % every == 0:
-                import matplotlib.pyplot as plt
+    for k in range(periods):
+        p = tel.period()
+        rows.append(p)
+        e = p.estimate
+        if writer is not None:
+            writer.writerow([k, "|".join(p.flags()), "|".join(p.fault_names()), *p.duty,
+                             *(f"{e.get(n, math.nan):.6g}" for n in STATE)])
+        if k % every == 0:
+            say(f"{k:6d} {','.join(p.flags()) or '-':24s} {e.get('psi', math.nan):9.4f} {e.get('dpsi', math.nan):8.3f} "
+                f"{e.get('theta', math.nan):8.3f} {p.duty[0]:6d}/{p.duty[1]:<6d} {','.join(p.fault_names()) or '-'}")
+        if fig is not None and k % every == 0:
+            import matplotlib.pyplot as plt
 
-                psi = [r.estimate.get("psi", math.nan) for r in rows]
-                line.set_data(range(len(psi)), psi)
-                ax.relim()
-                ax.autoscale_view()
-                plt.pause(0.001)
-    finally:
-        if fh is not None:
-            fh.close()
+            psi = [r.estimate.get("psi", math.nan) for r in rows]
+            line.set_data(range(len(psi)), psi)
+            ax.relim()
+            ax.autoscale_view()
+            plt.pause(0.001)
     return rows
 
 
 def set_armed(tel: Telemetry, arm: bool, wait: int = 400) -> Period:
-    """Arm (the firmware arms from a new calibration: hold the robot upright and still) or disarm
-    (held off until the next arm); wait up to ``wait`` periods for the status to say so.
+    """Arm (the firmware arms from a new calibration: hold the robot upright and still; an armed
+    one stays armed) or disarm (held off until the next arm); wait up to ``wait`` periods for a
+    period newer than the command to say so.
 
     Raises
     ------
     BringupError
         If the firmware does not get there, saying what it reports instead.
     """
-    tel.hello("standalone")  # a new session; the firmware recalibrates
-    tel.send("arm", arm=1 if arm else 0)
+    tel.connect("standalone")  # the mode it is in, for a robot that balances: it stays armed
+    seq = tel.send("arm", arm=1 if arm else 0)
     p = None
     for p in tel.periods(wait):
-        if p.armed == arm and (arm or not p.status & STATUS["auto_arm"]):
+        if newer(p.ack, seq) and p.armed == arm and (arm or not p.status & STATUS["auto_arm"]):
             return p
     what = ", ".join(p.flags() + p.fault_names()) if p else "nothing"
     hint = " (it arms once a calibration ends with the robot held upright and still)" if arm else ""
@@ -258,25 +349,27 @@ def set_armed(tel: Telemetry, arm: bool, wait: int = 400) -> Period:
 def set_gains(tel: Telemetry, balance: float = 1.0, steering: float = 1.0, periods: int = 20) -> list[Period]:
     """Scale each law's output on the running firmware (1: as designed, 0: off), in steps of
     1/128; it holds until the next gain command or a reset (docs/board.md: a gain command only
-    softens a law; a stronger one is a new design).  The firmware does not
-    acknowledge it, so it goes out three times (one damaged frame does not lose it) and the
-    ``periods`` periods that follow are returned: from the period it arrives in, their duties
-    are the scaled ones.
+    softens a law; a stronger one is a new design).  It goes out three times (one damaged frame
+    does not lose it); the ``periods`` periods returned start with the first that acks it, from
+    which on the duties are the scaled ones.
 
     Raises
     ------
     BringupError
-        If a gain is outside [0, 1], or the firmware stops reporting.
+        If a gain is outside [0, 1], the image has no gain command, or the firmware stops reporting.
     """
     q = {}
     for name, g in (("balance", balance), ("steering", steering)):
         if not (isinstance(g, (int, float)) and 0.0 <= g <= 1.0):
             raise BringupError(f"{name} gain {g!r}: expected a number from 0 (off) to 1 (as designed)")
         q[name] = round(g * GAIN_ONE)
-    tel.drain()
-    for _ in range(3):
-        tel.send("gain", **q)
-    return list(tel.periods(periods))
+    if tel.hello is None:
+        tel.connect(need=("gain",))
+    seqs = [tel.send("gain", **q) for _ in range(3)]
+    if periods == 0:
+        return []
+    first = tel.after(seqs[0])
+    return [first] + list(tel.periods(periods - 1))
 
 
 # --------------------------------------------------------------------------
@@ -377,12 +470,12 @@ def board_check(tel: Telemetry, gains: Gains, duty: float | None = None, pulse: 
     T = gains.T
     duty = duty if duty is not None else choose_duty(gains, pulse, window)
     q = round(duty * gains.actuator.pwm_top * 16)  # Q4 steps (TWSBR_DUTY_FRAC)
-    tel.hello("check")
+    tel.connect("check", need=("check",))
     for p in tel.periods(200):
-        if p.status & STATUS["mode_check"] and p.raw:
+        if newer(p.ack, tel.opened) and p.status & STATUS["mode_check"] and p.raw:
             break
     else:
-        raise BringupError("the firmware did not enter check mode: is it the standalone+telemetry image?")
+        raise BringupError("the firmware did not enter check mode")
     gyro_band = 20 * max(1.0, gains.sensors.gyro_sigma * gains.sensors.gyro_lsb_per_rad_s)
     rest = _still(tel, 30, 2000, gyro_band)
     g = gains.sensors.acc_lsb_per_g
@@ -417,7 +510,7 @@ def board_check(tel: Telemetry, gains: Gains, duty: float | None = None, pulse: 
                                             f" ({a[1]:+.2f})" for s in SIGNALS for a in [agreement[(name, s)]]))
     problems += _diagnose(agreement, moved)
     report = CheckReport(duty, acc_z, agreement, moved, problems)
-    tel.hello("standalone")  # back to normal: it calibrates and arms itself when held upright and still
+    tel.connect("standalone")  # back to normal: it calibrates and arms itself when held upright and still
     if problems:
         raise BoardCheckFailed("the wiring disagrees with the robot file:\n  " + "\n  ".join(problems))
     say("board-check: motors, encoders and IMU agree with the robot file")

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 
-from twsbr.codegen.protocol import FAULTS
+from twsbr.codegen.protocol import CAPS, FAULTS, PROFILES
 from twsbr.codegen.quantise import FixedPoint
 from twsbr.contract import Gains
 from twsbr.plant.loop import Command, Observation
@@ -82,7 +82,7 @@ def expect(link: Link, name: str, what: str, timeout: float = ANSWER_TIMEOUT) ->
     """
     while True:
         got = link.receive(1, timeout)
-        if not got or got[0].name != "heartbeat_fw":
+        if not got or got[0].name not in ("heartbeat_fw", "hello"):
             break
     if not got or got[0].name != name:
         raise LinkError(f"{what}: expected {name} from the firmware, got {got[0].name if got else 'nothing'}")
@@ -118,12 +118,19 @@ class LinkController:
         return ([self.sampler.reference(obs.ref)] if self.with_reference else []) + self.sampler.sample(obs)
 
     def start(self, obs: Observation, held=()) -> None:
-        """Hello: mode, then a first sample (the firmware needs a fresh one to arm) or, in
+        """The session: the firmware's hello (its nonce, and what the image takes: a HIL run needs
+        samples), mode, then a first sample (the firmware needs a fresh one to arm) or, in
         sensor mode, the readings of the robot held still for its calibration, then arm.
         Each is answered (in real time: the firmware's next tick takes the next one)."""
         s = self.sampler
         first = [s.sample(obs._replace(raw=raw)) for raw in held] or [s.sample(obs)]
-        self.link.send([("mode", {"mode": 1 if self.realtime else 0}), s.reference(obs.ref)] + first[0])
+        hello = self.link.request_hello(ANSWER_TIMEOUT, f"the firmware on {self.target}")
+        if not hello["caps"] & CAPS["samples"]:
+            image = next((n for n, v in PROFILES.items() if v == hello["profile"]), f"profile {hello['profile']}")
+            raise LinkError(f"the firmware on {self.target} is the {image} image, which takes no samples: HIL runs the hil "
+                            "image (twsbr build --profile hil)")
+        mode = {"mode": 1 if self.realtime else 0, "nonce": hello["nonce"]}
+        self.link.send([("mode", mode), s.reference(obs.ref)] + first[0])
         for k, frames in enumerate(first):
             if k:
                 self.link.send(frames)

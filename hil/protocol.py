@@ -4,6 +4,10 @@
 messages, counting every rejected frame by reason and resynchronising on the
 next delimiter.  :func:`to_can` / :func:`from_can` map the same messages to
 classic CAN frames.  See docs/protocol.md.
+
+A session's frames carry their CRC XORed with the session key (the nonce of the
+firmware's hello); hellos are sent with key 0.  ``encode(name, seq, key, ...)`` and
+``Parser.key`` (None: no session yet) follow that rule.
 """
 
 from __future__ import annotations
@@ -129,8 +133,8 @@ def payload(name: str, values: dict) -> bytes:
         raise ProtocolError(f"{name}: a field is out of range for its type ({exc}): {values}") from None
 
 
-def encode(name: str, seq: int, **values) -> bytes:
-    """One serial frame: COBS body, CRC trailer, delimiter."""
+def encode(name: str, seq: int, key: int = 0, /, **values) -> bytes:
+    """One serial frame: COBS body, CRC trailer (XORed with the session ``key``, but a hello's), delimiter."""
     try:
         body_layout, order = _BODY[name]
         if len(values) != len(order):
@@ -140,7 +144,7 @@ def encode(name: str, seq: int, **values) -> bytes:
         payload(name, values)  # raises the ProtocolError that names what is wrong
         raise
     enc = cobs_encode(body)
-    return enc + _trailer(crc16_x25(enc)) + b"\0"
+    return enc + _trailer(crc16_x25(enc) ^ (0 if BY_NAME[name].hello else key & 0xFFFF)) + b"\0"
 
 
 def decode_fields(msg: Message, data: bytes) -> dict:
@@ -173,10 +177,12 @@ class Counters:
     unknown_id: int = 0
     bad_padding: int = 0  # bytes after the payload not zero
     stale_seq: int = 0  # replayed or out of order
+    bad_session: int = 0  # a hello sent with the session key, or another frame without it (or before a session)
 
     @property
     def rejected(self) -> int:
-        return self.bad_length + self.bad_trailer + self.bad_crc + self.bad_cobs + self.unknown_id + self.bad_padding + self.stale_seq
+        return (self.bad_length + self.bad_trailer + self.bad_crc + self.bad_cobs + self.unknown_id + self.bad_padding
+                + self.stale_seq + self.bad_session)
 
     def as_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -186,9 +192,11 @@ class Counters:
 
 @dataclass
 class Parser:
-    """Byte stream -> frames.  Never raises on input: every bad frame is counted."""
+    """Byte stream -> frames.  Never raises on input: every bad frame is counted.  ``key`` is the
+    session's (None before one: only hellos are accepted)."""
 
     accept_direction: str | None = None  # "fw" or "host": reject messages of the other direction
+    key: int | None = None
     counters: Counters = field(default_factory=Counters)
     window: SeqWindow = field(default_factory=SeqWindow)
     _buf: bytearray = field(default_factory=bytearray)
@@ -226,7 +234,9 @@ class Parser:
             c.bad_trailer += 1
             return None
         enc = frame[:COBS_LEN]
-        if crc != crc16_x25(enc):
+        computed = crc16_x25(enc)
+        keyed = self.key is not None and crc == computed ^ self.key
+        if crc != computed and not keyed:  # damaged, or of another session
             c.bad_crc += 1
             return None
         body = cobs_decode(enc)
@@ -239,6 +249,9 @@ class Parser:
             return None
         if any(body[2 + msg.size :]):
             c.bad_padding += 1
+            return None
+        if keyed == msg.hello:
+            c.bad_session += 1
             return None
         if not self.window.accept(body[1], msg):
             c.stale_seq += 1
@@ -262,6 +275,7 @@ class CanDecoder:
     """CAN frames -> messages with the same id, length and sequence checks as :class:`Parser`."""
 
     accept_direction: str | None = None
+    key: int | None = None  # the session's: CAN frames carry no key, but before a session only hellos pass
     counters: Counters = field(default_factory=Counters)
     window: SeqWindow = field(default_factory=SeqWindow)
 
@@ -273,6 +287,9 @@ class CanDecoder:
             return None
         if len(data) != 1 + msg.size:
             c.bad_length += 1
+            return None
+        if self.key is None and not msg.hello:
+            c.bad_session += 1
             return None
         if not self.window.accept(data[0], msg):
             c.stale_seq += 1

@@ -197,18 +197,19 @@ class SilController:
         else:
             single = self._exchange(([self._reference(obs)] if self.with_reference else []) + self._sample(obs))
         cmd, tel = self._answer(single, f"step {obs.k}")
+        # telemetry rows: id, seq, sigma, status, faults, isr_cycles (firmware/sil/twsbr_sil.c)
         if self.n is None:
-            if tel[5] & FAULTS["link_loss"]:
+            if tel[4] & FAULTS["link_loss"]:
                 raise LinkError(f"step {obs.k}: the link-loss failsafe fired in lockstep; the run is void")
             d_l, d_r = cmd[3] * self.duty_unit, cmd[4] * self.duty_unit
             v_l, v_r = d_l * self.volts_per_step, d_r * self.volts_per_step
-            return Command(v_l, v_r, v_l, v_r, d_l, d_r, tel[3] * self.sigma_scale, tel[5], tel[4], cmd[5], tel[6])
-        if np.any(tel[:, 5] & FAULTS["link_loss"]):
+            return Command(v_l, v_r, v_l, v_r, d_l, d_r, tel[2] * self.sigma_scale, tel[4], tel[3], cmd[5], tel[5])
+        if np.any(tel[:, 4] & FAULTS["link_loss"]):
             raise LinkError(f"step {obs.k}: the link-loss failsafe fired in lockstep; the run is void")
         d_l, d_r = cmd[:, 3] * self.duty_unit, cmd[:, 4] * self.duty_unit
         v_l, v_r = d_l * self.volts_per_step, d_r * self.volts_per_step
-        return Command(v_l, v_r, v_l, v_r, d_l, d_r, tel[:, 3] * self.sigma_scale, tel[:, 5].copy(), tel[:, 4].copy(),
-                       cmd[:, 5].copy(), tel[:, 6].copy())
+        return Command(v_l, v_r, v_l, v_r, d_l, d_r, tel[:, 2] * self.sigma_scale, tel[:, 4].copy(), tel[:, 3].copy(),
+                       cmd[:, 5].copy(), tel[:, 5].copy())
 
     def finish(self) -> None:
         pass

@@ -4,6 +4,10 @@ Both speak the messages of :mod:`codegen.protocol`: the serial link as framed
 bytes (:func:`hil.protocol.encode`, :class:`hil.protocol.Parser`), the CAN link as
 classic 8-byte frames (:func:`hil.protocol.to_can`, :class:`hil.protocol.CanDecoder`).
 The link numbers outgoing messages with one sequence counter.
+
+A session (docs/protocol.md): :meth:`Link.request_hello` asks the firmware for its hello
+and takes its nonce as the session key; the caller's next mode message carries the nonce and
+opens the session.  Until then only hellos are received.
 """
 
 from __future__ import annotations
@@ -47,6 +51,35 @@ class Link:
     def receive(self, count: int, timeout: float) -> list[Frame]:
         raise NotImplementedError
 
+    def set_key(self, key: int) -> None:
+        """The session key (the nonce of the firmware's hello) for every frame from now on."""
+        raise NotImplementedError
+
+    def request_hello(self, timeout: float, what: str = "the firmware") -> Frame:
+        """The firmware's latest hello, and its nonce as the key of the session the next mode
+        message opens.  A mode message with nonce 0 (no session has key 0: the firmware refuses
+        it) asks for the hello; whatever else arrives meanwhile is of no session of ours.
+
+        Raises
+        ------
+        LinkError
+            If no hello arrives within ``timeout`` seconds of the link's time (the emulated
+            chip's for simavr), whatever else the link brings.
+        """
+        self.send([("mode", {"mode": 0, "nonce": 0})])
+        deadline = time.monotonic() + timeout
+        got: list[Frame] = []
+        while not got:
+            left = deadline - time.monotonic()
+            frames = self.receive(1, max(0.0, min(left, 0.1)))
+            got = [f for f in frames if f.name == "hello"]
+            if not got and not frames and left <= 0:
+                raise LinkError(f"no hello from {what} within {timeout:g} s: is a twsbr firmware of this version "
+                                "flashed and running at the link's rate?")
+        got += [f for f in self.receive(256, 0.0) if f.name == "hello"]  # a newer one answers a refused mode
+        self.set_key(got[-1]["nonce"])
+        return got[-1]
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -62,8 +95,12 @@ class FramedLink(Link):
     def __init__(self) -> None:
         super().__init__()
         self.parser = Parser(accept_direction="fw")
+        self.key = 0  # the session's (0: none yet; a hello is sent with 0 anyway)
         self._pending: list[Frame] = []
         self._raw = b""  # bytes received but not parsed yet: see _absorb
+
+    def set_key(self, key: int) -> None:
+        self.key = self.parser.key = int(key)
 
     def write_raw(self, data: bytes) -> None:
         """Bytes as they are (also for fuzzing and fault injection)."""
@@ -74,7 +111,7 @@ class FramedLink(Link):
         for name, fields in messages:
             s = self._next()
             seqs.append(s)
-            data += encode(name, s, **fields)
+            data += encode(name, s, self.key, **fields)
         self.write_raw(data)
         return seqs
 
@@ -195,6 +232,9 @@ class CanLink(Link):
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.decoder = CanDecoder(accept_direction="fw")
         self.url = channel
+
+    def set_key(self, key: int) -> None:
+        self.decoder.key = int(key)  # CAN frames carry no key: it only opens the decoder to the session
 
     def send(self, messages):
         seqs = []

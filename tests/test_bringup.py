@@ -22,7 +22,7 @@ from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
 from twsbr.contract import load_gains
 from twsbr.hil.boardsim import Bench, Wiring
-from twsbr.hil.bringup import BoardCheckFailed, BringupError, Telemetry, board_check, find_port
+from twsbr.hil.bringup import BoardCheckFailed, BringupError, Telemetry, board_check, find_port, newer
 
 sys.path.insert(0, str(Path(__file__).parent))
 from stk500_board import Stk500Board, read_ihex  # noqa: E402
@@ -58,13 +58,19 @@ class Stepped:
         elf, lib = telemetry_image
         self.bench = Bench(gains, elf, lib, Wiring(), noise=NOISE, gyro_bias=262.0)
         self.tel = Telemetry(self.bench.pty_path, gains.board.baud, gains)
+        self.bench.run(2)  # boot: its hello waits in the pty
+        self.tel.connect()
+        self.bench.run(2)  # the firmware opens the session
+        self.tel.drain()
+        self.ahead = False
 
     def advance(self, periods: int) -> list:
         """``periods`` (a multiple of 10) more periods and their telemetry; the bench runs two
         ahead (the UART still sends a period's frames while the next one runs)."""
         rows = []
         for _ in range(0, periods, 10):  # the pty holds about 70 periods of telemetry
-            self.bench.run(10 + 2 * (self.bench.periods == 0))
+            self.bench.run(10 + 2 * (not self.ahead))
+            self.ahead = True
             rows += list(self.tel.periods(10))
         return rows
 
@@ -138,7 +144,7 @@ def test_a_silent_port_is_a_named_error(gains, tmp_path, capsys):
     finally:
         os.close(master)
         os.close(slave)
-    assert rc == 2 and "no telemetry from" in capsys.readouterr().err
+    assert rc == 2 and "no hello from" in capsys.readouterr().err
 
 
 @dataclass
@@ -268,7 +274,8 @@ def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemet
 
         def with_gains(balance, steering, periods=20):
             set_gains(tel, balance, steering, 0)
-            return [p for p in st.advance(periods)[2:] if p.armed]  # from the period it arrives in
+            last = (tel.link.seq - 1) & 0xFF  # the last of its three copies
+            return [p for p in st.advance(periods) if newer(p.ack, last) and p.armed]  # from the period that took it
 
         assert sum(p.armed for p in st.advance(400)) > 100, "it did not arm"
         tel.send("reference", phi_r=phi_r, dphi_r=0, ddphi_r=0)
@@ -276,14 +283,14 @@ def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemet
         assert armed and all(p.duty[0] != p.duty[1] for p in armed)
         armed = with_gains(1.0, 0.0, 40)
         assert armed and all(p.duty[0] == p.duty[1] for p in armed)
-        tel.send("gain", balance=128, steering=129)  # stronger than designed: refused, the gains kept
-        after = st.advance(20)[2:]
+        seq = tel.send("gain", balance=128, steering=129)  # stronger than designed: refused, the gains kept
+        after = [p for p in st.advance(20) if newer(p.ack, seq)]
         assert all("arm_refused" in p.fault_names() and p.armed and p.duty[0] == p.duty[1] for p in after)
         with pytest.raises(BringupError, match="balance gain"):
             set_gains(tel, -0.1, 1.0)
         tel.send("reference", phi_r=0, dphi_r=0, ddphi_r=0)
         rows = [p for p in with_gains(1.0, 1.0, 300)][150:]
-        assert len(rows) == 148 and all(abs(p.estimate["psi"]) < 0.05 for p in rows)
+        assert len(rows) >= 145 and all(abs(p.estimate["psi"]) < 0.05 for p in rows)  # taken within 5 periods
         tel.send("reference", phi_r=phi_r, dphi_r=0, ddphi_r=0)
         armed = with_gains(0.0, 1.0, 10)
         assert armed and all(p.duty[0] + p.duty[1] in (0, -1) and p.duty[0] != 0 for p in armed)

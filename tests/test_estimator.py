@@ -180,24 +180,24 @@ def test_arming_waits_for_a_still_calibration(paper_gains):
 
     def sample(raw):
         rows = sil._exchange([("raw_a", [raw["enc_l"], raw["enc_r"], raw["gyro_y"]]), ("raw_b", [raw["acc_x"], raw["acc_z"]])])
-        return sil._answer(rows, "a held sample")[1]  # telemetry: id seq ack sigma status faults isr
+        return sil._answer(rows, "a held sample")[1]  # telemetry: id seq sigma status faults isr
 
     sil._exchange([("mode", [0])])
     for k in range(n):  # moving: a wheel creeps one tick every 10 periods
         tel = sample(_raw(enc=(k // 10, 0)))
-    assert not tel[4] & STATUS["calibrated"]
+    assert not tel[3] & STATUS["calibrated"]
     sil._exchange([("arm", [1])])
-    assert sample(_raw(enc=(n, 0)))[5] & FAULTS["arm_refused"]
+    assert sample(_raw(enc=(n, 0)))[4] & FAULTS["arm_refused"]
     swing = 10 * g.sensors.gyro_lsb_per_rad_s * g.estimator.settings.still_rate
     for k in range(n - 1):  # still, but for one gyro swing in the middle: starts again from it
         tel = sample(_raw(enc=(n, 0), gyro=262 + (int(swing) if k == n // 2 else 0)))
-    assert not tel[4] & STATUS["calibrated"]
+    assert not tel[3] & STATUS["calibrated"]
     for _ in range(n):
         tel = sample(_raw(enc=(n, 0)))
-    assert tel[4] & STATUS["calibrated"]
+    assert tel[3] & STATUS["calibrated"]
     sil._exchange([("arm", [1])])
     tel = sample(_raw(enc=(n, 0)))
-    assert tel[4] & STATUS["armed"] and not tel[5] & FAULTS["arm_refused"]
+    assert tel[3] & STATUS["armed"] and not tel[4] & FAULTS["arm_refused"]
 
 
 def test_the_bias_state_tracks_a_drifting_gyro(paper_gains):

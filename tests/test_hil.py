@@ -45,7 +45,8 @@ def test_exp1_over_a_pty_balances_within_5_s(exp1_serial, doc):
     late = np.nonzero(psi >= 1e-3)[0]
     assert late.size and run.t[late[-1]] < 5.0, f"|psi| >= 1e-3 rad at t = {run.t[late[-1]]:.2f} s"
     assert np.max(np.abs(run.v)) <= doc.actuator.limit
-    assert run.link["rejected"] == 0 and run.link["ok"] == 2 * len(run.v) + 2
+    # every command and telemetry, the sample before the run's, and the firmware's hello
+    assert run.link["rejected"] == 0 and run.link["ok"] == 2 * len(run.v) + 3
 
 
 def test_hil_matches_the_python_double_precision_loop(exp1_serial):
@@ -142,6 +143,12 @@ class _Firmware:
         self.fp = quantise(doc, doc.pair("lmi_smc", "steering"))
         self.target = HostTarget(GEN)
         self.link = self.target.start()
+        self.session(0)
+
+    def session(self, mode):
+        """A session (docs/protocol.md): the firmware's hello, then a mode message with its nonce."""
+        hello = self.link.request_hello(1.0)
+        self.link.send([("mode", {"mode": mode, "nonce": hello["nonce"]})])
 
     def sample_only(self, psi=0.0):
         q = self.fp.signals
@@ -193,7 +200,7 @@ def test_realtime_link_loss_cuts_the_motors_and_stays_disarmed(doc, tmp_path):
     periods is checked in emulated time, tests/test_pil.py)."""
     fw = _Firmware(doc, tmp_path)
     try:
-        fw.link.send([("mode", {"mode": 1})])
+        fw.session(1)
         fw.sample_only(0.05)
         fw.link.send([("arm", {"arm": 1})])
         for _ in range(5):  # the firmware answers on its tick, the harness with the next sample
@@ -219,9 +226,9 @@ def test_a_restarted_harness_is_heard_at_once(doc, tmp_path):
         for _ in range(60):
             fw.sample(0.0)  # the firmware's window is now near 120
         fw.link.seq = 0  # a new harness on the same firmware
-        fw.link.send([("mode", {"mode": 0})])
+        fw.session(0)
         cmd, tel = fw.sample(0.0)
-        assert cmd["ack"] == 2  # mode 0, state_a 1, state_b 2: answered
+        assert cmd["ack"] == 3  # the refused mode 0 that asks for the hello, mode 1, state_a 2, state_b 3: answered
     finally:
         fw.close()
 
@@ -345,9 +352,10 @@ def test_serial_link_on_a_port_without_a_descriptor():
     from twsbr.hil.transport import SerialLink
 
     link = SerialLink("loop://")
+    link.set_key(0x1234)
     assert link._fd is None
     fields = {f: 0 for f, _ in BY_NAME["command"].fields}
-    link.write_raw(b"\x00garbage\x00" + b"".join(encode("command", s, **{**fields, "ack": s}) for s in (1, 2, 3)))
+    link.write_raw(b"\x00garbage\x00" + b"".join(encode("command", s, 0x1234, **{**fields, "ack": s}) for s in (1, 2, 3)))
     first = link.receive(1, 0.5)
     assert [f["ack"] for f in first] == [1] and link.counters.ok == 1
     assert [f["ack"] for f in link.receive(2, 0.5)] == [2, 3]

@@ -65,7 +65,8 @@ def test_simavr_realtime_link_loss_in_emulated_time(doc):
     tgt, sample = _emulated(doc)
     link = tgt.start()
     try:
-        link.send([("mode", {"mode": 1})] + sample)
+        hello = link.request_hello(0.5)
+        link.send([("mode", {"mode": 1, "nonce": hello["nonce"]})] + sample)
         link.send([("arm", {"arm": 1})])
         for _ in range(4):  # the firmware answers each tick with the latest sample
             link.send(sample)
@@ -89,6 +90,7 @@ def test_simavr_lockstep_ignores_its_timer_and_counts_advance(doc):
     tgt, sample = _emulated(doc)
     link = tgt.start()
     try:
+        link.send([("mode", {"mode": 0, "nonce": link.request_hello(0.5)["nonce"]})])  # a session, in lockstep
         beats = link.receive(10, 3.5)  # before any sample: a heartbeat at emulated seconds 1, 2 and 3
         assert [f.name for f in beats] == ["heartbeat_fw"] * 3
         link.send(sample)

@@ -18,11 +18,13 @@ import pytest
 
 from twsbr.codegen.build import build_host_program
 from twsbr.codegen.protocol import CAN_BASE_ID, CRC_INIT, CRC_POLY_REFLECTED, CRC_XOROUT, SCHEMA, WIRE_LEN
-from twsbr.hil.protocol import BY_NAME, CanDecoder, Parser, ProtocolError, cobs_decode, cobs_encode, crc16_x25, encode, to_can
+from twsbr.hil.protocol import (BY_NAME, CanDecoder, Parser, ProtocolError, _trailer, cobs_decode, cobs_encode, crc16_x25, encode,
+                                to_can)
 
 ROOT = Path(__file__).resolve().parent.parent
 HOST_MSGS = [m for m in SCHEMA if m.direction == "host"]
 NUMBERED = [m for m in HOST_MSGS if not m.hello]  # a hello restarts the sequence window: tested on its own
+KEY = 0x5A3C  # the session key of the streams below (a hello's nonce); both parsers are in that session
 
 
 @pytest.fixture(scope="module")
@@ -32,17 +34,19 @@ def c_parser(tmp_path_factory):
                               defines=("TWSBR_PROTO_ALL",))
 
 
-def _c_feed(exe, data, can: bool = False):
+def _c_feed(exe, data, can: bool = False, key: int | None = KEY):
     """Run the C parser on ``data`` (bytes, or a list of chunks each run fresh: its
-    counters saturate at 0xFFFF, so big inputs go in pieces and the counts are summed)."""
+    counters saturate at 0xFFFF, so big inputs go in pieces and the counts are summed), in a
+    session with ``key`` (None: before any session)."""
     if isinstance(data, list):
         frames, total = [], None
         for chunk in data:
-            f, c = _c_feed(exe, chunk, can)
+            f, c = _c_feed(exe, chunk, can, key)
             frames += f
             total = c if total is None else {k: total[k] + c[k] for k in c}
         return frames, total
-    proc = subprocess.run([str(exe)] + (["can"] if can else []), input=data, capture_output=True, timeout=120)
+    args = (["can"] if can else []) + ([str(key)] if key is not None else [])
+    proc = subprocess.run([str(exe)] + args, input=data, capture_output=True, timeout=120)
     assert proc.returncode == 0 and not proc.stderr, proc.stderr.decode()[-3000:]
     frames, counters = [], None
     for line in proc.stdout.decode().splitlines():
@@ -50,7 +54,8 @@ def _c_feed(exe, data, can: bool = False):
         if parts[0] == "F":
             frames.append((int(parts[1]), int(parts[2]), parts[3]))
         else:
-            keys = ("ok", "bad_length", "bad_trailer", "bad_crc", "bad_cobs", "unknown_id", "bad_padding", "stale_seq", "rejected")
+            keys = ("ok", "bad_length", "bad_trailer", "bad_crc", "bad_cobs", "unknown_id", "bad_padding", "stale_seq",
+                    "bad_session", "rejected")
             counters = dict(zip(keys, map(int, parts[1:])))
     return frames, counters
 
@@ -87,9 +92,9 @@ def _burst(frame: bytes, rng) -> bytes:
 def test_codec_round_trip_and_layout():
     for m in SCHEMA:
         fields = {f: {"u8": 200, "u16": 54321, "i16": -1234}[t] for f, t in m.fields}
-        frame = encode(m.name, 77, **fields)
+        frame = encode(m.name, 77, KEY, **fields)
         assert len(frame) == WIRE_LEN + 1 and frame[-1] == 0 and 0 not in frame[:-1]
-        p = Parser()
+        p = Parser(key=KEY)
         (got,) = p.feed(frame)
         assert got.name == m.name and got.seq == 77 and got.fields == fields
         arb, data = to_can(m.name, 5, **fields)
@@ -136,11 +141,11 @@ def _corruption_stream(rng, trials: int):
     seq = 0
     for k in range(trials):
         name, s, f = _random_message(rng, seq)
-        stream += encode(name, s, **f)
+        stream += encode(name, s, KEY, **f)
         valid.append(_key(name, s, f))
         name, s, f = _random_message(rng, (seq + 1) & 0xFF)
         kind = k % 4
-        frame = encode(name, s, **f)
+        frame = encode(name, s, KEY, **f)
         if kind < 3:  # burst inside the frame
             bad = _burst(frame[:-1], rng) + b"\0"
         else:  # truncated at a random point
@@ -156,7 +161,7 @@ def test_every_burst_and_truncation_is_rejected_by_both_parsers(c_parser):
     chunks = [_corruption_stream(rng, 20_000) for _ in range(3)]  # 60k corrupted frames + 60k valid ones
     trials = 60_000
     valid = [k for _, v, _ in chunks for k in v]
-    py = Parser()
+    py = Parser(key=KEY)
     py_frames = []
     for stream, _, _ in chunks:
         py.window.last = None  # each chunk starts its own sequence, like a fresh C parser
@@ -175,7 +180,7 @@ def test_replayed_and_out_of_order_frames_are_rejected(c_parser):
     seq = 0
     for k in range(20_000):
         name, s, f = _random_message(rng, seq)
-        frame = encode(name, s, **f)
+        frame = encode(name, s, KEY, **f)
         stream += frame
         expected.append(_key(name, s, f))
         if k % 2 == 0:
@@ -184,10 +189,10 @@ def test_replayed_and_out_of_order_frames_are_rejected(c_parser):
         else:
             old = (seq - int(rng.integers(1, 100))) & 0xFF
             n2, s2, f2 = _random_message(rng, old)
-            stream += encode(n2, s2, **f2)  # out of order
+            stream += encode(n2, s2, KEY, **f2)  # out of order
             replays += 1
         seq = (seq + 1) & 0xFF
-    py = Parser()
+    py = Parser(key=KEY)
     got = [_key(f.name, f.seq, f.fields) for f in py.feed(bytes(stream))]
     c_frames, c_count = _c_feed(c_parser, bytes(stream))
     assert got == expected and c_frames == expected
@@ -236,7 +241,7 @@ def test_random_garbage_false_accept_rate(c_parser):
 def test_can_mapping_rejects_bad_frames(c_parser):
     rng = np.random.default_rng(9)
     recs, expected = bytearray(), []
-    dec = CanDecoder()
+    dec = CanDecoder(key=KEY)
     py_got = []
     seq = 0
     for k in range(20_000):
@@ -268,7 +273,7 @@ def test_parsers_never_crash_on_arbitrary_bytes(c_parser):
         b[rng.random(b.size) < density] = 0
         parts.append(b.tobytes())
     data = b"".join(parts)
-    p = Parser()
+    p = Parser(key=KEY)
     p.feed(data)
     _, c = _c_feed(c_parser, data)
     assert c["ok"] == p.counters.ok and c["rejected"] == min(0xFFFF, p.counters.rejected)
@@ -279,14 +284,42 @@ def test_a_hello_restarts_the_sequence_window_in_both_parsers(c_parser):
     """A harness restarted against a running firmware numbers from 0 again: its hello (the mode
     message) is accepted whatever its number, and so are the numbers that follow it."""
     hello = next(m for m in HOST_MSGS if m.hello)
-    frames = [encode("arm", s, arm=0) for s in range(100, 110)]  # the window is now at 109
-    frames += [encode("arm", 5, arm=0)]  # out of order: rejected
-    frames += [encode(hello.name, 0, mode=0), encode("arm", 1, arm=0), encode("arm", 2, arm=0)]  # a new harness
-    frames += [encode(hello.name, 0, mode=0)]  # a repeated hello is a new start too
+    frames = [encode("arm", s, KEY, arm=0) for s in range(100, 110)]  # the window is now at 109
+    frames += [encode("arm", 5, KEY, arm=0)]  # out of order: rejected
+    frames += [encode(hello.name, 0, mode=0, nonce=KEY), encode("arm", 1, KEY, arm=0), encode("arm", 2, KEY, arm=0)]
+    frames += [encode(hello.name, 0, KEY, mode=0, nonce=KEY)]  # a repeated hello is a new start too (never keyed)
     stream = b"".join(frames)
-    py = Parser()
+    py = Parser(key=KEY)
     got = [(f.name, f.seq) for f in py.feed(stream)]
     want = [("arm", s) for s in range(100, 110)] + [("mode", 0), ("arm", 1), ("arm", 2), ("mode", 0)]
     assert got == want and py.counters.stale_seq == 1
     c_frames, c_count = _c_feed(c_parser, stream)
     assert [(i, s) for i, s, _ in c_frames] == [(BY_NAME[n].id, s) for n, s in want] and c_count["stale_seq"] == 1
+
+
+def test_frames_of_another_session_are_refused_by_both_parsers(c_parser):
+    """The session key (docs/protocol.md): in a session with KEY, a frame keyed with another
+    session's key fails the CRC, a frame sent without a key (of no session) and a hello sent with
+    one are refused as bad_session; a hello without a key passes, as do the session's frames.
+    Before any session only hellos pass; a CAN decoder likewise (CAN frames carry no key)."""
+    other = KEY ^ 0x0101
+    stream = (encode("arm", 1, KEY, arm=1) + encode("arm", 2, other, arm=1) + encode("arm", 3, arm=1)
+              + encode("mode", 4, mode=2, nonce=KEY) + encode("arm", 5, KEY, arm=0))
+    body = encode("mode", 6, mode=2, nonce=1)[:10]  # a hello with its CRC keyed: refused
+    stream += body + _trailer(crc16_x25(body) ^ KEY) + b"\0"
+    want = [("arm", 1), ("mode", 4), ("arm", 5)]
+    py = Parser(key=KEY)
+    assert [(f.name, f.seq) for f in py.feed(stream)] == want
+    assert (py.counters.bad_crc, py.counters.bad_session) == (1, 2)
+    c_frames, c = _c_feed(c_parser, stream)
+    assert [(i, s) for i, s, _ in c_frames] == [(BY_NAME[n].id, s) for n, s in want]
+    assert (c["bad_crc"], c["bad_session"]) == (1, 2)
+    # no session yet: only the hello (keyed frames fail the CRC, the one without a key is of no session)
+    py = Parser()
+    assert [(f.name, f.seq) for f in py.feed(stream)] == [("mode", 4)]
+    assert (py.counters.bad_crc, py.counters.bad_session) == (4, 1)
+    c_frames, c = _c_feed(c_parser, stream, key=None)
+    assert [(i, s) for i, s, _ in c_frames] == [(BY_NAME["mode"].id, 4)] and (c["bad_crc"], c["bad_session"]) == (4, 1)
+    dec = CanDecoder()
+    assert dec.decode(*to_can("arm", 1, arm=1)) is None and dec.counters.bad_session == 1
+    assert dec.decode(*to_can("mode", 2, mode=2, nonce=KEY)).name == "mode"

@@ -16,6 +16,7 @@ from twsbr.codegen.protocol import CAN_BASE_ID, SCHEMA, WIRE_LEN
 from twsbr.hil.protocol import BY_NAME, CanDecoder, Frame, Parser, crc16_x25, encode, to_can
 
 RANGES = {"u8": (0, 0xFF), "u16": (0, 0xFFFF), "i16": (-0x8000, 0x7FFF)}
+KEY = 0x1D2E  # the session every parser below is in (frames but hellos carry it in their CRC)
 HELLO = next(m for m in SCHEMA if m.hello)
 NUMBERED = [m for m in SCHEMA if not m.hello]
 
@@ -32,7 +33,7 @@ def messages(draw, kinds=SCHEMA):
 
 
 def _frame(m) -> bytes:
-    return encode(m[0], m[1], **m[2])
+    return encode(m[0], m[1], KEY, **m[2])
 
 
 @st.composite
@@ -52,7 +53,7 @@ def recrc(draw):
     frame = bytearray(_frame(draw(messages())))
     for _ in range(draw(st.integers(1, 3))):
         frame[draw(st.integers(0, 9))] = draw(st.integers(1, 0xFF))
-    crc = crc16_x25(bytes(frame[:10]))
+    crc = crc16_x25(bytes(frame[:10])) ^ KEY
     frame[10:13] = bytes((0x40 | (crc & 0x3F), 0x40 | ((crc >> 6) & 0x3F), 0x40 | ((crc >> 12) & 0x0F)))
     return bytes(frame)
 
@@ -83,39 +84,39 @@ def test_every_message_round_trips_on_serial_and_can(msg, data):
     seq = data.draw(st.integers(0, 0xFF))
     fields = data.draw(fields_of(msg))
     want = Frame(msg.name, seq, fields)
-    frame = encode(msg.name, seq, **fields)
+    frame = encode(msg.name, seq, KEY, **fields)
     assert len(frame) == WIRE_LEN + 1 and frame[-1] == 0 and 0 not in frame[:-1]
-    assert Parser().feed(frame) == [want]
-    assert Parser(accept_direction=msg.direction).feed(frame) == [want]
-    other = Parser(accept_direction="fw" if msg.direction == "host" else "host")
+    assert Parser(key=KEY).feed(frame) == [want]
+    assert Parser(accept_direction=msg.direction, key=KEY).feed(frame) == [want]
+    other = Parser(accept_direction="fw" if msg.direction == "host" else "host", key=KEY)
     assert other.feed(frame) == [] and other.counters.unknown_id == 1
     arb, payload = to_can(msg.name, seq, **fields)
     assert arb == CAN_BASE_ID + msg.id and len(payload) == 1 + msg.size <= 8
-    assert CanDecoder().decode(arb, payload) == want
+    assert CanDecoder(key=KEY).decode(arb, payload) == want
 
 
 @given(stream=streams, cuts=st.lists(st.integers(0, 2000), max_size=8))
 def test_the_parser_never_raises_and_counts_every_frame_once(stream, cuts):
-    whole = Parser()
+    whole = Parser(key=KEY)
     frames = whole.feed(stream)
     c = whole.counters
     assert c.ok == len(frames) and c.ok + c.rejected == _frames_in(stream)
-    chunked = Parser()  # how the bytes arrive does not matter
+    chunked = Parser(key=KEY)  # how the bytes arrive does not matter
     assert [f for chunk in _chunks(stream, cuts) for f in chunked.feed(chunk)] == frames
     assert chunked.counters == c
-    host = Parser(accept_direction="host")
+    host = Parser(accept_direction="host", key=KEY)
     assert all(BY_NAME[f.name].direction == "host" for f in host.feed(stream))
 
 
 @given(stream=streams)
 def test_every_accepted_frame_encodes_back_to_its_bytes_and_is_in_the_window(stream):
-    p = Parser()
+    p = Parser(key=KEY)
     last = None
     for piece in _pieces(stream):
         got = p.feed(piece)
         assert len(got) <= 1
         for f in got:
-            assert encode(f.name, f.seq, **f.fields) == piece
+            assert encode(f.name, f.seq, KEY, **f.fields) == piece
             if last is not None and not BY_NAME[f.name].hello:
                 assert 1 <= (f.seq - last) % 256 <= 127
             last = f.seq
@@ -127,8 +128,8 @@ def test_the_window_admits_exactly_the_newer_seqs_within_127(first, second):
     for d in range(256):
         later = (second[0], (first[1] + d) % 256, second[2])
         admitted = 1 <= d <= 127
-        assert len(Parser().feed(_frame(first) + _frame(later))) == 1 + admitted
-        dec = CanDecoder()
+        assert len(Parser(key=KEY).feed(_frame(first) + _frame(later))) == 1 + admitted
+        dec = CanDecoder(key=KEY)
         assert dec.decode(*to_can(first[0], first[1], **first[2])) is not None
         assert (dec.decode(*to_can(later[0], later[1], **later[2])) is not None) == admitted
 
@@ -140,7 +141,7 @@ def test_the_parser_resynchronises_after_garbage(garbage, seq, msgs):
     numbered = [(name, (seq + 1 + k) % 256, fields) for k, (name, _, fields) in enumerate(msgs)]
     hello = (HELLO.name, seq, {f: 0 for f, _ in HELLO.fields})
     stream = garbage + _frame(hello) + _frame(hello) + b"".join(map(_frame, numbered))
-    got = Parser().feed(stream)
+    got = Parser(key=KEY).feed(stream)
     want = [Frame(*hello)] + [Frame(*m) for m in numbered]
     assert got[-len(want):] == want
 
@@ -153,7 +154,7 @@ records = st.lists(st.one_of(messages().map(lambda m: to_can(*m[:2], **m[2])),
 
 @given(frames=records)
 def test_the_can_decoder_never_raises_and_accepts_only_what_packs_back(frames):
-    dec = CanDecoder()
+    dec = CanDecoder(key=KEY)
     for arb, data in frames:
         f = dec.decode(arb, data)
         if f is not None:
@@ -163,7 +164,7 @@ def test_the_can_decoder_never_raises_and_accepts_only_what_packs_back(frames):
 
 @given(garbage=records, seq=st.integers(0, 0xFF), msgs=st.lists(messages(kinds=NUMBERED), max_size=10))
 def test_the_can_decoder_resynchronises_on_a_hello(garbage, seq, msgs):
-    dec = CanDecoder()
+    dec = CanDecoder(key=KEY)
     for arb, data in garbage:
         dec.decode(arb, data)
     hello = (HELLO.name, seq, {f: 0 for f, _ in HELLO.fields})

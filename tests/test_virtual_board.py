@@ -257,16 +257,28 @@ def test_the_pty_bridge_carries_a_frame_end_to_end(sim_tools, tmp_path):
         fd = os.open(b.pty_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         try:
             b.run_period()
-            os.write(fd, encode("state_a", 1, theta=0, psi=164, dtheta=0) + encode("state_b", 2, dpsi=0, phi=0, dphi=0))
             parser, frames = Parser(accept_direction="fw"), []
-            for _ in range(100):  # periods, not seconds: the pty is polled in emulated time
-                assert b.run_period().uart == b""  # the firmware's bytes went to the pty
-                if select.select([fd], [], [], 0.001)[0]:
-                    frames += parser.feed(os.read(fd, 4096))
-                if len(frames) >= 2:
-                    break
+
+            def read(n):
+                nonlocal frames
+                for _ in range(100):  # periods, not seconds: the pty is polled in emulated time
+                    assert b.run_period().uart == b""  # the firmware's bytes went to the pty
+                    if select.select([fd], [], [], 0.001)[0]:
+                        frames += parser.feed(os.read(fd, 4096))
+                    if len(frames) >= n:
+                        break
+
+            os.write(fd, encode("mode", 0, mode=0, nonce=0))  # no session has nonce 0: the firmware says its nonce
+            read(1)
+            (hello,) = frames
+            assert hello.name == "hello" and hello["profile"] == 0 and hello["reset"] == 1  # the hil image, powered on
+            key = parser.key = hello["nonce"]
+            frames = []
+            os.write(fd, encode("mode", 1, mode=0, nonce=key) + encode("state_a", 2, key, theta=0, psi=164, dtheta=0)
+                     + encode("state_b", 3, key, dpsi=0, phi=0, dphi=0))
+            read(2)
             assert b.pty_dropped == 0
         finally:
             os.close(fd)
     assert [f.name for f in frames] == ["command", "telemetry"]
-    assert frames[0]["ack"] == frames[1]["ack"] == 2  # the seq of state_b: the sample was received whole
+    assert frames[0]["ack"] == 3  # the seq of state_b: the sample was received whole

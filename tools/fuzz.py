@@ -158,43 +158,59 @@ def _seeds() -> dict[str, dict[str, bytes]]:
     def values(m, v):
         return {f: {"u8": v & 0xFF, "u16": v & 0xFFFF, "i16": v}[t] for f, t in m.fields}
 
-    def serial(*frames, fix=True):
-        return bytes((1 if fix else 0,)) + b"".join(frames)
+    key = 0x5A3C  # fuzz_parser.c: flags bit 1, the session's key; bit 0, trailers rewritten (keyed on odd second bytes)
 
-    parser = {f"msg-{m.name}": serial(encode(m.name, 1, **values(m, 1234))) for m in SCHEMA}
+    def serial(*frames, fix=True, session=True):
+        head = bytes(((1 if fix else 0) | (2 if session else 0),)) + (struct.pack("<H", key) if session else b"")
+        return head + b"".join(frames)
+
+    def enc(name, seq, **v):  # a frame of the session, its second byte (seq + 1 in COBS) odd: fix mode keys its trailer
+        return encode(name, seq, key, **v)
+
+    parser = {f"msg-{m.name}": serial(enc(m.name, 1, **values(m, 1234))) for m in SCHEMA}
     parser.update({
-        "edge-zero-payloads": serial(*(encode(m.name, k + 1, **values(m, 0)) for k, m in enumerate(host))),
-        "edge-extreme-payloads": serial(*(encode(m.name, k + 1, **values(m, -1)) for k, m in enumerate(host))),
-        "edge-replay": serial(encode("arm", 5, arm=0), encode("arm", 5, arm=0)),
-        "edge-window": serial(encode("arm", 10, arm=0), encode("arm", 137, arm=0), encode("arm", 9, arm=0)),
-        "edge-hello": serial(encode("arm", 100, arm=0), encode("mode", 0, mode=0), encode("arm", 1, arm=0)),
-        "edge-truncated": serial(encode("arm", 1, arm=1)[:7] + b"\0", encode("arm", 2, arm=1)),
-        "edge-overlong": serial(b"\x55" * 20 + b"\0", encode("arm", 1, arm=1)),
-        "edge-delimiters": serial(b"\0\0\0", encode("arm", 1, arm=1), b"\0\0"),
-        "edge-bad-crc": serial(encode("arm", 1, arm=1)[:10] + b"\x7f\x7f\x4f\0", fix=False),
+        "edge-zero-payloads": serial(*(enc(m.name, 2 * k + 1, **values(m, 0)) for k, m in enumerate(host))),
+        "edge-extreme-payloads": serial(*(enc(m.name, 2 * k + 1, **values(m, -1)) for k, m in enumerate(host))),
+        "edge-replay": serial(enc("arm", 5, arm=0), enc("arm", 5, arm=0)),
+        "edge-window": serial(enc("arm", 11, arm=0), enc("arm", 137, arm=0), enc("arm", 9, arm=0)),
+        "edge-hello": serial(enc("arm", 101, arm=0), encode("mode", 0, mode=0, nonce=key), enc("arm", 1, arm=0)),
+        "edge-truncated": serial(enc("arm", 1, arm=1)[:7] + b"\0", enc("arm", 3, arm=1)),
+        "edge-overlong": serial(b"\x55" * 20 + b"\0", enc("arm", 1, arm=1)),
+        "edge-delimiters": serial(b"\0\0\0", enc("arm", 1, arm=1), b"\0\0"),
+        "edge-bad-crc": serial(enc("arm", 1, arm=1)[:10] + b"\x7f\x7f\x4f\0", fix=False),
+        "edge-other-session": serial(encode("arm", 1, key ^ 0x0101, arm=1), encode("arm", 3, arm=1), enc("arm", 5, arm=1),
+                                     fix=False),
+        "edge-no-session": serial(encode("mode", 0, mode=2, nonce=7), encode("arm", 1, arm=1), enc("arm", 3, arm=1),
+                                  fix=False, session=False),
     })
 
     def rec(arb, data, dlc=None):
         return struct.pack("<HB", arb, len(data) if dlc is None else dlc) + data.ljust(8, b"\0")[:8]
 
-    can = {f"msg-{m.name}": rec(*to_can(m.name, 1, **values(m, 1234))) for m in SCHEMA}
+    session = rec(0xFFFF, struct.pack("<H", key))  # fuzz_can.c: a record with id 0xFFFF opens a session
+    can = {f"msg-{m.name}": session + rec(*to_can(m.name, 1, **values(m, 1234))) for m in SCHEMA}
     arm = to_can("arm", 1, arm=1)
     can.update({
-        "edge-dlc": b"".join(rec(arm[0], arm[1], d) for d in (0, 1, 3, 8, 9, 255)) + rec(*arm),
-        "edge-ids": b"".join(rec(i, arm[1]) for i in (0x0FF, 0x100, 0x17F, 0x180, 0x7FF, 0xFFFF)),
-        "edge-replay": rec(*to_can("arm", 5, arm=0)) * 2,
-        "edge-window": b"".join(rec(*to_can("arm", s, arm=0)) for s in (10, 137, 9)),
-        "edge-hello": b"".join(rec(*to_can(n, s, **v)) for n, s, v in
-                               (("arm", 100, {"arm": 0}), ("mode", 0, {"mode": 0}), ("arm", 1, {"arm": 0}))),
+        "edge-dlc": session + b"".join(rec(arm[0], arm[1], d) for d in (0, 1, 3, 8, 9, 255)) + rec(*arm),
+        "edge-ids": session + b"".join(rec(i, arm[1]) for i in (0x0FF, 0x100, 0x17F, 0x180, 0x7FF, 0xFFFE)),
+        "edge-replay": session + rec(*to_can("arm", 5, arm=0)) * 2,
+        "edge-window": session + b"".join(rec(*to_can("arm", s, arm=0)) for s in (10, 137, 9)),
+        "edge-hello": session + b"".join(rec(*to_can(n, s, **v)) for n, s, v in
+                                         (("arm", 100, {"arm": 0}), ("mode", 0, {"mode": 0, "nonce": key}),
+                                          ("arm", 1, {"arm": 0}))),
+        "edge-no-session": b"".join(rec(*to_can(n, s, **v)) for n, s, v in
+                                    (("arm", 100, {"arm": 0}), ("mode", 0, {"mode": 0, "nonce": key}), ("arm", 1, {"arm": 0}))),
     })
 
     kinds = {m.name: k + 1 for k, m in enumerate(host)}  # fuzz_runtime.c: kind 0 a tick, 1.. the host messages in order
 
     def msg(name, **v):
+        if name == "mode":  # the nonce the firmware's hello says (bit 0 of the fourth payload byte), unless a nonce is given
+            return bytes((kinds[name], 1)) + payload(name, {"nonce": 0, **v}) + (b"\0\0\0" if "nonce" in v else b"\1\0\0")
         return bytes((kinds[name], 1)) + payload(name, v).ljust(6, b"\0")
 
-    def tick(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384):
-        return b"\0" + struct.pack("<5h", enc_l, enc_r, gyro, acc_x, acc_z)
+    def tick(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384, missed=0):
+        return b"\0" + struct.pack("<5hB", enc_l, enc_r, gyro, acc_x, acc_z, missed)
 
     def state(psi=0, theta=0, dtheta=0, dpsi=0, phi=0, dphi=0):
         return msg("state_a", theta=theta, psi=psi, dtheta=dtheta) + msg("state_b", dpsi=dpsi, phi=phi, dphi=dphi)
@@ -223,6 +239,12 @@ def _seeds() -> dict[str, dict[str, bytes]]:
         + msg("raw_a", enc_l=0, enc_r=0, gyro_y=0) + msg("state_b", dpsi=0, phi=0, dphi=0)
         + msg("state_a", theta=0, psi=0, dtheta=0) + tick() + msg("state_b", dpsi=0, phi=0, dphi=0)
         + msg("mode", mode=2) + state(),
+        "stale-hellos": msg("mode", mode=1, nonce=1234) + msg("mode", mode=1, nonce=0) + tick() + hello + state()
+        + msg("arm", arm=1) + msg("mode", mode=2, nonce=77) + state(100) + tick(),
+        "realtime-overrun": msg("mode", mode=1) + state() + msg("arm", arm=1) + tick() + state(100) + tick(missed=1)
+        + state() + msg("arm", arm=1) + tick(),
+        "raw-falling": hello + b"".join(raw(0, 0, 262, 0) for _ in range(130)) + msg("arm", arm=1)
+        + b"".join(raw(-5 * k, -5 * k, 262 + 1000 * k, 300 * k, 16000) for k in range(30)),
     }
 
     def reading(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384, duty_l=0, duty_r=0, hold=0):
@@ -246,12 +268,18 @@ def _seeds() -> dict[str, dict[str, bytes]]:
     tkinds = {n: k + 1 for k, n in enumerate(TELEMETRY_COMMANDS)}
 
     def cmd(name, **v):
+        if name == "mode":  # as msg(): the firmware's nonce unless one is given
+            return bytes((tkinds[name], 1)) + payload(name, {"nonce": 0, **v}) + (b"\0\0\0" if "nonce" in v else b"\1\0\0")
         return bytes((tkinds[name], 1)) + payload(name, v).ljust(6, b"\0")
 
-    def tk(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384, fault=0):
+    def tk(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384, fault=0):  # fault: 1 silent, 2 reset read back, 4 missed period
         return b"\0" + struct.pack("<5hB", enc_l, enc_r, gyro, acc_x, acc_z, fault)
 
-    still = tk() * 130  # a boot calibration (2^7 periods) held upright and still
+    def reset(cause):  # fuzz_telemetry.c: the last kind, a restart with the reset cause
+        return bytes((len(TELEMETRY_COMMANDS) + 1, cause))
+
+    # a boot calibration (2^7 periods) held upright and still, with the IMU's noise (a frozen one is a fault)
+    still = b"".join(tk(0, 0, (k * 5) % 7 - 3, (k * 3) % 5 - 2, 16384 + (k * 7) % 9 - 4) for k in range(130))
     telemetry = {
         "boot-arm-gains": still + b"".join(tk(3 * k, 2 * k, 150, 400) for k in range(20))
         + cmd("gain", balance=64, steering=128) + tk(50, 40, 100, 300) * 3 + cmd("gain", balance=128, steering=0)
@@ -261,9 +289,22 @@ def _seeds() -> dict[str, dict[str, bytes]]:
         + cmd("drive", duty_l=30000, duty_r=-30000, periods=3) + tk() * 4 + cmd("arm", arm=1) + cmd("mode", mode=2) + tk(),
         "disarm-holds": cmd("arm", arm=0) + still + cmd("arm", arm=1) + still + tk(0, 0, 0, 12000) * 10
         + tk(fault=1) + still,
-        "tilted-either-way-then-upright": tk(acc_x=6000) * 130 + tk(acc_x=-6000) * 130 + still
+        "tilted-either-way-then-upright": b"".join(tk(0, 0, k % 3, 6000 + k % 5) for k in range(130))
+        + b"".join(tk(0, 0, k % 3, -6000 - k % 5) for k in range(130)) + still
         + cmd("reference", phi_r=500, dphi_r=0, ddphi_r=0)
-        + b"".join(tk(k, -k, 0, 100) for k in range(30)),
+        + b"".join(tk(k, -k, 0, 100 + k % 3) for k in range(30)),
+        "frozen-after-arming": still + b"".join(tk(k, k, k % 3, 50 + k % 4) for k in range(5)) + tk(9, 9, 5, 60) * 15
+        + cmd("arm", arm=1) + still,
+        "reset-read-back": still + b"".join(tk(k, k, k % 3, 50 + k % 4) for k in range(5)) + tk(5, 5, 1, 51, fault=2)
+        + still,
+        "gyro-full-scale-armed": still + b"".join(tk(k, k, 32767, 50 + k % 4) for k in range(8)) + still,
+        "encoders-stuck": still + b"".join(tk(0, 0, 4000 + 40 * k, -3000 - 37 * k) for k in range(30)) + still,
+        "missed-period": still + tk(1, 1, 2, 3) + tk(2, 2, 3, 4, fault=4) + still + cmd("arm", arm=1) + still,
+        "watchdog-reset": still + reset(8) + still + cmd("arm", arm=1) + still,
+        "lying-on-the-floor": still + b"".join(tk(0, 0, k % 3, 15000 + k % 5, 3000 + k % 7) for k in range(10)),
+        "bias-at-full-scale": b"".join(tk(0, 0, 30000 + k % 3, k % 5, 16384) for k in range(130)) + still,
+        "sessions": cmd("mode", mode=2, nonce=5) + tk() + cmd("mode", mode=2) + cmd("mode", mode=3) + tk(1, 2, 3, 4)
+        + cmd("mode", mode=3, nonce=9) + cmd("mode", mode=2) + still,
     }
     return {"fuzz_parser": parser, "fuzz_can": can, "fuzz_runtime": runtime, "fuzz_estimator": estimator,
             "fuzz_telemetry": telemetry}

@@ -777,7 +777,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--baud", type=_count(300, 4_000_000), default=None,
                        help="the link's baud rate (default: the gains' [board] baud)")
         p.add_argument("--timeout", type=_number(0, 600), default=5.0,
-                       help="seconds without a frame before the port counts as silent (default 5)")
+                       help="seconds any wait may take: for the firmware's hello, for each period, whatever else the "
+                            "port sends (default 5)")
         _gains(p, BRINGUP_GAINS)
         if name == "monitor":
             p.add_argument("--periods", type=_count(1, 10_000_000), default=500, help="periods to watch (default 500)")

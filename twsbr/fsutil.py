@@ -61,6 +61,45 @@ def write_atomic(path: str | Path, data: bytes | str) -> Path:
     return path
 
 
+@contextmanager
+def atomic_writer(path: str | Path, newline: str | None = None):
+    """A text file to write ``path`` through, renamed into place when the block ends without an
+    error (a reader sees the old file or the whole new one), removed otherwise.
+
+    Raises
+    ------
+    OutputError
+        If the place cannot be written (a directory there, a missing or read-only directory, a
+        full disk), naming the path and why.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"cannot write {path}: it is a directory; expected a file name")
+    if not path.parent.is_dir():
+        raise OutputError(f"cannot write {path}: the directory {path.parent} does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror}") from None
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
+        with os.fdopen(fd, "w", encoding="utf-8", newline=newline) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise OutputError(f"cannot write {path}: {exc.strerror}") from None
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
 LOCK = ".twsbr.lock"
 
 

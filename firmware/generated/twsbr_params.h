@@ -95,4 +95,29 @@
 #define TWSBR_CAL_GYRO_RANGE ((int16_t)375) /* still_rate = 0.05 rad/s, raw LSB */
 #define TWSBR_CAL_ACC_RANGE ((int16_t)819) /* still_acc = 0.05 g, raw LSB */
 
+/* Guards (codegen/guard.py; firmware/src/twsbr_runtime.c): what the raw readings say now, and
+ * what no working sensor reads.  Tip-over also from the gyro, less the calibrated bias,
+ * integrated per period (rate * TWSBR_TILT_M >> TWSBR_TILT_S in Q(TWSBR_Q_PSI + TWSBR_TILT_EXTRA))
+ * and pulled towards the estimate with 2^TWSBR_TILT_LEAK periods (1 s), and from the
+ * accelerometer of a robot at rest (0.75..1.25 g) leaning beyond 0.7 rad for TWSBR_TIP_REST_PERIODS. */
+#define TWSBR_TILT_EXTRA 8u
+#define TWSBR_TILT_M ((int16_t)22889)
+#define TWSBR_TILT_S 11u
+#define TWSBR_TILT_LEAK 7u
+#define TWSBR_TIP_SIN_Q15 ((int16_t)21110) /* sin(tip_over) in Q15 */
+#define TWSBR_TIP_COS_Q15 ((int16_t)25062) /* cos(tip_over) in Q15 */
+#define TWSBR_REST_F2_LO 9437184L /* (acc_x >> 2)^2 + (acc_z >> 2)^2 at rest, from */
+#define TWSBR_REST_F2_HI 26214400L /* ... to */
+#define TWSBR_TIP_REST_PERIODS 3u
+/* The HAL's own sensors (the standalone profiles): faults that hold the firmware disarmed */
+#define TWSBR_FULL_SCALE ((int16_t)32512) /* |reading| at full scale ... */
+#define TWSBR_FULL_SCALE_PERIODS 5u /* ... for this many armed periods */
+#define TWSBR_FROZEN_PERIODS 10u /* gyro_y, acc_x and acc_z unchanged this long: frozen */
+#define TWSBR_IMU_VERIFY_PERIODS 100u /* the IMU's configuration read back every 1 s */
+#define TWSBR_CAL_BIAS_MAX ((int16_t)5240) /* a calibrated gyro bias beyond 40 deg/s is refused */
+#define TWSBR_STUCK_DUTY_Q ((int16_t)1020) /* 0.25 of the supply: twice what turns a free wheel 4 ticks in 10 periods, at least 0.25 */
+#define TWSBR_STUCK_PERIODS 10u /* armed periods under it without a tick: the encoder is stuck */
+/* The link: bytes parsed per period at most (the [board] baud's bytes in T, and a frame) */
+#define TWSBR_RX_BUDGET 1014u
+
 #endif /* TWSBR_PARAMS_H */

@@ -30,8 +30,21 @@
  * main's arguments, the others ignore them. */
 void hal_init(int argc, char **argv);
 
-/* 1 exactly once per sample period T (TWSBR_T_US), driven by a hardware timer. */
+/* The periods T (TWSBR_T_US) of the hardware timer that passed since the last call that
+ * returned non-zero (saturating at 255), 0 if none: more than 1 is a period the loop missed.  A
+ * HAL without a real-time clock (hal/host) never reports more than 1. */
 uint8_t hal_tick(void);
+
+/* The period ran: restart the watchdog (AVR: about 60 ms; a loop that stops resets the chip).
+ * A HAL without one does nothing. */
+void hal_watchdog_kick(void);
+
+/* Why the chip last reset: TWSBR_RESET_* bits of twsbr_proto.h (the AVR's MCUSR, saved before
+ * anything else runs); power-on where nothing else is known. */
+uint8_t hal_reset_cause(void);
+
+/* Bits that differ between boots and with the moment of the call (the firmware's nonces). */
+uint16_t hal_entropy(void);
 
 /* Wait for something to do: an interrupt, a received byte or the next tick. */
 void hal_idle(void);
@@ -90,9 +103,13 @@ void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x
 
 /* The boards of the standalone profiles (hal/avr) also have: 1 if the last hal_sensors()
  * could not read the IMU (its readings are the last good ones); the yaw-rate gyro of that
- * reading (the axis along the body's up, for board-check); the status LED. */
+ * reading (the axis along the body's up, for board-check); the status LED; and a read-back of
+ * the IMU's configuration and WHO_AM_I: 0 if they are not what hal_sensors() wrote (the chip
+ * reset: it is configured again on the next hal_sensors()), 1 otherwise (also when it did not
+ * answer: hal_sensor_fault() says that). */
 uint8_t hal_sensor_fault(void);
 int16_t hal_yaw_rate(void);
 void hal_led(uint8_t on);
+uint8_t hal_imu_verify(void);
 
 #endif /* TWSBR_HAL_H */

@@ -28,7 +28,7 @@ void twsbr_sil_init(twsbr_sil_t *s, int32_t n)
 }
 
 /* a harness message from its row: 1 if the id is one the harness sends */
-static int pack(twsbr_msg_t *m, const int32_t *r)
+static int pack(twsbr_msg_t *m, const int32_t *r, uint16_t nonce)
 {
     const int16_t a = (int16_t)r[1], b = (int16_t)r[2], c = (int16_t)r[3];
     m->id = (uint8_t)r[0];
@@ -62,6 +62,7 @@ static int pack(twsbr_msg_t *m, const int32_t *r)
         return 1;
     case TWSBR_MSG_MODE:
         m->u.mode.mode = (uint8_t)r[1];
+        m->u.mode.nonce = nonce;
         return 1;
     case TWSBR_MSG_ADVANCE:
         m->u.advance.periods = (uint8_t)r[1];
@@ -91,16 +92,22 @@ static void unpack(const twsbr_msg_t *m, int32_t *r)
         r[5] = m->u.command.cycles;
         break;
     case TWSBR_MSG_TELEMETRY:
-        r[2] = m->u.telemetry.ack;
-        r[3] = m->u.telemetry.sigma;
-        r[4] = m->u.telemetry.status;
-        r[5] = m->u.telemetry.faults;
-        r[6] = m->u.telemetry.isr_cycles;
+        r[2] = m->u.telemetry.sigma;
+        r[3] = m->u.telemetry.status;
+        r[4] = m->u.telemetry.faults;
+        r[5] = m->u.telemetry.isr_cycles;
         break;
     case TWSBR_MSG_HEARTBEAT_FW:
         r[2] = m->u.heartbeat_fw.status;
         r[3] = m->u.heartbeat_fw.faults;
         r[4] = m->u.heartbeat_fw.rx_bad;
+        break;
+    case TWSBR_MSG_HELLO:
+        r[2] = m->u.hello.nonce;
+        r[3] = m->u.hello.caps;
+        r[4] = m->u.hello.profile;
+        r[5] = m->u.hello.reset;
+        r[6] = m->u.hello.mode;
         break;
     default:
         break;
@@ -115,7 +122,7 @@ int32_t twsbr_sil_exchange(twsbr_sil_t *s, int32_t n, int32_t n_msg, const int32
         si->n_out = 0;
         for (j = 0; j < n_msg; ++j) {
             twsbr_msg_t m;
-            if (!pack(&m, &in[(i * n_msg + j) * IN_ROW])) {
+            if (!pack(&m, &in[(i * n_msg + j) * IN_ROW], si->rt.nonce)) { /* the nonce its hello would announce */
                 return -1;
             }
             m.seq = si->seq++;

@@ -5,7 +5,9 @@
  *
  * Messages cross as rows of int32 instead of framed bytes: the harness's side numbers
  * them as a link does, so the runtime sees exactly the message sequence of the host
- * build over a pty, and answers with the same commands.
+ * build over a pty, and answers with the same commands.  A mode message gets the nonce the
+ * firmware's hello would announce (a harness over a link asks for it; in-process there is no
+ * link to ask over, and no CRC to key).
  *
  *   in row   id, then the message's fields in schema order (TWSBR_SIL_IN_FIELDS, unused = 0)
  *   out row  id, seq, then the fields (TWSBR_SIL_OUT_FIELDS, unused = 0)
@@ -19,7 +21,7 @@
 
 #define TWSBR_SIL_IN_FIELDS 3
 #define TWSBR_SIL_OUT_FIELDS 5
-#define TWSBR_SIL_OUTBOX 4 /* an event answers with at most two messages */
+#define TWSBR_SIL_OUTBOX 4 /* an event answers with at most three messages (a hello, a command, its telemetry) */
 
 typedef struct {
     twsbr_rt_t rt; /* first: twsbr_link_send() finds its instance from &rt */

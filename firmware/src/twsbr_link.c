@@ -4,7 +4,6 @@
 
 void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m)
 {
-    (void)rt; /* one firmware, one link */
     if (hal_link_kind() == TWSBR_LINK_CAN) {
         uint16_t id;
         uint8_t data[8];
@@ -14,7 +13,7 @@ void twsbr_link_send(twsbr_rt_t *rt, const twsbr_msg_t *m)
         }
     } else {
         uint8_t frame[TWSBR_FRAME_LEN];
-        const uint8_t n = twsbr_encode(m, frame);
+        const uint8_t n = twsbr_encode(m, rt->rx.session ? rt->rx.key : 0u, frame); /* the session's key */
         if (n != 0u) {
             hal_link_write(frame, n);
         }

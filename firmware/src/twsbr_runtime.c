@@ -29,14 +29,36 @@
  * Safety: motors (or commanded duties) are zero unless armed; arming needs a
  * fresh sample, a completed calibration when the state comes from sensors, and
  * |psi| below TWSBR_ARM_MAX_PITCH_Q (an arm payload other than 0 or 1 is
- * refused); |psi| beyond TWSBR_TIP_OVER_Q cuts the motors and disarms; an IMU that
- * stops answering (standalone) disarms and refuses arming until it answers again;
+ * refused); |psi| beyond TWSBR_TIP_OVER_Q cuts the motors and disarms, and so does
+ * what the raw readings say now (the gyro integrated over the last periods, the
+ * accelerometer of a robot at rest), which the estimator's pitch lags;
  * TWSBR_LINK_TIMEOUT periods without a sample in a HIL mode cut the motors and
- * disarm (link loss).  Every fault is latched until the next arm.
+ * disarm (link loss).  Every fault is latched until the next accepted arm.
+ *
+ * Faults that hold (the standalone profiles, the HAL's own sensors): an IMU that stops
+ * answering, readings that do not change for TWSBR_FROZEN_PERIODS periods, an IMU whose
+ * configuration or WHO_AM_I read back wrong (checked every second: it reset), readings at full
+ * scale, an encoder that does not count while the duty says its wheel must turn, a calibration
+ * whose gyro bias is beyond TWSBR_CAL_BIAS_MAX, a missed period (overrun) and a reset by the
+ * watchdog each disarm and hold the automatic arming off until an arm command: the firmware
+ * never arms itself again after them (the standalone profile: until it is reset).
+ *
+ * The period always runs: the poll loop handles the tick before any received byte, parses at
+ * most TWSBR_RX_CHUNK bytes between two looks at the tick and at most TWSBR_RX_BUDGET bytes
+ * a period (the rest waits in the HAL's ring, which drops what does not fit); a period that
+ * passes without its tick is an overrun; the AVR's watchdog resets a firmware whose loop stops
+ * (hal_watchdog_kick once a period), and it comes back disarmed, saying why.
+ *
+ * Sessions: the firmware's hello (the answer to a mode message with another nonce, one a period)
+ * names a nonce it drew; a mode message carrying it opens a session whose key it is, and the
+ * next session gets a new nonce: frames of an earlier session fail the CRC, a replayed hello is
+ * refused.  The command frame acks the last message accepted, so that a harness confirms a
+ * command from a period newer than it.  In the standalone profiles a mode message for the mode
+ * the firmware is in changes nothing (connecting does not disarm a balancing robot).
  *
  * Time: in lockstep the firmware's periods are the link's: a sample, or an advance
  * message for periods without one.  So a harness that stalls (a busy host, a
- * debugger) never trips the watchdog; link loss in lockstep is a harness that says
+ * debugger) never trips the link-loss failsafe; link loss in lockstep is a harness that says
  * periods passed without data.  In real time the hardware timer counts them.
  */
 #include "twsbr_runtime.h"
@@ -52,6 +74,16 @@
 #define TWSBR_AUTO_ARM 1
 #else
 #define TWSBR_AUTO_ARM 0
+#endif
+/* the faults after which the firmware does not arm itself again (protocol.py HOLDING_FAULTS) */
+#define TWSBR_HOLDING_FAULTS                                                                                                  \
+    (TWSBR_FAULT_OVERRUN | TWSBR_FAULT_IMU_SILENT | TWSBR_FAULT_WATCHDOG | TWSBR_FAULT_IMU_FROZEN | TWSBR_FAULT_IMU_RESET   \
+     | TWSBR_FAULT_IMU_FULL_SCALE | TWSBR_FAULT_ENCODER_STUCK | TWSBR_FAULT_CALIBRATION)
+#define TWSBR_RX_CHUNK 16u /* bytes parsed between two looks at the tick: at most two frames */
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
+#define TWSBR_CAPS (TWSBR_CAP_LOCKSTEP | TWSBR_CAP_REALTIME | TWSBR_CAP_STANDALONE | TWSBR_CAP_SAMPLES)
+#else
+#define TWSBR_CAPS (TWSBR_CAP_STANDALONE | TWSBR_CAP_CHECK | TWSBR_CAP_GAIN | TWSBR_CAP_ESTIMATE)
 #endif
 
 /* The controller variant linked in (src/twsbr_variant_*.c): the fixed-point law, or the
@@ -78,11 +110,18 @@ static uint8_t status_bits(const twsbr_rt_t *rt)
 }
 #endif
 
-static void disarm(twsbr_rt_t *rt, uint8_t fault)
+static void disarm(twsbr_rt_t *rt, uint16_t fault)
 {
     rt->armed = 0;
     rt->faults |= fault;
     hal_motors(0, 0);
+}
+
+/* A fault after which the firmware must not arm itself: disarmed until an arm command. */
+static void hold(twsbr_rt_t *rt, uint16_t fault)
+{
+    disarm(rt, fault);
+    rt->auto_arm = 0;
 }
 
 #if TWSBR_HAS_LINK
@@ -102,12 +141,54 @@ static void report(twsbr_rt_t *rt, int16_t duty_l, int16_t duty_r, int16_t sigma
     m.u.command.cycles = rt->step_cycles;
     send(rt, &m);
     m.id = TWSBR_MSG_TELEMETRY;
-    m.u.telemetry.ack = rt->ack;
     m.u.telemetry.sigma = sigma;
     m.u.telemetry.status = status_bits(rt);
-    m.u.telemetry.faults = (uint8_t)(rt->faults | ((flags != 0u && rt->armed) ? TWSBR_FAULT_SATURATED : 0u));
+    m.u.telemetry.faults = (uint16_t)(rt->faults | ((flags != 0u && rt->armed) ? TWSBR_FAULT_SATURATED : 0u));
     m.u.telemetry.isr_cycles = hal_isr_cycles_max();
     send(rt, &m);
+}
+
+/* The nonces: a 16-bit xorshift (7, 9, 8: every non-zero state in one cycle) of what the pool
+ * holds, stirred with the HAL's entropy at every draw; never 0 (0 is no session), never the
+ * nonce of now (the session just closed). */
+static uint16_t draw_nonce(twsbr_rt_t *rt)
+{
+    uint16_t x = (uint16_t)(rt->mix ^ hal_entropy());
+    uint8_t k;
+    if (x == 0u) {
+        x = 0xACE1u;
+    }
+    for (k = 0; k < 2u; ++k) { /* one step; a second if it gave the nonce of now (a bijection: then it differs) */
+        x ^= (uint16_t)(x << 7);
+        x ^= (uint16_t)(x >> 9);
+        x ^= (uint16_t)(x << 8);
+        if (x != rt->nonce) {
+            break;
+        }
+    }
+    rt->mix = x;
+    return x;
+}
+
+/* the sensors' noise into the pool, every period they are read */
+static void stir(twsbr_rt_t *rt, const twsbr_raw_t *raw)
+{
+    rt->mix = (uint16_t)(((uint16_t)(rt->mix << 3) | (uint16_t)(rt->mix >> 13)) ^ (uint16_t)raw->gyro_y
+                         ^ (uint16_t)((uint16_t)raw->acc_x << 5) ^ (uint16_t)raw->acc_z);
+}
+
+/* The firmware's hello: the next session's nonce, what the image does, why it last reset, its mode. */
+static void hello(twsbr_rt_t *rt)
+{
+    twsbr_msg_t m;
+    m.id = TWSBR_MSG_HELLO;
+    m.u.hello.nonce = rt->nonce;
+    m.u.hello.caps = TWSBR_CAPS;
+    m.u.hello.profile = TWSBR_PROFILE;
+    m.u.hello.reset = rt->reset;
+    m.u.hello.mode = rt->mode;
+    send(rt, &m);
+    rt->hello_sent = 1;
 }
 #endif
 
@@ -148,7 +229,7 @@ static void step(twsbr_rt_t *rt)
 #if TWSBR_HAS_LINK
     uint16_t t0;
 #endif
-    if (rt->x.psi > TWSBR_TIP_OVER_Q || rt->x.psi < (int16_t)-TWSBR_TIP_OVER_Q) {
+    if (rt->x.psi > TWSBR_TIP_OVER_Q || rt->x.psi < (int16_t)-TWSBR_TIP_OVER_Q || rt->tipped) {
         if (rt->armed) {
             disarm(rt, TWSBR_FAULT_TIP_OVER);
         }
@@ -166,6 +247,10 @@ static void step(twsbr_rt_t *rt)
     if (!rt->armed) {
         out.duty_l = out.duty_r = 0;
     }
+#if TWSBR_AUTO_ARM
+    rt->duty[0] = out.duty_l;
+    rt->duty[1] = out.duty_r;
+#endif
     twsbr_est_applied(&rt->est, out.duty_l, out.duty_r);
     /* duties in Q(TWSBR_DUTY_FRAC): the HAL dithers the PWM inside the period so that
      * the motors see the law's value, not the nearest of 256 steps */
@@ -188,6 +273,47 @@ static void recalibrate(twsbr_rt_t *rt)
 {
     twsbr_cal_init(&rt->cal);
     memset(&rt->x, 0, sizeof rt->x);
+    rt->tilt_on = 0;
+    rt->leaning = 0;
+    rt->tipped = 0;
+}
+
+static uint8_t beyond(int32_t v, int32_t lim)
+{
+    return v > lim || v < -lim;
+}
+
+/* What the raw readings say of the pitch now, beside the estimate (which lags it: the filter
+ * trusts its model and an accelerometer that a fall corrupts).  The gyro, less the calibrated
+ * bias, integrated every period and pulled towards the estimate with the time constant
+ * 2^TWSBR_TILT_LEAK periods, leads the estimate through a fall; the accelerometer alone says
+ * whether a robot at rest (|specific force| within 0.75..1.25 g) leans beyond tip_over, which
+ * an estimate that went wrong may not: for TWSBR_TIP_REST_PERIODS periods running. */
+static void tilt_update(twsbr_rt_t *rt, const twsbr_raw_t *raw)
+{
+    const int32_t target = (int32_t)rt->x.psi * (1L << TWSBR_TILT_EXTRA);
+    const int16_t ax = twsbr_sat_i32_i16(raw->acc_x, 32767), az = raw->acc_z;
+    const int16_t ax4 = (int16_t)(ax / 4), az4 = (int16_t)(az / 4);
+    const int32_t f2 = twsbr_mac_q(twsbr_mul_q(ax4, ax4), az4, az4);
+    if (!rt->tilt_on) {
+        rt->tilt = target;
+        rt->tilt_on = 1;
+    } else {
+        /* the rate in LSB times T / gyro_lsb_per_rad_s in the tilt's Q-format (TWSBR_TILT_M / 2^TWSBR_TILT_S);
+         * no clamp needed: the pull bounds |tilt - target| by 2^TWSBR_TILT_LEAK times the largest step, < 2^27 */
+        const int16_t rate = twsbr_sat_i32_i16((int32_t)raw->gyro_y - rt->cal.mean[TWSBR_CAL_GYRO], 32767);
+        const int32_t t = rt->tilt + twsbr_rshift_round_q31(twsbr_mul_q(rate, TWSBR_TILT_M), TWSBR_TILT_S);
+        rt->tilt = t + twsbr_rshift_round_q31(target - t, TWSBR_TILT_LEAK);
+    }
+    /* beyond tip_over at rest: acc_z / |acc_x| below cot(tip_over), |specific force| about 1 g */
+    if (twsbr_mul_q(az, TWSBR_TIP_SIN_Q15) < twsbr_mul_q(ax < 0 ? (int16_t)-ax : ax, TWSBR_TIP_COS_Q15)
+        && f2 >= TWSBR_REST_F2_LO && f2 <= TWSBR_REST_F2_HI) {
+        rt->leaning = (uint8_t)(rt->leaning + (rt->leaning < 0xFFu));
+    } else {
+        rt->leaning = 0;
+    }
+    rt->tipped = (uint8_t)(beyond(rt->tilt, (int32_t)TWSBR_TIP_OVER_Q * (1L << TWSBR_TILT_EXTRA))
+                           || rt->leaning >= TWSBR_TIP_REST_PERIODS);
 }
 
 /* raw readings -> rt->x: the calibration until it completes (the state stays zero: the
@@ -196,7 +322,14 @@ static void sense(twsbr_rt_t *rt, const twsbr_raw_t *raw)
 {
     if (rt->cal.done) {
         twsbr_est_update(&rt->est, raw, &rt->x);
+        tilt_update(rt, raw);
     } else if (twsbr_cal_feed(&rt->cal, raw)) {
+        if (beyond(rt->cal.mean[TWSBR_CAL_GYRO], TWSBR_CAL_BIAS_MAX)) { /* no working gyro reads that still */
+            hold(rt, TWSBR_FAULT_CALIBRATION);
+            recalibrate(rt);
+            rt->sensed = 1;
+            return;
+        }
 #if TWSBR_AUTO_ARM
         if (rt->auto_arm && rt->mode == TWSBR_MODE_STANDALONE) {
             if (rt->cal.mean[TWSBR_CAL_ACC] > TWSBR_ARM_ACC || rt->cal.mean[TWSBR_CAL_ACC] < (int16_t)-TWSBR_ARM_ACC) {
@@ -212,6 +345,61 @@ static void sense(twsbr_rt_t *rt, const twsbr_raw_t *raw)
     }
     rt->sensed = 1;
 }
+
+#if TWSBR_AUTO_ARM
+static uint8_t full_scale(int16_t v)
+{
+    return v >= TWSBR_FULL_SCALE || v <= (int16_t)-TWSBR_FULL_SCALE;
+}
+
+static uint8_t count(uint8_t n)
+{
+    return (uint8_t)(n < 0xFFu ? n + 1u : n);
+}
+
+/* The HAL's own readings are a physical IMU's and encoders': what none that works reads holds
+ * the firmware disarmed (the header).  Returns 1 if the readings may feed the calibration. */
+static uint8_t plausible(twsbr_rt_t *rt, const twsbr_raw_t *raw)
+{
+    const int16_t imu[3] = {raw->gyro_y, raw->acc_x, raw->acc_z};
+    const int16_t enc[2] = {raw->enc_l, raw->enc_r};
+    uint8_t i, same = 1, full = 0;
+    for (i = 0; i < 3u; ++i) {
+        same = (uint8_t)(same & (imu[i] == rt->imu_prev[i]));
+        full = (uint8_t)(full | full_scale(imu[i]));
+        rt->imu_prev[i] = imu[i];
+    }
+    rt->same = same ? count(rt->same) : 0u;
+    rt->full = full ? count(rt->full) : 0u;
+    /* a chip that reset wakes asleep: its readings freeze, and its configuration is gone */
+    if (rt->same == TWSBR_FROZEN_PERIODS || --rt->verify == 0u) {
+        rt->verify = TWSBR_IMU_VERIFY_PERIODS;
+        if (!hal_imu_verify()) {
+            hold(rt, TWSBR_FAULT_IMU_RESET);
+        } else if (rt->same >= TWSBR_FROZEN_PERIODS) {
+            hold(rt, TWSBR_FAULT_IMU_FROZEN);
+        }
+    }
+    if (rt->full >= TWSBR_FULL_SCALE_PERIODS && rt->armed) {
+        hold(rt, TWSBR_FAULT_IMU_FULL_SCALE);
+    }
+    for (i = 0; i < 2u; ++i) {
+        const int16_t d = rt->duty[i];
+        const uint8_t push = (uint8_t)(d >= TWSBR_STUCK_DUTY_Q ? 1u : (d <= (int16_t)-TWSBR_STUCK_DUTY_Q ? 2u : 0u));
+        /* counts while armed, the duty past the threshold one way, and the encoder still */
+        if (!rt->armed || !push || enc[i] != rt->enc_prev[i] || (rt->stuck[i] >> 6) != push) {
+            rt->stuck[i] = (uint8_t)(push << 6);
+        } else if ((rt->stuck[i] & 0x3Fu) < 0x3Fu) {
+            ++rt->stuck[i];
+            if ((rt->stuck[i] & 0x3Fu) >= TWSBR_STUCK_PERIODS) {
+                hold(rt, TWSBR_FAULT_ENCODER_STUCK);
+            }
+        }
+        rt->enc_prev[i] = enc[i];
+    }
+    return (uint8_t)(rt->same < TWSBR_FROZEN_PERIODS && !rt->full);
+}
+#endif
 
 #if TWSBR_HAS_LINK
 static uint8_t within(int16_t v, int16_t lim)
@@ -231,12 +419,13 @@ static uint8_t can_arm(const twsbr_rt_t *rt)
 /* The LED, once a period: on while armed; while disarmed a blink that says why (in periods
  * of T; at 10 ms): calibrating, i.e. waiting to be held upright and still, 80 ms on / 80 ms
  * off; calibrated but held disarmed by a disarm command, 320 ms on / 320 ms off; the IMU not
- * answering, a 80 ms flash every 640 ms. */
+ * answering or a fault that holds the arming off (the telemetry names it), a 80 ms flash every
+ * 640 ms. */
 static void led(twsbr_rt_t *rt, uint8_t imu_fault)
 {
     const uint8_t n = ++rt->led;
     uint8_t on;
-    if (imu_fault) {
+    if (imu_fault || (!rt->armed && (rt->faults & TWSBR_HOLDING_FAULTS))) {
         on = (uint8_t)((n & 0x3Fu) < 0x08u);
     } else if (rt->armed) {
         on = 1;
@@ -267,12 +456,12 @@ static void check_period(twsbr_rt_t *rt, const twsbr_raw_t *raw)
 #endif
 
 #if TWSBR_PROFILE == TWSBR_PROFILE_HIL
-static void sample_complete(twsbr_rt_t *rt, uint8_t seq)
+static void sample_complete(twsbr_rt_t *rt)
 {
-    rt->ack = seq;
     rt->stale = 0;
     rt->fresh = 1;
     if (rt->mode == TWSBR_MODE_LOCKSTEP) {
+        rt->rx_left = TWSBR_RX_BUDGET; /* a sample is a period of the link's time */
         step(rt);
     }
 }
@@ -302,6 +491,10 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
     const uint8_t follows = rt->have_pend && (uint8_t)(rt->pend_seq + 1u) == m->seq;
     const uint8_t hil_mode = rt->mode != TWSBR_MODE_STANDALONE;
 #endif
+    rt->mix = (uint16_t)(rt->mix + hal_entropy()); /* when frames arrive: the host's timing */
+    if (m->id != TWSBR_MSG_MODE) {
+        rt->ack = m->seq;
+    }
     switch (m->id) {
 #if TWSBR_PROFILE == TWSBR_PROFILE_HIL /* samples from a harness: the HIL profile's only */
     case TWSBR_MSG_STATE_A:
@@ -323,7 +516,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             rt->x.phi = m->u.state_b.phi;
             rt->x.dphi = m->u.state_b.dphi;
             rt->sensed = 0;
-            sample_complete(rt, m->seq);
+            sample_complete(rt);
         }
         break;
     case TWSBR_MSG_RAW_B:
@@ -335,7 +528,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             raw.acc_x = m->u.raw_b.acc_x;
             raw.acc_z = m->u.raw_b.acc_z;
             sense(rt, &raw);
-            sample_complete(rt, m->seq);
+            sample_complete(rt);
         }
         break;
     case TWSBR_MSG_ADVANCE:
@@ -369,17 +562,28 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
         }
         break;
     case TWSBR_MSG_MODE:
+        if (m->u.mode.nonce != rt->nonce) { /* a stale or guessed hello: say which nonce opens a session */
+            if (!rt->hello_sent) {
+                hello(rt);
+            } else {
+                rt->hello_due = 1;
+            }
+            return;
+        }
+        rt->ack = m->seq;
+        twsbr_parser_session(&rt->rx, rt->nonce); /* frames of earlier sessions fail the CRC from now on */
+        rt->nonce = draw_nonce(rt);
 #if TWSBR_PROFILE == TWSBR_PROFILE_HIL
         if (m->u.mode.mode <= TWSBR_MODE_STANDALONE) {
 #else
-        if (m->u.mode.mode == TWSBR_MODE_STANDALONE || m->u.mode.mode == TWSBR_MODE_CHECK) {
+        if ((m->u.mode.mode == TWSBR_MODE_STANDALONE || m->u.mode.mode == TWSBR_MODE_CHECK) && m->u.mode.mode != rt->mode) {
 #endif
             disarm(rt, 0);
             rt->mode = m->u.mode.mode;
             rt->fresh = 0;
             rt->drive = 0;
             rt->auto_arm = (uint8_t)(TWSBR_AUTO_ARM && m->u.mode.mode == TWSBR_MODE_STANDALONE);
-            recalibrate(rt); /* a new session calibrates afresh */
+            recalibrate(rt); /* a new mode calibrates afresh */
         }
         break;
     case TWSBR_MSG_DRIVE:
@@ -412,17 +616,33 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
 }
 #endif
 
-void twsbr_rt_tick(twsbr_rt_t *rt)
+void twsbr_rt_tick(twsbr_rt_t *rt, uint8_t periods)
 {
+#if TWSBR_HAS_LINK
+    rt->rx_left = TWSBR_RX_BUDGET;
+    rt->hello_sent = 0;
+    if (rt->hello_due) {
+        rt->hello_due = 0;
+        hello(rt);
+    }
+#endif
+    if (periods > 1u && rt->mode != TWSBR_MODE_LOCKSTEP) { /* the timer drives the step: one was missed */
+        hold(rt, TWSBR_FAULT_OVERRUN);
+    }
     if (rt->mode == TWSBR_MODE_STANDALONE || rt->mode == TWSBR_MODE_CHECK) {
         twsbr_raw_t raw;
         uint8_t imu_fault = 0;
         hal_sensors(&raw.enc_l, &raw.enc_r, &raw.gyro_y, &raw.acc_x, &raw.acc_z);
+#if TWSBR_HAS_LINK
+        stir(rt, &raw);
+#endif
 #if TWSBR_AUTO_ARM
         imu_fault = hal_sensor_fault();
         if (imu_fault) {
-            disarm(rt, TWSBR_FAULT_SENSOR);
+            hold(rt, TWSBR_FAULT_IMU_SILENT);
             recalibrate(rt); /* the readings mean nothing now: calibrate again when it answers */
+        } else if (!plausible(rt, &raw) && !rt->cal.done) {
+            recalibrate(rt); /* no calibration on readings no working IMU gives */
         } else
 #endif
         {
@@ -472,50 +692,65 @@ void twsbr_rt_tick(twsbr_rt_t *rt)
 void twsbr_rt_init(twsbr_rt_t *rt)
 {
     memset(rt, 0, sizeof *rt);
-#if TWSBR_HAS_LINK
-    twsbr_parser_init(&rt->rx);
-#endif
     recalibrate(rt);
+    rt->reset = hal_reset_cause();
 #if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     rt->mode = TWSBR_MODE_LOCKSTEP;
 #else
     rt->mode = TWSBR_MODE_STANDALONE;
     rt->auto_arm = 1;
+    rt->verify = TWSBR_IMU_VERIFY_PERIODS;
 #endif
+    if (rt->reset & TWSBR_RESET_WATCHDOG) { /* a step that never finished: come back disarmed, and say why */
+        hold(rt, TWSBR_FAULT_WATCHDOG);
+    }
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     rt->gain_bal = rt->gain_st = TWSBR_GAIN_ONE;
 #endif
     rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
+#if TWSBR_HAS_LINK
+    twsbr_parser_init(&rt->rx);
+    rt->rx_left = TWSBR_RX_BUDGET;
+    rt->mix = (uint16_t)(hal_entropy() ^ rt->reset);
+    rt->nonce = draw_nonce(rt); /* announced when a harness asks (a mode message with another nonce) */
+#endif
 }
 
 void twsbr_rt_poll(twsbr_rt_t *rt)
 {
     uint8_t busy = 0;
+    const uint8_t periods = hal_tick();
+    if (periods) { /* the tick first: no input is handled before it */
+        twsbr_rt_tick(rt, periods);
+        hal_watchdog_kick(); /* the period ran */
+        busy = 1;
+    }
 #if TWSBR_HAS_LINK
-    twsbr_msg_t m = {0, 0, {{0, 0, 0}}};
-    if (hal_link_kind() == TWSBR_LINK_CAN) {
-        uint16_t id;
-        uint8_t data[8], dlc;
-        while (hal_can_read(&id, data, &dlc)) {
-            busy = 1;
-            if (twsbr_can_unpack(&rt->rx, id, data, dlc, &m)) {
-                twsbr_rt_message(rt, &m);
+    {
+        twsbr_msg_t m = {0, 0, {{0, 0, 0}}};
+        uint8_t n;
+        if (hal_link_kind() == TWSBR_LINK_CAN) {
+            uint16_t id;
+            uint8_t data[8], dlc;
+            for (n = 0; n < TWSBR_RX_CHUNK / 8u && rt->rx_left >= TWSBR_FRAME_LEN && hal_can_read(&id, data, &dlc); ++n) {
+                busy = 1;
+                rt->rx_left = (uint16_t)(rt->rx_left - TWSBR_FRAME_LEN);
+                if (twsbr_can_unpack(&rt->rx, id, data, dlc, &m)) {
+                    twsbr_rt_message(rt, &m);
+                }
             }
-        }
-    } else {
-        int16_t b;
-        while ((b = hal_link_read()) >= 0) {
-            busy = 1;
-            if (twsbr_parser_feed(&rt->rx, (uint8_t)b, &m)) {
-                twsbr_rt_message(rt, &m);
+        } else {
+            int16_t b;
+            for (n = 0; n < TWSBR_RX_CHUNK && rt->rx_left != 0u && (b = hal_link_read()) >= 0; ++n) {
+                busy = 1;
+                --rt->rx_left;
+                if (twsbr_parser_feed(&rt->rx, (uint8_t)b, &m)) {
+                    twsbr_rt_message(rt, &m);
+                }
             }
         }
     }
 #endif
-    if (hal_tick()) {
-        twsbr_rt_tick(rt);
-        busy = 1;
-    }
     if (!busy) {
         hal_idle();
     }

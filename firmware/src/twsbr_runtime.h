@@ -21,6 +21,11 @@
 typedef struct {
 #if TWSBR_HAS_LINK
     twsbr_parser_t rx;
+    uint16_t nonce;      /* of the next session, announced in the hello */
+    uint16_t mix;        /* what the nonces are drawn from: the HAL's entropy, the sensors' noise */
+    uint16_t rx_left;    /* bytes the receive path may still parse this period */
+    uint8_t hello_sent;  /* a hello went out this period: the answers to refused hellos are one a period */
+    uint8_t hello_due;   /* ... and this one waits for the next */
 #endif
     twsbr_est_t est;
     twsbr_cal_t cal; /* the boot calibration; the estimator runs once it is done */
@@ -28,16 +33,33 @@ typedef struct {
     twsbr_ref_q_t r;
     int16_t pend[3]; /* first half of a sample (state_a or raw_a) */
     uint8_t pend_id, pend_seq, have_pend;
-    uint8_t mode, armed, faults, fresh;
+    uint8_t mode, armed, fresh;
+    uint16_t faults; /* TWSBR_FAULT_*, latched until an accepted arm */
     uint8_t sensed; /* the last sample was raw readings (the state is the estimator's) */
-    uint8_t tx_seq, ack;
+    uint8_t tx_seq, ack; /* ack: the seq of the last message accepted */
+    uint8_t reset;  /* why the firmware last reset (TWSBR_RESET_*) */
     uint8_t stale; /* periods without a sample: the link's periods in lockstep, the timer's otherwise */
     uint16_t beat; /* timer periods to the next heartbeat while no sample arrives */
     uint16_t step_cycles;
-    uint8_t auto_arm; /* standalone: arm when calibrated upright (a disarm command holds it off) */
+    uint8_t auto_arm; /* standalone: arm when calibrated upright (a disarm command, a sensor fault hold it off) */
     uint8_t drive;    /* check mode: periods of open-loop drive left */
     uint8_t led;      /* a period counter for the LED's patterns */
     int16_t drive_l, drive_r;
+    /* tip-over from the sensors now (raw readings): the integrated gyro, the accelerometer at rest */
+    int32_t tilt;     /* pitch from the gyro, pulled slowly towards the estimate: Q(TWSBR_Q_PSI + TWSBR_TILT_EXTRA) */
+    uint8_t tilt_on;  /* tilt follows the estimator (set at its first update after a calibration) */
+    uint8_t leaning;  /* periods the accelerometer has said the robot rests beyond tip_over */
+    uint8_t tipped;   /* the sensors say beyond tip_over this period */
+#if TWSBR_PROFILE != TWSBR_PROFILE_HIL
+    /* plausibility of the HAL's own sensors (the standalone profiles) */
+    int16_t imu_prev[3];  /* gyro_y, acc_x, acc_z of the last period */
+    int16_t enc_prev[2];
+    int16_t duty[2];      /* what the motors got in the last step */
+    uint8_t same;         /* periods the IMU's three readings have not changed */
+    uint8_t full;         /* periods an IMU reading has been at full scale */
+    uint8_t stuck[2];     /* armed periods a wheel's encoder has not counted under a duty that must turn it */
+    uint8_t verify;       /* periods to the next read-back of the IMU's configuration */
+#endif
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     uint8_t gain_bal, gain_st; /* gain command: each law's output in 1/128 (128: as designed) */
 #endif
@@ -53,12 +75,15 @@ void twsbr_rt_init(twsbr_rt_t *rt);
 /* One message received from the link. */
 void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m);
 
-/* One period of the hardware timer.  In lockstep it only paces the heartbeat: there the
- * firmware's time is the link's (samples and advance messages), never the wall clock. */
-void twsbr_rt_tick(twsbr_rt_t *rt);
+/* One period of the hardware timer, `periods` of them since the last call (hal_tick()): more
+ * than one means the step overran its period, a fault in the modes the timer drives.  In
+ * lockstep it only paces the heartbeat: there the firmware's time is the link's (samples and
+ * advance messages), never the wall clock. */
+void twsbr_rt_tick(twsbr_rt_t *rt, uint8_t periods);
 
-/* The embedded loop body: handle what the HAL has (received bytes or CAN frames, the
- * period tick), or idle. */
+/* The embedded loop body: the period tick first, then at most TWSBR_RX_CHUNK received bytes (or
+ * CAN frames) within the period's budget TWSBR_RX_BUDGET, or idle: no stream of frames can keep
+ * the control tick from running. */
 void twsbr_rt_poll(twsbr_rt_t *rt);
 
 #endif /* TWSBR_RUNTIME_H */

@@ -18,7 +18,9 @@ static uint8_t get(void)
 {
     int16_t c;
     while ((c = hal_link_read()) < 0) {
-        (void)hal_tick(); /* unused here, but a pending tick keeps hal_idle awake */
+        if (hal_tick()) { /* unused here, but a pending tick keeps hal_idle awake */
+            hal_watchdog_kick();
+        }
         hal_idle();
     }
     return (uint8_t)c;

@@ -2,10 +2,12 @@
  * parser_fuzz - feed stdin to the firmware-side link parser (test tool, built with
  * ASan + UBSan).  stdout: one line per accepted frame, "F <id> <seq> <7 payload
  * bytes in hex>", then "C <ok> <bad_length> <bad_trailer> <bad_crc> <bad_cobs>
- * <unknown_id> <bad_padding> <stale_seq> <rejected>".  With argv[1] == "can" the
- * input is CAN frames instead: records of id (2 bytes LE), dlc (1), 8 data bytes.
+ * <unknown_id> <bad_padding> <stale_seq> <bad_session> <rejected>".  Arguments: "can" makes
+ * the input CAN frames instead (records of id (2 bytes LE), dlc (1), 8 data bytes); a number
+ * opens a session with that key first.
  */
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "twsbr_proto.h"
@@ -28,8 +30,15 @@ int main(int argc, char **argv)
 {
     twsbr_parser_t p;
     twsbr_msg_t m;
-    const int can = (argc > 1 && strcmp(argv[1], "can") == 0);
+    int can = 0, i;
     twsbr_parser_init(&p);
+    for (i = 1; i < argc; ++i) {
+        if (strcmp(argv[i], "can") == 0) {
+            can = 1;
+        } else {
+            twsbr_parser_session(&p, (uint16_t)strtoul(argv[i], NULL, 0));
+        }
+    }
     if (can) {
         uint8_t rec[11];
         while (fread(rec, sizeof rec, 1, stdin) == 1) {
@@ -46,7 +55,8 @@ int main(int argc, char **argv)
             }
         }
     }
-    printf("C %u %u %u %u %u %u %u %u %u\n", p.count.ok, p.count.bad_length, p.count.bad_trailer, p.count.bad_crc,
-           p.count.bad_cobs, p.count.unknown_id, p.count.bad_padding, p.count.stale_seq, p.count.rejected);
+    printf("C %u %u %u %u %u %u %u %u %u %u\n", p.count.ok, p.count.bad_length, p.count.bad_trailer, p.count.bad_crc,
+           p.count.bad_cobs, p.count.unknown_id, p.count.bad_padding, p.count.stale_seq, p.count.bad_session,
+           p.count.rejected);
     return 0;
 }

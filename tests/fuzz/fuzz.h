@@ -29,7 +29,7 @@ static inline uint16_t fuzz_rd16(const uint8_t *p)
     return (uint16_t)(p[0] | ((uint16_t)p[1] << 8));
 }
 
-#define FUZZ_REASONS 7u
+#define FUZZ_REASONS 8u
 
 static inline void fuzz_reasons(const twsbr_link_counters_t *c, uint16_t r[FUZZ_REASONS])
 {
@@ -40,6 +40,7 @@ static inline void fuzz_reasons(const twsbr_link_counters_t *c, uint16_t r[FUZZ_
     r[4] = c->unknown_id;
     r[5] = c->bad_padding;
     r[6] = c->stale_seq;
+    r[7] = c->bad_session;
 }
 
 /* Counters never decrease.  With frames = 1 (one frame or CAN record ended), it was counted
@@ -77,7 +78,7 @@ typedef struct {
 static inline uint8_t fuzz_window_admits(const fuzz_window_t *w, uint8_t id, uint8_t seq)
 {
     const uint8_t d = (uint8_t)(seq - w->last);
-    return (uint8_t)(id == TWSBR_MSG_MODE || !w->have || (d >= 1u && d <= 127u));
+    return (uint8_t)(twsbr_is_hello(id) || !w->have || (d >= 1u && d <= 127u));
 }
 
 static inline void fuzz_window_accept(fuzz_window_t *w, uint8_t seq)

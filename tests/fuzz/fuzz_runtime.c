@@ -3,11 +3,15 @@
  * fixed-point law and the estimator) driven by arbitrary events.
  *
  * Input: records, each starting with a kind byte k; k % 10 selects:
- *   0     a timer tick: 10 more bytes, the raw sensors hal_sensors() returns during it
- *         (enc_l, enc_r, gyro_y, acc_x, acc_z, int16 little-endian);
+ *   0     a timer tick: 11 more bytes, the raw sensors hal_sensors() returns during it
+ *         (enc_l, enc_r, gyro_y, acc_x, acc_z, int16 little-endian) and the timer periods since
+ *         the last tick, 1 + (last byte & 1) (2: the loop missed one);
  *   1..9  a message of the host side (fuzz_ids[]): 7 more bytes, the seq as the difference
  *         to the previous message's seq (any seq; 1 is the next), then 6 payload bytes
- *         (int16 fields little-endian in schema order; a u8 field is the first byte).
+ *         (int16 fields little-endian in schema order; a u8 field is the first byte).  A mode
+ *         message's nonce is the firmware's (as a harness that asked for its hello sends it)
+ *         when bit 0 of its fourth payload byte is set, the fuzzer's second and third bytes
+ *         otherwise.
  * A record cut short by the end of the input is dropped.  Messages go straight to
  * twsbr_rt_message(), as if the parser had accepted them (any seq, any order).
  *
@@ -30,7 +34,13 @@
  *  - link loss is reported only after TWSBR_LINK_TIMEOUT periods without a sample, and
  *    the firmware is never armed in a HIL mode after that many;
  *  - a fault bit (but saturated, which is not latched) set in the firmware or reported
- *    stays set, in the firmware and in every report, until an arm that may succeed does.
+ *    stays set, in the firmware and in every report, until an arm that may succeed does;
+ *  - a tick after a missed period (periods > 1) in a mode the timer drives (real time,
+ *    standalone) leaves it disarmed with overrun latched;
+ *  - sessions: a mode message whose nonce is not the firmware's is refused: the mode, the armed
+ *    state and the faults stay as they were, and the firmware says its hello (at once, or at the
+ *    next tick when one went out this period: at most one a period otherwise); an accepted one
+ *    draws a new nonce, never 0; every hello names the hil image, its capabilities and its mode.
  */
 #include <string.h>
 
@@ -38,7 +48,7 @@
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
 
-#define FUZZ_TICK_LEN 11u
+#define FUZZ_TICK_LEN 12u
 #define FUZZ_MSG_LEN 8u
 
 /* the host messages in the order of codegen/protocol.py's SCHEMA (tools/fuzz.py writes the seeds so) */
@@ -53,13 +63,19 @@ typedef struct {
     uint32_t stale; /* periods without a sample since it */
     uint8_t have_prev, prev_id, prev_seq;
     int16_t prev_psi; /* of the previous message, if it was state_a */
-    uint8_t faults;   /* latched */
+    uint16_t faults;  /* latched */
+    uint8_t hello_owed; /* a refused mode's hello is owed to the next tick */
 } fuzz_model_t;
 
 typedef struct {
     uint8_t is_msg, id, seq, arg; /* arg: the first payload byte */
     uint8_t sample;               /* the event completed a sample */
-    uint8_t armed_before, latched_before;
+    uint8_t armed_before;
+    uint16_t latched_before;
+    uint8_t periods;  /* a tick's */
+    uint8_t refused;  /* a mode message with another nonce */
+    uint16_t nonce_before, faults_before;
+    uint8_t mode_before;
 } fuzz_event_t;
 
 static fuzz_model_t fuzz_model;
@@ -92,7 +108,8 @@ static void fuzz_tick(fuzz_event_t *e, const uint8_t *p)
     for (k = 0; k < 5u; ++k) {
         fuzz_sensor[k] = (int16_t)fuzz_rd16(&p[2u * k]);
     }
-    twsbr_rt_tick(&fuzz_rt);
+    e->periods = (uint8_t)(1u + (p[10] & 1u));
+    twsbr_rt_tick(&fuzz_rt, e->periods);
     if (fuzz_model.mode == TWSBR_MODE_STANDALONE) {
         e->sample = 1;
         fuzz_sample(fuzz_rt.x.psi); /* the firmware's estimate from this tick's sensors */
@@ -140,6 +157,8 @@ static void fuzz_message(fuzz_event_t *e, const uint8_t *p)
         break;
     case TWSBR_MSG_MODE:
         m.u.mode.mode = e->arg;
+        m.u.mode.nonce = (p[3] & 1u) ? fuzz_rt.nonce : fuzz_rd16(p + 1);
+        e->refused = (uint8_t)(m.u.mode.nonce != fuzz_rt.nonce);
         break;
     case TWSBR_MSG_HEARTBEAT_HOST:
         m.u.heartbeat_host.status = e->arg;
@@ -161,6 +180,9 @@ static void fuzz_message(fuzz_event_t *e, const uint8_t *p)
     if (e->id == TWSBR_MSG_ADVANCE && md->mode == TWSBR_MODE_LOCKSTEP) {
         md->stale += e->arg;
     }
+    if (e->refused) {
+        return; /* as if it never came: the firmware keeps its state and its sample pairing */
+    }
     if (e->id == TWSBR_MSG_MODE && e->arg <= TWSBR_MODE_STANDALONE) {
         md->mode = e->arg;
     }
@@ -179,10 +201,19 @@ static void fuzz_check_event(const fuzz_event_t *e)
     const uint8_t arm1 = e->is_msg && e->id == TWSBR_MSG_ARM && e->arg == 1u;
     const uint8_t may_arm = arm1 && fresh && fuzz_abs(md->psi) <= TWSBR_ARM_MAX_PITCH_Q;
     const uint8_t cleared_ok = may_arm && rt->armed;
-    uint8_t commands = 0, acked = 0, reported = 0, k;
+    uint8_t commands = 0, acked = 0, hellos = 0, k;
+    uint16_t reported = 0;
     for (k = 0; k < fuzz_n_out; ++k) {
         const twsbr_msg_t *o = &fuzz_out[k];
-        uint8_t faults;
+        uint16_t faults;
+        if (o->id == TWSBR_MSG_HELLO) {
+            ++hellos;
+            FUZZ_CHECK(o->u.hello.nonce == rt->nonce && o->u.hello.nonce != 0u, "a hello says the firmware's nonce, never 0");
+            FUZZ_CHECK(o->u.hello.profile == TWSBR_PROFILE_HIL && o->u.hello.mode == rt->mode
+                           && o->u.hello.caps == (TWSBR_CAP_LOCKSTEP | TWSBR_CAP_REALTIME | TWSBR_CAP_STANDALONE | TWSBR_CAP_SAMPLES),
+                       "a hello names the hil image, its capabilities and its mode");
+            continue;
+        }
         if (o->id == TWSBR_MSG_COMMAND) {
             const uint8_t says_disarmed = (uint8_t)(k + 1u < fuzz_n_out && fuzz_out[k + 1u].id == TWSBR_MSG_TELEMETRY
                                                     && !(fuzz_out[k + 1u].u.telemetry.status & TWSBR_STATUS_ARMED));
@@ -199,7 +230,7 @@ static void fuzz_check_event(const fuzz_event_t *e)
             continue;
         }
         if (o->id == TWSBR_MSG_TELEMETRY) {
-            faults = (uint8_t)(o->u.telemetry.faults & ~TWSBR_FAULT_SATURATED);
+            faults = (uint16_t)(o->u.telemetry.faults & ~TWSBR_FAULT_SATURATED);
         } else if (o->id == TWSBR_MSG_HEARTBEAT_FW) {
             faults = o->u.heartbeat_fw.faults;
         } else {
@@ -226,7 +257,7 @@ static void fuzz_check_event(const fuzz_event_t *e)
     if (e->is_msg && e->id == TWSBR_MSG_ARM && e->arg == 0u) {
         FUZZ_CHECK(!rt->armed, "arm = 0 disarms");
     }
-    if (e->is_msg && e->id == TWSBR_MSG_MODE && e->arg <= TWSBR_MODE_STANDALONE) {
+    if (e->is_msg && e->id == TWSBR_MSG_MODE && e->arg <= TWSBR_MODE_STANDALONE && !e->refused) {
         FUZZ_CHECK(!rt->armed, "a mode message disarms");
     }
     if (!rt->armed) {
@@ -240,7 +271,28 @@ static void fuzz_check_event(const fuzz_event_t *e)
     }
     FUZZ_CHECK(cleared_ok || (rt->faults & e->latched_before) == e->latched_before,
                "a fault stays latched until an accepted arm");
-    fuzz_model.faults = cleared_ok ? rt->faults : (uint8_t)(e->latched_before | rt->faults | reported);
+    fuzz_model.faults = cleared_ok ? rt->faults : (uint16_t)(e->latched_before | rt->faults | reported);
+    if (!e->is_msg && e->periods > 1u && md->mode != TWSBR_MODE_LOCKSTEP) {
+        FUZZ_CHECK(!rt->armed && (rt->faults & TWSBR_FAULT_OVERRUN), "a missed period where the timer drives disarms: overrun");
+    }
+    if (e->is_msg && e->id == TWSBR_MSG_MODE) {
+        if (e->refused) {
+            FUZZ_CHECK(rt->armed == e->armed_before && rt->faults == e->faults_before && rt->nonce == e->nonce_before
+                           && rt->mode == e->mode_before,
+                       "a mode message with another nonce is refused: nothing changes");
+            FUZZ_CHECK(hellos == 1u || fuzz_model.hello_owed || rt->hello_due, "a refused mode is answered with the hello");
+            fuzz_model.hello_owed = (uint8_t)(hellos == 0u);
+        } else {
+            FUZZ_CHECK(rt->nonce != e->nonce_before && rt->nonce != 0u, "a session draws a new nonce, never 0");
+            FUZZ_CHECK(hellos == 0u, "an accepted mode is not answered");
+        }
+    } else if (e->is_msg) {
+        FUZZ_CHECK(hellos == 0u, "only a refused mode is answered with the hello");
+    } else {
+        FUZZ_CHECK(hellos <= 1u, "at most one hello a tick");
+        FUZZ_CHECK(!fuzz_model.hello_owed || hellos == 1u, "a hello owed is said at the next tick");
+        fuzz_model.hello_owed = 0;
+    }
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
@@ -257,6 +309,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         memset(&e, 0, sizeof e);
         e.armed_before = fuzz_armed_before = fuzz_rt.armed;
         e.latched_before = fuzz_model.faults;
+        e.nonce_before = fuzz_rt.nonce;
+        e.faults_before = fuzz_rt.faults;
+        e.mode_before = fuzz_rt.mode;
         fuzz_n_out = 0;
         if (kind == 0u) {
             if (i + FUZZ_TICK_LEN > size) {

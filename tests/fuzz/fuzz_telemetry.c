@@ -3,11 +3,15 @@
  * robot's own firmware with its link: twsbr_runtime.c with the fixed-point law, the boot
  * calibration and the estimator) driven by arbitrary ticks and commands.
  *
- * Input: records, each starting with a kind byte k; k % 7 selects:
+ * Input: records, each starting with a kind byte k; k % 8 selects:
  *   0     a timer tick: 11 more bytes, the raw sensors hal_sensors() returns during it
- *         (enc_l, enc_r, gyro_y, acc_x, acc_z, int16 little-endian) and whether the IMU
- *         answered (bit 0 of the last byte set: it did not);
- *   1..6  a command the profile takes (fuzz_ids[]): 7 more bytes, as fuzz_runtime.c's.
+ *         (enc_l, enc_r, gyro_y, acc_x, acc_z, int16 little-endian) and a flags byte: bit 0 the
+ *         IMU did not answer, bit 1 its configuration reads back wrong (hal_imu_verify), bit 2
+ *         the loop missed a period (the tick sees two);
+ *   1..6  a command the profile takes (fuzz_ids[]): 7 more bytes, as fuzz_runtime.c's (a mode
+ *         message's nonce likewise);
+ *   7     a reset: 1 more byte, the reset cause (its low nibble, TWSBR_RESET_* bits); the
+ *         runtime starts again (twsbr_rt_init).
  *
  * The harness keeps a model of what twsbr_runtime.c's header comment, docs/board.md and
  * docs/protocol.md say: the mode (standalone or check, of the last valid mode message),
@@ -32,7 +36,20 @@
  *  - every tick reports: command and telemetry, then the estimate (standalone) or the raw
  *    readings it was given (check mode);
  *  - a fault bit (but saturated) stays set in the firmware and in every report until the
- *    firmware arms again.
+ *    firmware arms again;
+ *  - the faults that hold (docs/board.md, "Faults"): after one of them the firmware does not arm
+ *    itself until an arm command: an IMU that does not answer; readings (gyro_y, acc_x, acc_z)
+ *    unchanged for TWSBR_FROZEN_PERIODS ticks (frozen, or reset when its configuration then
+ *    reads back wrong); a configuration that reads back wrong (reset); an IMU reading at full
+ *    scale for TWSBR_FULL_SCALE_PERIODS ticks running while armed; an encoder that does not
+ *    count for TWSBR_STUCK_PERIODS armed ticks under a duty beyond TWSBR_STUCK_DUTY_Q one way;
+ *    a missed period (overrun); a reset by the watchdog.  Each disarms and latches its fault;
+ *  - it arms only from a calibration whose gyro bias is within TWSBR_CAL_BIAS_MAX;
+ *  - armed, three ticks running whose accelerometer says at rest beyond tip_over disarm it;
+ *  - sessions: a mode message with another nonce is refused (nothing changes) and answered with
+ *    the hello, now or at the next tick; a mode message for the mode it is in changes nothing
+ *    else (connecting does not disarm); a hello names the standalone+telemetry image, its
+ *    capabilities, its mode and why it last reset.
  */
 #include <string.h>
 
@@ -43,11 +60,15 @@
 
 #define FUZZ_TICK_LEN 12u
 #define FUZZ_MSG_LEN 8u
+#define FUZZ_RESET_LEN 2u
 
 /* the commands of the profile, in the order of codegen/protocol.py's SCHEMA */
 static const uint8_t fuzz_ids[] = {TWSBR_MSG_REFERENCE, TWSBR_MSG_ARM, TWSBR_MSG_MODE, TWSBR_MSG_HEARTBEAT_HOST,
                                    TWSBR_MSG_DRIVE, TWSBR_MSG_GAIN};
-#define FUZZ_KINDS (1u + sizeof fuzz_ids)
+#define FUZZ_KINDS (2u + sizeof fuzz_ids)
+#define FUZZ_HOLDING                                                                                                          \
+    (TWSBR_FAULT_OVERRUN | TWSBR_FAULT_IMU_SILENT | TWSBR_FAULT_WATCHDOG | TWSBR_FAULT_IMU_FROZEN | TWSBR_FAULT_IMU_RESET   \
+     | TWSBR_FAULT_IMU_FULL_SCALE | TWSBR_FAULT_ENCODER_STUCK | TWSBR_FAULT_CALIBRATION)
 
 typedef struct {
     uint8_t mode;
@@ -55,11 +76,21 @@ typedef struct {
     uint8_t drive;            /* check-mode periods of open-loop drive left */
     int16_t drive_l, drive_r; /* its duties, clamped */
     uint8_t gain_bal, gain_st;
-    uint8_t faults; /* latched */
+    uint16_t faults; /* latched */
+    uint8_t hello_owed;
+    /* the sensors' history, as the rules count it */
+    uint8_t have_imu;
+    int16_t imu[3];
+    uint8_t same, full, leaning;
+    uint8_t stuck[2];
+    int8_t stuck_dir[2];
+    int16_t enc[2];
 } fuzz_model_t;
 
+extern uint8_t hal_clockless_reset; /* firmware/sil/hal_clockless.c */
+
 static fuzz_model_t fuzz_model;
-static uint8_t fuzz_imu_fault;
+static uint8_t fuzz_imu_fault, fuzz_verify_bad, fuzz_verified;
 static int16_t fuzz_motor[2];
 static uint8_t fuzz_motor_calls;
 static twsbr_state_q_t fuzz_x_step;
@@ -85,6 +116,12 @@ uint8_t hal_sensor_fault(void)
     return fuzz_imu_fault;
 }
 
+uint8_t hal_imu_verify(void)
+{
+    fuzz_verified = 1;
+    return (uint8_t)!fuzz_verify_bad;
+}
+
 int16_t hal_yaw_rate(void)
 {
     return (int16_t)(fuzz_sensor[0] ^ fuzz_sensor[1]); /* any value: it is only reported */
@@ -107,7 +144,24 @@ static void fuzz_scaled(const twsbr_out_t *law, int16_t *l, int16_t *r)
     }
 }
 
-static void fuzz_check_reports(uint8_t latched_before, uint8_t newly_armed, uint8_t *reported)
+static uint8_t fuzz_hellos(void)
+{
+    uint8_t k, n = 0;
+    for (k = 0; k < fuzz_n_out; ++k) {
+        const twsbr_msg_t *o = &fuzz_out[k];
+        if (o->id == TWSBR_MSG_HELLO) {
+            ++n;
+            FUZZ_CHECK(o->u.hello.nonce == fuzz_rt.nonce && o->u.hello.nonce != 0u, "a hello says the firmware's nonce, never 0");
+            FUZZ_CHECK(o->u.hello.profile == TWSBR_PROFILE_TELEMETRY && o->u.hello.mode == fuzz_rt.mode
+                           && o->u.hello.reset == hal_clockless_reset
+                           && o->u.hello.caps == (TWSBR_CAP_STANDALONE | TWSBR_CAP_CHECK | TWSBR_CAP_GAIN | TWSBR_CAP_ESTIMATE),
+                       "a hello names the standalone+telemetry image, its capabilities, its mode and its reset");
+        }
+    }
+    return n;
+}
+
+static void fuzz_check_reports(uint16_t latched_before, uint8_t newly_armed, uint16_t *reported)
 {
     uint8_t k;
     for (k = 0; k < fuzz_n_out; ++k) {
@@ -117,7 +171,7 @@ static void fuzz_check_reports(uint8_t latched_before, uint8_t newly_armed, uint
                            && fuzz_abs(o->u.command.duty_r) <= TWSBR_DUTY_LIMIT_Q,
                        "|command duty| <= TWSBR_DUTY_LIMIT_Q");
         } else if (o->id == TWSBR_MSG_TELEMETRY) {
-            const uint8_t faults = (uint8_t)(o->u.telemetry.faults & ~TWSBR_FAULT_SATURATED);
+            const uint16_t faults = (uint16_t)(o->u.telemetry.faults & ~TWSBR_FAULT_SATURATED);
             FUZZ_CHECK(newly_armed || (faults & latched_before) == latched_before, "every report carries the latched faults");
             FUZZ_CHECK(!(o->u.telemetry.status & TWSBR_STATUS_ARMED) == !fuzz_rt.armed, "the telemetry says whether it is armed");
             *reported |= faults;
@@ -125,37 +179,121 @@ static void fuzz_check_reports(uint8_t latched_before, uint8_t newly_armed, uint
     }
 }
 
-static void fuzz_tick(const uint8_t *p, uint8_t latched_before)
+static uint8_t fuzz_full_scale(int16_t v)
 {
-    const fuzz_model_t *md = &fuzz_model;
+    return v >= TWSBR_FULL_SCALE || v <= (int16_t)-TWSBR_FULL_SCALE;
+}
+
+/* the accelerometer says: at rest (|f| about 1 g) leaning beyond tip_over (acc_z / |acc_x| < cot) */
+static uint8_t fuzz_leaning(int16_t ax_raw, int16_t az)
+{
+    const int32_t ax = ax_raw == INT16_MIN ? 32767 : fuzz_abs(ax_raw);
+    const int32_t ax4 = ax / 4, az4 = az / 4, f2 = ax4 * ax4 + az4 * az4;
+    return (uint8_t)((int32_t)az * TWSBR_TIP_SIN_Q15 < ax * TWSBR_TIP_COS_Q15 && f2 >= TWSBR_REST_F2_LO
+                     && f2 <= TWSBR_REST_F2_HI);
+}
+
+/* the rules of the HAL's sensors, counted by the model; the faults the tick must have latched */
+static uint16_t fuzz_sensor_rules(uint8_t armed_before, uint8_t periods, const int16_t motor_before[2])
+{
+    fuzz_model_t *md = &fuzz_model;
+    const int16_t imu[3] = {fuzz_sensor[2], fuzz_sensor[3], fuzz_sensor[4]};
+    uint16_t want = 0;
+    uint8_t k, same = md->have_imu, full = 0;
+    if (periods > 1u) {
+        want |= TWSBR_FAULT_OVERRUN;
+    }
+    if (fuzz_imu_fault) {
+        md->leaning = 0;
+        return (uint16_t)(want | TWSBR_FAULT_IMU_SILENT);
+    }
+    for (k = 0; k < 3u; ++k) {
+        same = (uint8_t)(same && imu[k] == md->imu[k]);
+        full = (uint8_t)(full || fuzz_full_scale(imu[k]));
+        md->imu[k] = imu[k];
+    }
+    md->have_imu = 1;
+    md->same = same ? (uint8_t)(md->same + (md->same < 0xFFu)) : 0u;
+    md->full = full ? (uint8_t)(md->full + (md->full < 0xFFu)) : 0u;
+    if (fuzz_verified && fuzz_verify_bad) {
+        want |= TWSBR_FAULT_IMU_RESET;
+    }
+    if (md->same == TWSBR_FROZEN_PERIODS) {
+        want |= (uint16_t)(fuzz_verify_bad ? TWSBR_FAULT_IMU_RESET : TWSBR_FAULT_IMU_FROZEN);
+    }
+    if (md->full >= TWSBR_FULL_SCALE_PERIODS && armed_before) {
+        want |= TWSBR_FAULT_IMU_FULL_SCALE;
+    }
+    for (k = 0; k < 2u; ++k) {
+        const int16_t d = motor_before[k]; /* what the motors got before this tick */
+        const int8_t dir = (int8_t)(d >= TWSBR_STUCK_DUTY_Q ? 1 : (d <= (int16_t)-TWSBR_STUCK_DUTY_Q ? -1 : 0));
+        if (!armed_before || dir == 0 || fuzz_sensor[k] != md->enc[k] || dir != md->stuck_dir[k]) {
+            md->stuck[k] = 0;
+            md->stuck_dir[k] = dir;
+        } else if (++md->stuck[k] >= TWSBR_STUCK_PERIODS) {
+            want |= TWSBR_FAULT_ENCODER_STUCK;
+            md->stuck[k] = TWSBR_STUCK_PERIODS;
+        }
+        md->enc[k] = fuzz_sensor[k];
+    }
+    md->leaning = (armed_before && fuzz_leaning(imu[1], imu[2])) ? (uint8_t)(md->leaning + (md->leaning < 0xFFu)) : 0u;
+    return want;
+}
+
+static void fuzz_tick(const uint8_t *p, uint16_t latched_before)
+{
+    fuzz_model_t *md = &fuzz_model;
     const uint8_t armed_before = fuzz_rt.armed;
-    uint8_t reported = 0, k;
+    const uint8_t periods = (uint8_t)(1u + ((p[10] >> 2) & 1u));
+    const int16_t motor_before[2] = {fuzz_motor[0], fuzz_motor[1]};
+    uint16_t reported = 0, want;
+    uint8_t k, at = 0;
     for (k = 0; k < 5u; ++k) {
         fuzz_sensor[k] = (int16_t)fuzz_rd16(&p[2u * k]);
     }
     fuzz_imu_fault = (uint8_t)(p[10] & 1u);
+    fuzz_verify_bad = (uint8_t)((p[10] >> 1) & 1u);
+    fuzz_verified = 0;
     fuzz_motor_calls = 0;
-    twsbr_rt_tick(&fuzz_rt);
+    twsbr_rt_tick(&fuzz_rt, periods);
+    /* a missed period disarms first: the sensors are judged disarmed then */
+    want = fuzz_sensor_rules((uint8_t)(armed_before && periods == 1u), periods, motor_before);
+    if (fuzz_rt.faults & FUZZ_HOLDING & ~latched_before) { /* also one the model does not count (a calibration's bias) */
+        md->auto_arm = 0;
+    }
+    if (want) {
+        FUZZ_CHECK(!fuzz_rt.armed && (fuzz_rt.faults & want) == want,
+                   "a missed period, or sensors no working ones read, disarm with their fault");
+        md->auto_arm = 0;
+    }
+    if (md->leaning >= TWSBR_TIP_REST_PERIODS) {
+        FUZZ_CHECK(!fuzz_rt.armed, "three armed ticks of an accelerometer at rest beyond tip_over disarm");
+    }
+    FUZZ_CHECK(fuzz_hellos() == md->hello_owed, "a hello owed is said at the next tick, and no other");
+    md->hello_owed = 0;
+    at = (uint8_t)(fuzz_n_out == 5u);
     FUZZ_CHECK(fuzz_motor_calls >= 1u, "every tick sets the motors");
-    FUZZ_CHECK(fuzz_n_out == 4u && fuzz_out[0].id == TWSBR_MSG_COMMAND && fuzz_out[1].id == TWSBR_MSG_TELEMETRY,
+    FUZZ_CHECK(fuzz_n_out == 4u + at && fuzz_out[at].id == TWSBR_MSG_COMMAND && fuzz_out[at + 1u].id == TWSBR_MSG_TELEMETRY,
                "every tick reports: command, telemetry and two more");
-    FUZZ_CHECK(fuzz_out[0].u.command.duty_l == fuzz_motor[0] && fuzz_out[0].u.command.duty_r == fuzz_motor[1],
+    FUZZ_CHECK(fuzz_out[at].u.command.duty_l == fuzz_motor[0] && fuzz_out[at].u.command.duty_r == fuzz_motor[1],
                "the command reports the duties at the motors");
     if (!armed_before && fuzz_rt.armed) {
         FUZZ_CHECK(md->mode == TWSBR_MODE_STANDALONE, "it arms only in standalone mode");
         FUZZ_CHECK(md->auto_arm, "it does not arm itself after a disarm until an arm or a mode message");
         FUZZ_CHECK(!fuzz_imu_fault, "it does not arm while the IMU does not answer");
         FUZZ_CHECK(fuzz_abs(fuzz_rt.cal.mean[TWSBR_CAL_ACC]) <= TWSBR_ARM_ACC, "it arms only calibrated upright");
+        FUZZ_CHECK(fuzz_abs(fuzz_rt.cal.mean[TWSBR_CAL_GYRO]) <= TWSBR_CAL_BIAS_MAX,
+                   "it arms only from a calibration whose gyro bias a working gyro gives");
     }
     if (fuzz_imu_fault) {
-        FUZZ_CHECK(!fuzz_rt.armed && (fuzz_rt.faults & TWSBR_FAULT_SENSOR), "an IMU that does not answer disarms");
+        FUZZ_CHECK(!fuzz_rt.armed && (fuzz_rt.faults & TWSBR_FAULT_IMU_SILENT), "an IMU that does not answer disarms");
     }
     if (md->mode == TWSBR_MODE_CHECK) {
         FUZZ_CHECK(!fuzz_rt.armed, "never armed in check mode");
-        FUZZ_CHECK(fuzz_out[2].id == TWSBR_MSG_SENSORS_A && fuzz_out[3].id == TWSBR_MSG_SENSORS_B
-                       && fuzz_out[2].u.sensors_a.enc_l == fuzz_sensor[0] && fuzz_out[2].u.sensors_a.enc_r == fuzz_sensor[1]
-                       && fuzz_out[2].u.sensors_a.gyro_y == fuzz_sensor[2] && fuzz_out[3].u.sensors_b.acc_x == fuzz_sensor[3]
-                       && fuzz_out[3].u.sensors_b.acc_z == fuzz_sensor[4],
+        const twsbr_msg_t *o = &fuzz_out[at + 2u];
+        FUZZ_CHECK(o[0].id == TWSBR_MSG_SENSORS_A && o[1].id == TWSBR_MSG_SENSORS_B && o[0].u.sensors_a.enc_l == fuzz_sensor[0]
+                       && o[0].u.sensors_a.enc_r == fuzz_sensor[1] && o[0].u.sensors_a.gyro_y == fuzz_sensor[2]
+                       && o[1].u.sensors_b.acc_x == fuzz_sensor[3] && o[1].u.sensors_b.acc_z == fuzz_sensor[4],
                    "check mode reports the readings of the period");
         if (fuzz_model.drive) {
             FUZZ_CHECK(fuzz_motor[0] == md->drive_l && fuzz_motor[1] == md->drive_r,
@@ -166,12 +304,12 @@ static void fuzz_tick(const uint8_t *p, uint8_t latched_before)
         }
     } else {
         const twsbr_state_q_t *x = &fuzz_x_step;
-        FUZZ_CHECK(fuzz_out[2].id == TWSBR_MSG_ESTIMATE_A && fuzz_out[3].id == TWSBR_MSG_ESTIMATE_B
-                       && fuzz_out[2].u.estimate_a.theta == x->theta && fuzz_out[2].u.estimate_a.psi == x->psi
-                       && fuzz_out[2].u.estimate_a.dtheta == x->dtheta && fuzz_out[3].u.estimate_b.dpsi == x->dpsi
-                       && fuzz_out[3].u.estimate_b.phi == x->phi && fuzz_out[3].u.estimate_b.dphi == x->dphi,
+        const twsbr_msg_t *o = &fuzz_out[at + 2u];
+        FUZZ_CHECK(o[0].id == TWSBR_MSG_ESTIMATE_A && o[1].id == TWSBR_MSG_ESTIMATE_B && o[0].u.estimate_a.theta == x->theta
+                       && o[0].u.estimate_a.psi == x->psi && o[0].u.estimate_a.dtheta == x->dtheta
+                       && o[1].u.estimate_b.dpsi == x->dpsi && o[1].u.estimate_b.phi == x->phi && o[1].u.estimate_b.dphi == x->dphi,
                    "standalone reports the estimate the step used");
-        if (!(fuzz_out[1].u.telemetry.status & TWSBR_STATUS_CALIBRATED)) {
+        if (!(fuzz_out[at + 1u].u.telemetry.status & TWSBR_STATUS_CALIBRATED)) {
             FUZZ_CHECK(x->theta == 0 && x->psi == 0 && x->dtheta == 0 && x->dpsi == 0 && x->phi == 0 && x->dphi == 0,
                        "no estimate while it calibrates: the state is zero");
         }
@@ -192,15 +330,18 @@ static void fuzz_tick(const uint8_t *p, uint8_t latched_before)
     if (!(fuzz_rt.armed && !armed_before)) {
         FUZZ_CHECK((fuzz_rt.faults & latched_before) == latched_before, "a fault stays latched until it arms again");
     }
-    fuzz_model.faults = (fuzz_rt.armed && !armed_before) ? fuzz_rt.faults : (uint8_t)(latched_before | fuzz_rt.faults | reported);
+    fuzz_model.faults = (fuzz_rt.armed && !armed_before) ? fuzz_rt.faults : (uint16_t)(latched_before | fuzz_rt.faults | reported);
 }
 
-static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint8_t latched_before)
+static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint16_t latched_before)
 {
     fuzz_model_t *md = &fuzz_model;
     twsbr_msg_t m;
     const int16_t a = (int16_t)fuzz_rd16(p), b = (int16_t)fuzz_rd16(p + 2), c = (int16_t)fuzz_rd16(p + 4);
     const uint8_t armed_before = fuzz_rt.armed, refused_before = (uint8_t)(fuzz_rt.faults & TWSBR_FAULT_ARM_REFUSED);
+    const uint8_t mode_before = fuzz_rt.mode, auto_before = fuzz_rt.auto_arm;
+    const uint16_t nonce_before = fuzz_rt.nonce, faults_before = fuzz_rt.faults;
+    uint8_t refused = 0, hellos;
     memset(&m, 0, sizeof m);
     m.id = id;
     m.seq = seq;
@@ -215,6 +356,8 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint8_t latc
         break;
     case TWSBR_MSG_MODE:
         m.u.mode.mode = p[0];
+        m.u.mode.nonce = (p[3] & 1u) ? fuzz_rt.nonce : fuzz_rd16(p + 1);
+        refused = (uint8_t)(m.u.mode.nonce != fuzz_rt.nonce);
         break;
     case TWSBR_MSG_HEARTBEAT_HOST:
         m.u.heartbeat_host.status = p[0];
@@ -232,8 +375,25 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint8_t latc
     fuzz_n_out = 0;
     fuzz_motor_calls = 0;
     twsbr_rt_message(&fuzz_rt, &m);
-    FUZZ_CHECK(fuzz_n_out == 0u, "a command is not answered");
+    hellos = fuzz_hellos();
+    FUZZ_CHECK(fuzz_n_out == hellos, "a command is not answered (but a refused mode, with the hello)");
     FUZZ_CHECK(armed_before || !fuzz_rt.armed, "no command arms it at once: it arms from a calibration");
+    if (refused) {
+        FUZZ_CHECK(fuzz_rt.mode == mode_before && fuzz_rt.armed == armed_before && fuzz_rt.auto_arm == auto_before
+                       && fuzz_rt.faults == faults_before && fuzz_rt.nonce == nonce_before,
+                   "a mode message with another nonce is refused: nothing changes");
+        FUZZ_CHECK(hellos == 1u || fuzz_rt.hello_due, "a refused mode is answered with the hello, now or at the next tick");
+        md->hello_owed = (uint8_t)(md->hello_owed || hellos == 0u);
+        return;
+    }
+    FUZZ_CHECK(hellos == 0u, "only a refused mode is answered");
+    if (id == TWSBR_MSG_MODE) {
+        FUZZ_CHECK(fuzz_rt.nonce != nonce_before && fuzz_rt.nonce != 0u, "a session draws a new nonce, never 0");
+        if (p[0] == mode_before) {
+            FUZZ_CHECK(fuzz_rt.armed == armed_before && fuzz_rt.auto_arm == auto_before,
+                       "a mode message for the mode it is in changes nothing: connecting does not disarm");
+        }
+    }
     switch (id) {
     case TWSBR_MSG_ARM:
         if (p[0] == 0u) {
@@ -246,8 +406,8 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint8_t latc
         }
         break;
     case TWSBR_MSG_MODE:
-        if (p[0] == TWSBR_MODE_STANDALONE || p[0] == TWSBR_MODE_CHECK) {
-            FUZZ_CHECK(!fuzz_rt.armed, "a mode message disarms");
+        if ((p[0] == TWSBR_MODE_STANDALONE || p[0] == TWSBR_MODE_CHECK) && p[0] != mode_before) {
+            FUZZ_CHECK(!fuzz_rt.armed, "a change of mode disarms");
             md->mode = p[0];
             md->auto_arm = (uint8_t)(p[0] == TWSBR_MODE_STANDALONE);
             md->drive = 0;
@@ -277,23 +437,34 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint8_t latc
         FUZZ_CHECK(!refused_before, "arm refused stays latched");
     }
     FUZZ_CHECK((fuzz_rt.faults & latched_before) == latched_before, "a command clears no fault");
-    md->faults = (uint8_t)(latched_before | fuzz_rt.faults);
+    md->faults = (uint16_t)(latched_before | fuzz_rt.faults);
+}
+
+static void fuzz_start(uint8_t reset)
+{
+    hal_clockless_reset = reset;
+    twsbr_rt_init(&fuzz_rt);
+    memset(&fuzz_model, 0, sizeof fuzz_model);
+    fuzz_model.mode = TWSBR_MODE_STANDALONE;
+    fuzz_model.auto_arm = (uint8_t)!(reset & TWSBR_RESET_WATCHDOG);
+    fuzz_model.gain_bal = fuzz_model.gain_st = 128u;
+    fuzz_model.faults = fuzz_rt.faults;
+    fuzz_model.have_imu = 1; /* the first readings are compared with zeros */
+    fuzz_motor[0] = fuzz_motor[1] = 0;
+    FUZZ_CHECK(!fuzz_rt.armed && fuzz_rt.mode == TWSBR_MODE_STANDALONE, "it boots disarmed in standalone mode");
+    if (reset & TWSBR_RESET_WATCHDOG) {
+        FUZZ_CHECK(fuzz_rt.faults & TWSBR_FAULT_WATCHDOG, "after a watchdog reset it says so");
+    }
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     size_t i = 0;
     uint8_t seq = 0;
-    twsbr_rt_init(&fuzz_rt);
-    memset(&fuzz_model, 0, sizeof fuzz_model);
-    fuzz_model.mode = TWSBR_MODE_STANDALONE;
-    fuzz_model.auto_arm = 1;
-    fuzz_model.gain_bal = fuzz_model.gain_st = 128u;
-    fuzz_motor[0] = fuzz_motor[1] = 0;
-    FUZZ_CHECK(!fuzz_rt.armed && fuzz_rt.mode == TWSBR_MODE_STANDALONE, "it boots disarmed in standalone mode");
+    fuzz_start(TWSBR_RESET_POWER_ON);
     while (i < size) {
         const uint8_t kind = (uint8_t)(data[i] % FUZZ_KINDS);
-        const uint8_t latched = fuzz_model.faults;
+        const uint16_t latched = fuzz_model.faults;
         if (kind == 0u) {
             if (i + FUZZ_TICK_LEN > size) {
                 break;
@@ -301,6 +472,12 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             fuzz_n_out = 0;
             fuzz_tick(&data[i + 1u], latched);
             i += FUZZ_TICK_LEN;
+        } else if (kind == FUZZ_KINDS - 1u) {
+            if (i + FUZZ_RESET_LEN > size) {
+                break;
+            }
+            fuzz_start((uint8_t)(data[i + 1u] & 0x0Fu));
+            i += FUZZ_RESET_LEN;
         } else {
             if (i + FUZZ_MSG_LEN > size) {
                 break;

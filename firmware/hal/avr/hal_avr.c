@@ -19,12 +19,18 @@
  *            down (hal_sensor_fault), keeps the last good readings and re-initialises the chip
  *            on the next call.
  *   USART0   TWSBR_BAUD with U2X, RX interrupt into a ring buffer (profiles with a link).
+ *   WDT      the watchdog, about 60 ms, restarted once a period (hal_watchdog_kick): a loop that
+ *            stops resets the chip.  MCUSR is saved and cleared, and the watchdog stopped, before
+ *            anything else runs (.init3): old bootloaders leave WDRF set, and a watchdog reset
+ *            would otherwise repeat forever.  The saved reset cause is hal_reset_cause().
  *   CAN      with -DTWSBR_LINK_KIND=1 the link is an MCP2515 on SPI instead (hal_mcp2515.c).
  *   LED      hal_led() on TWSBR_LED_PORT (standalone profiles).
  */
+#include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/sleep.h>
+#include <avr/wdt.h>
 
 #include "twsbr_board.h"
 #include "twsbr_hal.h"
@@ -43,7 +49,21 @@ void hal_can_init(void); /* hal_mcp2515.c */
  * commands lost the third and, its delimiter gone, the one after it. */
 #define TWSBR_RX_SIZE 64u
 
-static volatile uint8_t tick_flag;
+static volatile uint8_t tick_count; /* Timer1 periods since hal_tick() last saw them */
+#if TWSBR_HAS_LINK
+#define EEPROM_BOOTS ((uint16_t *)0) /* the boot counter's EEPROM word */
+static uint16_t boot_salt;
+#endif
+
+/* MCUSR before anything else ran (.init3, before the C start-up clears .bss). */
+static uint8_t reset_cause __attribute__((section(".noinit")));
+void hal_early(void) __attribute__((naked, used, section(".init3")));
+void hal_early(void)
+{
+    reset_cause = MCUSR;
+    MCUSR = 0;
+    wdt_disable();
+}
 #if TWSBR_HAS_LINK
 static volatile uint8_t isr_max_ticks; /* the longest handler: in the HIL profile every timed one, else the tick's latency */
 #endif
@@ -63,7 +83,9 @@ static volatile uint8_t isr_max_ticks; /* the longest handler: in the HIL profil
 
 ISR(TIMER1_COMPA_vect)
 {
-    tick_flag = 1;
+    if (tick_count != 0xFFu) {
+        ++tick_count;
+    }
 #if TWSBR_HAS_LINK
     {
         const uint8_t dt = (uint8_t)TCNT1L; /* counter restarted at the compare match: counts spent so far */
@@ -311,20 +333,25 @@ static uint8_t mpu_write(uint8_t reg, uint8_t v)
     return ok;
 }
 
-/* the 14 data bytes from ACCEL_XOUT_H */
-static uint8_t mpu_burst(uint8_t *raw)
+/* n bytes from register reg on (the 14 data bytes from ACCEL_XOUT_H, the configuration) */
+static uint8_t mpu_read(uint8_t reg, uint8_t *raw, uint8_t n)
 {
-    uint8_t ok = mpu_select(0x3Bu) && twi((uint8_t)(TWI_GO | (1 << TWSTA))) == TW_RESTART_OK
+    uint8_t ok = mpu_select(reg) && twi((uint8_t)(TWI_GO | (1 << TWSTA))) == TW_RESTART_OK
                  && twi_send((uint8_t)((TWSBR_IMU_ADDR << 1) | 1u), TW_SLAR_ACK);
     uint8_t i;
-    for (i = 0; ok && i < 14u; ++i) {
-        const uint8_t last = (i == 13u);
+    for (i = 0; ok && i < n; ++i) {
+        const uint8_t last = (uint8_t)(i + 1u == n);
         ok = twi((uint8_t)(TWI_GO | (last ? 0 : (1 << TWEA)))) == (last ? TW_DATAR_NACK : TW_DATAR_ACK);
         raw[i] = TWDR;
     }
     twi_stop();
     return ok;
 }
+
+#define MPU_CONFIG 0x1Au     /* CONFIG, GYRO_CONFIG, ACCEL_CONFIG */
+#define MPU_PWR_MGMT_1 0x6Bu /* 0x40 after a reset: asleep */
+#define MPU_WHO_AM_I 0x75u   /* 0x68, whatever AD0 is */
+#define MPU_CLKSEL_GYRO_X 0x01u
 
 static uint8_t imu_up;      /* configured since the last failure */
 static uint8_t imu_fault;   /* the last reading failed */
@@ -347,10 +374,10 @@ void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x
     *enc_r = enc_count[1];
     sei();
     if (!imu_up) { /* wake on the gyro's PLL, then the low-pass and the ranges of [sensors] */
-        imu_up = mpu_write(0x6Bu, 0x01u) && mpu_write(0x1Au, TWSBR_IMU_DLPF) && mpu_write(0x1Bu, TWSBR_IMU_GYRO_CONFIG)
-                 && mpu_write(0x1Cu, TWSBR_IMU_ACCEL_CONFIG);
+        imu_up = mpu_write(MPU_PWR_MGMT_1, MPU_CLKSEL_GYRO_X) && mpu_write(MPU_CONFIG, TWSBR_IMU_DLPF)
+                 && mpu_write(MPU_CONFIG + 1u, TWSBR_IMU_GYRO_CONFIG) && mpu_write(MPU_CONFIG + 2u, TWSBR_IMU_ACCEL_CONFIG);
     }
-    imu_fault = !(imu_up && mpu_burst(raw));
+    imu_fault = !(imu_up && mpu_read(0x3Bu, raw, 14u));
     if (imu_fault) {
         imu_up = 0;
     } else {
@@ -367,6 +394,20 @@ void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x
 uint8_t hal_sensor_fault(void)
 {
     return imu_fault;
+}
+
+uint8_t hal_imu_verify(void)
+{
+    uint8_t cfg[3], pwr, who;
+    if (!imu_up || !mpu_read(MPU_CONFIG, cfg, 3u) || !mpu_read(MPU_PWR_MGMT_1, &pwr, 1u) || !mpu_read(MPU_WHO_AM_I, &who, 1u)) {
+        return 1; /* not answering: hal_sensor_fault() says so on the next reading */
+    }
+    if (cfg[0] == TWSBR_IMU_DLPF && cfg[1] == TWSBR_IMU_GYRO_CONFIG && cfg[2] == TWSBR_IMU_ACCEL_CONFIG
+        && pwr == MPU_CLKSEL_GYRO_X && who == 0x68u) {
+        return 1;
+    }
+    imu_up = 0; /* it reset: configure it again */
+    return 0;
 }
 
 int16_t hal_yaw_rate(void)
@@ -462,6 +503,13 @@ void hal_init(int argc, char **argv)
 #if TWSBR_HAS_LINK && TWSBR_LINK_KIND == TWSBR_LINK_CAN
     hal_can_init();
 #endif
+#if TWSBR_HAS_LINK
+    { /* a boot counter in the EEPROM: no two boots draw the same nonces */
+        boot_salt = (uint16_t)(eeprom_read_word(EEPROM_BOOTS) + 1u);
+        eeprom_update_word(EEPROM_BOOTS, boot_salt);
+    }
+#endif
+    wdt_enable(WDTO_60MS);
     sei();
 }
 
@@ -469,16 +517,35 @@ uint8_t hal_tick(void)
 {
     uint8_t t;
     cli();
-    t = tick_flag;
-    tick_flag = 0;
+    t = tick_count;
+    tick_count = 0;
     sei();
     return t;
+}
+
+void hal_watchdog_kick(void)
+{
+    wdt_reset();
+}
+
+uint8_t hal_reset_cause(void)
+{
+    return (uint8_t)(reset_cause & 0x0Fu); /* PORF, EXTRF, BORF, WDRF: the TWSBR_RESET_* bits */
+}
+
+uint16_t hal_entropy(void)
+{
+#if TWSBR_HAS_LINK
+    return (uint16_t)(TCNT1 ^ (uint16_t)(boot_salt * 40503u)); /* Knuth's multiplicative hash of the boot count */
+#else
+    return TCNT1;
+#endif
 }
 
 void hal_idle(void)
 {
     cli();
-    if (!tick_flag && !RX_PENDING()) {
+    if (!tick_count && !RX_PENDING()) {
         SMCR = (uint8_t)(1 << SE); /* idle mode (SM2..0 = 0), sleep enabled */
         sei();
         sleep_cpu(); /* woken by the tick, a received byte, a PWM cycle or an encoder edge */

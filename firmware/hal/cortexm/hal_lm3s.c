@@ -13,6 +13,7 @@
  */
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
+#include "twsbr_proto.h"
 
 #define F_CPU 12000000UL
 #define REG(a) (*(volatile uint32_t *)(a))
@@ -55,12 +56,14 @@
 #define TICK_RELOAD ((uint32_t)(F_CPU / 1000000UL * (uint32_t)TWSBR_T_US - 1UL))
 #define PWM_LOAD 600u /* 12 MHz / 600 = 20 kHz */
 
-static volatile uint8_t tick_flag;
+static volatile uint8_t tick_count; /* SysTick periods since hal_tick() last saw them */
 
 void twsbr_systick(void);
 void twsbr_systick(void)
 {
-    tick_flag = 1;
+    if (tick_count != 0xFFu) {
+        ++tick_count;
+    }
 }
 
 void hal_init(int argc, char **argv)
@@ -100,8 +103,8 @@ uint8_t hal_tick(void)
 {
     uint8_t t;
     __asm__ volatile("cpsid i");
-    t = tick_flag;
-    tick_flag = 0;
+    t = tick_count;
+    tick_count = 0;
     __asm__ volatile("cpsie i");
     return t;
 }
@@ -109,6 +112,21 @@ uint8_t hal_tick(void)
 void hal_idle(void)
 {
     __asm__ volatile("wfi");
+}
+
+void hal_watchdog_kick(void)
+{
+    /* the LM3S watchdog is not used: the second target is for timing, not for a robot */
+}
+
+uint8_t hal_reset_cause(void)
+{
+    return TWSBR_RESET_POWER_ON;
+}
+
+uint16_t hal_entropy(void)
+{
+    return (uint16_t)SYST_CVR;
 }
 
 uint16_t hal_cycles_now(void)

@@ -28,6 +28,7 @@
 
 #include "twsbr_hal.h"
 #include "twsbr_params.h"
+#include "twsbr_proto.h"
 
 static int link_fd = -1;
 static uint8_t use_slcan;
@@ -209,6 +210,21 @@ void hal_idle(void)
 uint16_t hal_cycles_now(void)
 {
     return (uint16_t)(now_ns() & 0xFFFF);
+}
+
+void hal_watchdog_kick(void)
+{
+    /* no watchdog: the host is not real time (hal_tick resynchronises instead of reporting a miss) */
+}
+
+uint8_t hal_reset_cause(void)
+{
+    return TWSBR_RESET_POWER_ON;
+}
+
+uint16_t hal_entropy(void)
+{
+    return (uint16_t)((uint64_t)now_ns() ^ ((uint64_t)getpid() << 5));
 }
 
 uint16_t hal_cycles_since(uint16_t start)
