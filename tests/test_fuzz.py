@@ -58,12 +58,19 @@ def test_the_codec_corpora_hold_a_valid_frame_of_every_message():
     the others rejected by id): read with the Python codec, independent of the C one."""
     serial, can = set(), set()
     for path in fuzz.corpus_files("fuzz_parser"):
-        serial |= {f.name for f in Parser().feed(path.read_bytes()[1:])}  # the first byte is the harness's flags
+        data = path.read_bytes()  # the harness's flags byte, then (bit 1) the session's key
+        if data[0] & 2:
+            serial |= {f.name for f in Parser(key=data[1] | data[2] << 8).feed(data[3:])}
+        else:
+            serial |= {f.name for f in Parser().feed(data[1:])}
     for path in fuzz.corpus_files("fuzz_can"):
         data, dec = path.read_bytes(), CanDecoder()
         for i in range(0, len(data) - 10, 11):
-            dlc = data[i + 2]
-            f = dec.decode(data[i] | data[i + 1] << 8, data[i + 3 : i + 3 + dlc]) if dlc <= 8 else None
+            ident, dlc = data[i] | data[i + 1] << 8, data[i + 2]
+            if ident == 0xFFFF:  # the harness's session record
+                dec.key = data[i + 3] | data[i + 4] << 8
+                continue
+            f = dec.decode(ident, data[i + 3 : i + 3 + dlc]) if dlc <= 8 else None
             can |= {f.name} if f else set()
     assert serial == can == {m.name for m in SCHEMA}
 
