@@ -11,8 +11,10 @@
   the IMU's configuration once a second, the largest gyro bias a calibration may take (twice
   the MPU-6050's zero-rate tolerance of 20 deg/s), and the duty that must turn a free wheel by
   at least ``STUCK_TICKS`` encoder ticks in ``STUCK_PERIODS`` periods (the ZOH model from
-  rest), twice over, but never below ``STUCK_FLOOR`` of the supply: small gear motors need up to
-  20 % to break their static friction (docs/board.md, "Faults");
+  rest), twice over, but never below ``STUCK_FLOOR`` of the supply (the duty of a robot that
+  balances stays below it 99 % of the time on the virtual board; a motor's dead band must stay
+  below it too: docs/board.md, "Faults"): ``STUCK_PERIODS`` periods past it one way since the
+  encoder's last count are a stuck encoder;
 * the receive budget: the bytes the link can bring in one period at the [board] baud, plus a frame.
 """
 
@@ -37,9 +39,9 @@ VERIFY_S = 1.0  # s between read-backs of the IMU's configuration
 ZRO_TOLERANCE = math.radians(20.0)  # rad/s, MPU-6050 gyro zero-rate output tolerance (datasheet, 25 degC)
 BIAS_FACTOR = 2.0  # a calibration's bias may be at most this many tolerances
 STUCK_TICKS = 4  # ticks a free wheel must make under the threshold duty ...
-STUCK_PERIODS = 10  # ... in this many periods (then: no tick for as many periods under it is a fault)
+STUCK_PERIODS = 10  # ... in this many periods (then: as many periods past it without a tick are a fault)
 STUCK_MARGIN = 2.0  # the threshold is this many times the duty that makes STUCK_TICKS
-STUCK_FLOOR = 0.25  # ... and at least this fraction of the supply: above any motor's dead band
+STUCK_FLOOR = 0.05  # ... and at least this fraction of the supply
 
 
 def _scale(f: float) -> tuple[int, int]:

@@ -239,7 +239,14 @@ class Bench:
     fast anyway).  ``pace`` > 0 runs at that multiple of real time, 0
     as fast as the emulator goes.  The sensors carry ``noise`` (raw LSB: gyro, acc) and a gyro
     bias.  :attr:`periods`, :attr:`armed_periods` and :attr:`state` say what happened.
+
+    Faults of the parts, from the period they are set on (:meth:`break_part`): ``frozen_imu``
+    (its data registers stop changing), ``imu_reset`` (the chip resets: asleep, zeros),
+    ``saturated_gyro`` (the pitch-rate axis reads full scale), ``stuck_encoders`` (neither
+    encoder makes another edge); :meth:`shove` pushes the robot (a pitch rate).
     """
+
+    PART_FAULTS = ("frozen_imu", "imu_reset", "saturated_gyro", "stuck_encoders")
 
     def __init__(self, gains: Gains, image: Path, lib: Path, wiring: Wiring = Wiring(), pose: float = 0.0,
                  noise: tuple[float, float] = (0.0, 0.0), gyro_bias: float = 0.0, seed: int = 1, pace: float = 0.0,
@@ -256,6 +263,8 @@ class Bench:
         self.periods = self.armed_periods = 0
         self.free = False
         self.v = (0.0, 0.0)  # the wheel voltages of the last period
+        self.broken: set[str] = set()
+        self._stuck_at: tuple[int, int] | None = None
         self._idle = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -270,12 +279,37 @@ class Bench:
         count no jump), the rates are zero."""
         return (x[0], self.pose, 0.0, 0.0, x[4], 0.0)
 
+    def break_part(self, fault: str) -> None:
+        """A part fails from the next period on (:attr:`PART_FAULTS`)."""
+        if fault not in self.PART_FAULTS:
+            raise WiringError(f"part fault {fault!r}: expected one of {', '.join(self.PART_FAULTS)}")
+        self.broken.add(fault)
+        if fault == "imu_reset":
+            self.vb.imu_reset()
+
+    def shove(self, dpsi: float) -> None:
+        """A push on the body: its pitch rate changes by ``dpsi`` rad/s (and the hand lets go)."""
+        x = self.state
+        self.state = (x[0], x[1], x[2], x[3] + dpsi, x[4], x[5])
+        self.free = True
+
     def step(self) -> BoardPeriod:
         """One period: sensors from the plant, the board, the plant moved by the motors (or held)."""
         x = self.state
         zero = (0.0,) * 6
         raw = self.sensors.read(x, self.f(x, self.v[0], self.v[1], 0.0, 0.0) if self.free else zero)
-        p = self.io.drive(self.vb, raw, x, ahead=self.free)
+        imu = self.io.imu(raw, x)
+        if "saturated_gyro" in self.broken:
+            axis = "xyz".index(self.gains.board.imu_gyro[1])
+            imu = imu[:3] + tuple(32767 if i == axis else v for i, v in enumerate(imu[3:]))
+        if not self.broken & {"frozen_imu", "imu_reset"}:  # a frozen chip's registers keep what they held
+            self.vb.set_imu(*imu)
+        edges = self.io.edges(x, ahead=self.free)
+        if "stuck_encoders" in self.broken:
+            self._stuck_at = self._stuck_at or edges
+            edges = self._stuck_at
+        self.vb.set_encoders(*edges)
+        p = self.vb.run_period()
         v = self.v = self.io.volts(p)
         driving = v != (0.0, 0.0)
         if driving:

@@ -58,6 +58,11 @@ def _load(lib_path: Path) -> ctypes.CDLL:
     lib.twsbr_sim_cycle.restype = ctypes.c_uint64
     lib.twsbr_sim_cycle.argtypes = [ctypes.c_void_p]
     lib.twsbr_sim_state.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_feed_room.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_resets.restype = ctypes.c_uint32
+    lib.twsbr_sim_resets.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_hang.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_board_imu_reset.argtypes = [ctypes.c_void_p]
     lib.twsbr_sim_close.argtypes = [ctypes.c_void_p]
     return lib
 
@@ -364,6 +369,11 @@ class VirtualBoard:
                 raise SimavrError(f"{name} encoder position {v}: expected an int32")
         self._target[0], self._target[1] = int(ticks_l), int(ticks_r)
 
+    @property
+    def feed_room(self) -> int:
+        """Bytes :meth:`feed` takes now."""
+        return int(self.lib.twsbr_sim_feed_room(self._handle()))
+
     def feed(self, data: bytes) -> None:
         """Queue bytes for USART0 (also in pty mode, beside what the pty brings)."""
         if self.lib.twsbr_sim_feed(self._handle(), data, len(data)) != len(data):
@@ -392,6 +402,20 @@ class VirtualBoard:
         self._k += 1
         led = None if self.pins.led is None else cycles[17] / span.value  # group 2, state 1: the pin high
         return BoardPeriod(self._k - 1, pins, (duty[0], duty[1]), out, led)
+
+    @property
+    def resets(self) -> int:
+        """Resets of the chip since the start (the watchdog's: the image then says why in its hello)."""
+        return int(self.lib.twsbr_sim_resets(self._handle()))
+
+    def hang(self) -> None:
+        """Hang the firmware's main loop where it is (a step that never finishes): interrupts go on;
+        the watchdog, if the image runs one, resets the chip."""
+        self._check(self.lib.twsbr_sim_hang(self._handle()))
+
+    def imu_reset(self) -> None:
+        """The MPU-6050 resets (a glitch on its supply): asleep, its registers at their reset values."""
+        self._check(self.lib.twsbr_sim_board_imu_reset(self._handle()))
 
     def imu_config(self) -> ImuConfig:
         st = _ImuState()

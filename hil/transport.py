@@ -55,6 +55,10 @@ class Link:
         """The session key (the nonce of the firmware's hello) for every frame from now on."""
         raise NotImplementedError
 
+    def ask_hello(self) -> None:
+        """A mode message with nonce 0, which no session has: the firmware refuses it and says its hello."""
+        self.send([("mode", {"mode": 0, "nonce": 0})])
+
     def request_hello(self, timeout: float, what: str = "the firmware") -> Frame:
         """The firmware's latest hello, and its nonce as the key of the session the next mode
         message opens.  A mode message with nonce 0 (no session has key 0: the firmware refuses
@@ -66,7 +70,7 @@ class Link:
             If no hello arrives within ``timeout`` seconds of the link's time (the emulated
             chip's for simavr), whatever else the link brings.
         """
-        self.send([("mode", {"mode": 0, "nonce": 0})])
+        self.ask_hello()
         deadline = time.monotonic() + timeout
         got: list[Frame] = []
         while not got:

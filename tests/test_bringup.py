@@ -25,12 +25,12 @@ from twsbr.hil.boardsim import Bench, Wiring
 from twsbr.hil.bringup import BoardCheckFailed, BringupError, Telemetry, board_check, find_port, newer
 
 sys.path.insert(0, str(Path(__file__).parent))
+from stepped import NOISE, Stepped  # noqa: E402
 from stk500_board import Stk500Board, read_ihex  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "firmware/generated"
 GAINS = GEN / "gains.json"
-NOISE = (4.3, 43.0)  # the MPU-6050's, raw LSB (scenarios/exp1_sensor.toml)
 
 
 @pytest.fixture(scope="module")
@@ -47,39 +47,6 @@ def telemetry_image(gains, sim_tools, tmp_path_factory):
 def bench(gains, telemetry_image, wiring=Wiring()):
     elf, lib = telemetry_image
     return Bench(gains, elf, lib, wiring, noise=NOISE, gyro_bias=262.0)
-
-
-class Stepped:
-    """The bench stepped by the test itself, its telemetry read between steps: emulated time
-    stands still while the test reads or sends, so what happens when does not depend on the
-    machine's load."""
-
-    def __init__(self, gains, telemetry_image):
-        elf, lib = telemetry_image
-        self.bench = Bench(gains, elf, lib, Wiring(), noise=NOISE, gyro_bias=262.0)
-        self.tel = Telemetry(self.bench.pty_path, gains.board.baud, gains)
-        self.bench.run(2)  # boot: its hello waits in the pty
-        self.tel.connect()
-        self.bench.run(2)  # the firmware opens the session
-        self.tel.drain()
-        self.ahead = False
-
-    def advance(self, periods: int) -> list:
-        """``periods`` (a multiple of 10) more periods and their telemetry; the bench runs two
-        ahead (the UART still sends a period's frames while the next one runs)."""
-        rows = []
-        for _ in range(0, periods, 10):  # the pty holds about 70 periods of telemetry
-            self.bench.run(10 + 2 * (not self.ahead))
-            self.ahead = True
-            rows += list(self.tel.periods(10))
-        return rows
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.tel.close()
-        self.bench.vb.close()
 
 
 def test_board_check_passes_a_board_wired_as_the_robot_file_says(gains, telemetry_image):

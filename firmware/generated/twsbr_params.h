@@ -115,7 +115,7 @@
 #define TWSBR_FROZEN_PERIODS 10u /* gyro_y, acc_x and acc_z unchanged this long: frozen */
 #define TWSBR_IMU_VERIFY_PERIODS 100u /* the IMU's configuration read back every 1 s */
 #define TWSBR_CAL_BIAS_MAX ((int16_t)5240) /* a calibrated gyro bias beyond 40 deg/s is refused */
-#define TWSBR_STUCK_DUTY_Q ((int16_t)1020) /* 0.25 of the supply: twice what turns a free wheel 4 ticks in 10 periods, at least 0.25 */
+#define TWSBR_STUCK_DUTY_Q ((int16_t)204) /* 0.05 of the supply: twice what turns a free wheel 4 ticks in 10 periods, at least 0.05 */
 #define TWSBR_STUCK_PERIODS 10u /* armed periods under it without a tick: the encoder is stuck */
 /* The link: bytes parsed per period at most (the [board] baud's bytes in T, and a frame) */
 #define TWSBR_RX_BUDGET 1014u

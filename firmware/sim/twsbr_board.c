@@ -401,6 +401,49 @@ void twsbr_board_free(twsbr_board_t *b)
     free(b);
 }
 
+static avr_cycle_count_t twsbr_enc_edge(avr_t *avr, avr_cycle_count_t when, void *param);
+static void twsbr_enc_drive(twsbr_enc_t *e);
+
+void twsbr_board_after_reset(twsbr_board_t *b)
+{
+    avr_t *avr = b->s->avr;
+    size_t k;
+    int w;
+    twsbr_integrate_now(b);
+    for (k = 0; k < 3; ++k) { /* the reset cleared PORTx and DDRx behind the IRQs */
+        twsbr_port_t *p = &b->ports[k];
+        if (p->watched) {
+            avr_ioport_state_t st;
+            avr_ioctl(avr, AVR_IOCTL_IOPORT_GETSTATE(p->name), &st);
+            p->port = (uint8_t)st.port;
+            p->ddr = (uint8_t)st.ddr;
+        }
+    }
+    for (k = 0; k < TWSBR_N_TIMERS; ++k) {
+        twsbr_timer_t *tm = &b->timers[k];
+        if (tm->watched) {
+            tm->a = avr->data[tm->d->tccra];
+            if (tm->d->tccrb != 0u) {
+                tm->bb = avr->data[tm->d->tccrb];
+                tm->ocr_buf[0] = tm->ocr_act[0] = avr->data[tm->d->ocr[0]];
+                tm->ocr_buf[1] = tm->ocr_act[1] = avr->data[tm->d->ocr[1]];
+                twsbr_timer_config(tm);
+            }
+        }
+    }
+    for (w = 0; w < 2; ++w) {
+        twsbr_enc_t *e = &b->enc[w];
+        if (!e->attached) {
+            continue;
+        }
+        twsbr_enc_drive(e); /* the pins' levels again */
+        if (e->i < e->n) { /* the rest of the period's edges, from now on */
+            const uint64_t next = e->t0 + (2u * e->i + 1u) * e->span / (2u * e->n);
+            avr_cycle_timer_register(avr, next > avr->cycle ? next - avr->cycle : 1u, twsbr_enc_edge, e);
+        }
+    }
+}
+
 static int twsbr_port_index(char port)
 {
     const char *p = (port != '\0') ? strchr(TWSBR_PORTS, port) : NULL;
@@ -524,6 +567,17 @@ void twsbr_sim_board_set_imu(twsbr_sim_t *s, const int16_t raw[6])
         b->mpu.sample[2 * i + 1] = (uint8_t)((uint16_t)v[i] & 0xFFu);
     }
     twsbr_mpu_latch(&b->mpu);
+}
+
+int twsbr_sim_board_imu_reset(twsbr_sim_t *s)
+{
+    twsbr_board_t *b = s->board;
+    if (b == NULL || !b->mpu.attached) {
+        return twsbr_sim_fail(s, "the board has no IMU: call twsbr_sim_board_imu() first");
+    }
+    twsbr_mpu_reset(&b->mpu);
+    b->mpu.selected = TWSBR_MPU_IDLE;
+    return 0;
 }
 
 int twsbr_sim_board_imu_state(twsbr_sim_t *s, twsbr_sim_imu_state_t *out)

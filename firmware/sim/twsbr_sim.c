@@ -161,6 +161,44 @@ static void on_xon(struct avr_irq_t *irq, uint32_t value, void *param)
     push_input(s);
 }
 
+/* The core's reset (simavr 1.6 calls it from avr_reset, before the I/O modules' own): noted, and
+ * handled once avr_run returns, when the registers are as the reset left them. */
+static void on_reset(avr_t *avr)
+{
+    twsbr_sim_t *s = (twsbr_sim_t *)avr->custom.data;
+    if (s->core_reset != NULL) {
+        s->core_reset(avr);
+    }
+    s->reset_pending = 1;
+}
+
+static void after_reset(twsbr_sim_t *s)
+{
+    s->reset_pending = 0;
+    ++s->resets;
+    if (s->pty_master >= 0) { /* avr_reset cancelled every cycle timer: poll the pty again */
+        avr_cycle_timer_cancel(s->avr, pty_poll, s);
+        avr_cycle_timer_register_usec(s->avr, TWSBR_SIM_PTY_POLL_US, pty_poll, s);
+    }
+    if (s->board != NULL) {
+        twsbr_board_after_reset(s->board);
+    }
+}
+
+uint32_t twsbr_sim_resets(const twsbr_sim_t *s)
+{
+    return s->resets;
+}
+
+int twsbr_sim_hang(twsbr_sim_t *s)
+{
+    const uint32_t at = (s->avr->flashend - 1u) & ~1u;
+    s->avr->flash[at] = 0xFFu; /* rjmp . (0xCFFF), little-endian */
+    s->avr->flash[at + 1u] = 0xCFu;
+    s->avr->pc = at;
+    return 0;
+}
+
 static void on_xoff(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     twsbr_sim_t *s = (twsbr_sim_t *)param;
@@ -196,7 +234,9 @@ twsbr_sim_t *twsbr_sim_open(const char *elf, uint32_t freq)
     avr_load_firmware(s->avr, &fw);
     s->avr->frequency = freq;
     s->avr->sleep = no_sleep;
-    s->avr->custom.data = s; /* for no_sleep; custom.init/deinit stay unset */
+    s->avr->custom.data = s; /* for no_sleep and on_reset; custom.init/deinit stay unset */
+    s->core_reset = s->avr->reset;
+    s->avr->reset = on_reset;
     s->avr->log = 0;
     /* no poll-sleep: an empty UART poll must not stall the emulation */
     avr_ioctl(s->avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
@@ -207,6 +247,11 @@ twsbr_sim_t *twsbr_sim_open(const char *elf, uint32_t freq)
     avr_irq_register_notify(avr_io_getirq(s->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), on_xon, s);
     avr_irq_register_notify(avr_io_getirq(s->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), on_xoff, s);
     return s;
+}
+
+int twsbr_sim_feed_room(const twsbr_sim_t *s)
+{
+    return queue_free(s);
 }
 
 int twsbr_sim_feed(twsbr_sim_t *s, const uint8_t *data, int n)
@@ -233,6 +278,9 @@ int twsbr_sim_run(twsbr_sim_t *s, uint8_t *out, int max, int want, uint64_t unti
         const int st = avr_run(s->avr);
         if (st == cpu_Done || st == cpu_Crashed) {
             break;
+        }
+        if (s->reset_pending) {
+            after_reset(s);
         }
         push_input(s);
     }

@@ -25,6 +25,10 @@ twsbr_sim_t *twsbr_sim_open(const char *elf, uint32_t freq);
 /* Queue n bytes for the USART receiver; returns how many were queued. */
 int twsbr_sim_feed(twsbr_sim_t *s, const uint8_t *data, int n);
 
+/* Bytes the queue takes now (it drains as fast as the emulated UART delivers: about 90 % of the
+ * baud rate, its XON/XOFF handshake costs the rest). */
+int twsbr_sim_feed_room(const twsbr_sim_t *s);
+
 /* Run until `want` output bytes are available or the emulated clock reaches
  * until_cycle (a sleeping core stops there exactly); copy at most max output
  * bytes to out; return that count, or -1 if the core crashed or stopped for good. */
@@ -33,6 +37,15 @@ int twsbr_sim_run(twsbr_sim_t *s, uint8_t *out, int max, int want, uint64_t unti
 /* Current emulated cycle and core state (simavr's cpu_* values). */
 uint64_t twsbr_sim_cycle(const twsbr_sim_t *s);
 int twsbr_sim_state(const twsbr_sim_t *s);
+
+/* Resets of the core since the start (the watchdog's: the chip's MCUSR says which); the emulated
+ * time, the UART's pty and the virtual board go on across one. */
+uint32_t twsbr_sim_resets(const twsbr_sim_t *s);
+
+/* Hang the firmware where it is: its program counter to a jump to itself (written at the last
+ * word of flash, which no image of 32 KB minus a bootloader reaches).  Interrupts still run, the
+ * main loop never again: what a step that never finishes does.  0 or -1. */
+int twsbr_sim_hang(twsbr_sim_t *s);
 
 void twsbr_sim_close(twsbr_sim_t *s);
 
@@ -56,6 +69,10 @@ int twsbr_sim_board_imu(twsbr_sim_t *s, uint8_t addr);
 
 /* The six raw readings the IMU's data registers show (while awake): ax ay az gx gy gz. */
 void twsbr_sim_board_set_imu(twsbr_sim_t *s, const int16_t raw[6]);
+
+/* The IMU resets (a power glitch on its supply): every register to its reset value, asleep,
+ * the data registers zero until it is woken again. 0 or -1. */
+int twsbr_sim_board_imu_reset(twsbr_sim_t *s);
 
 /* What the firmware configured and what the bus saw since twsbr_sim_board_imu(). */
 typedef struct {

@@ -29,6 +29,9 @@ struct twsbr_sim {
     char pty_path[64];
     uint32_t pty_dropped; /* firmware bytes lost because nobody read the pty */
     twsbr_board_t *board; /* NULL until a twsbr_sim_board_* call attaches a part */
+    void (*core_reset)(avr_t *avr); /* the MCU's reset, which the harness wraps to see resets */
+    int reset_pending;              /* the core reset (the watchdog's): the harness's timers and pins to restore */
+    uint32_t resets;
     char err[TWSBR_SIM_ERR_LEN];
 };
 
@@ -36,5 +39,10 @@ struct twsbr_sim {
 int twsbr_sim_fail(twsbr_sim_t *s, const char *fmt, ...);
 
 void twsbr_board_free(twsbr_board_t *b);
+
+/* After a reset of the core: the port and timer registers were cleared without telling the
+ * board, and every emulated-time timer was cancelled: read them again, drive the encoder pins
+ * again and go on with the period's edges. */
+void twsbr_board_after_reset(twsbr_board_t *b);
 
 #endif /* TWSBR_SIM_PRIV_H */

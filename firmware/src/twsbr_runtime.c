@@ -38,7 +38,8 @@
  * Faults that hold (the standalone profiles, the HAL's own sensors): an IMU that stops
  * answering, readings that do not change for TWSBR_FROZEN_PERIODS periods, an IMU whose
  * configuration or WHO_AM_I read back wrong (checked every second: it reset), readings at full
- * scale, an encoder that does not count while the duty says its wheel must turn, a calibration
+ * scale, an encoder that does not count while the duty says its wheel must turn (TWSBR_STUCK_PERIODS
+ * periods past TWSBR_STUCK_DUTY_Q one way since its last count), a calibration
  * whose gyro bias is beyond TWSBR_CAL_BIAS_MAX, a missed period (overrun) and a reset by the
  * watchdog each disarm and hold the automatic arming off until an arm command: the firmware
  * never arms itself again after them (the standalone profile: until it is reset).
@@ -386,10 +387,12 @@ static uint8_t plausible(twsbr_rt_t *rt, const twsbr_raw_t *raw)
     for (i = 0; i < 2u; ++i) {
         const int16_t d = rt->duty[i];
         const uint8_t push = (uint8_t)(d >= TWSBR_STUCK_DUTY_Q ? 1u : (d <= (int16_t)-TWSBR_STUCK_DUTY_Q ? 2u : 0u));
-        /* counts while armed, the duty past the threshold one way, and the encoder still */
-        if (!rt->armed || !push || enc[i] != rt->enc_prev[i] || (rt->stuck[i] >> 6) != push) {
+        /* since the encoder's last count, the armed periods whose duty is past the threshold, one way
+         * (bits 6-7: which; a push the other way starts again) */
+        if (!rt->armed || enc[i] != rt->enc_prev[i] || (push && (rt->stuck[i] >> 6) != push)) {
             rt->stuck[i] = (uint8_t)(push << 6);
-        } else if ((rt->stuck[i] & 0x3Fu) < 0x3Fu) {
+        }
+        if (push && rt->armed && (rt->stuck[i] & 0x3Fu) < 0x3Fu) {
             ++rt->stuck[i];
             if ((rt->stuck[i] & 0x3Fu) >= TWSBR_STUCK_PERIODS) {
                 hold(rt, TWSBR_FAULT_ENCODER_STUCK);

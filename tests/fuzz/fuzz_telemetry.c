@@ -42,7 +42,7 @@
  *    unchanged for TWSBR_FROZEN_PERIODS ticks (frozen, or reset when its configuration then
  *    reads back wrong); a configuration that reads back wrong (reset); an IMU reading at full
  *    scale for TWSBR_FULL_SCALE_PERIODS ticks running while armed; an encoder that does not
- *    count for TWSBR_STUCK_PERIODS armed ticks under a duty beyond TWSBR_STUCK_DUTY_Q one way;
+ *    count in TWSBR_STUCK_PERIODS armed ticks under a duty beyond TWSBR_STUCK_DUTY_Q one way;
  *    a missed period (overrun); a reset by the watchdog.  Each disarms and latches its fault;
  *  - it arms only from a calibration whose gyro bias is within TWSBR_CAL_BIAS_MAX;
  *  - armed, three ticks running whose accelerometer says at rest beyond tip_over disarm it;
@@ -227,10 +227,11 @@ static uint16_t fuzz_sensor_rules(uint8_t armed_before, uint8_t periods, const i
     for (k = 0; k < 2u; ++k) {
         const int16_t d = motor_before[k]; /* what the motors got before this tick */
         const int8_t dir = (int8_t)(d >= TWSBR_STUCK_DUTY_Q ? 1 : (d <= (int16_t)-TWSBR_STUCK_DUTY_Q ? -1 : 0));
-        if (!armed_before || dir == 0 || fuzz_sensor[k] != md->enc[k] || dir != md->stuck_dir[k]) {
+        if (!armed_before || fuzz_sensor[k] != md->enc[k] || (dir != 0 && dir != md->stuck_dir[k])) {
             md->stuck[k] = 0;
             md->stuck_dir[k] = dir;
-        } else if (++md->stuck[k] >= TWSBR_STUCK_PERIODS) {
+        }
+        if (dir != 0 && armed_before && ++md->stuck[k] >= TWSBR_STUCK_PERIODS) {
             want |= TWSBR_FAULT_ENCODER_STUCK;
             md->stuck[k] = TWSBR_STUCK_PERIODS;
         }
