@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from twsbr.contract import CONVENTION, GENERATOR, SCHEMA, Gains, gains_from_document
+from twsbr.contract import CONVENTION, GENERATOR, SCHEMA, Gains, gains_from_document, sealed
 from twsbr.fsutil import write_atomic
 
 from .pipeline import Synthesis
@@ -44,9 +44,10 @@ def _controller_entry(syn: Synthesis, name: str) -> dict:
 
 
 def gains_document(syn: Synthesis) -> dict:
-    """The gains.json document of a synthesis (not yet canonical)."""
+    """The gains.json document of a synthesis (not yet canonical), sealed: the verdicts were
+    computed on these blocks (twsbr.contract.seal_blocks)."""
     r, m = syn.robot, syn.model
-    return {
+    return sealed({
         "schema": SCHEMA,
         "generator": GENERATOR,
         "robot": {"name": r.name, "file": Path(r.source).name, "sha256": r.sha256},
@@ -63,7 +64,7 @@ def gains_document(syn: Synthesis) -> dict:
         "model": {"source": m.source, **{k: getattr(m, k) for k in ("A1", "B1", "A2", "B2", "A1d", "B1d", "A2d", "B2d")}},
         "controllers": {n: _controller_entry(syn, n) for n in syn.designs},
         "failed": dict(syn.failed),
-    }
+    })
 
 
 def gains_of(syn: Synthesis) -> Gains:

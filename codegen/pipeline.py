@@ -82,7 +82,25 @@ def synthesize(robot: Robot, names=None, matrices: str | None = None, solvers: t
 NUMERIC = (SynthesisError, np.linalg.LinAlgError, ValueError, ArithmeticError)
 
 
+def check_selection(robot: Robot) -> None:
+    """Refuse a robot whose ``[firmware]`` pair names a controller synth does not design.
+
+    Raises
+    ------
+    SynthesisError
+        Naming the key, the value and the controllers of that subsystem.
+    """
+    fw = robot.firmware
+    if fw.balance not in BALANCE_CONTROLLERS:
+        raise SynthesisError(f"{robot.source}: [firmware] balance = {fw.balance!r}: synth designs no such balance controller; "
+                             f"expected one of {', '.join(BALANCE_CONTROLLERS)}")
+    if fw.steering != "none" and fw.steering not in STEERING_CONTROLLERS:
+        raise SynthesisError(f"{robot.source}: [firmware] steering = {fw.steering!r}: synth designs no such steering "
+                             f"controller; expected one of {', '.join(STEERING_CONTROLLERS)} or 'none'")
+
+
 def _synthesize(robot: Robot, names: tuple[str, ...], matrices: str | None) -> Synthesis:
+    check_selection(robot)
     model = linear_model(robot.plant, robot.T, matrices or robot.matrices)
     try:
         estimator = design_estimator(robot)

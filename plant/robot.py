@@ -24,7 +24,7 @@ from twsbr.board import Board, board_problems, resolve
 from twsbr.contract import (ACTUATOR, BOARD, CALIBRATION_LOG2_MAX, ENVELOPE, ESTIMATOR, FIRMWARE, PLANT, SAFETY, SENSORS, T_FIELD,
                             Actuator, Envelope, EstimatorSettings, Field,
                             SWITCHING_FUNCTIONS, FrozenMap, Plant, Safety, Selection, Sensors, check_value,
-                            safety_problems)
+                            limit_problems, safety_problems)
 from twsbr.errors import RobotFileError
 
 MODEL_MATRICES = ("derived", "printed")
@@ -241,6 +241,9 @@ def parse_robot(text: str, source: str = "<string>") -> Robot:
                              f"2^{estimator.calibration_log2(T)} periods at T = {T:g} s: expected at most "
                              f"2^{CALIBRATION_LOG2_MAX} = {2**CALIBRATION_LOG2_MAX * T:g} s")
     sensors = Sensors(**tables["sensors"])
+    for key, message in limit_problems(Plant(**tables["plant"]), T, safety, estimator, sensors):
+        table, name = key.split(".")
+        raise RobotFileError(f"{source}: [{table}] {name}: {message}")
     board = Board(**resolve(tables["board"]))
     for key, message in board_problems(board, T, safety.arm_max_pitch, sensors.gyro_lsb_per_rad_s, sensors.acc_lsb_per_g):
         raise RobotFileError(f"{source}: [board] {message}")

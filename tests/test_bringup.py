@@ -142,7 +142,8 @@ def test_flash_with_another_programmer(tmp_path, capsys):
     shutil.copy(img.hex, hexf)
     board = Stk500Board()
     try:
-        rc = main(["flash", "--hex", str(hexf), "--port", board.path, "--programmer", "stk500v1", "--baud", "115200"])
+        rc = main(["flash", "--hex", str(hexf), "--port", board.path, "--programmer", "stk500v1", "--baud", "115200",
+                   "--force"])  # a copied image has no build record
     finally:
         board.close()
     assert rc == 0 and "avrdude -c stk500v1" in capsys.readouterr().out

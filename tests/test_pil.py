@@ -127,8 +127,8 @@ def test_flash_without_a_board_fails_clearly(tmp_path):
     img = build_avr_firmware(GEN, tmp_path)
     with pytest.raises(BoardError, match="no board at /dev/ttyNOPE"):
         flash(img.hex, "/dev/ttyNOPE")
-    proc = subprocess.run([sys.executable, "-m", "twsbr.cli", "flash", "--hex", str(img.hex), "--port", "/dev/ttyNOPE"],
-                          capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run([sys.executable, "-m", "twsbr.cli", "flash", "--hex", str(img.hex), "--port", "/dev/ttyNOPE",
+                           "--force"], capture_output=True, text=True, cwd=ROOT)  # no build record: --force
     assert proc.returncode == 2 and "no board at /dev/ttyNOPE" in proc.stderr
     with pytest.raises(BoardError, match="no board"):
         BoardTarget("/dev/ttyNOPE")

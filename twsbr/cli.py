@@ -176,8 +176,12 @@ def cmd_render(args, out: Out) -> int:
     from . import api
     from .fsutil import output_dir, write_atomic
 
+    from .codegen.emit import check_emit, check_seal
+
     gains = api.load_gains(args.gains)
+    check_seal(gains)
     pair = gains.pair(args.controller, args.steering, force=args.force)
+    check_emit(gains, pair, args.force)
     fp = api.fixed_point(gains, pair)
     with output_dir(args.output):
         sources = api.render(gains, fp, args.output)
@@ -216,10 +220,12 @@ DIFF_FORMATS = ("text", "markdown", "json")  # twsbr.codegen.diff.FORMATS, not i
 
 def cmd_build(args, out: Out) -> int:
     from .codegen import build
+    from .codegen.emit import check_sources, write_build_record
     from .fsutil import output_dir, write_atomic
 
     report = {}
     build.check_sources(args.sources)
+    gains, pair = check_sources(args.sources, args.gains, args.force)
     with output_dir(args.output) as dst:
         for target in args.target or ("host", "avr", "arm"):
             if target == "host":
@@ -237,6 +243,9 @@ def cmd_build(args, out: Out) -> int:
         sizes = {k: v for k, v in report.items() if "flash" in v}
         if sizes:
             write_atomic(dst / "size.json", json.dumps(sizes, indent=2, sort_keys=True) + "\n")
+        images = [Path(v["hex"]) for v in report.values() if v.get("hex")]
+        if images:
+            write_build_record(dst, gains, pair, images)
     for name, r in report.items():
         if "flash" in r:
             out.say(f"{name:10s} {r.get('hex') or r['elf']}: flash {r['flash']} B, RAM {r['ram']} B (static)")
@@ -253,8 +262,12 @@ def cmd_export(args, out: Out) -> int:
 
     if bool(args.arduino) == bool(args.platformio):
         raise UsageError("give one of --arduino DIR and --platformio DIR")
+    from .codegen.emit import check_emit, check_seal
+
     gains = api.load_gains(args.gains)
+    check_seal(gains)
     pair = gains.pair(args.controller, args.steering, force=args.force)
+    check_emit(gains, pair, args.force)
     fp = api.fixed_point(gains, pair)
     dst = Path(args.arduino or args.platformio)
     with output_dir(dst):
@@ -373,6 +386,10 @@ def cmd_flash(args, out: Out) -> int:
     if not Path(args.hex).is_file():  # before looking for a board: the image is the first thing missing
         raise TwsbrError(f"{args.hex} does not exist: run `make firmware` (or twsbr build) first")
     from .hil.board import SERIAL_PROGRAMMERS
+
+    from .codegen.emit import check_build_record
+
+    check_build_record(Path(args.hex), args.gains, args.force)  # the gains the image comes from, sealed and re-verified
 
     port = find_port(args.port) if args.programmer in SERIAL_PROGRAMMERS else args.port
     log = flash(Path(args.hex), port, args.baud, args.programmer)
@@ -695,6 +712,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build", parents=common, help="compile the generated C for the host, the AVR, a Cortex-M3; sizes")
     p.add_argument("--sources", type=Path, default=Path("firmware/generated"),
                    help="directory of the generated sources (default firmware/generated)")
+    p.add_argument("--gains", type=Path, default=None,
+                   help="the gains file the sources were rendered from (default SOURCES/gains.json): its seal is checked, "
+                        "its pair re-verified and the sources compared with what it renders")
+    p.add_argument("--force", action="store_true", help="build a controller pair that fails at T")
     p.add_argument("-o", "--output", type=Path, default=Path("build/fw"), help="directory of the images (default build/fw)")
     p.add_argument("--target", action="append", choices=BUILD_TARGETS,
                    help="what to build (repeat for more; default host, avr and arm)")
@@ -762,6 +783,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--programmer", default="arduino", type=_programmer,
                    help="avrdude programmer (-c): arduino (default: Optiboot over USB serial), or e.g. usbasp, avrisp, "
                         "stk500v1, stk500v2, wiring")
+    p.add_argument("--gains", type=Path, default=None,
+                   help="the gains file the image was built from (default: the one its build.json names)")
+    p.add_argument("--force", action="store_true",
+                   help="flash an image without a build record (a hand-built one), or of a controller pair that fails at T")
     _json(p)
     p.set_defaults(func=cmd_flash)
 

@@ -550,6 +550,65 @@ def safety_problems(envelope: Envelope, safety: Safety) -> list[tuple[str, str]]
     return out
 
 
+TIP_OVER_MAX = 1.2  # rad: the most a tip-over limit may be (limit_problems)
+CALIBRATION_MIN = 0.5  # s: the shortest boot calibration
+STILL_NOISE = (8.0, 100.0)  # still_rate and still_acc in noise sigmas of one reading: at least, at most
+
+
+def fall_time(plant: Plant) -> float:
+    """The e-folding time of a fall, s: the body pivoting about the axle with the wheels held,
+    ``1 / sqrt(M g L / (Jpsi + M L^2))`` (its linearised unstable pole)."""
+    return 1.0 / math.sqrt(plant.M * plant.g * plant.L / (plant.Jpsi + plant.M * plant.L**2))
+
+
+def limit_problems(plant: Plant, T: float, safety: Safety, settings: EstimatorSettings,
+                   sensors: Sensors) -> list[tuple[str, str]]:
+    """The safety limits that physics bounds (docs/robot-file.md, "Safety limits"), as
+    ``("table.key", message)`` pairs naming the bound and why; empty when they hold.
+
+    * ``tip_over`` at most 1.2 rad: a robot lying on the floor leans beyond pi/2 (its body's top is
+      below the axle only there), so a larger limit may never fire on it, and the firmware's check
+      of an accelerometer at rest needs cos(tip_over) well above the sensor's noise.
+    * ``calibration_time`` at least 0.5 s: the bias is a mean of the readings; fewer than 0.5 s of
+      them leave the mean with a few readings' noise, and a moving robot a chance to look still.
+    * ``still_rate`` and ``still_acc`` between 8 and 100 noise sigmas of one reading: below, the
+      noise alone restarts the calibration forever; above, a robot being moved looks still and its
+      motion becomes the bias.
+    * ``link_timeout`` at most the fall's e-folding time (:func:`fall_time`): the failsafe must cut
+      before a lean the harness does not see has grown e-fold.
+    """
+    out = []
+    if safety.tip_over > TIP_OVER_MAX:
+        out.append(("safety.tip_over", f"tip_over = {safety.tip_over:g} rad: beyond {TIP_OVER_MAX:g} rad a robot lying on "
+                                       f"the floor (beyond pi/2 = {math.pi / 2:.4g} rad) may never trip it, and the "
+                                       "accelerometer's check of a robot at rest has no margin over its noise; expected at "
+                                       f"most {TIP_OVER_MAX:g} rad"))
+    if settings.calibration_time < CALIBRATION_MIN:
+        n = 1 << settings.calibration_log2(T)
+        out.append(("estimator.calibration_time",
+                    f"calibration_time = {settings.calibration_time:g} s averages {n} reading{'s' if n > 1 else ''}: its "
+                    f"bias keeps the noise of {n} reading{'s' if n > 1 else ''} ({sensors.gyro_sigma / math.sqrt(n):.2g} rad/s) "
+                    f"and a robot that moves between them looks still; expected at least {CALIBRATION_MIN:g} s"))
+    lo, hi = STILL_NOISE
+    for key, value, sigma, unit in (("still_rate", settings.still_rate, sensors.gyro_sigma, "rad/s"),
+                                    ("still_acc", settings.still_acc, sensors.acc_sigma, "g")):
+        k = value / sigma
+        if k > hi:
+            out.append((f"estimator.{key}", f"{key} = {value:g} {unit} is {k:.3g} times the noise of one reading ({sigma:.3g} "
+                                            f"{unit}, [sensors]): a robot being moved would look still and its motion "
+                                            f"become the bias; expected at most {hi:g} sigmas ({hi * sigma:.3g} {unit})"))
+        elif k < lo:
+            out.append((f"estimator.{key}", f"{key} = {value:g} {unit} is {k:.3g} times the noise of one reading ({sigma:.3g} "
+                                            f"{unit}, [sensors]): the noise alone would restart the calibration forever; "
+                                            f"expected at least {lo:g} sigmas ({lo * sigma:.3g} {unit})"))
+    fall = fall_time(plant)
+    if safety.link_timeout * T > fall:
+        out.append(("safety.link_timeout", f"link_timeout = {safety.link_timeout} periods is {safety.link_timeout * T:g} s: "
+                                           f"a lean the firmware does not see grows e-fold in {fall:.3g} s (this robot's "
+                                           f"fall); expected at most {max(1, int(fall / T))} periods"))
+    return out
+
+
 # --------------------------------------------------------------------------
 # Controllers
 # --------------------------------------------------------------------------
@@ -769,7 +828,9 @@ class Gains:
     model: Model
     controllers: Mapping[str, Controller]
     failed: Mapping[str, str]
+    seal: Mapping[str, str] = field(default_factory=lambda: FrozenMap({}))  # block -> sha256 when the verdicts were computed
     source: str = "<gains>"  # where it was read from, for messages; not part of the file
+    stale: tuple[str, ...] = ()  # the sealed blocks whose content no longer matches the seal: not part of the file
 
     def document(self) -> dict:
         """The file's JSON document (not yet canonical)."""
@@ -790,6 +851,7 @@ class Gains:
             "model": self.model.document(),
             "controllers": {n: c.document() for n, c in self.controllers.items()},
             "failed": dict(self.failed),
+            **({"seal": {"blocks": dict(self.seal), "about": SEAL_ABOUT}} if self.seal else {}),
         }
 
     def canonical_bytes(self) -> bytes:
@@ -846,6 +908,55 @@ class Gains:
                                      f"estimator ({'; '.join(c.sensor.reasons)}); refusing it (--force uses it anyway)")
             chosen.append(c)
         return Pair(chosen[0], chosen[1])
+
+
+# --------------------------------------------------------------------------
+# The seal of the verdicts
+# --------------------------------------------------------------------------
+# The blocks the seal leaves out: the file's format, its generator, a convention, the board's wiring
+# (which no verdict depends on: it is checked when read) and the seal itself.  Every other top-level
+# block is sealed, each controller entry on its own, so a block added to the file later is covered
+# without a change here.
+UNSEALED = ("schema", "generator", "convention", "board", "seal")
+SEAL_ABOUT = ("sha256 of the canonical JSON of each block, taken when the verdicts were computed: twsbr render, build, "
+              "export and flash refuse a file whose blocks no longer match (docs/gains-json.md)")
+
+
+def _block_sha(value: Any) -> str:
+    return hashlib.sha256(json.dumps(_clean(value), sort_keys=True, ensure_ascii=False, allow_nan=False).encode()).hexdigest()
+
+
+def seal_blocks(doc: dict) -> dict[str, str]:
+    """The seal of a gains document: the SHA-256 of every sealed block's canonical JSON (every
+    top-level block but :data:`UNSEALED`, each ``controllers.<name>`` on its own)."""
+    out = {}
+    for key in sorted(doc):
+        if key in UNSEALED:
+            continue
+        if key == "controllers" and isinstance(doc[key], dict):
+            out.update({f"controllers.{n}": _block_sha(e) for n, e in sorted(doc[key].items())})
+        else:
+            out[key] = _block_sha(doc[key])
+    return out
+
+
+def sealed(doc: dict) -> dict:
+    """``doc`` with its seal: what the synthesis writes when it has computed the verdicts."""
+    return {**{k: v for k, v in doc.items() if k != "seal"}, "seal": {"blocks": seal_blocks(doc), "about": SEAL_ABOUT}}
+
+
+def _stale(r: "_Reader", doc: dict) -> tuple[dict, tuple[str, ...]]:
+    """The file's seal and the blocks whose content no longer matches it (a block missing from the
+    seal, or one the seal names that the file no longer has, counts too)."""
+    if "seal" not in doc:
+        return {}, ("seal",)
+    raw = r.table(doc["seal"], "seal", ("blocks",))
+    declared = r.table(raw["blocks"], "seal.blocks")
+    for k, v in declared.items():
+        r.text(v, f"seal.blocks.{k}")
+    computed = seal_blocks(doc)
+    stale = sorted(k for k in set(declared) | set(computed) if declared.get(k) != computed.get(k))
+    return dict(declared), tuple(stale)
 
 
 # --------------------------------------------------------------------------
@@ -1122,6 +1233,8 @@ def parse_gains(text: str, source: str = "<string>") -> Gains:
         raise GainsFileError(f"{source}: safety.{key}: {message}")
     sensors = Sensors(**r.block(doc, "sensors", SENSORS))
     estimator = _estimator(r, doc, T)
+    for key, message in limit_problems(plant, T, safety, estimator.settings, sensors):
+        raise GainsFileError(f"{source}: {key}: {message}")
     board = Board(**resolve(r.block(doc, "board", BOARD)))
     for key, message in board_problems(board, T, safety.arm_max_pitch, sensors.gyro_lsb_per_rad_s, sensors.acc_lsb_per_g):
         raise GainsFileError(f"{source}: board.{key}: {message}")
@@ -1135,8 +1248,10 @@ def parse_gains(text: str, source: str = "<string>") -> Gains:
     for name, why in failed.items():
         r.text(why, f"failed.{name}")
     convention = r.table(doc["convention"], "convention")
+    seal, stale = _stale(r, doc)
     return Gains(r.text(doc["generator"], "generator"), robot, T, FrozenMap(convention), plant, actuator, envelope,
-                 firmware, safety, sensors, estimator, board, model, FrozenMap(controllers), FrozenMap(dict(failed)), source)
+                 firmware, safety, sensors, estimator, board, model, FrozenMap(controllers), FrozenMap(dict(failed)),
+                 FrozenMap(seal), source, stale)
 
 
 def load_gains(path: str | Path) -> Gains:
