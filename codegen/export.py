@@ -13,6 +13,10 @@ gains, the selection and the profile alone (byte-reproducible).
   ``main``, ``init()`` and ``millis()`` are not linked and take no timer or vector.
 * PlatformIO (``export_platformio``): ``platformio.ini`` (platform atmelavr, no framework:
   bare avr-libc), ``src/`` with the ``.c`` files and ``include/`` with the headers.
+
+``twsbr export`` writes either as a run of its own (:class:`twsbr.fsutil.RunOutput`, the manifest
+``.twsbr-run.json``): it never overwrites a file it did not write, and removes the files its
+previous export there wrote that this one does not (another profile's sources).
 """
 
 from __future__ import annotations
@@ -172,19 +176,24 @@ include $(ARDMK_DIR)/Arduino.mk
 """
 
 
-def export_arduino(gains: Gains, fp, out_dir: str | Path, profile: str = "standalone+telemetry") -> list[Path]:
-    """Write the Arduino library of ``profile`` into ``out_dir``; return the paths written."""
+def arduino_files(gains: Gains, fp, out_dir: str | Path, profile: str = "standalone+telemetry") -> dict[Path, str]:
+    """The Arduino library of ``profile`` in ``out_dir``: path -> text (nothing written)."""
     out = Path(out_dir)
     name = library_name(gains)
     files = firmware_files(gains, fp, profile)
     files["twsbr_firmware.c"] = _with_config("twsbr_firmware.c", ENTRY, "codegen/export.py")
     files["twsbr.h"] = _umbrella(gains, profile)
-    paths = [write_atomic(out / "src" / n, t) for n, t in sorted(files.items())]
-    paths.append(write_atomic(out / "library.properties", _properties(gains, profile, name)))
+    plan = {out / "src" / n: t for n, t in sorted(files.items())}
+    plan[out / "library.properties"] = _properties(gains, profile, name)
     sketch = f"{name}_robot"
-    paths.append(write_atomic(out / "examples" / sketch / f"{sketch}.ino", _sketch(gains, profile, sketch)))
-    paths.append(write_atomic(out / "examples" / sketch / "Makefile", _arduino_mk(gains)))
-    return paths
+    plan[out / "examples" / sketch / f"{sketch}.ino"] = _sketch(gains, profile, sketch)
+    plan[out / "examples" / sketch / "Makefile"] = _arduino_mk(gains)
+    return plan
+
+
+def export_arduino(gains: Gains, fp, out_dir: str | Path, profile: str = "standalone+telemetry") -> list[Path]:
+    """Write the Arduino library of ``profile`` into ``out_dir``; return the paths written."""
+    return [write_atomic(p, t) for p, t in arduino_files(gains, fp, out_dir, profile).items()]
 
 
 def _ini(gains: Gains, profile: str) -> str:
@@ -208,12 +217,17 @@ monitor_speed = {b.baud}
 """
 
 
-def export_platformio(gains: Gains, fp, out_dir: str | Path, profile: str = "standalone+telemetry") -> list[Path]:
-    """Write the PlatformIO project of ``profile`` into ``out_dir``; return the paths written."""
+def platformio_files(gains: Gains, fp, out_dir: str | Path, profile: str = "standalone+telemetry") -> dict[Path, str]:
+    """The PlatformIO project of ``profile`` in ``out_dir``: path -> text (nothing written)."""
     out = Path(out_dir)
     files = firmware_files(gains, fp, profile)
     main = (FIRMWARE / "src/main.c").read_text(encoding="utf-8")
     files["main.c"] = _with_config("main.c", main, "firmware/src/main.c")
-    paths = [write_atomic(out / ("include" if n.endswith(".h") else "src") / n, t) for n, t in sorted(files.items())]
-    paths.append(write_atomic(out / "platformio.ini", _ini(gains, profile)))
-    return paths
+    plan = {out / ("include" if n.endswith(".h") else "src") / n: t for n, t in sorted(files.items())}
+    plan[out / "platformio.ini"] = _ini(gains, profile)
+    return plan
+
+
+def export_platformio(gains: Gains, fp, out_dir: str | Path, profile: str = "standalone+telemetry") -> list[Path]:
+    """Write the PlatformIO project of ``profile`` into ``out_dir``; return the paths written."""
+    return [write_atomic(p, t) for p, t in platformio_files(gains, fp, out_dir, profile).items()]

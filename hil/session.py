@@ -10,7 +10,7 @@ from __future__ import annotations
 import gc
 import sys
 import tempfile
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +20,7 @@ from twsbr.codegen.quantise import quantise
 from twsbr.codegen.render import render
 from twsbr.contract import Gains, Pair
 from twsbr.errors import TwsbrError
+from twsbr.fsutil import RunOutput
 from twsbr.plant.estimators import EstimatorController
 from twsbr.plant.loop import LawController, Run, auto_substeps, run_loop
 from twsbr.plant.scenario import Scenario
@@ -118,11 +119,14 @@ def period(gains: Gains, sc: Scenario) -> float:
     Raises
     ------
     TwsbrError
-        If the scenario sets another T.
+        If the scenario sets another T, or lasts less than one period.
     """
     T = sc.T or gains.T
     if abs(T - gains.T) > 1e-12:
         raise TwsbrError(f"scenario {sc.name}: T = {T} but the firmware was built for T = {gains.T}")
+    if sc.duration < T:
+        raise TwsbrError(f"scenario {sc.name}: duration = {sc.duration:g} s is shorter than one period T = {T:g} s: "
+                         "expected at least one period")
     return T
 
 
@@ -204,9 +208,12 @@ def hil_session(
     compare: bool = True,
     progress: bool | None = None,
     plot: bool = True,
+    overwrite: bool = False,
     **target_kwargs,
 ) -> Session:
-    """Run one scenario through the firmware on a target and (optionally) write the outputs.
+    """Run one scenario through the firmware on a target and (optionally) write the outputs, in
+    ``out_dir`` as a run of its own (:class:`twsbr.fsutil.RunOutput`: the run before it is replaced,
+    a directory holding other files refused unless ``overwrite``).
 
     Raises
     ------
@@ -219,7 +226,9 @@ def hil_session(
         transport = "board"  # a standalone image: its sensors and motors are the virtual board's pins
     T = period(gains, sc)
     # matplotlib is imported meanwhile, but not beside a run that must keep up with real time
-    with plot_worker(plot and out_dir is not None and not realtime) as worker:
+    with ExitStack() as outputs, plot_worker(plot and out_dir is not None and not realtime) as worker:
+        if out_dir is not None:
+            outputs.enter_context(RunOutput(out_dir, "hil", overwrite))
         work = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="twsbr_hil_"))
         fp = quantise(gains, pair)
         sources = render(gains, fp, work / "firmware")

@@ -257,8 +257,8 @@ def cmd_build(args, out: Out) -> int:
 
 def cmd_export(args, out: Out) -> int:
     from . import api
-    from .codegen.export import export_arduino, export_platformio, library_name
-    from .fsutil import output_dir
+    from .codegen.export import arduino_files, library_name, platformio_files
+    from .fsutil import RunOutput, output_dir, write_atomic
 
     if bool(args.arduino) == bool(args.platformio):
         raise UsageError("give one of --arduino DIR and --platformio DIR")
@@ -270,13 +270,15 @@ def cmd_export(args, out: Out) -> int:
     check_emit(gains, pair, args.force)
     fp = api.fixed_point(gains, pair)
     dst = Path(args.arduino or args.platformio)
-    with output_dir(dst):
-        if args.arduino:
-            paths = export_arduino(gains, fp, dst, args.profile)
-            what = f"the Arduino library {library_name(gains)} (open examples/ in the IDE, or copy the folder to libraries/)"
-        else:
-            paths = export_platformio(gains, fp, dst, args.profile)
-            what = "a PlatformIO project (pio run; pio run -t upload)"
+    if args.arduino:
+        plan = arduino_files(gains, fp, dst, args.profile)
+        what = f"the Arduino library {library_name(gains)} (open examples/ in the IDE, or copy the folder to libraries/)"
+    else:
+        plan = platformio_files(gains, fp, dst, args.profile)
+        what = "a PlatformIO project (pio run; pio run -t upload)"
+    with output_dir(dst), RunOutput(dst, "export", args.overwrite, strict=False) as run:
+        run.claim(plan)  # never a file it did not write
+        paths = [write_atomic(p, t) for p, t in plan.items()]
     for p in paths:
         out.more(f"wrote {p}")
     out.say(f"exported the {args.profile} firmware of {' + '.join(n for n in pair.names if n)} as {what} in {dst} "
@@ -341,7 +343,7 @@ def cmd_hil(args, out: Out) -> int:
         raise UsageError("--wiring is a fault of the virtual board: it needs --image standalone or standalone+telemetry")
     with output_dir(args.output):
         ses = api.hil(gains, sc, pair, args.output, target=args.target, transport=args.transport, realtime=args.realtime,
-                      plot=not args.no_plot, endpoint=args.endpoint, port=args.port, **extra)
+                      plot=not args.no_plot, endpoint=args.endpoint, port=args.port, overwrite=args.overwrite, **extra)
     for line in _session_lines(ses, sc):
         out.say(_fit(line))
     m = ses.metrics
@@ -517,7 +519,7 @@ def cmd_sweep(args, out: Out) -> int:
     import tomllib
 
     from . import api
-    from .fsutil import output_dir
+    from .fsutil import RunOutput, output_dir
     from .hil.sweep import check_ranges, sweep
     from .hil.sweep_report import summarise, write_sweep
 
@@ -532,7 +534,7 @@ def cmd_sweep(args, out: Out) -> int:
         sc = dataclasses.replace(sc, duration=args.duration)
     pair = gains.pair(args.controller, args.steering, force=args.force)
     balance, steering = pair.names
-    with output_dir(args.output):
+    with output_dir(args.output), RunOutput(args.output, "sweep", args.overwrite):
         samples, names, _, seconds = sweep(gains, balance, steering, ranges, args.n, args.seed, sc, args.target,
                                            args.workers, args.batch, args.dask, progress=False if out.quiet else None)
         summary = summarise(samples, seconds, balance, args.target, args.seed)
@@ -654,11 +656,18 @@ def _scenario(p, required: bool = True) -> None:
         p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"), help="scenario file (default exp1)")
 
 
+def _overwrite(p) -> None:
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a directory that holds files twsbr did not write, or another command's run "
+                        "(overwriting them)")
+
+
 def _hil_options(p) -> None:
     _scenario(p)
     _gains(p)
     _pair(p)
     p.add_argument("--force", action="store_true", help="run a controller that fails at T")
+    _overwrite(p)
     p.add_argument("--no-plot", action="store_true", help="write no PNG")
     p.add_argument("--exit-zero", action="store_true", help="exit 0 even when the robot does not balance")
     _json(p)
@@ -734,6 +743,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default="standalone+telemetry", choices=PROFILES,
                    help="the firmware (default standalone+telemetry: the one bring-up talks to)")
     p.add_argument("--force", action="store_true", help="export a controller that fails at T")
+    _overwrite(p)
     _json(p)
     p.set_defaults(func=cmd_export)
 
@@ -878,6 +888,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-balanced", type=_number(0, 1, open_lo=False),
                    help="exit 1 when the balanced share of the completed runs is below this fraction")
     p.add_argument("--no-plot", action="store_true", help="do not draw the CWPEI histogram")
+    _overwrite(p)
     p.add_argument("-o", "--output", type=Path, default=Path("build/sweep"), help="output directory (default build/sweep)")
     _json(p)
     p.set_defaults(func=cmd_sweep)

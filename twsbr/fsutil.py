@@ -1,9 +1,13 @@
 """File output: atomic writes (a reader sees the old file or the new one, never half of one),
-and output directories one command at a time."""
+output directories one command at a time, and run directories that record what each run wrote
+(:class:`RunOutput`): a new run replaces the previous run of the same command and leaves none of
+its files behind, and never overwrites a file twsbr did not write."""
 
 from __future__ import annotations
 
+import contextvars
 import fcntl
+import json
 import os
 import tempfile
 from contextlib import contextmanager
@@ -58,6 +62,8 @@ def write_atomic(path: str | Path, data: bytes | str) -> Path:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    for run in _RUNS.get():
+        run.record(path)
     return path
 
 
@@ -98,9 +104,110 @@ def atomic_writer(path: str | Path, newline: str | None = None):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    for run in _RUNS.get():
+        run.record(path)
 
 
 LOCK = ".twsbr.lock"
+MANIFEST = ".twsbr-run.json"  # what the last run in a directory wrote (RunOutput)
+_RUNS: contextvars.ContextVar[tuple] = contextvars.ContextVar("twsbr_runs", default=())
+
+
+class RunOutput:
+    """A command's output directory, recorded in ``MANIFEST`` (docs/hil.md, "Outputs").
+
+    Every file :func:`write_atomic` writes under ``path`` while the block runs is recorded.  At the
+    start the directory is checked: it may hold the run of the same ``command`` before (whose files
+    this run replaces: the ones it does not write again are removed at the end), nothing, or, with
+    ``overwrite``, anything.  Otherwise (``strict``) any file no manifest lists, or the run of
+    another command, refuses; with ``strict = False`` only the files this run is about to write are
+    checked (:meth:`claim`): the rest of the directory is the user's and stays.
+
+    Raises
+    ------
+    OutputError
+        Naming what the directory holds and what to do.
+    """
+
+    def __init__(self, path: str | Path, command: str, overwrite: bool = False, strict: bool = True):
+        self.path, self.command, self.overwrite, self.strict = Path(path), command, overwrite, strict
+        self.written: set[str] = set()
+        self.previous: set[str] = set()
+        self._token = None
+
+    def _files(self) -> list[str]:
+        if not self.path.is_dir():
+            return []
+        return sorted(str(p.relative_to(self.path)) for p in self.path.rglob("*")
+                      if (p.is_file() or p.is_symlink()) and p.name not in (LOCK, MANIFEST))
+
+    def _read_manifest(self) -> dict | None:
+        try:
+            doc = json.loads((self.path / MANIFEST).read_text(encoding="utf-8"))
+            return {"command": str(doc["command"]), "files": {str(f) for f in doc["files"]}}
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
+    def _refuse(self, what: str) -> OutputError:
+        return OutputError(f"{self.path} holds {what}: choose another -o, or --overwrite to replace "
+                           f"{'them' if 'files' in what else 'it'}")
+
+    def __enter__(self) -> RunOutput:
+        old = self._read_manifest()
+        if old is not None and old["command"] != self.command and not self.overwrite:
+            raise self._refuse(f"the outputs of `twsbr {old['command']}`")
+        self.previous = old["files"] if old is not None else set()
+        if self.strict and not self.overwrite:
+            foreign = [f for f in self._files() if f not in self.previous]
+            if foreign:
+                shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
+                raise self._refuse(f"files twsbr did not write ({shown})")
+        self._token = _RUNS.set(_RUNS.get() + (self,))
+        return self
+
+    def claim(self, paths) -> None:
+        """Refuse (before anything is written) to overwrite a file of ``paths`` that no run of this
+        command wrote, unless ``overwrite``."""
+        if self.overwrite:
+            return
+        mine = [str(Path(p).relative_to(self.path)) for p in paths]
+        foreign = [f for f in mine if (self.path / f).exists() and f not in self.previous]
+        if foreign:
+            shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
+            raise OutputError(f"{self.path} holds files twsbr did not write that this `twsbr {self.command}` would "
+                              f"overwrite ({shown}): choose another directory, or --overwrite")
+
+    def record(self, path: Path) -> None:
+        try:
+            rel = Path(os.path.abspath(path)).relative_to(os.path.abspath(self.path))
+        except ValueError:
+            return
+        self.written.add(str(rel))
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        _RUNS.reset(self._token)
+        if exc_type is None:  # the run is whole: the previous run's other files go
+            for rel in sorted(self.previous - self.written):
+                p = self.path / rel
+                if p.is_file() or p.is_symlink():
+                    p.unlink()
+                _prune(p.parent, self.path)
+            files = self.written
+        else:  # a run cut short: the next one replaces what either left
+            files = self.written | {f for f in self.previous if (self.path / f).exists()}
+        if self.path.is_dir():
+            doc = {"command": self.command, "files": sorted(files)}
+            write_atomic(self.path / MANIFEST, json.dumps(doc, indent=1) + "\n")
+
+
+def _prune(d: Path, top: Path) -> None:
+    """Remove the empty directories from ``d`` up to (not including) ``top``."""
+    while d != top and top in d.parents:
+        try:
+            d.rmdir()
+        except OSError:
+            return
+        d = d.parent
 
 
 @contextmanager
