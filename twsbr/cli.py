@@ -219,27 +219,31 @@ DIFF_FORMATS = ("text", "markdown", "json")  # twsbr.codegen.diff.FORMATS, not i
 
 
 def cmd_build(args, out: Out) -> int:
+    import tempfile
+
     from .codegen import build
     from .codegen.emit import check_sources, write_build_record
-    from .fsutil import output_dir, write_atomic
+    from .fsutil import output_dir, publish, write_atomic
 
     report = {}
     build.check_sources(args.sources)
     gains, pair = check_sources(args.sources, args.gains, args.force)
-    with output_dir(args.output) as dst:
+    with output_dir(args.output) as dst, tempfile.TemporaryDirectory(prefix=".build-", dir=dst) as scratch:
+        work = Path(scratch)  # the compilers write here; each image is then moved into place whole
         for target in args.target or ("host", "avr", "arm"):
             if target == "host":
-                report["host"] = {"program": str(build.build_host_firmware(args.sources, dst))}
+                report["host"] = {"program": str(publish(build.build_host_firmware(args.sources, work), dst))}
             elif target in ("avr", "avr-can"):
-                img = build.build_avr_firmware(args.sources, dst, "can" if target == "avr-can" else "serial",
+                img = build.build_avr_firmware(args.sources, work, "can" if target == "avr-can" else "serial",
                                                profile=args.profile)
-                report[target] = {"flash": img.flash, "ram": img.ram, "elf": str(img.elf), "hex": str(img.hex)}
+                report[target] = {"flash": img.flash, "ram": img.ram, "elf": str(publish(img.elf, dst)),
+                                  "hex": str(publish(img.hex, dst))}
             elif target == "arm":
-                img = build.build_arm_firmware(args.sources, dst)
-                report["cortex-m3"] = {"flash": img.flash, "ram": img.ram, "elf": str(img.elf)}
+                img = build.build_arm_firmware(args.sources, work)
+                report["cortex-m3"] = {"flash": img.flash, "ram": img.ram, "elf": str(publish(img.elf, dst))}
             else:
-                lib, exe = build.build_sim_tools(dst)
-                report["sim"] = {"library": str(lib), "runner": str(exe)}
+                lib, exe = build.build_sim_tools(work)
+                report["sim"] = {"library": str(publish(lib, dst)), "runner": str(publish(exe, dst))}
         sizes = {k: v for k, v in report.items() if "flash" in v}
         if sizes:
             write_atomic(dst / "size.json", json.dumps(sizes, indent=2, sort_keys=True) + "\n")

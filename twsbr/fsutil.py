@@ -67,6 +67,25 @@ def write_atomic(path: str | Path, data: bytes | str) -> Path:
     return path
 
 
+def publish(src: str | Path, dst_dir: str | Path) -> Path:
+    """Move a finished file (a compiler's output, written next to it) into ``dst_dir`` whole:
+    ``os.replace`` in the same file system, so a reader sees the old file or the new one.
+
+    Raises
+    ------
+    OutputError
+        If it cannot be moved there, naming the path and why.
+    """
+    src, dst = Path(src), Path(dst_dir) / Path(src).name
+    try:
+        os.replace(src, dst)
+    except OSError as exc:
+        raise OutputError(f"cannot write {dst}: {exc.strerror}") from None
+    for run in _RUNS.get():
+        run.record(dst)
+    return dst
+
+
 @contextmanager
 def atomic_writer(path: str | Path, newline: str | None = None):
     """A text file to write ``path`` through, renamed into place when the block ends without an
