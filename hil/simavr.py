@@ -62,6 +62,7 @@ def _load(lib_path: Path) -> ctypes.CDLL:
     lib.twsbr_sim_resets.restype = ctypes.c_uint32
     lib.twsbr_sim_resets.argtypes = [ctypes.c_void_p]
     lib.twsbr_sim_hang.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_peek.argtypes = [ctypes.c_void_p, ctypes.c_uint16, ctypes.c_char_p, ctypes.c_int]
     lib.twsbr_sim_board_imu_reset.argtypes = [ctypes.c_void_p]
     lib.twsbr_sim_close.argtypes = [ctypes.c_void_p]
     return lib
@@ -407,6 +408,12 @@ class VirtualBoard:
     def resets(self) -> int:
         """Resets of the chip since the start (the watchdog's: the image then says why in its hello)."""
         return int(self.lib.twsbr_sim_resets(self._handle()))
+
+    def peek(self, addr: int, n: int) -> bytes:
+        """``n`` bytes of the firmware's data space from ``addr`` (a symbol's address: avr-nm)."""
+        buf = ctypes.create_string_buffer(n)
+        self._check(self.lib.twsbr_sim_peek(self._handle(), addr, buf, n))
+        return buf.raw
 
     def hang(self) -> None:
         """Hang the firmware's main loop where it is (a step that never finishes): interrupts go on;

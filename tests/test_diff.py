@@ -122,7 +122,11 @@ def test_a_safety_only_change_is_a_changed_emitted_symbol(base, tip_over_05, tmp
     (row,) = d.blocks["safety"]
     assert (row.key, row.old, row.new) == ("tip_over", 0.7, 0.5) and row.relative < 0
     psi = signals_for(base.envelope)["psi"]  # the firmware compares pitch in this Q-format
-    assert [(r.key, r.old, r.new) for r in d.emitted] == [("TWSBR_TIP_OVER_Q", psi.to_q(0.7), psi.to_q(0.5))]
+    # and the accelerometer's check of a robot at rest, in the direction of tip_over (codegen/guard.py)
+    q15 = [min(32767, round(f(t) * 32768)) for t in (0.7, 0.5) for f in (math.sin, math.cos)]
+    assert [(r.key, r.old, r.new) for r in d.emitted] == [("TWSBR_TIP_OVER_Q", psi.to_q(0.7), psi.to_q(0.5)),
+                                                         ("TWSBR_TIP_SIN_Q15", q15[0], q15[2]),
+                                                         ("TWSBR_TIP_COS_Q15", q15[1], q15[3])]
     a, b = _write(tmp_path, "a.json", base), _write(tmp_path, "b.json", tip_over_05)
     assert main(["diff", a, b, "--exit-code"]) == 1
     summary = _summary(capsys.readouterr().out)
@@ -302,7 +306,7 @@ def test_json_follows_its_schema(base, tip_over_05, tmp_path, capsys):
     em = doc["emitted"]
     assert set(em) == {"old", "new", "changed", "rows"} and em["changed"] is True
     assert em["new"] == {"pair": ["lmi_smc", "steering"], "error": None}
-    assert [r["key"] for r in em["rows"]] == ["TWSBR_TIP_OVER_Q"]
+    assert [r["key"] for r in em["rows"]] == ["TWSBR_TIP_OVER_Q", "TWSBR_TIP_SIN_Q15", "TWSBR_TIP_COS_Q15"]
     d = json.loads(format_diff(diff(base, _perturbed(base, "pp", 0, 2.0)), "json"))
     c = d["controllers"]["pp"]
     assert set(c) == {"status", "stable_at_T", "why", "rows"} and c["status"] == "changed"

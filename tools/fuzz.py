@@ -59,6 +59,11 @@ TARGETS = {
                               *(f"TWSBR_PROTO_WANT_{m.upper()}" for m in TELEMETRY_MESSAGES)), check_runs=50_000),
     # long holds of one reading: about a thousand inputs a second
     "fuzz_estimator": Target("fuzz_estimator.c", generated=("twsbr_est.c",), check_runs=5_000),
+    # the loop body of the standalone+telemetry profile against a HAL the input drives: the tick first, the budgets
+    "fuzz_poll": Target("fuzz_poll.c", ("src/twsbr_runtime.c", "src/twsbr_calib.c", "src/twsbr_variant_fixed.c"),
+                        ("twsbr_ctrl_q.c", "twsbr_est.c", "twsbr_proto.c"),
+                        ("TWSBR_LINK_KIND=0", "TWSBR_PROFILE=2", "TWSBR_PROTO_SUBSET",
+                         *(f"TWSBR_PROTO_WANT_{m.upper()}" for m in TELEMETRY_MESSAGES)), check_runs=20_000),
 }
 
 
@@ -306,8 +311,26 @@ def _seeds() -> dict[str, dict[str, bytes]]:
         "sessions": cmd("mode", mode=2, nonce=5) + tk() + cmd("mode", mode=2) + cmd("mode", mode=3) + tk(1, 2, 3, 4)
         + cmd("mode", mode=3, nonce=9) + cmd("mode", mode=2) + still,
     }
+    # fuzz_poll.c: kind 0 the timer (periods), 1 bytes (a count, then them), 2 polls (a count)
+    def due(missed=0):
+        return bytes((0, missed))
+
+    def arrive(data):
+        return b"".join(bytes((1, len(data[i:i + 255])) ) + data[i:i + 255] for i in range(0, len(data), 255))
+
+    def polls(n):
+        return bytes((2, n - 1))
+
+    ask = encode("mode", 0, mode=2, nonce=0)
+    beats = b"".join(encode("heartbeat_host", k, 0x1234, status=0) for k in range(1, 120))
+    poll = {
+        "flood-between-ticks": b"".join(due() + arrive(beats) + polls(64) for _ in range(4)) + due(1) + polls(8),
+        "hellos-and-garbage": due() + arrive(ask * 5 + bytes(range(1, 200)) + b"\0" * 3) + polls(40) + due() + polls(40),
+        "ticks-only": b"".join(due(k % 2) + polls(3) for k in range(20)),
+        "bytes-no-ticks": arrive(bytes(range(256)) * 8) + polls(64) * 4,
+    }
     return {"fuzz_parser": parser, "fuzz_can": can, "fuzz_runtime": runtime, "fuzz_estimator": estimator,
-            "fuzz_telemetry": telemetry}
+            "fuzz_telemetry": telemetry, "fuzz_poll": poll}
 
 
 def write_seeds() -> None:

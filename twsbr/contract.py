@@ -602,7 +602,7 @@ def limit_problems(plant: Plant, T: float, safety: Safety, settings: EstimatorSe
                                             f"{unit}, [sensors]): the noise alone would restart the calibration forever; "
                                             f"expected at least {lo:g} sigmas ({lo * sigma:.3g} {unit})"))
     fall = fall_time(plant)
-    if safety.link_timeout * T > fall:
+    if safety.link_timeout > max(1, int(fall / T)):  # one period is always allowed: there is no shorter timeout
         out.append(("safety.link_timeout", f"link_timeout = {safety.link_timeout} periods is {safety.link_timeout * T:g} s: "
                                            f"a lean the firmware does not see grows e-fold in {fall:.3g} s (this robot's "
                                            f"fall); expected at most {max(1, int(fall / T))} periods"))

@@ -215,7 +215,8 @@ class RunOutput:
         else:  # a run cut short: the next one replaces what either left
             files = self.written | {f for f in self.previous if (self.path / f).exists()}
         if self.path.is_dir():
-            doc = {"command": self.command, "files": sorted(files)}
+            doc = {"about": "written by twsbr: the files of the last run here, replaced by the next (DO NOT EDIT)",
+                   "command": self.command, "files": sorted(files)}
             write_atomic(self.path / MANIFEST, json.dumps(doc, indent=1) + "\n")
 
 

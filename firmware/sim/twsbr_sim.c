@@ -185,6 +185,16 @@ static void after_reset(twsbr_sim_t *s)
     }
 }
 
+int twsbr_sim_peek(const twsbr_sim_t *s, uint16_t addr, uint8_t *out, int n)
+{
+    if (n < 0 || (uint32_t)addr + (uint32_t)n > (uint32_t)s->avr->ramend + 1u) {
+        return twsbr_sim_fail((twsbr_sim_t *)s, "peek of %d bytes from 0x%04x: past the end of RAM (0x%04x)", n, addr,
+                              s->avr->ramend);
+    }
+    memcpy(out, &s->avr->data[addr], (size_t)n);
+    return n;
+}
+
 uint32_t twsbr_sim_resets(const twsbr_sim_t *s)
 {
     return s->resets;

@@ -38,6 +38,10 @@ int twsbr_sim_run(twsbr_sim_t *s, uint8_t *out, int max, int want, uint64_t unti
 uint64_t twsbr_sim_cycle(const twsbr_sim_t *s);
 int twsbr_sim_state(const twsbr_sim_t *s);
 
+/* n bytes of the firmware's data space from addr (SRAM at 0x100..0x8FF): what it holds now, for
+ * a test that looks inside.  Returns n, or -1 past the end. */
+int twsbr_sim_peek(const twsbr_sim_t *s, uint16_t addr, uint8_t *out, int n);
+
 /* Resets of the core since the start (the watchdog's: the chip's MCUSR says which); the emulated
  * time, the UART's pty and the virtual board go on across one. */
 uint32_t twsbr_sim_resets(const twsbr_sim_t *s);

@@ -15,9 +15,9 @@
  *            the old magnitude in the new direction.
  *   PCINT    quadrature encoders on any port pins, decoded x1, x2 or x4 from the pin-change
  *            interrupts of channel A (x4: both channels).
- *   TWI      MPU-6050, 400 kHz: every transfer's status is checked; a failed one marks the IMU
- *            down (hal_sensor_fault), keeps the last good readings and re-initialises the chip
- *            on the next call.
+ *   TWI      MPU-6050, 400 kHz: every transfer's status is checked; a burst that fails twice in a
+ *            row marks the IMU down (hal_sensor_fault), keeps the last good readings and
+ *            re-initialises the chip on the next call.
  *   USART0   TWSBR_BAUD with U2X, RX interrupt into a ring buffer (profiles with a link).
  *   WDT      the watchdog, about 60 ms, restarted once a period (hal_watchdog_kick): a loop that
  *            stops resets the chip.  MCUSR is saved and cleared, and the watchdog stopped, before
@@ -377,7 +377,7 @@ void hal_sensors(int16_t *enc_l, int16_t *enc_r, int16_t *gyro_y, int16_t *acc_x
         imu_up = mpu_write(MPU_PWR_MGMT_1, MPU_CLKSEL_GYRO_X) && mpu_write(MPU_CONFIG, TWSBR_IMU_DLPF)
                  && mpu_write(MPU_CONFIG + 1u, TWSBR_IMU_GYRO_CONFIG) && mpu_write(MPU_CONFIG + 2u, TWSBR_IMU_ACCEL_CONFIG);
     }
-    imu_fault = !(imu_up && mpu_read(0x3Bu, raw, 14u));
+    imu_fault = !(imu_up && (mpu_read(0x3Bu, raw, 14u) || mpu_read(0x3Bu, raw, 14u))); /* a bus glitch: once more */
     if (imu_fault) {
         imu_up = 0;
     } else {
