@@ -13,7 +13,7 @@
   at least ``STUCK_TICKS`` encoder ticks in ``STUCK_PERIODS`` periods (the ZOH model from
   rest), twice over, but never below ``STUCK_FLOOR`` of the supply (the duty of a robot that
   balances stays below it 99 % of the time on the virtual board; a motor's dead band must stay
-  below it too: docs/board.md, "Faults"): ``STUCK_PERIODS`` periods past it one way since the
+  below it too: docs/board.md, "Guards and faults"): ``STUCK_PERIODS`` periods past it one way since the
   encoder's last count are a stuck encoder;
 * the receive budget: the bytes the link can bring in one period at the [board] baud, plus a frame.
 """

@@ -36,7 +36,8 @@ ROOT = Path(__file__).resolve().parent.parent
 GEN = ROOT / "firmware/generated"
 PAPER = (ROOT / "robots/paper.toml").read_text()
 EXP1_SENSOR = load_scenario(ROOT / "scenarios/exp1_sensor.toml")
-FLASH_BUDGET, RAM_BUDGET, TELEMETRY_BUDGET = 4096, 256, 6 * 1024
+# issue 22 raised the flash budgets from 4 KB and 6 KB by what the safety guards cost (docs/board.md)
+FLASH_BUDGET, RAM_BUDGET, TELEMETRY_BUDGET = 5632, 256, 8704
 FLOAT_HELPERS = ("__addsf3", "__mulsf3", "__divsf3", "__fixsfsi", "__floatsisf")
 
 
@@ -126,7 +127,7 @@ def complementary(tmp_path_factory):
 
 
 def test_the_standalone_images_fit_their_budgets(complementary, tmp_path):
-    """Standalone <= 4096 B flash and <= 256 B static RAM, standalone+telemetry <= 6 KB, no float."""
+    """Standalone <= 5.5 KB flash and <= 256 B static RAM, standalone+telemetry <= 8.5 KB and 256 B, no float."""
     _, gen = complementary
     sizes = _sizes(gen, tmp_path)
     sa, _ = sizes["standalone"]
@@ -164,7 +165,7 @@ def test_the_standalone_image_balances_another_robot(hoverboard_gains):
 
 
 def test_the_4kb_image_balances_too(complementary):
-    """The image within the 4 KB budget (the complementary estimator) balances experiment 1 with noise."""
+    """The image within the standalone budget (the complementary estimator) balances experiment 1 with noise."""
     gains, _ = complementary
     assert _standalone(gains).metrics["outcome"] == "balanced"
 

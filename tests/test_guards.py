@@ -76,6 +76,7 @@ def test_a_flood_of_valid_frames_at_line_rate_does_not_stop_the_period(gains, te
                 seq, fed = (seq + n) & 0xFF, fed + n
                 if b.periods == soften_at:
                     gain = [st.tel.send("gain", balance=0, steering=128) for _ in range(3)]
+                    b.catch = 10**9  # no hand: the steering law's duties may rest at zero while it falls
                 psi0.append(b.state[1])  # what the period's readings come from
                 b.step()
             rows += list(st.tel.periods(10))
@@ -93,8 +94,10 @@ def test_a_flood_of_valid_frames_at_line_rate_does_not_stop_the_period(gains, te
         crossing = int(np.argmax(np.abs(psi) > gains.safety.tip_over))
         assert any(newer(p.ack, gain[0]) for p in rows), "the gain command did not get through"
         assert crossing > soften_at - base, "it did not fall"
-        stopped = next(j for j in range(crossing - 5, len(rows)) if all(p.duty == (0, 0) for p in rows[j: j + 20]))
-        assert stopped - crossing <= 2 and "tip_over" in rows[stopped].fault_names(), (crossing, stopped)
+        # (the duties alone do not say when it cut: with the balance law off they may rest at zero)
+        stopped = next(j for j in range(crossing - 5, len(rows)) if "tip_over" in rows[j].fault_names())
+        assert stopped - crossing <= 2 and all(p.duty == (0, 0) and not p.armed for p in rows[stopped: stopped + 20]), (
+            crossing, stopped)
 
 
 def test_a_hung_loop_is_reset_by_the_watchdog_and_comes_back_disarmed_saying_so(gains, telemetry_image):

@@ -553,6 +553,7 @@ def safety_problems(envelope: Envelope, safety: Safety) -> list[tuple[str, str]]
 TIP_OVER_MAX = 1.2  # rad: the most a tip-over limit may be (limit_problems)
 CALIBRATION_MIN = 0.5  # s: the shortest boot calibration
 STILL_NOISE = (8.0, 100.0)  # still_rate and still_acc in noise sigmas of one reading: at least, at most
+LINK_TIMEOUT_FLOOR = 2  # periods: the default link_timeout, allowed whatever the period
 
 
 def fall_time(plant: Plant) -> float:
@@ -575,7 +576,8 @@ def limit_problems(plant: Plant, T: float, safety: Safety, settings: EstimatorSe
       noise alone restarts the calibration forever; above, a robot being moved looks still and its
       motion becomes the bias.
     * ``link_timeout`` at most the fall's e-folding time (:func:`fall_time`): the failsafe must cut
-      before a lean the harness does not see has grown e-fold.
+      before a lean the harness does not see has grown e-fold; LINK_TIMEOUT_FLOOR periods are always
+      allowed (one late frame is not a lost link).
     """
     out = []
     if safety.tip_over > TIP_OVER_MAX:
@@ -602,10 +604,11 @@ def limit_problems(plant: Plant, T: float, safety: Safety, settings: EstimatorSe
                                             f"{unit}, [sensors]): the noise alone would restart the calibration forever; "
                                             f"expected at least {lo:g} sigmas ({lo * sigma:.3g} {unit})"))
     fall = fall_time(plant)
-    if safety.link_timeout > max(1, int(fall / T)):  # one period is always allowed: there is no shorter timeout
+    most = max(LINK_TIMEOUT_FLOOR, int(fall / T))
+    if safety.link_timeout > most:
         out.append(("safety.link_timeout", f"link_timeout = {safety.link_timeout} periods is {safety.link_timeout * T:g} s: "
                                            f"a lean the firmware does not see grows e-fold in {fall:.3g} s (this robot's "
-                                           f"fall); expected at most {max(1, int(fall / T))} periods"))
+                                           f"fall); expected at most {most} periods"))
     return out
 
 

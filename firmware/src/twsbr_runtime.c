@@ -483,10 +483,12 @@ static void periods_without_sample(twsbr_rt_t *rt, uint8_t periods)
 #endif
 
 #if TWSBR_HAS_LINK
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
 static int16_t clamp_duty(int16_t d)
 {
     return within(d, TWSBR_DUTY_LIMIT_Q) ? d : (d > 0 ? TWSBR_DUTY_LIMIT_Q : (int16_t)-TWSBR_DUTY_LIMIT_Q);
 }
+#endif
 
 void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
 {
@@ -584,17 +586,22 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             disarm(rt, 0);
             rt->mode = m->u.mode.mode;
             rt->fresh = 0;
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
             rt->drive = 0;
+#endif
             rt->auto_arm = (uint8_t)(TWSBR_AUTO_ARM && m->u.mode.mode == TWSBR_MODE_STANDALONE);
             recalibrate(rt); /* a new mode calibrates afresh */
         }
         break;
     case TWSBR_MSG_DRIVE:
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
         if (rt->mode == TWSBR_MODE_CHECK) {
             rt->drive_l = clamp_duty(m->u.drive.duty_l);
             rt->drive_r = clamp_duty(m->u.drive.duty_r);
             rt->drive = m->u.drive.periods;
-        } else {
+        } else
+#endif
+        {
             rt->faults |= TWSBR_FAULT_ARM_REFUSED; /* open loop only in check mode */
         }
         break;
@@ -710,7 +717,9 @@ void twsbr_rt_init(twsbr_rt_t *rt)
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     rt->gain_bal = rt->gain_st = TWSBR_GAIN_ONE;
 #endif
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
+#endif
 #if TWSBR_HAS_LINK
     twsbr_parser_init(&rt->rx);
     rt->rx_left = TWSBR_RX_BUDGET;

@@ -31,20 +31,24 @@ typedef struct {
     twsbr_cal_t cal; /* the boot calibration; the estimator runs once it is done */
     twsbr_state_q_t x;
     twsbr_ref_q_t r;
+#if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     int16_t pend[3]; /* first half of a sample (state_a or raw_a) */
     uint8_t pend_id, pend_seq, have_pend;
+    uint16_t beat; /* timer periods to the next heartbeat while no sample arrives */
+#endif
     uint8_t mode, armed, fresh;
     uint16_t faults; /* TWSBR_FAULT_*, latched until an accepted arm */
     uint8_t sensed; /* the last sample was raw readings (the state is the estimator's) */
     uint8_t tx_seq, ack; /* ack: the seq of the last message accepted */
     uint8_t reset;  /* why the firmware last reset (TWSBR_RESET_*) */
     uint8_t stale; /* periods without a sample: the link's periods in lockstep, the timer's otherwise */
-    uint16_t beat; /* timer periods to the next heartbeat while no sample arrives */
     uint16_t step_cycles;
     uint8_t auto_arm; /* standalone: arm when calibrated upright (a disarm command, a sensor fault hold it off) */
-    uint8_t drive;    /* check mode: periods of open-loop drive left */
     uint8_t led;      /* a period counter for the LED's patterns */
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    uint8_t drive;    /* check mode: periods of open-loop drive left */
     int16_t drive_l, drive_r;
+#endif
     /* tip-over from the sensors now (raw readings): the integrated gyro, the accelerometer at rest */
     int32_t tilt;     /* pitch from the gyro, pulled slowly towards the estimate: Q(TWSBR_Q_PSI + TWSBR_TILT_EXTRA) */
     uint8_t tilt_on;  /* tilt follows the estimator (set at its first update after a calibration) */
