@@ -53,7 +53,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             twsbr_parser_session(&alone, 1u);
         }
         expect = twsbr_can_unpack(&alone, id, frame, dlc, &m_alone);
-        expect = (uint8_t)(expect && fuzz_window_admits(&w, m_alone.id, m_alone.seq));
+        expect = (uint8_t)(expect && fuzz_window_admits(&w, m_alone.id, m_alone.seq)
+                           && (session || twsbr_is_hello(m_alone.id))); /* before a session only a hello */
         got = twsbr_can_unpack(&p, id, frame, dlc, &m);
         FUZZ_CHECK(got == expect, "accepts exactly the frames that decode and that the window admits");
         if (got) {

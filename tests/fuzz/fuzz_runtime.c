@@ -65,6 +65,7 @@ typedef struct {
     int16_t prev_psi; /* of the previous message, if it was state_a */
     uint16_t faults;  /* latched */
     uint8_t hello_owed; /* a refused mode's hello is owed to the next tick */
+    uint8_t period_hellos; /* hellos said since the last tick began (its own included) */
 } fuzz_model_t;
 
 typedef struct {
@@ -275,13 +276,15 @@ static void fuzz_check_event(const fuzz_event_t *e)
     if (!e->is_msg && e->periods > 1u && md->mode != TWSBR_MODE_LOCKSTEP) {
         FUZZ_CHECK(!rt->armed && (rt->faults & TWSBR_FAULT_OVERRUN), "a missed period where the timer drives disarms: overrun");
     }
+    FUZZ_CHECK(hellos <= 1u && (e->is_msg ? fuzz_model.period_hellos + hellos : hellos) <= 1u, "at most one hello a period");
     if (e->is_msg && e->id == TWSBR_MSG_MODE) {
         if (e->refused) {
             FUZZ_CHECK(rt->armed == e->armed_before && rt->faults == e->faults_before && rt->nonce == e->nonce_before
                            && rt->mode == e->mode_before,
                        "a mode message with another nonce is refused: nothing changes");
-            FUZZ_CHECK(hellos == 1u || fuzz_model.hello_owed || rt->hello_due, "a refused mode is answered with the hello");
-            fuzz_model.hello_owed = (uint8_t)(hellos == 0u);
+            /* at once, unless one went out this period: then at the next tick */
+            FUZZ_CHECK(hellos == 1u || fuzz_model.period_hellos != 0u, "a refused mode is answered with the hello");
+            fuzz_model.hello_owed = (uint8_t)(fuzz_model.hello_owed || hellos == 0u);
         } else {
             FUZZ_CHECK(rt->nonce != e->nonce_before && rt->nonce != 0u, "a session draws a new nonce, never 0");
             FUZZ_CHECK(hellos == 0u, "an accepted mode is not answered");
@@ -289,10 +292,11 @@ static void fuzz_check_event(const fuzz_event_t *e)
     } else if (e->is_msg) {
         FUZZ_CHECK(hellos == 0u, "only a refused mode is answered with the hello");
     } else {
-        FUZZ_CHECK(hellos <= 1u, "at most one hello a tick");
         FUZZ_CHECK(!fuzz_model.hello_owed || hellos == 1u, "a hello owed is said at the next tick");
         fuzz_model.hello_owed = 0;
+        fuzz_model.period_hellos = 0;
     }
+    fuzz_model.period_hellos = (uint8_t)(fuzz_model.period_hellos + hellos);
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)

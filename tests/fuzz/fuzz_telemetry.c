@@ -37,7 +37,7 @@
  *    readings it was given (check mode);
  *  - a fault bit (but saturated) stays set in the firmware and in every report until the
  *    firmware arms again;
- *  - the faults that hold (docs/board.md, "Faults"): after one of them the firmware does not arm
+ *  - the faults that hold (docs/board.md, "Guards and faults"): after one of them the firmware does not arm
  *    itself until an arm command: an IMU that does not answer; readings (gyro_y, acc_x, acc_z)
  *    unchanged for TWSBR_FROZEN_PERIODS ticks (frozen, or reset when its configuration then
  *    reads back wrong); a configuration that reads back wrong (reset); an IMU reading at full
