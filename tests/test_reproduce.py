@@ -229,8 +229,9 @@ def test_sweep_command_through_the_firmware(tmp_path, capsys):
     assert (tmp_path / "cwpei_hist.png").is_file() and len((tmp_path / "samples.csv").read_text().splitlines()) == 5
     assert main(["sweep", "-n", "2", "--gains", str(gains), "--ranges", str(ROOT / "robots/paper.toml"), "-o", str(tmp_path)]) == 2
     # a share of balanced runs below --min-balanced is a failed check
-    assert main(["sweep", "-n", "4", "--duration", "1", "--gains", str(gains), "--ranges", str(tmp_path / "wide.toml"),
+    wide = tmp_path.parent / f"{tmp_path.name}-wide.toml"  # not in -o: a run directory holds the run's files only
+    assert main(["sweep", "-n", "4", "--duration", "1", "--gains", str(gains), "--ranges", str(wide),
                  "--min-balanced", "1.0", "-o", str(tmp_path)]) == 2  # no such file: an input error
-    (tmp_path / "wide.toml").write_text("[ranges]\nM = [4.0, 8.0]\nH = [2.0, 4.0]\n")
-    assert main(["sweep", "-n", "4", "--duration", "2", "--gains", str(gains), "--ranges", str(tmp_path / "wide.toml"),
+    wide.write_text("[ranges]\nM = [4.0, 8.0]\nH = [2.0, 4.0]\n")
+    assert main(["sweep", "-n", "4", "--duration", "2", "--gains", str(gains), "--ranges", str(wide),
                  "--min-balanced", "1.0", "-o", str(tmp_path)]) == 1
