@@ -19,7 +19,7 @@
  *            row marks the IMU down (hal_sensor_fault), keeps the last good readings and
  *            re-initialises the chip on the next call.
  *   USART0   TWSBR_BAUD with U2X, RX interrupt into a ring buffer (profiles with a link).
- *   WDT      the watchdog, about 60 ms, restarted once a period (hal_watchdog_kick): a loop that
+ *   WDT      the watchdog, 60 ms or 3 periods (TWSBR_WDTO), restarted once a period (hal_watchdog_kick): a loop that
  *            stops resets the chip.  MCUSR is saved and cleared, and the watchdog stopped, before
  *            anything else runs (.init3): old bootloaders leave WDRF set, and a watchdog reset
  *            would otherwise repeat forever.  The saved reset cause is hal_reset_cause().
@@ -424,6 +424,24 @@ void hal_led(uint8_t on)
 #endif
 }
 
+/* The watchdog's timeout: the shortest of the chip's at least 3 periods and 60 ms (the loop kicks
+ * it once a period, after the tick; the watchdog's oscillator is good to about 10 %). */
+#if TWSBR_T_US * 3L <= 60000L
+#define TWSBR_WDTO WDTO_60MS
+#elif TWSBR_T_US * 3L <= 120000L
+#define TWSBR_WDTO WDTO_120MS
+#elif TWSBR_T_US * 3L <= 250000L
+#define TWSBR_WDTO WDTO_250MS
+#elif TWSBR_T_US * 3L <= 500000L
+#define TWSBR_WDTO WDTO_500MS
+#elif TWSBR_T_US * 3L <= 1000000L
+#define TWSBR_WDTO WDTO_1S
+#elif TWSBR_T_US * 3L <= 2000000L
+#define TWSBR_WDTO WDTO_2S
+#else
+#define TWSBR_WDTO WDTO_4S /* T <= 1.04858 s (Timer1): 3 T <= 3.2 s */
+#endif
+
 /* --- HAL ----------------------------------------------------------------------------- */
 void hal_init(int argc, char **argv)
 {
@@ -509,7 +527,7 @@ void hal_init(int argc, char **argv)
         eeprom_update_word(EEPROM_BOOTS, boot_salt);
     }
 #endif
-    wdt_enable(WDTO_60MS);
+    wdt_enable(TWSBR_WDTO);
     sei();
 }
 
