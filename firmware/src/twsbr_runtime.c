@@ -364,6 +364,7 @@ static uint8_t plausible(twsbr_rt_t *rt, const twsbr_raw_t *raw)
 {
     const int16_t imu[3] = {raw->gyro_y, raw->acc_x, raw->acc_z};
     const int16_t enc[2] = {raw->enc_l, raw->enc_r};
+    const uint8_t armed = rt->armed; /* at the tick: one fault does not hide another of the same tick */
     uint8_t i, same = 1, full = 0;
     for (i = 0; i < 3u; ++i) {
         same = (uint8_t)(same & (imu[i] == rt->imu_prev[i]));
@@ -381,7 +382,7 @@ static uint8_t plausible(twsbr_rt_t *rt, const twsbr_raw_t *raw)
             hold(rt, TWSBR_FAULT_IMU_FROZEN);
         }
     }
-    if (rt->full >= TWSBR_FULL_SCALE_PERIODS && rt->armed) {
+    if (rt->full >= TWSBR_FULL_SCALE_PERIODS && armed) {
         hold(rt, TWSBR_FAULT_IMU_FULL_SCALE);
     }
     for (i = 0; i < 2u; ++i) {
@@ -389,10 +390,10 @@ static uint8_t plausible(twsbr_rt_t *rt, const twsbr_raw_t *raw)
         const uint8_t push = (uint8_t)(d >= TWSBR_STUCK_DUTY_Q ? 1u : (d <= (int16_t)-TWSBR_STUCK_DUTY_Q ? 2u : 0u));
         /* since the encoder's last count, the armed periods whose duty is past the threshold, one way
          * (bits 6-7: which; a push the other way starts again) */
-        if (!rt->armed || enc[i] != rt->enc_prev[i] || (push && (rt->stuck[i] >> 6) != push)) {
+        if (!armed || enc[i] != rt->enc_prev[i] || (push && (rt->stuck[i] >> 6) != push)) {
             rt->stuck[i] = (uint8_t)(push << 6);
         }
-        if (push && rt->armed && (rt->stuck[i] & 0x3Fu) < 0x3Fu) {
+        if (push && armed && (rt->stuck[i] & 0x3Fu) < 0x3Fu) {
             ++rt->stuck[i];
             if ((rt->stuck[i] & 0x3Fu) >= TWSBR_STUCK_PERIODS) {
                 hold(rt, TWSBR_FAULT_ENCODER_STUCK);
