@@ -24,6 +24,7 @@ from twsbr.qformat import INPUTS
 from .board import board_context
 from .estimator import RELATION_TOL, STATE_BASE, program
 from .law_avr import law_lines
+from .guard import guard_context
 from .quantise import TANH_LUT_RANGE, TANH_LUT_SEGMENTS, FixedPoint, QDot, QLaw
 from .rows import AvrLayout, Term, avr_cycles, avr_step, byte_products, c_operand, c_step, digits_of, slot_table, table_bytes
 Z_PARTS = ("phi", "phi_r", "dphi", "dphi_r")  # inputs of the steering errors: always clamped
@@ -391,6 +392,7 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
     ctx["law_asm"] = law_asm or []
     ctx["law_asm_cycles"] = str(avr_cycles(law_asm)) if law_asm else "0"
     ctx["b"] = board_context(gains, fp)  # the [board] table: twsbr_board.h
+    ctx["guard"] = guard_context(gains, fp)  # the runtime's guards: twsbr_params.h
     return ctx
 
 
@@ -407,7 +409,9 @@ def protocol_context() -> dict:
 
     from . import protocol as pr
 
-    canonical = json.dumps([asdict(m) for m in pr.SCHEMA], sort_keys=True).encode()
+    canonical = json.dumps({"schema": [asdict(m) for m in pr.SCHEMA], "status": pr.STATUS, "faults": pr.FAULTS,
+                            "modes": pr.MODES, "caps": pr.CAPS, "resets": pr.RESETS, "gain_one": pr.GAIN_ONE},
+                           sort_keys=True).encode()
     messages = []
     for m in pr.SCHEMA:
         fields, off = [], 0
@@ -446,6 +450,8 @@ def protocol_context() -> dict:
         "status": [(k.upper(), v) for k, v in pr.STATUS.items()],
         "faults": [(k.upper(), v) for k, v in pr.FAULTS.items()],
         "modes": [(k.upper(), v) for k, v in pr.MODES.items()],
+        "caps": [(k.upper(), v) for k, v in pr.CAPS.items()],
+        "resets": [(k.upper(), v) for k, v in pr.RESETS.items()],
         "gain_one": pr.GAIN_ONE,
     }
 

@@ -66,7 +66,8 @@ def test_simavr_realtime_link_loss_in_emulated_time(doc):
     tgt, sample = _emulated(doc)
     link = tgt.start()
     try:
-        link.send([("mode", {"mode": 1})] + sample)
+        hello = link.request_hello(0.5)
+        link.send([("mode", {"mode": 1, "nonce": hello["nonce"]})] + sample)
         link.send([("arm", {"arm": 1})])
         for _ in range(4):  # the firmware answers each tick with the latest sample
             link.send(sample)
@@ -90,6 +91,7 @@ def test_simavr_lockstep_ignores_its_timer_and_counts_advance(doc):
     tgt, sample = _emulated(doc)
     link = tgt.start()
     try:
+        link.send([("mode", {"mode": 0, "nonce": link.request_hello(0.5)["nonce"]})])  # a session, in lockstep
         beats = link.receive(10, 3.5)  # before any sample: a heartbeat at emulated seconds 1, 2 and 3
         assert [f.name for f in beats] == ["heartbeat_fw"] * 3
         link.send(sample)
@@ -126,8 +128,8 @@ def test_flash_without_a_board_fails_clearly(tmp_path):
     img = build_avr_firmware(GEN, tmp_path)
     with pytest.raises(BoardError, match="no board at /dev/ttyNOPE"):
         flash(img.hex, "/dev/ttyNOPE")
-    proc = subprocess.run([sys.executable, "-m", "twsbr.cli", "flash", "--hex", str(img.hex), "--port", "/dev/ttyNOPE"],
-                          capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run([sys.executable, "-m", "twsbr.cli", "flash", "--hex", str(img.hex), "--port", "/dev/ttyNOPE",
+                           "--force"], capture_output=True, text=True, cwd=ROOT)  # no build record: --force
     assert proc.returncode == 2 and "no board at /dev/ttyNOPE" in proc.stderr
     with pytest.raises(BoardError, match="no board"):
         BoardTarget("/dev/ttyNOPE")

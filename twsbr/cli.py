@@ -219,8 +219,12 @@ def cmd_render(args, out: Out) -> int:
     from . import api
     from .fsutil import output_dir, write_atomic
 
+    from .codegen.emit import check_emit, check_seal
+
     gains = api.load_gains(args.gains)
+    check_seal(gains)
     pair = gains.pair(args.controller, args.steering, force=args.force, robust=True)
+    check_emit(gains, pair, args.force)
     fp = api.fixed_point(gains, pair)
     with output_dir(args.output):
         sources = api.render(gains, fp, args.output)
@@ -258,28 +262,37 @@ DIFF_FORMATS = ("text", "markdown", "json")  # twsbr.codegen.diff.FORMATS, not i
 
 
 def cmd_build(args, out: Out) -> int:
+    import tempfile
+
     from .codegen import build
-    from .fsutil import output_dir, write_atomic
+    from .codegen.emit import check_sources, write_build_record
+    from .fsutil import output_dir, publish, write_atomic
 
     report = {}
     build.check_sources(args.sources)
-    with output_dir(args.output) as dst:
+    gains, pair = check_sources(args.sources, args.gains, args.force)
+    with output_dir(args.output) as dst, tempfile.TemporaryDirectory(prefix=".build-", dir=dst) as scratch:
+        work = Path(scratch)  # the compilers write here; each image is then moved into place whole
         for target in args.target or ("host", "avr", "arm"):
             if target == "host":
-                report["host"] = {"program": str(build.build_host_firmware(args.sources, dst))}
+                report["host"] = {"program": str(publish(build.build_host_firmware(args.sources, work), dst))}
             elif target in ("avr", "avr-can"):
-                img = build.build_avr_firmware(args.sources, dst, "can" if target == "avr-can" else "serial",
+                img = build.build_avr_firmware(args.sources, work, "can" if target == "avr-can" else "serial",
                                                profile=args.profile)
-                report[target] = {"flash": img.flash, "ram": img.ram, "elf": str(img.elf), "hex": str(img.hex)}
+                report[target] = {"flash": img.flash, "ram": img.ram, "elf": str(publish(img.elf, dst)),
+                                  "hex": str(publish(img.hex, dst))}
             elif target == "arm":
-                img = build.build_arm_firmware(args.sources, dst)
-                report["cortex-m3"] = {"flash": img.flash, "ram": img.ram, "elf": str(img.elf)}
+                img = build.build_arm_firmware(args.sources, work)
+                report["cortex-m3"] = {"flash": img.flash, "ram": img.ram, "elf": str(publish(img.elf, dst))}
             else:
-                lib, exe = build.build_sim_tools(dst)
-                report["sim"] = {"library": str(lib), "runner": str(exe)}
+                lib, exe = build.build_sim_tools(work)
+                report["sim"] = {"library": str(publish(lib, dst)), "runner": str(publish(exe, dst))}
         sizes = {k: v for k, v in report.items() if "flash" in v}
         if sizes:
             write_atomic(dst / "size.json", json.dumps(sizes, indent=2, sort_keys=True) + "\n")
+        images = [Path(v["hex"]) for v in report.values() if v.get("hex")]
+        if images:
+            write_build_record(dst, gains, pair, images)
     for name, r in report.items():
         if "flash" in r:
             out.say(f"{name:10s} {r.get('hex') or r['elf']}: flash {r['flash']} B, RAM {r['ram']} B (static)")
@@ -291,22 +304,28 @@ def cmd_build(args, out: Out) -> int:
 
 def cmd_export(args, out: Out) -> int:
     from . import api
-    from .codegen.export import export_arduino, export_platformio, library_name
-    from .fsutil import output_dir
+    from .codegen.export import arduino_files, library_name, platformio_files
+    from .fsutil import RunOutput, output_dir, write_atomic
 
     if bool(args.arduino) == bool(args.platformio):
         raise UsageError("give one of --arduino DIR and --platformio DIR")
+    from .codegen.emit import check_emit, check_seal
+
     gains = api.load_gains(args.gains)
+    check_seal(gains)
     pair = gains.pair(args.controller, args.steering, force=args.force, robust=True)
+    check_emit(gains, pair, args.force)
     fp = api.fixed_point(gains, pair)
     dst = Path(args.arduino or args.platformio)
-    with output_dir(dst):
-        if args.arduino:
-            paths = export_arduino(gains, fp, dst, args.profile)
-            what = f"the Arduino library {library_name(gains)} (open examples/ in the IDE, or copy the folder to libraries/)"
-        else:
-            paths = export_platformio(gains, fp, dst, args.profile)
-            what = "a PlatformIO project (pio run; pio run -t upload)"
+    if args.arduino:
+        plan = arduino_files(gains, fp, dst, args.profile)
+        what = f"the Arduino library {library_name(gains)} (open examples/ in the IDE, or copy the folder to libraries/)"
+    else:
+        plan = platformio_files(gains, fp, dst, args.profile)
+        what = "a PlatformIO project (pio run; pio run -t upload)"
+    with output_dir(dst), RunOutput(dst, "export", args.overwrite, strict=False) as run:
+        run.claim(plan)  # never a file it did not write
+        paths = [write_atomic(p, t) for p, t in plan.items()]
     for p in paths:
         out.more(f"wrote {p}")
     out.say(f"exported the {args.profile} firmware of {' + '.join(n for n in pair.names if n)} as {what} in {dst} "
@@ -371,7 +390,7 @@ def cmd_hil(args, out: Out) -> int:
         raise UsageError("--wiring is a fault of the virtual board: it needs --image standalone or standalone+telemetry")
     with output_dir(args.output):
         ses = api.hil(gains, sc, pair, args.output, target=args.target, transport=args.transport, realtime=args.realtime,
-                      plot=not args.no_plot, endpoint=args.endpoint, port=args.port, **extra)
+                      plot=not args.no_plot, endpoint=args.endpoint, port=args.port, overwrite=args.overwrite, **extra)
     for line in _session_lines(ses, sc):
         out.say(_fit(line))
     m = ses.metrics
@@ -416,6 +435,10 @@ def cmd_flash(args, out: Out) -> int:
     if not Path(args.hex).is_file():  # before looking for a board: the image is the first thing missing
         raise TwsbrError(f"{args.hex} does not exist: run `make firmware` (or twsbr build) first")
     from .hil.board import SERIAL_PROGRAMMERS
+
+    from .codegen.emit import check_build_record
+
+    check_build_record(Path(args.hex), args.gains, args.force)  # the gains the image comes from, sealed and re-verified
 
     port = find_port(args.port) if args.programmer in SERIAL_PROGRAMMERS else args.port
     log = flash(Path(args.hex), port, args.baud, args.programmer)
@@ -542,7 +565,7 @@ def cmd_sweep(args, out: Out) -> int:
     import dataclasses
 
     from . import api
-    from .fsutil import output_dir
+    from .fsutil import RunOutput, output_dir
     from .hil.sweep import read_ranges, sweep
     from .hil.sweep_report import summarise, write_sweep
 
@@ -553,7 +576,7 @@ def cmd_sweep(args, out: Out) -> int:
         sc = dataclasses.replace(sc, duration=args.duration)
     pair = gains.pair(args.controller, args.steering, force=args.force)
     balance, steering = pair.names
-    with output_dir(args.output):
+    with output_dir(args.output), RunOutput(args.output, "sweep", args.overwrite):
         samples, names, _, seconds = sweep(gains, balance, steering, ranges, args.n, args.seed, sc, args.target,
                                            args.workers, args.batch, args.dask, progress=False if out.quiet else None)
         summary = summarise(samples, seconds, balance, args.target, args.seed)
@@ -675,11 +698,18 @@ def _scenario(p, required: bool = True) -> None:
         p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"), help="scenario file (default exp1)")
 
 
+def _overwrite(p) -> None:
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a directory that holds files twsbr did not write, or another command's run "
+                        "(overwriting them)")
+
+
 def _hil_options(p) -> None:
     _scenario(p)
     _gains(p)
     _pair(p)
     p.add_argument("--force", action="store_true", help="run a controller that fails at T")
+    _overwrite(p)
     p.add_argument("--no-plot", action="store_true", help="write no PNG")
     p.add_argument("--exit-zero", action="store_true", help="exit 0 even when the robot does not balance")
     _json(p)
@@ -733,6 +763,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build", parents=common, help="compile the generated C for the host, the AVR, a Cortex-M3; sizes")
     p.add_argument("--sources", type=Path, default=Path("firmware/generated"),
                    help="directory of the generated sources (default firmware/generated)")
+    p.add_argument("--gains", type=Path, default=None,
+                   help="the gains file the sources were rendered from (default SOURCES/gains.json): its seal is checked, "
+                        "its pair re-verified and the sources compared with what it renders")
+    p.add_argument("--force", action="store_true", help="build a controller pair that fails at T")
     p.add_argument("-o", "--output", type=Path, default=Path("build/fw"), help="directory of the images (default build/fw)")
     p.add_argument("--target", action="append", choices=BUILD_TARGETS,
                    help="what to build (repeat for more; default host, avr and arm)")
@@ -751,6 +785,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default="standalone+telemetry", choices=PROFILES,
                    help="the firmware (default standalone+telemetry: the one bring-up talks to)")
     p.add_argument("--force", action="store_true", help="export a controller that fails at T")
+    _overwrite(p)
     _json(p)
     p.set_defaults(func=cmd_export)
 
@@ -800,6 +835,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--programmer", default="arduino", type=_programmer,
                    help="avrdude programmer (-c): arduino (default: Optiboot over USB serial), or e.g. usbasp, avrisp, "
                         "stk500v1, stk500v2, wiring")
+    p.add_argument("--gains", type=Path, default=None,
+                   help="the gains file the image was built from (default: the one its build.json names)")
+    p.add_argument("--force", action="store_true",
+                   help="flash an image without a build record (a hand-built one), or of a controller pair that fails at T")
     _json(p)
     p.set_defaults(func=cmd_flash)
 
@@ -815,7 +854,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--baud", type=_count(300, 4_000_000), default=None,
                        help="the link's baud rate (default: the gains' [board] baud)")
         p.add_argument("--timeout", type=_number(0, 600), default=5.0,
-                       help="seconds without a frame before the port counts as silent (default 5)")
+                       help="seconds any wait may take: for the firmware's hello, for each period, whatever else the "
+                            "port sends (default 5)")
         _gains(p, BRINGUP_GAINS)
         if name == "monitor":
             p.add_argument("--periods", type=_count(1, 10_000_000), default=500, help="periods to watch (default 500)")
@@ -897,6 +937,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-balanced", type=_number(0, 1, open_lo=False),
                    help="exit 1 when the balanced share of the completed runs is below this fraction")
     p.add_argument("--no-plot", action="store_true", help="do not draw the CWPEI histogram")
+    _overwrite(p)
     p.add_argument("-o", "--output", type=Path, default=Path("build/sweep"), help="output directory (default build/sweep)")
     _json(p)
     p.set_defaults(func=cmd_sweep)
