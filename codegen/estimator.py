@@ -411,6 +411,7 @@ class _FilterDesign:
         self.out_frac = out_frac
         self.start_gain = start_gain  # state -> SI start per LSB of its calibration mean
         self.relations = find_relations(self.M, self.G)
+        self.caps: dict[int, int] = {}  # state -> the coarsest format its row's update sum allows (int32)
         self.pair = {r.state: r for r in self.relations}
         self.paired_inputs = {r.input for r in self.relations}
         self.units = [inputs[self.pair[j].input].unit if j in self.pair else 1.0 for j in range(self.n)]
@@ -503,7 +504,7 @@ class _FilterDesign:
         out = []
         for j in range(self.n):
             ob = state_bound[j] + (self.vmax[self.pair[j].input] if j in self.pair else 0.0)
-            out.append(_frac_holding_i32(ob / self.units[j]))
+            out.append(min(_frac_holding_i32(ob / self.units[j]), self.caps.get(j, 64)))
         return out
 
     # -- precision: the fewest digits that keep the bound ---------------------------------
@@ -652,24 +653,11 @@ def _quantise_filter_cached(tag, f, inputs, z0, outputs, counters, start_gain) -
     return _quantise_filter(tag, f, inputs, np.array(z0), dict(outputs), dict(counters), dict(start_gain))
 
 
-def _quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray, outputs: dict[int, QSignal],
-                     counters: dict[int, tuple[str, float, int]], start_gain: dict[int, float]) -> QFilter:
-    """One filter's fixed point: its relations kept exact, each state's int32 format, every row's
-    integer constants to the precision the proven bound against the designed filter needs.
-
-    ``counters``: state -> (counter name, SI per counter tick, |counter| bound) for the outputs that add
-    the encoders' count (theta, phi).
-
-    Raises
-    ------
-    QuantisationError
-        If the realised filter is not stable, a state's bound leaves no int32 format, or the
-        bound against the design cannot be met.
-    """
-    des = _FilterDesign(tag, f, inputs, z0_bound, {i: s.frac for i, s in outputs.items()}, start_gain)
-    plan = des.design()
-    b = des.b
-    frac = plan.frac
+def _rows(des: "_FilterDesign", plan: "_Plan") -> tuple[list, list, list[int]]:
+    """The operands and rows of a plan, and the rows whose update sum (its terms' bounds added) can
+    leave int32."""
+    b, frac, f, inputs = des.b, plan.frac, des.f, des.inputs
+    over: list[int] = []
     operands = []
     for o, (j, k, sigma) in enumerate(des.op_specs):
         if j is None:
@@ -698,8 +686,37 @@ def _quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: 
             inc += abs(k) * inputs[rel.input].bound
         inc_bound = int(math.ceil(inc / 2.0 ** (8 * FRAC_BYTES))) + 1
         if inc_bound > INT32_MAX:
-            raise QuantisationError(f"estimator {tag}: row {f.states[i]}'s update can reach {inc_bound}, beyond int32")
+            over.append(i)
         qrows.append(QRow(i, plan.direct[i], FRAC_BYTES, tuple(terms), inc_bound, plan.low_of(i)))
+    return operands, qrows, over
+
+
+def _quantise_filter(tag: str, f: Filter, inputs: tuple[QInput, ...], z0_bound: np.ndarray, outputs: dict[int, QSignal],
+                     counters: dict[int, tuple[str, float, int]], start_gain: dict[int, float]) -> QFilter:
+    """One filter's fixed point: its relations kept exact, each state's int32 format, every row's
+    integer constants to the precision the proven bound against the designed filter needs.
+
+    ``counters``: state -> (counter name, SI per counter tick, |counter| bound) for the outputs that add
+    the encoders' count (theta, phi).
+
+    Raises
+    ------
+    QuantisationError
+        If the realised filter is not stable, a state's bound leaves no int32 format, or the
+        bound against the design cannot be met.
+    """
+    des = _FilterDesign(tag, f, inputs, z0_bound, {i: s.frac for i, s in outputs.items()}, start_gain)
+    for _ in range(8):  # a row whose update sum can leave int32 gets a coarser state format, and the design again
+        plan = des.design()
+        operands, qrows, over = _rows(des, plan)
+        if not over:
+            break
+        des.caps.update({i: plan.frac[i] - 1 for i in over})
+    else:
+        i = over[0]
+        raise QuantisationError(f"estimator {tag}: row {f.states[i]}'s update sum cannot be held in int32")
+    b = des.b
+    frac = plan.frac
     outs = []
     err = b["error"]
     for i, sig in outputs.items():

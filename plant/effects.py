@@ -150,8 +150,8 @@ def make_torques(p, effects: Effects, xp=math):
     dead band ``dz`` a share of the duty (``|d| <= dead_band``: nothing; docs/effects.md: the duty at
     which a wheel starts to turn, what a builder measures); the battery gives
     ``V_s = supply supply_voltage - R_b I`` with ``I = sum d_i I_i`` the current it delivers,
-    ``I_i = (d_i V_s - Kb w_i) / Rm`` (solved for ``V_s`` in closed form; the dead band is left out
-    of the sag).  The motor's torque ``n Kt I_i - fm w_i`` (Eq. 26's ``alpha v - beta w``) loses the
+    ``I_i = (d_i V_s - Kb w_i) / Rm`` (solved for ``V_s`` in closed form; ``d_i`` past the dead band:
+    the driver's, so the battery sees the duty the motor gets).  The motor's torque ``n Kt I_i - fm w_i`` (Eq. 26's ``alpha v - beta w``) loses the
     Coulomb/static friction.
     """
     V = effects.supply_voltage
@@ -170,12 +170,12 @@ def make_torques(p, effects: Effects, xp=math):
 
     def tau(v_l, v_r, w_l, w_r, f_u1=0.0):
         d_l, d_r = v_l / V, v_r / V
+        if db:
+            d_l, d_r = d_l - clip(d_l, -db, db), d_r - clip(d_r, -db, db)
         if Rb:
             vs = (v0 + Rb * (d_l * Kb * w_l + d_r * Kb * w_r) / Rm) / (1.0 + Rb * (d_l * d_l + d_r * d_r) / Rm)
         else:
             vs = v0
-        if db:
-            d_l, d_r = d_l - clip(d_l, -db, db), d_r - clip(d_r, -db, db)
         u_l, u_r = d_l * vs, d_r * vs
         half = 0.5 * f_u1
         t_l = a * (u_l + half - Kb * w_l) - fm * w_l

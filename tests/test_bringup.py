@@ -208,22 +208,24 @@ def test_the_platformio_project_has_its_layout_and_builds_with_its_flags(tmp_pat
     assert FIRMWARE.is_dir()
 
 
-def test_a_miswired_robot_that_arms_is_grabbed_and_the_bench_goes_on(gains, telemetry_image):
-    """With both motors' leads reversed (positive feedback) the armed image drives the wheels away;
-    the hand grabs the robot where it is (no jump in the encoder count the emulator must make) and
-    the bench runs on."""
+def test_a_miswired_robot_that_arms_is_cut_at_tip_over_and_the_bench_goes_on(gains, telemetry_image):
+    """With both motors' leads reversed (positive feedback) the armed image drives the robot over;
+    the tip-over cut stops the motors within 2 periods of the pitch passing tip_over, each time it
+    arms, and the wheels stay within the envelope the emulator can count (the hand grabs the robot
+    where it is, were they to pass it); the bench runs on."""
     elf, lib = telemetry_image
     b = Bench(gains, elf, lib, Wiring.parse(["left_motor", "right_motor"]), noise=NOISE, gyro_bias=262.0)
     try:
-        grabbed = 0
+        beyond_driven = longest = 0
         for _ in range(600):
-            was_free = b.free
             b.step()
-            grabbed += was_free and not b.free and b.v != (0.0, 0.0)
+            over = abs(b.state[1]) > gains.safety.tip_over and b.v != (0.0, 0.0)
+            beyond_driven = beyond_driven + 1 if over else 0
+            longest = max(longest, beyond_driven)
             assert max(abs(b.state[2]), abs(b.state[5])) <= gains.envelope.dtheta + 1e-9
     finally:
         b.vb.close()
-    assert b.armed_periods > 0 and grabbed > 0, (b.armed_periods, grabbed)
+    assert b.armed_periods > 0 and longest <= 2, (b.armed_periods, longest)
 
 
 def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemetry_image, capsys):

@@ -150,11 +150,11 @@ def test_a_sensor_no_working_one_reads_disarms_within_20_periods_for_good(gains,
 FALL = parse_scenario('''[scenario]
 name = "fall_sensor"
 description = "a balancing robot pushed over by a disturbance it cannot hold, in sensor mode"
-duration = 1.0
+duration = 1.15
 x0 = [0.0, 0.05, 0.0, 0.0, 0.0, 0.0]
 mode = "sensor"
 [disturbance]
-balance = { amplitude = 60.0, omega = 0.5 }
+balance = { amplitude = 66.0, omega = 1.0 }
 [noise]
 gyro = 4.3
 acc = 43.0
@@ -169,13 +169,17 @@ def test_sensor_mode_tip_over_cuts_the_motors_within_2_periods_of_the_true_cross
     """The estimator's pitch lags a fall (its model and a corrupted accelerometer); the integrated gyro
     does not: from the first period whose readings are past tip_over, or at most 2 later, the motors
     get nothing, on the in-process firmware, the host build, the AVR binary and the standalone image
-    on the virtual board."""
+    on the virtual board.  (This robot falls past tip_over at about 9 rad/s whatever pushes it: the
+    gyro, 250 deg/s, saturates a few periods before the crossing, which the cut must survive.)"""
     extra = {"profile": profile} if profile else {}
     run = hil_session(gains, FALL, gains.pair(), None, target=target, compare=False, plot=False, **extra).run
     psi = np.abs(run.x[:-1, 1])  # the state each period's readings come from
     crossing = int(np.argmax(psi > gains.safety.tip_over))
-    assert psi[crossing] > gains.safety.tip_over and run.x[crossing, 3] > -4.3  # a fall the gyro (250 deg/s) follows
-    driven = np.nonzero(np.any(run.duty != 0, axis=1))[0]
+    assert psi[crossing] > gains.safety.tip_over and psi[:crossing].max() <= gains.safety.tip_over  # a fall
+    # (the run ends 9 periods past the crossing, before the wheels outrun the emulated encoder; the
+    # planar plant would swing on round the axle and diverge: periods past that would say nothing)
+    finite = np.isfinite(run.duty).all(axis=1) & np.isfinite(run.x[:-1]).all(axis=1)
+    driven = np.nonzero(finite & np.any(run.duty != 0, axis=1))[0]
     stopped = int(driven[-1]) + 1
     assert -2 <= stopped - crossing <= 2, (crossing, stopped)
 

@@ -87,7 +87,7 @@ def test_changing_a_parameter_changes_the_table(nominal, tmp_path):
 def test_reproduce_command(tmp_path, capsys):
     assert main(["reproduce", "-o", str(tmp_path), "--controller", "lmi_smc", "--duration", "2", "--no-switching",
                  "--no-fidelity"]) == 0
-    assert "runs on host" in capsys.readouterr().out
+    assert "runs on sil" in capsys.readouterr().out  # the default target: the same C, in-process
     assert (tmp_path / "README.md").is_file()
     assert main(["reproduce", "-o", str(tmp_path / "x"), "--cwpei-rule", "largest"]) == 2
     err = capsys.readouterr().err.strip()

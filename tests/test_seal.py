@@ -25,12 +25,16 @@ BASE = json.loads((GEN / "gains.json").read_text())
 PAPER = (ROOT / "robots/paper.toml").read_text()
 
 
+PAIR = [BASE["firmware"]["balance"], BASE["firmware"]["steering"]]  # what render emits by default
+BALANCE = PAIR[0]
+
+
 def _negated(d):
-    d["controllers"]["lmi_smc"]["law"]["K"] = [-k for k in d["controllers"]["lmi_smc"]["law"]["K"]]
+    d["controllers"][BALANCE]["law"]["K"] = [-k for k in d["controllers"][BALANCE]["law"]["K"]]
 
 
 def _softened(d):
-    d["controllers"]["lmi_smc"]["law"]["K"] = [0.05 * k for k in d["controllers"]["lmi_smc"]["law"]["K"]]
+    d["controllers"][BALANCE]["law"]["K"] = [0.05 * k for k in d["controllers"][BALANCE]["law"]["K"]]
 
 
 def _heavier(d):
@@ -45,7 +49,7 @@ def _robot(d):
     d["robot"]["sha256"] = "0" * 64
 
 
-EDITS = {"negated K": (_negated, "controllers.lmi_smc"), "softened K": (_softened, "controllers.lmi_smc"),
+EDITS = {"negated K": (_negated, f"controllers.{BALANCE}"), "softened K": (_softened, f"controllers.{BALANCE}"),
          "stale plant": (_heavier, "plant"), "stale supply": (_supply, "actuator"), "zeroed robot.sha256": (_robot, "robot")}
 
 
@@ -113,13 +117,13 @@ def test_build_checks_its_sources_and_flash_its_image(tmp_path, capsys):
     assert main(["build", "--sources", str(src), "--target", "avr", "--profile", "standalone", "-o", str(fw), "-q"]) == 0
     record = json.loads((fw / "build.json").read_text())
     hexf = fw / "twsbr_fw_avr_standalone.hex"
-    assert hexf.name in record["images"] and record["pair"] == ["lmi_smc", "steering"]
+    assert hexf.name in record["images"] and record["pair"] == PAIR
     board = Stk500Board()
     try:
         assert main(["flash", "--hex", str(hexf), "--port", board.path, "-q"]) == 0
         _write(src, _negated)  # the gains the image came from, edited afterwards
         assert main(["flash", "--hex", str(hexf), "--port", board.path]) == 2
-        assert "the block controllers.lmi_smc changed" in capsys.readouterr().err
+        assert f"the block controllers.{BALANCE} changed" in capsys.readouterr().err
         hexf.write_bytes(hexf.read_bytes().replace(b":00000001FF", b":00000001FF\n"))  # not the recorded image
         assert main(["flash", "--hex", str(hexf), "--port", board.path]) == 2
         assert "is not the image" in capsys.readouterr().err

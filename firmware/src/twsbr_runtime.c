@@ -423,15 +423,14 @@ static uint8_t plausible(twsbr_rt_t *rt, const twsbr_raw_t *raw)
     }
     for (i = 0; i < 2u; ++i) {
         const int16_t d = rt->duty[i];
-        const uint8_t push = (uint8_t)(d >= TWSBR_STUCK_DUTY_Q ? 1u : (d <= (int16_t)-TWSBR_STUCK_DUTY_Q ? 2u : 0u));
-        /* since the encoder's last count, the armed periods whose duty is past the threshold, one way
-         * (bits 6-7: which; a push the other way starts again) */
-        if (!armed || enc[i] != rt->enc_prev[i] || (push && (rt->stuck[i] >> 6) != push)) {
-            rt->stuck[i] = (uint8_t)(push << 6);
+        const uint8_t push = (uint8_t)(d >= TWSBR_STUCK_DUTY_Q || d <= (int16_t)-TWSBR_STUCK_DUTY_Q);
+        /* since the encoder's last count, the armed periods whose duty is past the threshold, either
+         * way: a wheel pushed back and forth that hard turns, and a stiff law reverses within 10 */
+        if (!armed || enc[i] != rt->enc_prev[i]) {
+            rt->stuck[i] = 0;
         }
-        if (push && armed && (rt->stuck[i] & 0x3Fu) < 0x3Fu) {
-            ++rt->stuck[i];
-            if ((rt->stuck[i] & 0x3Fu) >= TWSBR_STUCK_PERIODS) {
+        if (push && armed && rt->stuck[i] < 0xFFu) {
+            if (++rt->stuck[i] >= TWSBR_STUCK_PERIODS) {
                 hold(rt, TWSBR_FAULT_ENCODER_STUCK);
             }
         }

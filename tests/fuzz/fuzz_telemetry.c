@@ -43,7 +43,7 @@
  *    unchanged for TWSBR_FROZEN_PERIODS ticks (frozen, or reset when its configuration then
  *    reads back wrong); a configuration that reads back wrong (reset); an IMU reading at full
  *    scale for TWSBR_FULL_SCALE_PERIODS ticks running while armed; an encoder that does not
- *    count in TWSBR_STUCK_PERIODS armed ticks under a duty beyond TWSBR_STUCK_DUTY_Q one way;
+ *    count in TWSBR_STUCK_PERIODS armed ticks under a duty beyond TWSBR_STUCK_DUTY_Q (either way);
  *    a missed period (overrun); a reset by the watchdog.  Each disarms and latches its fault;
  *  - it arms only from a calibration whose gyro bias is within TWSBR_CAL_BIAS_MAX;
  *  - armed, three ticks running whose accelerometer says at rest beyond tip_over disarm it;
@@ -84,7 +84,6 @@ typedef struct {
     int16_t imu[3];
     uint8_t same, full, leaning;
     uint8_t stuck[2];
-    int8_t stuck_dir[2];
     int16_t enc[2];
 } fuzz_model_t;
 
@@ -238,12 +237,11 @@ static uint16_t fuzz_sensor_rules(uint8_t armed_before, uint8_t periods, const i
          * judges the law's duty, before its dead-band compensation (at the limit both are past the rule's) */
         const int16_t m = motor_before[k];
         const int16_t d = (int16_t)(m > 0 ? m - TWSBR_DEAD_BAND_Q : (m < 0 ? m + TWSBR_DEAD_BAND_Q : 0));
-        const int8_t dir = (int8_t)(d >= TWSBR_STUCK_DUTY_Q ? 1 : (d <= (int16_t)-TWSBR_STUCK_DUTY_Q ? -1 : 0));
-        if (!armed_before || fuzz_sensor[k] != md->enc[k] || (dir != 0 && dir != md->stuck_dir[k])) {
+        const int push = d >= TWSBR_STUCK_DUTY_Q || d <= (int16_t)-TWSBR_STUCK_DUTY_Q;
+        if (!armed_before || fuzz_sensor[k] != md->enc[k]) {
             md->stuck[k] = 0;
-            md->stuck_dir[k] = dir;
         }
-        if (dir != 0 && armed_before && ++md->stuck[k] >= TWSBR_STUCK_PERIODS) {
+        if (push && armed_before && ++md->stuck[k] >= TWSBR_STUCK_PERIODS) {
             want |= TWSBR_FAULT_ENCODER_STUCK;
             md->stuck[k] = TWSBR_STUCK_PERIODS;
         }
