@@ -58,8 +58,8 @@ bench: setup                    ## benchmarks (not tests): AVR cycles per step i
 	$(PY) bench/bench_sweep.py
 	$(PY) bench/bench_robust.py
 
-test: setup                     ## the test suite
-	$(PY) -m pytest -q
+test: setup                     ## the test suite, a file per worker on every core (pytest-xdist)
+	$(PY) -m pytest -q -n auto --dist loadfile
 
 fuzz: setup                     ## each libFuzzer target FUZZ_SECONDS (600) s; FUZZ_MERGE=1 merges new inputs into the corpus
 	$(PY) tools/fuzz.py run --seconds $(FUZZ_SECONDS) $(if $(filter 1,$(FUZZ_MERGE)),--merge)

@@ -157,7 +157,18 @@ class _Firmware:
 
     def sample(self, psi=0.0):
         self.sample_only(psi)
-        return self.link.receive(2, 1.0)
+        return self.answer(2, 1.0)
+
+    def answer(self, count: int, timeout: float) -> list:
+        """The next ``count`` frames but heartbeats: the firmware's timer sends one after a second
+        without a sample, which a loaded machine's stalled harness can reach (wall time)."""
+        got: list = []
+        while len(got) < count:
+            frames = self.link.receive(1, timeout)
+            if not frames:
+                break
+            got += [f for f in frames if f.name != "heartbeat_fw"]
+        return got
 
     def close(self):
         self.link.close()
@@ -175,14 +186,14 @@ def test_lockstep_link_loss_counts_the_links_periods_never_the_wall_clock(doc, t
             cmd, tel = fw.sample(0.05)
             assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0
         time.sleep(30 * doc.T)  # a stalled harness: 30 periods of wall time
-        assert fw.link.receive(1, 0.05) == []
+        assert fw.answer(1, 0.05) == []
         cmd, tel = fw.sample(0.05)
         assert tel["status"] & STATUS["armed"] and cmd["duty_l"] != 0 and not tel["faults"] & FAULTS["link_loss"]
         timeout = doc.safety.link_timeout
         fw.link.send([("advance", {"periods": timeout - 1})])
-        assert fw.link.receive(1, 0.05) == []  # not yet
+        assert fw.answer(1, 0.05) == []  # not yet
         fw.link.send([("advance", {"periods": 1})])
-        cmd, tel = fw.link.receive(2, 1.0)
+        cmd, tel = fw.answer(2, 1.0)
         assert cmd["duty_l"] == 0 and cmd["duty_r"] == 0
         assert tel["faults"] & FAULTS["link_loss"] and not tel["status"] & STATUS["armed"]
         for _ in range(3):  # samples again: still disarmed, zero duties
