@@ -47,7 +47,8 @@ AVR_SIZE_FLAGS = ["-mcall-prologues", "-flto"]
 PROFILES = {"hil": 0, "standalone": 1, "standalone+telemetry": 2}
 # the messages the standalone+telemetry firmware sends or takes: the parser knows no others
 TELEMETRY_MESSAGES = ("reference", "arm", "mode", "heartbeat_host", "drive", "gain", "command", "telemetry", "estimate_a",
-                      "estimate_b", "sensors_a", "sensors_b", "hello")
+                      "estimate_b", "sensors_a", "sensors_b", "hello",
+                      "board_ok", "query", "info")
 ARM_FLAGS = ["-mcpu=cortex-m3", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
 SIMAVR_FLAGS = ["-I/usr/include/simavr", "-I/usr/include/simavr/parts"]
 SIMAVR_LIBS = ["-lsimavr", "-lsimavrparts", "-lelf"]

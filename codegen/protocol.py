@@ -69,7 +69,9 @@ SCHEMA: tuple[Message, ...] = (
             "sensor mode: accelerometer (raw LSB); must follow raw_a with the next seq"),
     Message("reference", 0x05, "host", (("phi_r", "i16"), ("dphi_r", "i16"), ("ddphi_r", "i16")),
             "steering reference (Q-formats of twsbr_params.h), held until the next one"),
-    Message("arm", 0x06, "host", (("arm", "u8"),), "1 arms (if no fault and |psi| small), 0 disarms; any other value is refused"),
+    Message("arm", 0x06, "host", (("arm", "u8"),),
+            "1 arms (if no fault and |psi| small; standalone+telemetry: only after a board-check passed for the image), "
+            "2 arms without that record (standalone+telemetry, `arm --skip-check`), 0 disarms; any other value is refused"),
     Message("mode", 0x07, "host", (("mode", "u8"), ("nonce", "u16")),
             "0 lockstep, 1 real-time, 2 standalone, 3 check (board-check); the harness's hello: accepted only with the nonce "
             "of the firmware's hello (the session key from then on); a change of mode disarms and calibrates afresh",
@@ -99,6 +101,16 @@ SCHEMA: tuple[Message, ...] = (
     Message("hello", 0x17, "fw", (("nonce", "u16"), ("caps", "u16"), ("profile", "u8"), ("reset", "u8"), ("mode", "u8")),
             "the firmware's hello: the nonce of the next session, what the image does (capability bits, build profile), "
             "why it last reset and its mode; the answer to a mode message with another nonce (once a period)",
+            hello=True),
+    # issue 25 (a real board): the board-check record, the boot banner, status (ids 0x50-0x5F)
+    Message("board_ok", 0x50, "host", (("hash_lo", "u16"), ("hash_hi", "u16"), ("passed", "u8")),
+            "standalone+telemetry, check mode: board-check's verdict on the image whose gains hash this is; 1 records a "
+            "pass in EEPROM (arming needs one), 0 clears it; another hash or value is refused"),
+    Message("query", 0x51, "host", (("what", "u8"),), "standalone+telemetry: 0 asks for an info message; any other value is refused"),
+    Message("info", 0x52, "fw", (("hash_lo", "u16"), ("hash_hi", "u16"), ("flags", "u8"), ("gain_bal", "u8"),
+                                 ("gain_st", "u8")),
+            "standalone+telemetry: the image's gains hash (the first 32 bits of its inputs' SHA-256), INFO flags and the "
+            "gains in force; sent at boot (the boot banner, flag boot) and as the answer to a query",
             hello=True),
 )
 
@@ -135,6 +147,10 @@ CAPS = {"lockstep": 0x01, "realtime": 0x02, "standalone": 0x04, "check": 0x08, "
 PROFILES = {"hil": 0, "standalone": 1, "standalone+telemetry": 2}
 # reset causes (the hello's reset byte): the ATmega328P's MCUSR bits
 RESETS = {"power_on": 0x01, "external": 0x02, "brown_out": 0x04, "watchdog": 0x08}
+# info.flags: a board-check passed for this image (the EEPROM record), the message is the boot banner
+INFO = {"checked": 0x01, "boot": 0x02}
+# arm.arm: what it asks
+ARM = {"disarm": 0, "arm": 1, "arm_unchecked": 2}
 GAIN_ONE = 128  # the gain message's unit: a gain of GAIN_ONE is the design's, none is stronger
 
 

@@ -334,6 +334,7 @@ def build_context(gains: Gains, fp: FixedPoint) -> dict:
         "version": __version__,
         "regenerate": regenerate_hint(gains),
         "inputs_sha256": inputs_sha,
+        "image_hash": f"0x{inputs_sha[:8]}UL",
         "gains_sha256": gains.sha256,
         "robot": gains.robot.name,
         "robot_file": gains.robot.file,
@@ -410,7 +411,8 @@ def protocol_context() -> dict:
     from . import protocol as pr
 
     canonical = json.dumps({"schema": [asdict(m) for m in pr.SCHEMA], "status": pr.STATUS, "faults": pr.FAULTS,
-                            "modes": pr.MODES, "caps": pr.CAPS, "resets": pr.RESETS, "gain_one": pr.GAIN_ONE},
+                            "modes": pr.MODES, "caps": pr.CAPS, "resets": pr.RESETS, "gain_one": pr.GAIN_ONE,
+                            "info": pr.INFO, "arm": pr.ARM},
                            sort_keys=True).encode()
     messages = []
     for m in pr.SCHEMA:
@@ -453,6 +455,8 @@ def protocol_context() -> dict:
         "caps": [(k.upper(), v) for k, v in pr.CAPS.items()],
         "resets": [(k.upper(), v) for k, v in pr.RESETS.items()],
         "gain_one": pr.GAIN_ONE,
+        "info": [(k.upper(), v) for k, v in pr.INFO.items()],
+        "arm": [(k.upper(), v) for k, v in pr.ARM.items()],
     }
 
 

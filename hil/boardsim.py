@@ -266,6 +266,7 @@ class Bench:
         self.broken: set[str] = set()
         self._stuck_at: tuple[int, int] | None = None
         self._idle = 0
+        self._reset = threading.Event()  # the RESET pin, pulsed before the next period (reset_pin)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
@@ -287,6 +288,11 @@ class Bench:
         if fault == "imu_reset":
             self.vb.imu_reset()
 
+    def reset_pin(self) -> None:
+        """The board's RESET pin pulsed before the next period (an Arduino's auto-reset: a port's
+        open raising DTR); safe to call while the bench runs in its thread."""
+        self._reset.set()
+
     def shove(self, dpsi: float) -> None:
         """A push on the body: its pitch rate changes by ``dpsi`` rad/s (and the hand lets go)."""
         x = self.state
@@ -295,6 +301,9 @@ class Bench:
 
     def step(self) -> BoardPeriod:
         """One period: sensors from the plant, the board, the plant moved by the motors (or held)."""
+        if self._reset.is_set():
+            self._reset.clear()
+            self.vb.reset_pin()
         x = self.state
         zero = (0.0,) * 6
         raw = self.sensors.read(x, self.f(x, self.v[0], self.v[1], 0.0, 0.0) if self.free else zero)

@@ -29,7 +29,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from twsbr.codegen.protocol import CAPS, FAULTS, GAIN_ONE, MODES, PROFILES, STATUS
+from twsbr.codegen.protocol import ARM, CAPS, FAULTS, GAIN_ONE, INFO, MODES, PROFILES, RESETS, STATUS
 from twsbr.codegen.quantise import quantise
 from twsbr.contract import Gains
 from twsbr.errors import CheckFailed, TwsbrError
@@ -57,6 +57,11 @@ KNOWN_BRIDGES = {
 
 class BringupError(TwsbrError):
     """No port, a silent port, or a firmware that does not do what was asked."""
+
+
+class BoardReset(BringupError):
+    """The board rebooted in the middle of a session (its boot banner arrived): what the session
+    had set up is gone."""
 
 
 class BoardCheckFailed(CheckFailed):
@@ -109,6 +114,41 @@ def image_name(profile: int) -> str:
     return next((n for n, v in PROFILES.items() if v == profile), f"unknown (profile {profile})")
 
 
+def image_hash(gains: Gains) -> int:
+    """The gains hash an image rendered from ``gains`` carries (TWSBR_IMAGE_HASH): the first 32 bits
+    of the SHA-256 of its canonical inputs (gains.json and the pair, as ``twsbr render`` selects it)."""
+    import hashlib
+
+    from twsbr.codegen.render import selection_bytes
+
+    fp = quantise(gains, gains.pair(force=True))
+    return int(hashlib.sha256(selection_bytes(gains, fp.balance_name, fp.steering_name)).hexdigest()[:8], 16)
+
+
+@dataclass(frozen=True)
+class Info:
+    """The firmware's info message: its image's gains hash, whether a board-check passed for it (the
+    EEPROM record), the gains in force (1: as designed), and whether it was the boot banner."""
+
+    hash: int
+    checked: bool
+    balance: float
+    steering: float
+    boot: bool
+
+    @classmethod
+    def of(cls, f) -> Info:
+        return cls(f["hash_hi"] << 16 | f["hash_lo"], bool(f["flags"] & INFO["checked"]), f["gain_bal"] / GAIN_ONE,
+                   f["gain_st"] / GAIN_ONE, bool(f["flags"] & INFO["boot"]))
+
+    def as_dict(self) -> dict:
+        return {"image_hash": f"{self.hash:08x}", "checked": self.checked, "gains": {"balance": self.balance,
+                                                                                      "steering": self.steering}}
+
+
+LOST_ON_RESET = "its calibration, its arming and any gain command (the gains are the design's again)"
+
+
 @dataclass
 class Period:
     """One period of the firmware, from its frames: the duties it applied (Q(duty_frac) steps),
@@ -149,6 +189,8 @@ class Telemetry:
         self.hello = None  # the firmware's hello of the session
         self.opened = 0  # the seq of the mode message that opened it
         self._frames: list = []
+        self.info: Info | None = None  # the last info message (the answer to a query)
+        self.booted: Info | None = None  # a boot banner seen before the session: the board (re)started just now
 
     def close(self) -> None:
         self.link.close()
@@ -174,11 +216,7 @@ class Telemetry:
             If no hello arrives within the timeout, or it names another image or one without a
             capability asked for.
         """
-        try:
-            hello = self.link.request_hello(self.timeout, self.port)
-        except LinkError as exc:
-            raise BringupError(f"{exc} (bring-up talks to the {BRINGUP_IMAGE} image: make flash "
-                               f"PROFILE={BRINGUP_IMAGE})") from None
+        hello = self._request_hello()
         image = image_name(hello["profile"])
         if image != BRINGUP_IMAGE:
             default = " (what `make flash` flashes by default)" if image == "hil" else ""
@@ -192,6 +230,52 @@ class Telemetry:
         self.opened = self.send("mode", mode=MODES[mode] if mode else hello["mode"], nonce=hello["nonce"])
         self.hello = hello
         return hello
+
+    def _request_hello(self):
+        """The firmware's hello (its nonce the session key), asked for with a mode message of nonce 0.
+        A boot banner before it means the board started just now (opening the port reset it, or it
+        was powered up): the ask went to its bootloader, so it is asked again."""
+        deadline = self.clock() + self.timeout
+        self.link.ask_hello()
+        hellos = []
+        while not hellos:
+            left = deadline - self.clock()
+            if left <= 0:
+                raise BringupError(f"no hello from {self.port} within {self.timeout:g} s: is a twsbr firmware of this "
+                                   f"version flashed and running at the link's rate? (bring-up talks to the "
+                                   f"{BRINGUP_IMAGE} image: make flash PROFILE={BRINGUP_IMAGE})")
+            try:
+                frames = self.link.receive(1, min(left, 0.1))
+            except LinkError as exc:
+                raise BringupError(str(exc)) from None
+            for f in frames:
+                if f.name == "info" and f["flags"] & INFO["boot"]:
+                    self.booted = Info.of(f)
+                    self.link.ask_hello()
+                elif f.name == "hello":
+                    hellos.append(f)
+        hellos += [f for f in self.link.receive(256, 0.0) if f.name == "hello"]  # a newer one answers a refused mode
+        self.link.set_key(hellos[-1]["nonce"])
+        return hellos[-1]
+
+    def query(self, limit: int = 50) -> Info:
+        """The firmware's info now: its image's hash, the board-check record, the gains in force.
+
+        Raises
+        ------
+        BringupError
+            If none arrives within ``limit`` periods (an image without the query: flash one of this twsbr).
+        """
+        if self.hello is None:
+            self.connect()
+        self.info = None
+        self.send("query", what=0)
+        for _ in range(limit):
+            self.period()
+            if self.info is not None:
+                return self.info
+        raise BringupError(f"the firmware at {self.port} did not answer a query within {limit} periods: flash an "
+                           "image of this twsbr")
 
     def drain(self) -> None:
         """Forget the frames that arrived before now: the periods read next are the firmware's
@@ -211,6 +295,13 @@ class Telemetry:
             self._frames += self.link.receive(1, min(left, 0.1))
         f = self._frames.pop(0)
         seen[f.name] += 1
+        if f.name == "info":
+            info = Info.of(f)
+            if info.boot:
+                raise BoardReset(f"the board at {self.port} reset (its boot banner, image {info.hash:08x}, arrived "
+                                 f"in the session): {LOST_ON_RESET} are gone; the board-check record is kept "
+                                 f"({'a pass' if info.checked else 'none'} on record)")
+            self.info = info
         return f
 
     def period(self) -> Period:
@@ -326,18 +417,24 @@ def _monitor(tel: Telemetry, periods: int, writer, every: int, say, plot: bool) 
     return rows
 
 
-def set_armed(tel: Telemetry, arm: bool, wait: int = 400) -> Period:
+def set_armed(tel: Telemetry, arm: bool, wait: int = 400, skip_check: bool = False) -> Period:
     """Arm (the firmware arms from a new calibration: hold the robot upright and still; an armed
     one stays armed) or disarm (held off until the next arm); wait up to ``wait`` periods for a
-    period newer than the command to say so.
+    period newer than the command to say so.  Arming needs a board-check that passed for the
+    image since it was flashed (the firmware's EEPROM record), or ``skip_check``.
 
     Raises
     ------
     BringupError
-        If the firmware does not get there, saying what it reports instead.
+        If no board-check is on record (and not ``skip_check``), or the firmware does not get
+        there, saying what it reports instead.
     """
     tel.connect("standalone")  # the mode it is in, for a robot that balances: it stays armed
-    seq = tel.send("arm", arm=1 if arm else 0)
+    if arm and not skip_check and not tel.query().checked:
+        raise BringupError(f"no board-check has passed for the image at {tel.port} since it was flashed: run "
+                           "`twsbr board-check` with the robot upright on the floor, or arm with --skip-check "
+                           "(a miswired robot then drives its wheels away)")
+    seq = tel.send("arm", arm=ARM["disarm"] if not arm else ARM["arm_unchecked"] if skip_check else ARM["arm"])
     p = None
     for p in tel.periods(wait):
         if newer(p.ack, seq) and p.armed == arm and (arm or not p.status & STATUS["auto_arm"]):
@@ -371,6 +468,28 @@ def set_gains(tel: Telemetry, balance: float = 1.0, steering: float = 1.0, perio
         return []
     first = tel.after(seqs[0])
     return [first] + list(tel.periods(periods - 1))
+
+
+def read_gains(tel: Telemetry) -> tuple[float, float]:
+    """The gains in force on the firmware (balance, steering; 1: as designed), as it reports them."""
+    info = tel.query()
+    return info.balance, info.steering
+
+
+def status(tel: Telemetry, gains: Gains | None = None) -> dict:
+    """What the firmware says of itself: its image and gains hash (and whether it is the image of
+    ``gains``), armed, calibrated, the board-check record, the gains in force, its faults, why it
+    last reset."""
+    tel.connect()
+    info = tel.query()
+    p = tel.period()
+    out = {"port": tel.port, "image": image_name(tel.hello["profile"]), **info.as_dict(), "armed": p.armed,
+           "calibrated": bool(p.status & STATUS["calibrated"]), "status": p.flags(), "faults": p.fault_names(),
+           "reset": [n for n, b in RESETS.items() if tel.hello["reset"] & b],
+           "booted_now": tel.booted is not None}
+    if gains is not None:
+        out["of_these_gains"] = info.hash == image_hash(gains)
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -473,6 +592,12 @@ def board_check(tel: Telemetry, gains: Gains, duty: float | None = None, pulse: 
     # the image's duties are in Q(TWSBR_DUTY_FRAC) steps of its rendered pair
     q = round(duty * gains.actuator.pwm_top * 2 ** quantise(gains, gains.pair(force=True)).duty_frac)
     tel.connect("check", need=("check",))
+    want = image_hash(gains)
+    info = tel.query()
+    if info.hash != want:
+        raise BringupError(f"the image at {tel.port} was built from other gains (image {info.hash:08x}, "
+                           f"{gains.source} renders {want:08x}): board-check compares the wiring with the gains the "
+                           "image was built from; flash the image of these gains, or pass its gains.json")
     for p in tel.periods(200):
         if newer(p.ack, tel.opened) and p.status & STATUS["mode_check"] and p.raw:
             break
@@ -512,11 +637,33 @@ def board_check(tel: Telemetry, gains: Gains, duty: float | None = None, pulse: 
                                             f" ({a[1]:+.2f})" for s in SIGNALS for a in [agreement[(name, s)]]))
     problems += _diagnose(agreement, moved)
     report = CheckReport(duty, acc_z, agreement, moved, problems)
-    tel.connect("standalone")  # back to normal: it calibrates and arms itself when held upright and still
+    record(tel, want, passed=not problems)
+    tel.connect("standalone")  # back to normal, disarmed: it arms on `twsbr arm`
     if problems:
         raise BoardCheckFailed("the wiring disagrees with the robot file:\n  " + "\n  ".join(problems))
     say("board-check: motors, encoders and IMU agree with the robot file")
     return report
+
+
+def record(tel: Telemetry, hash_: int, passed: bool) -> Info:
+    """Board-check's verdict into the firmware's EEPROM (in check mode), confirmed by the info it
+    answers with, which reads the record back.
+
+    Raises
+    ------
+    BringupError
+        If the record does not read back as the verdict.
+    """
+    tel.info = None
+    tel.send("board_ok", hash_lo=hash_ & 0xFFFF, hash_hi=hash_ >> 16, passed=int(passed))
+    for _ in range(50):
+        tel.period()
+        if tel.info is not None:
+            break
+    if tel.info is None or tel.info.checked != passed:
+        raise BringupError(f"the firmware at {tel.port} did not record board-check's verdict "
+                           f"({'pass' if passed else 'fail'}) in its EEPROM")
+    return tel.info
 
 
 def _std(v: list[float]) -> float:

@@ -62,6 +62,7 @@ def _load(lib_path: Path) -> ctypes.CDLL:
     lib.twsbr_sim_resets.restype = ctypes.c_uint32
     lib.twsbr_sim_resets.argtypes = [ctypes.c_void_p]
     lib.twsbr_sim_hang.argtypes = [ctypes.c_void_p]
+    lib.twsbr_sim_reset_pin.argtypes = [ctypes.c_void_p]
     lib.twsbr_sim_peek.argtypes = [ctypes.c_void_p, ctypes.c_uint16, ctypes.c_char_p, ctypes.c_int]
     lib.twsbr_sim_board_imu_reset.argtypes = [ctypes.c_void_p]
     lib.twsbr_sim_close.argtypes = [ctypes.c_void_p]
@@ -419,6 +420,11 @@ class VirtualBoard:
         """Hang the firmware's main loop where it is (a step that never finishes): interrupts go on;
         the watchdog, if the image runs one, resets the chip."""
         self._check(self.lib.twsbr_sim_hang(self._handle()))
+
+    def reset_pin(self) -> None:
+        """The RESET pin pulsed low (an Arduino's auto-reset when a port's open raises DTR): the chip
+        restarts, its EEPROM kept."""
+        self._check(self.lib.twsbr_sim_reset_pin(self._handle()))
 
     def imu_reset(self) -> None:
         """The MPU-6050 resets (a glitch on its supply): asleep, its registers at their reset values."""

@@ -139,6 +139,32 @@ class FramedLink(Link):
         return self.parser.counters
 
 
+def open_quietly(url: str, baudrate: int, timeout: float = 0.02):
+    """A pyserial port opened so that an Arduino with auto-reset survives it (docs/board.md, "The
+    port"): no hardware handshake, DTR and RTS set low before the open, and HUPCL cleared on a
+    POSIX tty, so that closing it does not drop DTR either (DTR reaches RESET through 100 nF:
+    an edge resets the board).  Linux itself raises DTR when a tty with HUPCL set is opened, so
+    the first open after the board is plugged in may still reset it; the firmware's boot banner
+    says so (:class:`twsbr.hil.bringup.Telemetry`)."""
+    port = serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, dsrdtr=False, rtscts=False,
+                                 do_not_open=True)
+    port.dtr = False
+    port.rts = False
+    port.open()
+    fd = getattr(port, "fd", None)
+    if isinstance(fd, int):
+        import termios
+
+        try:
+            attrs = termios.tcgetattr(fd)
+            if attrs[2] & termios.HUPCL:
+                attrs[2] &= ~termios.HUPCL
+                termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error:  # not a tty (a pipe, a file): nothing to clear
+            pass
+    return port
+
+
 class SerialLink(FramedLink):
     """Framed serial over a pyserial URL: a device path, a pty, ``socket://host:port``."""
 
@@ -147,8 +173,8 @@ class SerialLink(FramedLink):
         try:
             # reads block until a byte arrives (or 20 ms): no polling, and the timeout is never
             # changed afterwards (pyserial reconfigures the port on every change)
-            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.02)
-        except (serial.SerialException, ValueError) as exc:
+            self.port = open_quietly(url, baudrate)
+        except (serial.SerialException, ValueError, OSError) as exc:
             raise LinkError(f"cannot open serial link {url!r}: {exc}") from None
         sock = getattr(self.port, "_socket", None)
         if sock is not None:  # socket://: a round trip costs 40 ms without TCP_NODELAY

@@ -474,13 +474,23 @@ def cmd_monitor(args, out: Out) -> int:
     return EXIT_OK
 
 
+def _booted_note(tel, out: Out) -> None:
+    """Say so when the board (re)started as the port opened: what it had been told is gone."""
+    from .hil.bringup import LOST_ON_RESET
+
+    if tel.booted is not None:
+        out.say(f"note: the board at {tel.port} reset just before this command (its boot banner arrived: powered up, "
+                f"or the port's open pulsed DTR): {LOST_ON_RESET} start afresh")
+
+
 def cmd_arm(args, out: Out) -> int:
     from .hil.bringup import set_armed
 
     arm = args.command == "arm"
     tel, _ = _telemetry(args)
     with tel:
-        p = set_armed(tel, arm, args.wait)
+        p = set_armed(tel, arm, args.wait, skip_check=getattr(args, "skip_check", False))
+        _booted_note(tel, out)
     out.say(f"{'armed' if arm else 'disarmed'} ({', '.join(p.flags())}) at {tel.port}")
     out.result({"port": tel.port, "armed": p.armed, "status": p.flags(), "faults": p.fault_names()})
     return EXIT_OK
@@ -488,15 +498,37 @@ def cmd_arm(args, out: Out) -> int:
 
 def cmd_gain(args, out: Out) -> int:
     from .codegen.protocol import GAIN_ONE
-    from .hil.bringup import set_gains
+    from .hil.bringup import read_gains, set_gains
 
     tel, _ = _telemetry(args)
     with tel:
         rows = set_gains(tel, args.balance, args.steering)
+        _booted_note(tel, out)
+        in_force = read_gains(tel)
     q = {"balance": round(args.balance * GAIN_ONE) / GAIN_ONE, "steering": round(args.steering * GAIN_ONE) / GAIN_ONE}
-    out.say(f"gains balance {q['balance']:g}, steering {q['steering']:g} of the design at {tel.port} "
+    if in_force != (q["balance"], q["steering"]):
+        raise TwsbrError(f"the firmware at {tel.port} reports gains balance {in_force[0]:g}, steering {in_force[1]:g} "
+                         f"in force, not the {q['balance']:g} and {q['steering']:g} sent")
+    out.say(f"gains balance {q['balance']:g}, steering {q['steering']:g} of the design at {tel.port}, read back "
             f"({', '.join(rows[-1].flags())})")
     out.result({"port": tel.port, **q, "status": rows[-1].flags(), "faults": rows[-1].fault_names()})
+    return EXIT_OK
+
+
+def cmd_status(args, out: Out) -> int:
+    from .hil.bringup import status
+
+    tel, gains = _telemetry(args)
+    with tel:
+        st = status(tel, gains)
+        _booted_note(tel, out)
+    out.say(f"{st['image']} image {st['image_hash']} at {st['port']}"
+            + ("" if st["of_these_gains"] else f" (not the image of {args.gains})"))
+    out.say(f"  {'armed' if st['armed'] else 'disarmed'}, {'calibrated' if st['calibrated'] else 'calibrating'}; "
+            f"board-check {'passed (on record)' if st['checked'] else 'not on record: `twsbr board-check`'}")
+    out.say(f"  gains balance {st['gains']['balance']:g}, steering {st['gains']['steering']:g} of the design; "
+            f"faults {', '.join(st['faults']) or 'none'}; last reset {', '.join(st['reset']) or 'unknown'}")
+    out.result(st)
     return EXIT_OK
 
 
@@ -844,10 +876,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name, what, extra in (
         ("monitor", "live telemetry of the standalone+telemetry firmware: status, estimate, duties; CSV, plot", None),
-        ("arm", "arm the standalone+telemetry firmware (it arms once calibrated upright and still)", None),
+        ("arm", "arm the standalone+telemetry firmware once a board-check passed (it arms once calibrated upright "
+                "and still)", None),
         ("disarm", "disarm the standalone+telemetry firmware and hold it disarmed until `twsbr arm`", None),
         ("gain", "scale each law's output on the running standalone+telemetry firmware (1: as designed)", None),
         ("board-check", "drive each wheel briefly and check motors, encoders and IMU against the robot file", None),
+        ("status", "what the standalone+telemetry firmware says of itself: image hash, armed, calibrated, "
+                   "board-check record, gains, faults", None),
     ):
         p = sub.add_parser(name, parents=common, help=what)
         _port(p)
@@ -873,9 +908,14 @@ def build_parser() -> argparse.ArgumentParser:
                                help=f"the {law} law's output, a fraction of the designed one from 0 (off) to 1 in "
                                     "steps of 1/128 (default 1)")
             p.set_defaults(func=cmd_gain)
+        elif name == "status":
+            p.set_defaults(func=cmd_status)
         else:
             p.add_argument("--wait", type=_count(1, 100_000), default=400,
                            help="periods to wait for the firmware to say it is done (default 400)")
+            if name == "arm":
+                p.add_argument("--skip-check", action="store_true",
+                               help="arm although no board-check has passed for the image since it was flashed")
             p.set_defaults(func=cmd_arm)
         _json(p)
 

@@ -31,6 +31,10 @@
 #error "F_CPU differs from the board's f_cpu (16000000 Hz): build with -DF_CPU=16000000UL"
 #endif
 
+/* The image's gains hash: the first 32 bits of the inputs' SHA-256 in the header; the boot
+ * banner (info) names it, and the EEPROM's board-check record is valid for it only */
+#define TWSBR_IMAGE_HASH 0x5c278e3eUL
+
 /* Timer1: CTC at T, prescaler 8: the period tick and the cycle counter (8 cycles per count) */
 #define TWSBR_T1_CS ((1 << CS11))
 #define TWSBR_T1_TOP 19999u

@@ -112,4 +112,11 @@ int16_t hal_yaw_rate(void);
 void hal_led(uint8_t on);
 uint8_t hal_imu_verify(void);
 
+/* The standalone+telemetry image's record in non-volatile memory (hal/avr: the EEPROM after the
+ * boot counter; it survives resets and, through a bootloader, flashing): n bytes at most
+ * TWSBR_NV_SIZE.  An erased record reads 0xFF.  Written only on a board-check's verdict. */
+#define TWSBR_NV_SIZE 8u
+void hal_nv_read(uint8_t *p, uint8_t n);
+void hal_nv_write(const uint8_t *p, uint8_t n);
+
 #endif /* TWSBR_HAL_H */

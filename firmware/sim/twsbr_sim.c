@@ -209,6 +209,18 @@ int twsbr_sim_hang(twsbr_sim_t *s)
     return 0;
 }
 
+int twsbr_sim_reset_pin(twsbr_sim_t *s)
+{
+    const uint64_t now = s->avr->cycle;
+    avr_reset(s->avr); /* the core and its I/O modules; the EEPROM keeps what it holds, as the chip's does */
+    s->avr->cycle = now; /* the emulated time goes on (the board's windows count from it) */
+    avr_regbit_clear(s->avr, s->avr->reset_flags.porf);
+    avr_regbit_clear(s->avr, s->avr->reset_flags.wdrf);
+    avr_regbit_clear(s->avr, s->avr->reset_flags.borf);
+    avr_regbit_set(s->avr, s->avr->reset_flags.extrf);
+    return 0;
+}
+
 static void on_xoff(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     twsbr_sim_t *s = (twsbr_sim_t *)param;

@@ -51,6 +51,10 @@ uint32_t twsbr_sim_resets(const twsbr_sim_t *s);
  * main loop never again: what a step that never finishes does.  0 or -1. */
 int twsbr_sim_hang(twsbr_sim_t *s);
 
+/* The RESET pin pulled low for a moment (an Arduino's auto-reset: DTR through 100 nF): the chip
+ * restarts with EXTRF in MCUSR, its EEPROM as it was; the emulated time and the board go on. 0. */
+int twsbr_sim_reset_pin(twsbr_sim_t *s);
+
 void twsbr_sim_close(twsbr_sim_t *s);
 
 /* Why the last call that returned -1 failed (a sentence naming the wrong value). */

@@ -13,14 +13,19 @@
  * Profiles (twsbr_hal.h): the HIL firmware boots in lockstep and offers every mode; the
  * standalone one boots in standalone mode and has no link at all; standalone+telemetry
  * boots in standalone mode, reports every period and takes arm, disarm, reference, gain,
- * mode (standalone or check) and drive commands.  Both standalone profiles arm themselves: the
+ * mode (standalone or check) and drive commands.  The standalone profile arms itself: the
  * boot calibration is the wait for a robot held still, and when it ends with the robot
  * upright (|acc_x| <= TWSBR_ARM_ACC) the estimator starts from it and the law drives;
  * otherwise it calibrates again.  A tip-over (or an IMU that stops answering) disarms and
  * starts a new calibration, so the robot arms again once it is held upright and still.
- * A disarm command holds the arming off; an arm command allows it again from a new
- * calibration (the estimator must start from the robot held still: a model-based filter
- * running while a hand holds the robot away from balance drifts).
+ * The standalone+telemetry profile never arms on its own (arming is a decision, docs/board.md):
+ * an arm command arms it from a new calibration, the same way, once; a tip-over ends that, and
+ * the next arming is another arm command.  It takes arm = 1 only while the EEPROM holds a
+ * board-check that passed for this image (its gains hash, TWSBR_IMAGE_HASH), arm = 2 without
+ * (`arm --skip-check`); it says its hash, that record and its gains in a boot banner (an info
+ * message, once, at boot) and on a query.  A disarm command holds the arming off
+ * (the estimator must start from the robot held still: a model-based filter running while a
+ * hand holds the robot away from balance drifts).
  *
  * Sensors: raw readings (a HIL raw sample, or the HAL's own in standalone) first feed the
  * boot calibration (twsbr_calib.c: the robot held still), then the estimator, which starts
@@ -252,6 +257,9 @@ static void step(twsbr_rt_t *rt)
     if (rt->x.psi > TWSBR_TIP_OVER_Q || rt->x.psi < (int16_t)-TWSBR_TIP_OVER_Q || rt->tipped) {
         if (rt->armed) {
             disarm(rt, TWSBR_FAULT_TIP_OVER);
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+            rt->auto_arm = 0; /* the next arming is a decision too: an arm command */
+#endif
         }
     }
 #if TWSBR_HAS_LINK
@@ -471,6 +479,10 @@ static void led(twsbr_rt_t *rt, uint8_t imu_fault)
         on = 1;
     } else if (!rt->cal.done) {
         on = (uint8_t)((n >> 3) & 1u);
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    } else if (!rt->checked) { /* waiting for a board-check: two 80 ms flashes every 640 ms */
+        on = (uint8_t)((n & 0x3Fu) < 0x20u && ((n >> 3) & 1u));
+#endif
     } else {
         on = (uint8_t)((n >> 5) & 1u);
     }
@@ -519,6 +531,80 @@ static void periods_without_sample(twsbr_rt_t *rt, uint8_t periods)
 }
 #endif
 
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+/* The board-check record (hal_nv_read): the image's gains hash, little-endian, then a pass mark and
+ * its complement; anything else (an erased EEPROM, another image's record, a failed check) is none. */
+#define TWSBR_NV_PASS 0xA5u
+#define TWSBR_NV_LEN 6u
+
+static void nv_image(uint8_t r[TWSBR_NV_LEN], uint8_t passed)
+{
+    const uint32_t h = TWSBR_IMAGE_HASH;
+    uint8_t i;
+    for (i = 0; i < 4u; ++i) {
+        r[i] = (uint8_t)(h >> (8u * i));
+    }
+    r[4] = passed ? TWSBR_NV_PASS : 0u;
+    r[5] = passed ? (uint8_t)~TWSBR_NV_PASS : 0u;
+}
+
+static uint8_t nv_checked(void)
+{
+    uint8_t want[TWSBR_NV_LEN], got[TWSBR_NV_LEN];
+    nv_image(want, 1);
+    hal_nv_read(got, TWSBR_NV_LEN);
+    return (uint8_t)(memcmp(want, got, TWSBR_NV_LEN) == 0);
+}
+
+/* the image, the record as read back now and the gains in force (boot: the boot banner) */
+static void send_info(twsbr_rt_t *rt, uint8_t boot)
+{
+    twsbr_msg_t m;
+    m.id = TWSBR_MSG_INFO;
+    m.u.info.hash_lo = (uint16_t)(TWSBR_IMAGE_HASH & 0xFFFFu);
+    m.u.info.hash_hi = (uint16_t)(TWSBR_IMAGE_HASH >> 16);
+    m.u.info.flags = (uint8_t)((rt->checked ? TWSBR_INFO_CHECKED : 0u) | (boot ? TWSBR_INFO_BOOT : 0u));
+    m.u.info.gain_bal = rt->gain_bal;
+    m.u.info.gain_st = rt->gain_st;
+    send(rt, &m);
+}
+
+/* Arming is a decision: arm = 1 with a board-check on record for this image, arm = 2 without. */
+static uint8_t may_arm(const twsbr_rt_t *rt, uint8_t arm)
+{
+    return (uint8_t)((arm == TWSBR_ARM_ARM && rt->checked) || arm == TWSBR_ARM_ARM_UNCHECKED);
+}
+
+/* The board's messages (board-check's verdict, a query); 1 if m was one of them.  The verdict is
+ * taken in check mode only (board-check's own session), for this image's hash only, and the
+ * record is read back: the info that answers says what the EEPROM holds, not what was asked. */
+static uint8_t board_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
+{
+    if (m->id == TWSBR_MSG_BOARD_OK) {
+        const uint32_t h = ((uint32_t)m->u.board_ok.hash_hi << 16) | m->u.board_ok.hash_lo;
+        if (rt->mode == TWSBR_MODE_CHECK && h == TWSBR_IMAGE_HASH && m->u.board_ok.passed <= 1u) {
+            uint8_t r[TWSBR_NV_LEN];
+            nv_image(r, m->u.board_ok.passed);
+            hal_nv_write(r, TWSBR_NV_LEN);
+            rt->checked = nv_checked();
+            send_info(rt, 0);
+        } else {
+            rt->faults |= TWSBR_FAULT_ARM_REFUSED;
+        }
+        return 1;
+    }
+    if (m->id == TWSBR_MSG_QUERY) {
+        if (m->u.query.what == 0u) {
+            send_info(rt, 0);
+        } else {
+            rt->faults |= TWSBR_FAULT_ARM_REFUSED;
+        }
+        return 1;
+    }
+    return 0;
+}
+#endif
+
 #if TWSBR_HAS_LINK
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
 static int16_t clamp_duty(int16_t d)
@@ -537,6 +623,11 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
     if (m->id != TWSBR_MSG_MODE) {
         rt->ack = m->seq;
     }
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    if (board_message(rt, m)) {
+        return;
+    }
+#endif
     switch (m->id) {
 #if TWSBR_PROFILE == TWSBR_PROFILE_HIL /* samples from a harness: the HIL profile's only */
     case TWSBR_MSG_STATE_A:
@@ -589,7 +680,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             disarm(rt, 0);
             rt->auto_arm = 0; /* held off until the next arm command */
 #if TWSBR_AUTO_ARM
-        } else if (m->u.arm.arm == 1u && rt->mode == TWSBR_MODE_STANDALONE) {
+        } else if (may_arm(rt, m->u.arm.arm) && rt->mode == TWSBR_MODE_STANDALONE) {
             if (!rt->armed) { /* arm from a new calibration: held upright and still */
                 rt->auto_arm = 1;
                 recalibrate(rt);
@@ -626,7 +717,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
             rt->drive = 0;
 #endif
-            rt->auto_arm = (uint8_t)(TWSBR_AUTO_ARM && m->u.mode.mode == TWSBR_MODE_STANDALONE);
+            rt->auto_arm = 0; /* a link's image arms on an arm command only */
             recalibrate(rt); /* a new mode calibrates afresh */
         }
         break;
@@ -745,7 +836,7 @@ void twsbr_rt_init(twsbr_rt_t *rt)
     rt->mode = TWSBR_MODE_LOCKSTEP;
 #else
     rt->mode = TWSBR_MODE_STANDALONE;
-    rt->auto_arm = 1;
+    rt->auto_arm = (uint8_t)(TWSBR_PROFILE == TWSBR_PROFILE_STANDALONE); /* the telemetry image waits for an arm */
     rt->verify = TWSBR_IMU_VERIFY_PERIODS;
 #endif
     if (rt->reset & TWSBR_RESET_WATCHDOG) { /* a step that never finished: come back disarmed, and say why */
@@ -753,6 +844,7 @@ void twsbr_rt_init(twsbr_rt_t *rt)
     }
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     rt->gain_bal = rt->gain_st = TWSBR_GAIN_ONE;
+    rt->checked = nv_checked();
 #endif
 #if TWSBR_PROFILE == TWSBR_PROFILE_HIL
     rt->beat = (uint16_t)(1000000L / TWSBR_T_US); /* the first heartbeat a second after boot: a harness says hello first */
@@ -762,6 +854,9 @@ void twsbr_rt_init(twsbr_rt_t *rt)
     rt->rx_left = TWSBR_RX_BUDGET;
     rt->mix = (uint16_t)(hal_entropy() ^ rt->reset);
     rt->nonce = draw_nonce(rt); /* announced when a harness asks (a mode message with another nonce) */
+#endif
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+    send_info(rt, 1); /* the boot banner, before anything else: a host that sees it knows the board reset */
 #endif
 }
 

@@ -69,6 +69,7 @@ typedef struct {
 #endif
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     uint8_t gain_bal, gain_st; /* gain command: each law's output in 1/128 (128: as designed) */
+    uint8_t checked; /* a board-check passed for this image (the EEPROM record): an arm command may arm */
 #endif
 } twsbr_rt_t;
 

@@ -143,6 +143,19 @@ void hal_led(uint8_t on)
     (void)on;
 }
 
+/* the board-check record: RAM that starts erased (an image fresh from the flash) */
+static uint8_t fuzz_nv[TWSBR_NV_SIZE] = {0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF};
+
+void hal_nv_read(uint8_t *p, uint8_t n)
+{
+    memcpy(p, fuzz_nv, n);
+}
+
+void hal_nv_write(const uint8_t *p, uint8_t n)
+{
+    memcpy(fuzz_nv, p, n);
+}
+
 uint8_t hal_imu_verify(void)
 {
     return 1;

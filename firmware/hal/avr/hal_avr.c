@@ -52,6 +52,7 @@ void hal_can_init(void); /* hal_mcp2515.c */
 static volatile uint8_t tick_count; /* Timer1 periods since hal_tick() last saw them */
 #if TWSBR_HAS_LINK
 #define EEPROM_BOOTS ((uint16_t *)0) /* the boot counter's EEPROM word */
+#define EEPROM_NV ((uint8_t *)4) /* the board-check record (hal_nv_read), after the boot counter */
 static uint16_t boot_salt;
 #endif
 
@@ -530,6 +531,18 @@ void hal_init(int argc, char **argv)
     wdt_enable(TWSBR_WDTO);
     sei();
 }
+
+#if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
+void hal_nv_read(uint8_t *p, uint8_t n)
+{
+    eeprom_read_block(p, EEPROM_NV, n);
+}
+
+void hal_nv_write(const uint8_t *p, uint8_t n)
+{
+    eeprom_update_block(p, EEPROM_NV, n); /* bytes that do not change are not written: no wear */
+}
+#endif
 
 uint8_t hal_tick(void)
 {
