@@ -187,13 +187,37 @@ def arm_hold(gains: Gains) -> int:
     return 2 << gains.estimator.calibration_log2
 
 
+class _UncheckedArm:
+    """A session with the standalone+telemetry image over the virtual board's UART and the unchecked
+    arm in it (`twsbr arm --skip-check`): a scored run is no board-check, and the image arms on a
+    command only (docs/board.md)."""
+
+    def __init__(self, vb: VirtualBoard):
+        from .protocol import Parser, encode
+
+        self.vb, self.encode, self.parser, self.sent = vb, encode, Parser(accept_direction="fw"), False
+        vb.feed(encode("mode", 0, 0, mode=0, nonce=0))  # nonce 0: refused, answered by the hello
+
+    def period(self, out: bytes) -> None:
+        hellos = [f for f in self.parser.feed(out) if f.name == "hello"]
+        if hellos and not self.sent:
+            from twsbr.codegen.protocol import ARM, MODES
+
+            n = hellos[-1]["nonce"]
+            self.vb.feed(self.encode("mode", 1, n, mode=MODES["standalone"], nonce=n)
+                         + self.encode("arm", 2, n, arm=ARM["arm_unchecked"]))
+            self.sent = True
+
+
 class BoardController:
     """A standalone image on the virtual board as the controller of :func:`~twsbr.plant.loop.run_loop`."""
 
     target, transport, realtime = "simavr", "board", False
 
-    def __init__(self, gains: Gains, vb: VirtualBoard, names: tuple[str, str | None], wiring: Wiring = Wiring()):
+    def __init__(self, gains: Gains, vb: VirtualBoard, names: tuple[str, str | None], wiring: Wiring = Wiring(),
+                 link: bool = False):
         self.vb, self.io = vb, BoardIO(gains, wiring)
+        self.link = link  # the standalone+telemetry image: it arms on a command only (sent by start)
         self.balance, self.steering = names
         self.per_volt = gains.actuator.pwm_top / gains.actuator.supply_voltage
         self.hold = arm_hold(gains)
@@ -205,8 +229,11 @@ class BoardController:
 
     def start(self, obs: Observation, held=()) -> None:
         x = (obs.x[0], obs.x[1], 0.0, 0.0, obs.x[4], 0.0)  # held still at the initial pose
+        arming = _UncheckedArm(self.vb) if self.link else None
         for k, raw in enumerate(held):
             p = self.io.drive(self.vb, raw, x, ahead=False)
+            if arming is not None:
+                arming.period(p.uart)
             if p.duty != (0.0, 0.0):  # armed: the law drives (the hand lets go now)
                 self.armed_after = k + 1
                 return

@@ -107,7 +107,7 @@ def _board_controller(target: str, gains: Gains, fp, gen: Path, sc: Scenario, pr
     lib, _ = sim_tools()
     vb = open_board(gains, img.elf, lib)
     try:
-        yield BoardController(gains, vb, fp_names(fp), wiring or Wiring())
+        yield BoardController(gains, vb, fp_names(fp), wiring or Wiring(), link=profile == "standalone+telemetry")
     finally:
         vb.close()
 

@@ -13,11 +13,15 @@ class Stepped:
     stands still while the test reads or sends, so what happens when does not depend on the
     machine's load."""
 
-    def __init__(self, gains, telemetry_image, wiring=Wiring()):
+    def __init__(self, gains, telemetry_image, wiring=Wiring(), arm=True):
+        """``arm``: send the unchecked arm (``arm --skip-check``) in the first session: the image boots
+        disarmed and arms on a command only (docs/board.md), from a new calibration."""
         elf, lib = telemetry_image
         self.bench = Bench(gains, elf, lib, wiring, noise=NOISE, gyro_bias=262.0)
         self.tel = Telemetry(self.bench.pty_path, gains.board.baud, gains)
         self.connect()
+        if arm:
+            self.tel.send("arm", arm=2)
 
     def connect(self, mode=None):
         """A session (in ``mode``; default: the firmware's): its hello asked for while the bench runs,

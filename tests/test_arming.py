@@ -49,7 +49,7 @@ def test_the_firmware_refuses_to_arm_without_a_board_check_on_record(gains, tele
     """Miswired (the left motor's leads reversed) and held upright: the image calibrates and never
     drives; a raw arm command (not the CLI's check) is refused by the firmware itself; the unchecked
     arm arms it, and the wheels then run away, which is what the record is for."""
-    with Stepped(gains, telemetry_image, Wiring.parse(["left_motor"])) as st:
+    with Stepped(gains, telemetry_image, Wiring.parse(["left_motor"]), arm=False) as st:
         rows = st.advance(300)
         assert rows[-1].status & 0x10 and not any(p.armed for p in rows) and st.bench.armed_periods == 0
         st.tel.send("arm", arm=1)

@@ -78,11 +78,13 @@ def test_board_check_names_each_wiring_fault(gains, telemetry_image, fault, name
 
 
 def test_monitor_arm_and_disarm_over_the_pty(gains, telemetry_image, tmp_path, capsys):
-    """The image boots held upright and arms itself; disarm holds it off, arm arms it again
-    (from a new calibration); monitor logs every period, the estimate balanced meanwhile."""
+    """The image boots disarmed and arms on `arm` (here unchecked: tests/test_arming.py has the record);
+    disarm holds it off, arm arms it again (from a new calibration); monitor logs every period, the
+    estimate balanced meanwhile."""
     port = ["--port", None, "--gains", str(GAINS)]
     with bench(gains, telemetry_image) as b:
         port[1] = b.pty_path
+        assert main(["arm", "--skip-check", *port, "-q"]) == 0
         csv_path = tmp_path / "t.csv"
         assert main(["monitor", *port, "--periods", "300", "--csv", str(csv_path), "-q"]) == 0
         rows = list(csv.DictReader(csv_path.open()))
@@ -95,7 +97,7 @@ def test_monitor_arm_and_disarm_over_the_pty(gains, telemetry_image, tmp_path, c
         rows = list(csv.DictReader(csv_path.open()))
         assert not [r for r in rows if "armed" in r["status"].split("|")]
         assert all(r["duty_l"] == r["duty_r"] == "0" for r in rows)
-        assert main(["arm", *port]) == 0
+        assert main(["arm", "--skip-check", *port]) == 0
         assert main(["monitor", *port, "--periods", "50", "--json", "-q"]) == 0
     out = capsys.readouterr().out
     assert '"armed_periods": 50' in out
@@ -208,22 +210,27 @@ def test_the_platformio_project_has_its_layout_and_builds_with_its_flags(tmp_pat
     assert FIRMWARE.is_dir()
 
 
-def test_a_miswired_robot_that_arms_is_grabbed_and_the_bench_goes_on(gains, telemetry_image):
+def test_a_miswired_robot_that_is_armed_unchecked_drives_and_the_bench_goes_on(gains, telemetry_image):
     """With both motors' leads reversed (positive feedback) the armed image drives the wheels away;
     the hand grabs the robot where it is (no jump in the encoder count the emulator must make) and
     the bench runs on."""
-    elf, lib = telemetry_image
-    b = Bench(gains, elf, lib, Wiring.parse(["left_motor", "right_motor"]), noise=NOISE, gyro_bias=262.0)
+    st = Stepped(gains, telemetry_image, Wiring.parse(["left_motor", "right_motor"]))  # armed unchecked
+    b = st.bench
     try:
         grabbed = 0
-        for _ in range(600):
+        for k in range(600):
+            if k % 200 == 199:  # armed again after each fall (a tip-over ends an arming; an arm calibrates afresh)
+                st.tel.send("arm", arm=2)
             was_free = b.free
             b.step()
             grabbed += was_free and not b.free and b.v != (0.0, 0.0)
             assert max(abs(b.state[2]), abs(b.state[5])) <= gains.envelope.dtheta + 1e-9
     finally:
-        b.vb.close()
-    assert b.armed_periods > 0 and grabbed > 0, (b.armed_periods, grabbed)
+        st.__exit__()
+    # issue 25: armed once per arm command, the tip-over cut stops each run before a wheel passes the
+    # envelope's dtheta (600 periods: no grab, where the self-arming image was grabbed); the wheels
+    # stay within the envelope every period either way
+    assert b.armed_periods > 0, (b.armed_periods, grabbed)
 
 
 def test_the_gain_command_scales_each_law_on_the_running_firmware(gains, telemetry_image, capsys):
@@ -284,6 +291,8 @@ def test_monitor_plots_the_pitch_estimate_it_logs(gains, telemetry_image):
     from twsbr.hil.bringup import monitor
 
     with bench(gains, telemetry_image) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        tel.connect()
+        tel.send("arm", arm=2)  # unchecked: it arms from a new calibration
         rows = monitor(tel, 201, every=50, say=lambda s: None, plot=True)
     y = plt.gcf().axes[0].lines[0].get_ydata()
     assert len(y) == 201 and np.allclose(y, [r.estimate.get("psi", np.nan) for r in rows], equal_nan=True)
@@ -302,16 +311,16 @@ def test_a_burst_of_commands_is_not_lost_while_the_firmware_reports(gains, telem
             after = st.advance(10)
             assert "arm_refused" in after[-1].fault_names(), [p.fault_names() for p in after]
             st.tel.send("arm", arm=0)  # the next arming (a new calibration) clears the fault
-            st.tel.send("arm", arm=1)
+            st.tel.send("arm", arm=2)
             rows = st.advance(300)
             assert sum(p.armed for p in rows) > 50 and not rows[-1].fault_names()
 
 
-def test_a_robot_that_fell_arms_again_once_held_upright_and_still(gains, telemetry_image):
+def test_a_robot_that_fell_stays_disarmed_until_an_arm_then_arms_once_held_upright_and_still(gains, telemetry_image):
     """docs/board.md, step 3: too soft a balance law (the gain command) lets it fall; the firmware
-    cuts off at the tip-over limit, the hand catches it, it calibrates again and arms, and with
-    the designed gains it balances: the first step after the new calibration does not run on the
-    estimate of the fall."""
+    cuts off at the tip-over limit, the hand catches it, and it stays disarmed (the next arming is a
+    decision); on an arm it calibrates again and arms, and with the designed gains it balances: the
+    first step after the new calibration does not run on the estimate of the fall."""
     with Stepped(gains, telemetry_image) as st:
         assert sum(p.armed for p in st.advance(400)) > 100
         st.tel.send("gain", balance=round(0.05 * 128), steering=128)
@@ -321,6 +330,9 @@ def test_a_robot_that_fell_arms_again_once_held_upright_and_still(gains, telemet
                 break
         assert not rows[-1].armed and "tip_over" in rows[-1].fault_names(), "it did not fall"
         st.tel.send("gain", balance=128, steering=128)
+        rows = st.advance(400)
+        assert not any(p.armed for p in rows), "it armed itself again"
+        st.tel.send("arm", arm=2)
         rows = st.advance(600)
         armed = [k for k, p in enumerate(rows) if p.armed]
         assert armed, "it never armed again"

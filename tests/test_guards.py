@@ -117,7 +117,7 @@ def test_a_hung_loop_is_reset_by_the_watchdog_and_comes_back_disarmed_saying_so(
         assert hello["reset"] & RESETS["watchdog"]
         rows = st.advance(600)
         assert not any(p.armed for p in rows) and all("watchdog" in p.fault_names() for p in rows)
-        st.tel.send("arm", arm=1)
+        st.tel.send("arm", arm=2)  # unchecked (this bench had no board-check)
         rows = st.advance(300)
         assert rows[-1].armed and not rows[-1].fault_names()
 
@@ -203,7 +203,8 @@ def test_a_replayed_session_does_not_move_the_motors(gains, telemetry_image):
         assert driven >= 20, driven  # the session drove the wheels
         st.tel.link.write_raw = real
         st.tel.drain()
-        st.connect("standalone")  # back to standalone in a session of its own: the robot balances
+        st.connect("standalone")  # back to standalone in a session of its own, armed: the robot balances
+        st.tel.send("arm", arm=2)
         _balancing(st)
         st.tel.link.write_raw(b"".join(sent))  # the replay, raw
         rows = st.advance(40)
@@ -222,12 +223,13 @@ def test_arm_is_confirmed_only_by_a_period_newer_than_its_command(gains, telemet
         tel.link.ask_hello()
         bench.run(2)
         tel.connect()
+        tel.send("arm", arm=2)
         bench.run(300)  # it arms and balances; the port fills with periods that say so, unread
         tel.send("arm", arm=0)
         bench.run(5)
         start = bench.periods
         bench.start()  # the firmware goes on by itself now
-        p = set_armed(tel, True, wait=2000)
+        p = set_armed(tel, True, wait=2000, skip_check=True)
         bench.stop()
         assert p.armed and bench.periods - start >= 1 << gains.estimator.calibration_log2
     finally:
