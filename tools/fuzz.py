@@ -275,6 +275,9 @@ def _seeds() -> dict[str, dict[str, bytes]]:
     def cmd(name, **v):
         if name == "mode":  # as msg(): the firmware's nonce unless one is given
             return bytes((tkinds[name], 1)) + payload(name, {"nonce": 0, **v}) + (b"\0\0\0" if "nonce" in v else b"\1\0\0")
+        if name == "board_ok":  # the image's hash unless one is given (bit 0 of the 6th byte)
+            own = "hash_lo" not in v
+            return bytes((tkinds[name], 1)) + payload(name, {"hash_lo": 0, "hash_hi": 0, **v}) + (b"\1" if own else b"\0")
         return bytes((tkinds[name], 1)) + payload(name, v).ljust(6, b"\0")
 
     def tk(enc_l=0, enc_r=0, gyro=0, acc_x=0, acc_z=16384, fault=0):  # fault: 1 silent, 2 reset read back, 4 missed period
@@ -283,33 +286,42 @@ def _seeds() -> dict[str, dict[str, bytes]]:
     def reset(cause):  # fuzz_telemetry.c: the last kind, a restart with the reset cause
         return bytes((len(TELEMETRY_COMMANDS) + 1, cause))
 
-    # a boot calibration (2^7 periods) held upright and still, with the IMU's noise (a frozen one is a fault)
+    # a boot calibration (2^7 periods) held upright and still, with the IMU's noise (a frozen one is a fault);
+    # the image arms on an arm command only: `armed` is an arm --skip-check (2) and that calibration
     still = b"".join(tk(0, 0, (k * 5) % 7 - 3, (k * 3) % 5 - 2, 16384 + (k * 7) % 9 - 4) for k in range(130))
+    armed = cmd("arm", arm=2) + still
     telemetry = {
-        "boot-arm-gains": still + b"".join(tk(3 * k, 2 * k, 150, 400) for k in range(20))
+        "boot-arm-gains": armed + b"".join(tk(3 * k, 2 * k, 150, 400) for k in range(20))
         + cmd("gain", balance=64, steering=128) + tk(50, 40, 100, 300) * 3 + cmd("gain", balance=128, steering=0)
         + tk(60, 30, -100, -300) * 3 + cmd("gain", balance=200, steering=128) + tk() + cmd("drive", duty_l=100, duty_r=100,
                                                                                               periods=3) + tk(),
         "check-mode-drive": cmd("mode", mode=3) + cmd("drive", duty_l=1000, duty_r=-1000, periods=5) + tk(7, -7, 20) * 8
         + cmd("drive", duty_l=30000, duty_r=-30000, periods=3) + tk() * 4 + cmd("arm", arm=1) + cmd("mode", mode=2) + tk(),
-        "disarm-holds": cmd("arm", arm=0) + still + cmd("arm", arm=1) + still + tk(0, 0, 0, 12000) * 10
+        "disarm-holds": cmd("arm", arm=0) + still + cmd("arm", arm=2) + still + tk(0, 0, 0, 12000) * 10
         + tk(fault=1) + still,
         "tilted-either-way-then-upright": b"".join(tk(0, 0, k % 3, 6000 + k % 5) for k in range(130))
-        + b"".join(tk(0, 0, k % 3, -6000 - k % 5) for k in range(130)) + still
+        + b"".join(tk(0, 0, k % 3, -6000 - k % 5) for k in range(130)) + armed
         + cmd("reference", phi_r=500, dphi_r=0, ddphi_r=0)
         + b"".join(tk(k, -k, 0, 100 + k % 3) for k in range(30)),
-        "frozen-after-arming": still + b"".join(tk(k, k, k % 3, 50 + k % 4) for k in range(5)) + tk(9, 9, 5, 60) * 15
-        + cmd("arm", arm=1) + still,
-        "reset-read-back": still + b"".join(tk(k, k, k % 3, 50 + k % 4) for k in range(5)) + tk(5, 5, 1, 51, fault=2)
+        "frozen-after-arming": armed + b"".join(tk(k, k, k % 3, 50 + k % 4) for k in range(5)) + tk(9, 9, 5, 60) * 15
+        + cmd("arm", arm=2) + still,
+        "reset-read-back": armed + b"".join(tk(k, k, k % 3, 50 + k % 4) for k in range(5)) + tk(5, 5, 1, 51, fault=2)
         + still,
-        "gyro-full-scale-armed": still + b"".join(tk(k, k, 32767, 50 + k % 4) for k in range(8)) + still,
-        "encoders-stuck": still + b"".join(tk(0, 0, 4000 + 40 * k, -3000 - 37 * k) for k in range(30)) + still,
-        "missed-period": still + tk(1, 1, 2, 3) + tk(2, 2, 3, 4, fault=4) + still + cmd("arm", arm=1) + still,
-        "watchdog-reset": still + reset(8) + still + cmd("arm", arm=1) + still,
-        "lying-on-the-floor": still + b"".join(tk(0, 0, k % 3, 15000 + k % 5, 3000 + k % 7) for k in range(10)),
-        "bias-at-full-scale": b"".join(tk(0, 0, 30000 + k % 3, k % 5, 16384) for k in range(130)) + still,
+        "gyro-full-scale-armed": armed + b"".join(tk(k, k, 32767, 50 + k % 4) for k in range(8)) + still,
+        "encoders-stuck": armed + b"".join(tk(0, 0, 4000 + 40 * k, -3000 - 37 * k) for k in range(30)) + still,
+        "missed-period": armed + tk(1, 1, 2, 3) + tk(2, 2, 3, 4, fault=4) + still + cmd("arm", arm=2) + still,
+        "watchdog-reset": armed + reset(8) + still + cmd("arm", arm=2) + still,
+        "lying-on-the-floor": armed + b"".join(tk(0, 0, k % 3, 15000 + k % 5, 3000 + k % 7) for k in range(10)),
+        "bias-at-full-scale": cmd("arm", arm=2) + b"".join(tk(0, 0, 30000 + k % 3, k % 5, 16384) for k in range(130)) + still,
         "sessions": cmd("mode", mode=2, nonce=5) + tk() + cmd("mode", mode=2) + cmd("mode", mode=3) + tk(1, 2, 3, 4)
         + cmd("mode", mode=3, nonce=9) + cmd("mode", mode=2) + still,
+        # board-check: arm 1 refused without a record; a pass recorded in check mode (not in standalone, not
+        # another image's), read back by a query and kept over a reset, arms on 1; a fail clears it
+        "board-check-record": cmd("arm", arm=1) + still + cmd("board_ok", passed=1) + cmd("mode", mode=3)
+        + cmd("board_ok", hash_lo=1, hash_hi=2, passed=1) + cmd("board_ok", passed=2) + cmd("board_ok", passed=1)
+        + cmd("query", what=0) + cmd("query", what=1) + tk() + cmd("mode", mode=2) + reset(1) + cmd("arm", arm=1) + still
+        + tk(3, 3, 10, 20) * 5 + cmd("mode", mode=3) + cmd("board_ok", passed=0) + cmd("mode", mode=2) + cmd("arm", arm=1)
+        + still,
     }
     # fuzz_poll.c: kind 0 the timer (periods), 1 bytes (a count, then them), 2 polls (a count)
     def due(missed=0):

@@ -8,21 +8,25 @@
  *         (enc_l, enc_r, gyro_y, acc_x, acc_z, int16 little-endian) and a flags byte: bit 0 the
  *         IMU did not answer, bit 1 its configuration reads back wrong (hal_imu_verify), bit 2
  *         the loop missed a period (the tick sees two);
- *   1..6  a command the profile takes (fuzz_ids[]): 7 more bytes, as fuzz_runtime.c's (a mode
- *         message's nonce likewise);
- *   7     a reset: 1 more byte, the reset cause (its low nibble, TWSBR_RESET_* bits); the
- *         runtime starts again (twsbr_rt_init).
+ *   1..8  a command the profile takes (fuzz_ids[]): 7 more bytes, as fuzz_runtime.c's (a mode
+ *         message's nonce likewise; a board_ok's hash is the image's when bit 0 of its 6th byte is set);
+ *   9     a reset: 1 more byte, the reset cause (its low nibble, TWSBR_RESET_* bits); the
+ *         runtime starts again (twsbr_rt_init).  The EEPROM (the board-check record) survives it and
+ *         starts erased with each input.
  *
  * The harness keeps a model of what twsbr_runtime.c's header comment, docs/board.md and
  * docs/protocol.md say: the mode (standalone or check, of the last valid mode message),
- * whether automatic arming is allowed (not after a disarm until an arm or a mode message),
+ * whether arming is allowed (arming is a decision: only after an arm command, arm = 1 only with a
+ * board-check on record for this image, arm = 2 without; a disarm, a change of mode or a disarming
+ * tick ends it), the board-check record,
  * the open-loop drive left in check mode, the gains of the last accepted gain command, and
  * the latched faults.  Asserted after every event:
  *  - |duty| <= TWSBR_DUTY_LIMIT_Q, in commands and at the motors;
  *  - the motors run only armed in standalone mode, or in check mode for the periods of an
  *    accepted drive command, at its duties clamped to the limit; the firmware is never
  *    armed in check mode;
- *  - it arms only on a tick, in standalone mode, with automatic arming allowed, the IMU
+ *  - it boots with a banner (one info: the image's hash, boot, the record, the gains as designed);
+ *  - it arms only on a tick, in standalone mode, after an arm command that may arm, the IMU
  *    answering and the calibration's mean acc_x within TWSBR_ARM_ACC (upright); a disarm
  *    or a mode message disarms;
  *  - while it calibrates (status without `calibrated`) the state it reports and steps on is
@@ -45,6 +49,8 @@
  *    scale for TWSBR_FULL_SCALE_PERIODS ticks running while armed; an encoder that does not
  *    count in TWSBR_STUCK_PERIODS armed ticks under a duty beyond TWSBR_STUCK_DUTY_Q one way;
  *    a missed period (overrun); a reset by the watchdog.  Each disarms and latches its fault;
+ *  - board_ok is taken in check mode for the image's hash with passed 0 or 1 (the record then says
+ *    it, answered with an info), refused otherwise; a query 0 is answered with an info, another refused;
  *  - it arms only from a calibration whose gyro bias is within TWSBR_CAL_BIAS_MAX;
  *  - armed, three ticks running whose accelerometer says at rest beyond tip_over disarm it;
  *  - sessions: a mode message with another nonce is refused (nothing changes) and answered with
@@ -65,7 +71,7 @@
 
 /* the commands of the profile, in the order of codegen/protocol.py's SCHEMA */
 static const uint8_t fuzz_ids[] = {TWSBR_MSG_REFERENCE, TWSBR_MSG_ARM, TWSBR_MSG_MODE, TWSBR_MSG_HEARTBEAT_HOST,
-                                   TWSBR_MSG_DRIVE, TWSBR_MSG_GAIN};
+                                   TWSBR_MSG_DRIVE, TWSBR_MSG_GAIN, TWSBR_MSG_BOARD_OK, TWSBR_MSG_QUERY};
 #define FUZZ_KINDS (2u + sizeof fuzz_ids)
 #define FUZZ_HOLDING                                                                                                          \
     (TWSBR_FAULT_OVERRUN | TWSBR_FAULT_IMU_SILENT | TWSBR_FAULT_WATCHDOG | TWSBR_FAULT_IMU_FROZEN | TWSBR_FAULT_IMU_RESET   \
@@ -79,6 +85,7 @@ typedef struct {
     uint8_t gain_bal, gain_st;
     uint16_t faults; /* latched */
     uint8_t hello_owed;
+    uint8_t checked; /* a board-check passed for this image is on record */
     /* the sensors' history, as the rules count it */
     uint8_t have_imu;
     int16_t imu[3];
@@ -133,8 +140,8 @@ void hal_led(uint8_t on)
     (void)on;
 }
 
-/* the board-check record: RAM that starts erased (an image fresh from the flash) */
-static uint8_t fuzz_nv[TWSBR_NV_SIZE] = {0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF};
+/* the board-check record: RAM that starts erased with each input (an image fresh from the flash) */
+static uint8_t fuzz_nv[TWSBR_NV_SIZE];
 
 void hal_nv_read(uint8_t *p, uint8_t n)
 {
@@ -178,6 +185,24 @@ static uint8_t fuzz_hellos(void)
                            && o->u.hello.reset == hal_clockless_reset
                            && o->u.hello.caps == (TWSBR_CAP_STANDALONE | TWSBR_CAP_CHECK | TWSBR_CAP_GAIN | TWSBR_CAP_ESTIMATE),
                        "a hello names the standalone+telemetry image, its capabilities, its mode and its reset");
+        }
+    }
+    return n;
+}
+
+/* the info messages of the event, each naming the image, the record as the model has it and the gains */
+static uint8_t fuzz_infos(uint8_t boot)
+{
+    uint8_t k, n = 0;
+    for (k = 0; k < fuzz_n_out; ++k) {
+        const twsbr_msg_t *o = &fuzz_out[k];
+        if (o->id == TWSBR_MSG_INFO) {
+            ++n;
+            FUZZ_CHECK(((uint32_t)o->u.info.hash_hi << 16 | o->u.info.hash_lo) == TWSBR_IMAGE_HASH, "an info names the image's hash");
+            FUZZ_CHECK(o->u.info.flags == ((fuzz_model.checked ? TWSBR_INFO_CHECKED : 0u) | (boot ? TWSBR_INFO_BOOT : 0u)),
+                       "an info says the board-check record and, at boot only, the boot");
+            FUZZ_CHECK(o->u.info.gain_bal == fuzz_model.gain_bal && o->u.info.gain_st == fuzz_model.gain_st,
+                       "an info says the gains in force");
         }
     }
     return n;
@@ -292,6 +317,9 @@ static void fuzz_tick(const uint8_t *p, uint16_t latched_before)
                    "a missed period, or sensors no working ones read, disarm with their fault");
         md->auto_arm = 0;
     }
+    if (armed_before && !fuzz_rt.armed) {
+        md->auto_arm = 0; /* the next arming is an arm command */
+    }
     if (md->leaning >= TWSBR_TIP_REST_PERIODS) {
         FUZZ_CHECK(!fuzz_rt.armed, "three armed ticks of an accelerometer at rest beyond tip_over disarm");
     }
@@ -305,7 +333,7 @@ static void fuzz_tick(const uint8_t *p, uint16_t latched_before)
                "the command reports the duties at the motors");
     if (!armed_before && fuzz_rt.armed) {
         FUZZ_CHECK(md->mode == TWSBR_MODE_STANDALONE, "it arms only in standalone mode");
-        FUZZ_CHECK(md->auto_arm, "it does not arm itself after a disarm until an arm or a mode message");
+        FUZZ_CHECK(md->auto_arm, "it arms only after an arm command that may arm, and once");
         FUZZ_CHECK(!fuzz_imu_fault, "it does not arm while the IMU does not answer");
         FUZZ_CHECK(fuzz_abs(fuzz_rt.cal.mean[TWSBR_CAL_ACC]) <= TWSBR_ARM_ACC, "it arms only calibrated upright");
         FUZZ_CHECK(fuzz_abs(fuzz_rt.cal.mean[TWSBR_CAL_GYRO]) <= TWSBR_CAL_BIAS_MAX,
@@ -360,6 +388,22 @@ static void fuzz_tick(const uint8_t *p, uint16_t latched_before)
     fuzz_model.faults = (fuzz_rt.armed && !armed_before) ? fuzz_rt.faults : (uint16_t)(latched_before | fuzz_rt.faults | reported);
 }
 
+/* board_ok and query, as the model takes them: 1 if answered (with an info) */
+static uint8_t fuzz_board_message(const twsbr_msg_t *m)
+{
+    if (m->id == TWSBR_MSG_BOARD_OK) {
+        const uint32_t h = (uint32_t)m->u.board_ok.hash_hi << 16 | m->u.board_ok.hash_lo;
+        if (fuzz_model.mode == TWSBR_MODE_CHECK && h == TWSBR_IMAGE_HASH && m->u.board_ok.passed <= 1u) {
+            fuzz_model.checked = m->u.board_ok.passed;
+            return 1;
+        }
+    } else if (m->u.query.what == 0u) {
+        return 1;
+    }
+    FUZZ_CHECK(fuzz_rt.faults & TWSBR_FAULT_ARM_REFUSED, "a board_ok or query not taken is refused");
+    return 0;
+}
+
 static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint16_t latched_before)
 {
     fuzz_model_t *md = &fuzz_model;
@@ -368,7 +412,7 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint16_t lat
     const uint8_t armed_before = fuzz_rt.armed, refused_before = (uint8_t)(fuzz_rt.faults & TWSBR_FAULT_ARM_REFUSED);
     const uint8_t mode_before = fuzz_rt.mode, auto_before = fuzz_rt.auto_arm;
     const uint16_t nonce_before = fuzz_rt.nonce, faults_before = fuzz_rt.faults;
-    uint8_t refused = 0, hellos;
+    uint8_t refused = 0, hellos, answered;
     memset(&m, 0, sizeof m);
     m.id = id;
     m.seq = seq;
@@ -394,15 +438,31 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint16_t lat
         m.u.drive.duty_r = b;
         m.u.drive.periods = p[4];
         break;
-    default: /* TWSBR_MSG_GAIN */
+    case TWSBR_MSG_GAIN:
         m.u.gain.balance = p[0];
         m.u.gain.steering = p[1];
+        break;
+    case TWSBR_MSG_BOARD_OK:
+        m.u.board_ok.hash_lo = (p[5] & 1u) ? (uint16_t)(TWSBR_IMAGE_HASH & 0xFFFFu) : fuzz_rd16(p);
+        m.u.board_ok.hash_hi = (p[5] & 1u) ? (uint16_t)(TWSBR_IMAGE_HASH >> 16) : fuzz_rd16(p + 2);
+        m.u.board_ok.passed = p[4];
+        break;
+    default: /* TWSBR_MSG_QUERY */
+        m.u.query.what = p[0];
         break;
     }
     fuzz_n_out = 0;
     fuzz_motor_calls = 0;
     twsbr_rt_message(&fuzz_rt, &m);
     hellos = fuzz_hellos();
+    if (id == TWSBR_MSG_BOARD_OK || id == TWSBR_MSG_QUERY) {
+        answered = fuzz_board_message(&m);
+        FUZZ_CHECK(fuzz_n_out == answered && fuzz_infos(0) == answered, "board_ok and query are answered with one info, if taken");
+        FUZZ_CHECK(fuzz_rt.armed == armed_before && fuzz_rt.mode == mode_before, "board_ok and query neither arm nor change mode");
+        FUZZ_CHECK((fuzz_rt.faults & latched_before) == latched_before, "a command clears no fault");
+        md->faults = (uint16_t)(latched_before | fuzz_rt.faults);
+        return;
+    }
     FUZZ_CHECK(fuzz_n_out == hellos, "a command is not answered (but a refused mode, with the hello)");
     FUZZ_CHECK(armed_before || !fuzz_rt.armed, "no command arms it at once: it arms from a calibration");
     if (refused) {
@@ -426,17 +486,19 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint16_t lat
         if (p[0] == 0u) {
             FUZZ_CHECK(!fuzz_rt.armed && fuzz_motor[0] == 0 && fuzz_motor[1] == 0, "a disarm disarms and stops the motors");
             md->auto_arm = 0;
-        } else if (p[0] == 1u && md->mode == TWSBR_MODE_STANDALONE) {
-            md->auto_arm = 1;
+        } else if (((p[0] == TWSBR_ARM_ARM && md->checked) || p[0] == TWSBR_ARM_ARM_UNCHECKED)
+                   && md->mode == TWSBR_MODE_STANDALONE) {
+            md->auto_arm = (uint8_t)(md->auto_arm || !armed_before);
         } else {
-            FUZZ_CHECK(fuzz_rt.faults & TWSBR_FAULT_ARM_REFUSED, "an arm other than 1, or in check mode, is refused");
+            FUZZ_CHECK(fuzz_rt.faults & TWSBR_FAULT_ARM_REFUSED,
+                       "an arm 1 without a board-check on record, another value, or in check mode, is refused");
         }
         break;
     case TWSBR_MSG_MODE:
         if ((p[0] == TWSBR_MODE_STANDALONE || p[0] == TWSBR_MODE_CHECK) && p[0] != mode_before) {
             FUZZ_CHECK(!fuzz_rt.armed, "a change of mode disarms");
             md->mode = p[0];
-            md->auto_arm = (uint8_t)(p[0] == TWSBR_MODE_STANDALONE);
+            md->auto_arm = 0; /* a link's image arms on an arm command only */
             md->drive = 0;
         }
         break;
@@ -469,12 +531,16 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint16_t lat
 
 static void fuzz_start(uint8_t reset)
 {
+    const uint8_t checked = fuzz_model.checked; /* the EEPROM survives a reset */
     hal_clockless_reset = reset;
+    fuzz_n_out = 0;
     twsbr_rt_init(&fuzz_rt);
     memset(&fuzz_model, 0, sizeof fuzz_model);
     fuzz_model.mode = TWSBR_MODE_STANDALONE;
-    fuzz_model.auto_arm = (uint8_t)!(reset & TWSBR_RESET_WATCHDOG);
+    fuzz_model.auto_arm = 0; /* arming is a decision: the telemetry image waits for an arm command */
+    fuzz_model.checked = checked;
     fuzz_model.gain_bal = fuzz_model.gain_st = 128u;
+    FUZZ_CHECK(fuzz_n_out == 1u && fuzz_infos(1) == 1u, "it boots with a banner: one info, the image, the record, the gains");
     fuzz_model.faults = fuzz_rt.faults;
     fuzz_model.have_imu = 1; /* the first readings are compared with zeros */
     fuzz_motor[0] = fuzz_motor[1] = 0;
@@ -488,6 +554,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     size_t i = 0;
     uint8_t seq = 0;
+    memset(fuzz_nv, 0xFF, sizeof fuzz_nv);
+    fuzz_model.checked = 0;
     fuzz_start(TWSBR_RESET_POWER_ON);
     while (i < size) {
         const uint8_t kind = (uint8_t)(data[i] % FUZZ_KINDS);
