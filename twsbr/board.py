@@ -6,7 +6,7 @@ MCP2515 on SPI) for the link and a status LED.  :class:`Board` is the validated 
 with every pin resolved (the defaults depend on the driver, :data:`DEFAULT_PINS`);
 :func:`board_problems` is every rule a table must satisfy before any C is built:
 pins that exist, are free and can do their job, no pin used twice, a UART rate the
-clock can make, an IMU mounting that is a rotation of the chip's axes.
+clock can make and that carries the link's frames each period, an IMU mounting that is a rotation of the chip's axes.
 
 This module imports only the standard library: the robot loader and the gains
 contract both use it.
@@ -34,6 +34,15 @@ AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 CAN_CRYSTALS = (8_000_000, 16_000_000)
 CAN_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
 BAUD_ERROR_MAX = 0.025  # relative UART rate error the link tolerates (8N1 with U2X)
+# The link budget (docs/board.md, "The link budget"): the frames an image sends one way each period,
+# its busier way (standalone+telemetry: command, telemetry and two of estimate or raw readings; hil:
+# command and telemetry out, two samples in), each FRAME_BYTES of 8N1 (10 bits a byte) on the wire.
+# hal_link_write waits on the UART, so they must leave the period room for the IMU read, the
+# estimator and the law: at most LINK_SHARE_MAX of T.
+FRAME_BYTES = 14  # codegen/protocol.py: WIRE_LEN + the delimiter
+LINK_FRAMES = {"hil": 2, "standalone+telemetry": 4}
+LINK_SHARE_MAX = 0.5
+STANDARD_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 250000, 500000, 1000000, 2000000)
 TIMER1_PRESCALERS = (8, 64, 256)
 
 # the pins of an ATmega328P in a DIP-28/TQFP package that the firmware may use, and why the others are not
@@ -171,6 +180,38 @@ def baud_error(f_cpu: int, baud: int) -> tuple[int, float]:
     return ubrr, f_cpu / (8 * (ubrr + 1)) / baud - 1.0
 
 
+def frames_share(profile: str, baud: int, T: float) -> float:
+    """The share of the period T the frames ``profile`` sends each period take on a ``baud`` UART."""
+    return LINK_FRAMES[profile] * FRAME_BYTES * 10 / baud / T
+
+
+def lowest_baud(profile: str, f_cpu: int, T: float) -> int | None:
+    """The lowest of :data:`STANDARD_BAUDS` the clock makes (within BAUD_ERROR_MAX) that carries the
+    frames of ``profile`` in at most LINK_SHARE_MAX of T; None if none does."""
+    return next((r for r in STANDARD_BAUDS if abs(baud_error(f_cpu, r)[1]) <= BAUD_ERROR_MAX
+                 and frames_share(profile, r, T) <= LINK_SHARE_MAX), None)
+
+
+def link_problems(b: Board, T: float, profiles=tuple(LINK_FRAMES)) -> list[tuple[str, str]]:
+    """The link budget: every profile of ``profiles`` whose frames ``b.baud`` cannot carry each period."""
+    out = []
+    for profile in sorted(profiles, key=lambda p: -LINK_FRAMES[p]):  # the busiest first
+        share = frames_share(profile, b.baud, T)
+        if share <= LINK_SHARE_MAX:
+            continue
+        need = lowest_baud(profile, b.f_cpu, T)
+        bits = LINK_FRAMES[profile] * FRAME_BYTES * 10
+        out.append(("baud", f"baud = {b.baud} cannot carry the {profile} image's link: {LINK_FRAMES[profile]} frames of "
+                            f"{FRAME_BYTES} bytes a period are {bits} bits, {bits / b.baud * 1e3:.3g} ms of every "
+                            f"T = {T * 1e3:g} ms ({share:.0%}); expected at most {LINK_SHARE_MAX:.0%} (the UART write "
+                            "waits, the loop must still read the IMU and step): "
+                            + (f"the lowest standard rate that can is {need} baud (docs/board.md, \"The link budget\")"
+                               if need else f"no standard rate up to {STANDARD_BAUDS[-1]} can at f_cpu = {b.f_cpu} Hz; "
+                               "expected a longer T")))
+        break  # the busiest profile names the rate; the others need less
+    return out
+
+
 def timer1(f_cpu: int, T: float) -> tuple[int, int] | None:
     """(prescaler, compare value) of Timer1 in CTC mode making the period T exactly, or None."""
     for p in TIMER1_PRESCALERS:
@@ -266,6 +307,8 @@ def board_problems(b: Board, T: float, arm_max_pitch: float, gyro_lsb_per_rad_s:
         out.append(("baud", f"baud = {b.baud}: at f_cpu = {b.f_cpu} Hz the UART makes {b.f_cpu / (8 * (ubrr + 1)):.0f} "
                             f"baud ({err:+.1%}); expected a rate within {BAUD_ERROR_MAX:.1%} (1000000, 500000, 250000, "
                             "38400 at 16 MHz and 8 MHz)"))
+    elif b.f_cpu in SUPPORTED_F_CPU:
+        out += link_problems(b, T)
     if b.f_cpu in SUPPORTED_F_CPU and timer1(b.f_cpu, T) is None:
         out.append(("f_cpu", f"f_cpu = {b.f_cpu} Hz cannot make the period T = {T:g} s with Timer1 (prescaler 8, 64 or "
                              "256, at most 65536 counts, an exact count); expected a T that is a whole number of "
