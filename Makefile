@@ -10,10 +10,8 @@ GEN    := firmware/generated
 PORT   ?=
 PROFILE ?= hil
 PROGRAMMER ?= arduino
-# the AVR image of each profile (twsbr build --profile)
-HEX_hil := twsbr_fw_avr.hex
-HEX_standalone := twsbr_fw_avr_standalone.hex
-HEX_standalone+telemetry := twsbr_fw_avr_telemetry.hex
+# what `make flash` builds and flashes: PROFILE when given, else the image bring-up talks to
+FLASH_PROFILE := $(if $(filter command line environment,$(origin PROFILE)),$(PROFILE),standalone+telemetry)
 
 FUZZ_SECONDS ?= 600
 FUZZ_MERGE   ?=
@@ -47,9 +45,8 @@ pil: setup                      ## experiment 1 on the AVR binary in simavr
 target-report: setup            ## cycles per step and ISR, flash and RAM, fixed vs float (simavr)
 	$(TWSBR) target-report --gains $(GEN)/gains.json -o $(BUILD)/target-report.json
 
-flash: setup                    ## build the .hex of PROFILE and flash it: make flash PROFILE=standalone+telemetry [PORT=/dev/ttyUSB0] [PROGRAMMER=usbasp]
-	$(TWSBR) build --sources $(GEN) -o $(BUILD)/fw --target avr --profile $(PROFILE)
-	$(TWSBR) flash --hex $(BUILD)/fw/$(HEX_$(PROFILE)) $(if $(PORT),--port $(PORT)) --programmer $(PROGRAMMER)
+flash: setup                    ## build the .hex of PROFILE (default standalone+telemetry) and flash it: make flash [PROFILE=standalone] [PORT=/dev/ttyUSB0] [PROGRAMMER=usbasp]
+	$(TWSBR) flash --profile $(FLASH_PROFILE) --sources $(GEN) -o $(BUILD)/fw $(if $(PORT),--port $(PORT)) --programmer $(PROGRAMMER)
 
 bench: setup                    ## benchmarks (not tests): AVR cycles per step in simavr
 	$(PY) bench/bench_step.py
@@ -57,6 +54,7 @@ bench: setup                    ## benchmarks (not tests): AVR cycles per step i
 	$(PY) bench/bench_hil.py
 	$(PY) bench/bench_sweep.py
 	$(PY) bench/bench_robust.py
+	$(PY) bench/bench_link.py
 
 test: setup                     ## the test suite
 	$(PY) -m pytest -q

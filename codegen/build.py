@@ -257,6 +257,11 @@ def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_f
     return Image(stem.removeprefix("twsbr_fw_").replace("_", "-"), elf, hexf, flash, ram)
 
 
+def avr_image_name(profile: str, link: str = "serial") -> str:
+    """The file stem of the AVR image of ``profile`` (its .elf and .hex) that `twsbr build` writes."""
+    return _avr_stem(link, False, profile)
+
+
 def _avr_stem(link: str, use_float: bool, profile: str = "hil") -> str:
     tag = {"hil": "", "standalone": "_standalone", "standalone+telemetry": "_telemetry"}[profile]
     return "twsbr_fw_avr" + tag + ("_can" if link == "can" else "") + ("_float" if use_float else "")

@@ -219,9 +219,9 @@ class Telemetry:
         hello = self._request_hello()
         image = image_name(hello["profile"])
         if image != BRINGUP_IMAGE:
-            default = " (what `make flash` flashes by default)" if image == "hil" else ""
-            raise BringupError(f"the firmware at {self.port} is the {image} image{default}: bring-up talks to the "
-                               f"{BRINGUP_IMAGE} image (make flash PROFILE={BRINGUP_IMAGE})")
+            raise BringupError(f"the firmware at {self.port} is the {image} image: bring-up talks to the "
+                               f"{BRINGUP_IMAGE} image (`twsbr flash` builds and flashes it by default; "
+                               f"make flash PROFILE={BRINGUP_IMAGE})")
         missing = [c for c in need if not hello["caps"] & CAPS[c]]
         if missing:
             raise BringupError(f"the firmware at {self.port} ({image} image) has no {' or '.join(missing)} command: "

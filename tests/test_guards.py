@@ -237,8 +237,8 @@ def test_arm_is_confirmed_only_by_a_period_newer_than_its_command(gains, telemet
 
 
 def test_gain_on_the_hil_image_exits_2_naming_it(gains, sim_tools, capsys):
-    """The HIL image (what `make flash` flashes by default) on the virtual board: bring-up says it is
-    the wrong image, at once, for every command."""
+    """The HIL image on the virtual board: bring-up says it is the wrong image, at once, for every
+    command, and how to flash the right one."""
     from twsbr.cli import main
 
     img = avr_firmware(GEN, profile="hil")
@@ -246,7 +246,7 @@ def test_gain_on_the_hil_image_exits_2_naming_it(gains, sim_tools, capsys):
         for cmd in (["gain", "--balance", "0.5"], ["monitor", "--periods", "5"], ["arm"], ["board-check"]):
             assert main([*cmd, "--port", b.pty_path, "--gains", str(GAINS), "--timeout", "5"]) == 2
             err = capsys.readouterr().err
-            assert "is the hil image (what `make flash` flashes by default)" in err and "PROFILE=standalone+telemetry" in err
+            assert "is the hil image" in err and "`twsbr flash` builds and flashes it by default" in err, err
 
 
 class _Stream:

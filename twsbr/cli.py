@@ -428,10 +428,31 @@ def cmd_target_report(args, out: Out) -> int:
     return EXIT_OK
 
 
+FLASH_PROFILE = "standalone+telemetry"  # what `flash` builds by default: the image bring-up talks to
+
+
+def _image_to_flash(args, out: Out) -> Path:
+    """``--hex`` as given, or the AVR image of ``--profile`` built now from ``--sources`` (checked
+    against its gains, as `twsbr build` does, with its build record) into ``--output``."""
+    if args.hex is not None:
+        if args.profile is not None:
+            raise UsageError("--hex flashes a built image and --profile builds one; give one of them")
+        return Path(args.hex)
+    from .codegen.build import avr_image_name
+
+    profile = args.profile or FLASH_PROFILE
+    build = argparse.Namespace(sources=args.sources, gains=args.gains, force=args.force, output=args.output,
+                               target=["avr"], profile=profile, json=False, quiet=out.quiet, verbose=out.verbose)
+    cmd_build(build, Out(build))
+    return Path(args.output) / f"{avr_image_name(profile)}.hex"
+
+
 def cmd_flash(args, out: Out) -> int:
     from .hil.board import flash
     from .hil.bringup import find_port
 
+    args.built = args.hex is None
+    args.hex = _image_to_flash(args, out)
     if not Path(args.hex).is_file():  # before looking for a board: the image is the first thing missing
         raise TwsbrError(f"{args.hex} does not exist: run `make firmware` (or twsbr build) first")
     from .hil.board import SERIAL_PROGRAMMERS
@@ -445,7 +466,8 @@ def cmd_flash(args, out: Out) -> int:
     out.more(log.strip())
     out.say(f"flashed {args.hex} through {port or 'usb'} with avrdude -c {args.programmer}"
             + (f" at {args.baud} baud" if args.programmer in SERIAL_PROGRAMMERS else ""))
-    out.result({"hex": str(args.hex), "port": port, "baud": args.baud, "programmer": args.programmer})
+    out.result({"hex": str(args.hex), "port": port, "baud": args.baud, "programmer": args.programmer,
+                "profile": args.profile or (FLASH_PROFILE if args.built else None)})
     return EXIT_OK
 
 
@@ -859,8 +881,16 @@ def build_parser() -> argparse.ArgumentParser:
     _json(p)
     p.set_defaults(func=cmd_target_report)
 
-    p = sub.add_parser("flash", parents=common, help="flash the AVR image to a board with avrdude (-c arduino -p m328p)")
-    p.add_argument("--hex", type=Path, default=Path("build/fw/twsbr_fw_avr.hex"), help="image (default build/fw/twsbr_fw_avr.hex)")
+    p = sub.add_parser("flash", parents=common, help="build the AVR image of a profile and flash it with avrdude "
+                                                      "(-c arduino -p m328p)")
+    p.add_argument("--profile", choices=PROFILES, default=None,
+                   help=f"the image to build and flash (default {FLASH_PROFILE}: the one board-check, arm, monitor and "
+                        "gain talk to; standalone once the robot is checked, no link; hil for `twsbr hil` on the board)")
+    p.add_argument("--sources", type=Path, default=Path("firmware/generated"),
+                   help="the generated sources to build it from (default firmware/generated), checked against their gains")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/fw"),
+                   help="directory of the image it builds (default build/fw)")
+    p.add_argument("--hex", type=Path, default=None, help="flash this image, built before, instead of building one")
     _port(p)
     p.add_argument("--baud", type=_count(300, 4_000_000), default=115200,
                    help="bootloader baud rate (default 115200; old Nano bootloaders use 57600)")
@@ -868,7 +898,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="avrdude programmer (-c): arduino (default: Optiboot over USB serial), or e.g. usbasp, avrisp, "
                         "stk500v1, stk500v2, wiring")
     p.add_argument("--gains", type=Path, default=None,
-                   help="the gains file the image was built from (default: the one its build.json names)")
+                   help="the gains file the image is built from (default: SOURCES/gains.json; with --hex the one its "
+                        "build.json names)")
     p.add_argument("--force", action="store_true",
                    help="flash an image without a build record (a hand-built one), or of a controller pair that fails at T")
     _json(p)
