@@ -56,6 +56,11 @@ def pwm_scale(gains: Gains, duty_frac: int) -> tuple[int, int]:
     return m, s
 
 
+# the Arduino IDE's board menu entry that compiles for each supported clock (its F_CPU)
+IDE_BOARDS = {16_000_000: "Tools > Board > Arduino Uno (or Arduino Nano with Tools > Processor > ATmega328P)",
+              8_000_000: "Tools > Board > Arduino Pro or Pro Mini with Tools > Processor > ATmega328P (3.3V, 8 MHz)"}
+
+
 def board_context(gains: Gains, fp) -> dict:
     """Everything ``twsbr_board.h.j2`` needs, as strings."""
     b: Board = gains.board
@@ -106,6 +111,7 @@ def board_context(gains: Gains, fp) -> dict:
         "driver_code": str(DRIVER_CODES[b.driver]),
         "drivers": [{"NAME": n.upper(), "code": str(c)} for n, c in DRIVER_CODES.items()],
         "f_cpu": str(b.f_cpu),
+        "ide_board": IDE_BOARDS[b.f_cpu],
         "f_mhz": f"{b.f_cpu / 1e6:g}",
         "t1_prescaler": str(prescaler),
         "t1_cs": {8: "(1 << CS11)", 64: "(1 << CS11) | (1 << CS10)", 256: "(1 << CS12)"}[prescaler],

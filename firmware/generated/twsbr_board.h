@@ -25,10 +25,10 @@
 #define TWSBR_DRIVER_PWM_IN1_IN2 2
 #define TWSBR_DRIVER TWSBR_DRIVER_PWM_DIR
 
-/* Clock: the build passes -DF_CPU; it must be the board's */
+/* Clock: the build passes -DF_CPU (the Arduino IDE: the board menu's); it must be the board's */
 #define TWSBR_F_CPU 16000000UL
 #if defined(F_CPU) && F_CPU != TWSBR_F_CPU
-#error "F_CPU differs from the board's f_cpu (16000000 Hz): build with -DF_CPU=16000000UL"
+#error "F_CPU differs from the board's f_cpu (16000000 Hz): in the Arduino IDE choose Tools > Board > Arduino Uno (or Arduino Nano with Tools > Processor > ATmega328P); on the command line build with -DF_CPU=16000000UL"
 #endif
 
 /* The image's gains hash: the first 32 bits of the inputs' SHA-256 in the header; the boot
