@@ -257,7 +257,6 @@ BUILD_TARGETS = ("host", "avr", "avr-can", "arm", "sim")
 PROFILES = ("hil", "standalone", "standalone+telemetry")  # twsbr.codegen.build.PROFILES, not imported (cheap --help)
 WIRING_FAULTS = ("left_motor", "right_motor", "left_encoder", "right_encoder", "swap_motors", "swap_encoders",
                  "imu_mirror=x", "imu_mirror=y", "imu_mirror=z")  # twsbr.hil.boardsim.Wiring.FAULTS
-BRINGUP_GAINS = Path("firmware/generated/gains.json")  # what `make firmware` builds and `make flash` flashes
 DIFF_FORMATS = ("text", "markdown", "json")  # twsbr.codegen.diff.FORMATS, not imported: every command would load jinja2
 
 
@@ -719,12 +718,34 @@ def _json(p) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout (and nothing else there)")
 
 
+def _bundled(kind: str):
+    """An argparse type: a file that exists as given, or the bundled robot/scenario of that name
+    (``hoverboard``, ``exp1``: no directory, no suffix), which works from the wheel as in the repo."""
+    what = kind[:-1]
+
+    def resolve(text: str) -> Path:
+        path = Path(text)
+        if path.is_file() or path.suffix or len(path.parts) != 1:
+            return path
+        bundled = resources.data_dir(kind) / f"{text}.toml"
+        if bundled.is_file():
+            return bundled
+        names = ", ".join(sorted(f.stem for f in resources.data_dir(kind).glob("*.toml")))
+        raise argparse.ArgumentTypeError(f"no {what} file {text!r} and no bundled {what} of that name; expected a file "
+                                         f"or one of {names}")
+
+    resolve.__name__ = f"{what} file or name"
+    return resolve
+
+
 def _robot(p) -> None:
-    p.add_argument("--robot", type=Path, default=None, help="robot file (default: the bundled robots/paper.toml)")
+    p.add_argument("--robot", type=_bundled("robots"), default=None,
+                   help="robot file, or the name of a bundled robot (paper, hoverboard, ...; default: paper)")
 
 
 def _gains(p, default=DEFAULT_GAINS) -> None:
-    p.add_argument("--gains", type=Path, default=default, help=f"gains file (default {default})")
+    p.add_argument("--gains", type=Path, default=default,
+                   help=f"gains file (default {default}: what `twsbr synth` and `twsbr run` write, here as in the repo)")
 
 
 def _port(p) -> None:
@@ -747,9 +768,11 @@ def _pair(p) -> None:
 
 def _scenario(p, required: bool = True) -> None:
     if required:
-        p.add_argument("--scenario", type=Path, required=True, help="scenario file (scenarios/*.toml)")
+        p.add_argument("--scenario", type=_bundled("scenarios"), required=True,
+                       help="scenario file, or the name of a bundled scenario (exp1, exp2, ...)")
     else:
-        p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"), help="scenario file (default exp1)")
+        p.add_argument("--scenario", type=_bundled("scenarios"), default=resources.scenario("exp1"),
+                       help="scenario file, or the name of a bundled scenario (default exp1)")
 
 
 def _overwrite(p) -> None:
@@ -834,7 +857,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the firmware as an Arduino library or a PlatformIO project, from the same sources")
     p.add_argument("--arduino", type=Path, help="write an Arduino library (library.properties, src/, examples/) here")
     p.add_argument("--platformio", type=Path, help="write a PlatformIO project (platformio.ini, src/, include/) here")
-    _gains(p, BRINGUP_GAINS)
+    _gains(p)
     _pair(p)
     p.add_argument("--profile", default="standalone+telemetry", choices=PROFILES,
                    help="the firmware (default standalone+telemetry: the one bring-up talks to)")
@@ -873,7 +896,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("target-report", parents=common,
                        help="cycles per step and ISR, share of the period, flash and RAM (fixed vs float, simavr)")
-    _gains(p, Path("firmware/generated/gains.json"))
+    _gains(p)
     _scenario(p, required=False)
     _pair(p)
     p.add_argument("-o", "--output", type=Path, default=Path("build/target-report.json"),
@@ -922,7 +945,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--timeout", type=_number(0, 600), default=5.0,
                        help="seconds any wait may take: for the firmware's hello, for each period, whatever else the "
                             "port sends (default 5)")
-        _gains(p, BRINGUP_GAINS)
+        _gains(p)
         if name == "monitor":
             p.add_argument("--periods", type=_count(1, 10_000_000), default=500, help="periods to watch (default 500)")
             p.add_argument("--every", type=_count(1, 100_000), default=10, help="print a line every N periods (default 10)")
@@ -952,7 +975,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("virtual-board", parents=common,
                        help="a standalone image on the virtual board in simavr, its UART on a pty: bring-up without a robot")
-    _gains(p, BRINGUP_GAINS)
+    _gains(p)
     p.add_argument("--image", default="standalone+telemetry", choices=PROFILES[1:],
                    help="the image (default standalone+telemetry: it talks to monitor, arm and board-check)")
     p.add_argument("--wiring", action="append", choices=WIRING_FAULTS, help="wire the virtual board wrong this way")

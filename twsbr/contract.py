@@ -1531,6 +1531,9 @@ def load_gains(path: str | Path) -> Gains:
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError as exc:
+        raise GainsFileError(f"cannot read gains file {path}: {exc.strerror} (`twsbr synth` writes one, by default "
+                             "build/gains.json, as `twsbr run` does; or pass --gains FILE)") from None
     except OSError as exc:
         raise GainsFileError(f"cannot read gains file {path}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
