@@ -47,7 +47,8 @@ AVR_SIZE_FLAGS = ["-mcall-prologues", "-flto"]
 PROFILES = {"hil": 0, "standalone": 1, "standalone+telemetry": 2}
 # the messages the standalone+telemetry firmware sends or takes: the parser knows no others
 TELEMETRY_MESSAGES = ("reference", "arm", "mode", "heartbeat_host", "drive", "gain", "command", "telemetry", "estimate_a",
-                      "estimate_b", "sensors_a", "sensors_b", "hello")
+                      "estimate_b", "sensors_a", "sensors_b", "hello",
+                      "board_ok", "query", "info")
 ARM_FLAGS = ["-mcpu=cortex-m3", "-mthumb", "-Os", "-ffunction-sections", "-fdata-sections"]
 SIMAVR_FLAGS = ["-I/usr/include/simavr", "-I/usr/include/simavr/parts"]
 SIMAVR_LIBS = ["-lsimavr", "-lsimavrparts", "-lelf"]
@@ -254,6 +255,11 @@ def build_avr_firmware(gen_dir: Path, out_dir: Path, link: str = "serial", use_f
     run([tool("avr-objcopy"), "-O", "ihex", "-R", ".eeprom", str(elf), str(hexf)], "avr-objcopy")
     flash, ram = _size("avr-size", elf)
     return Image(stem.removeprefix("twsbr_fw_").replace("_", "-"), elf, hexf, flash, ram)
+
+
+def avr_image_name(profile: str, link: str = "serial") -> str:
+    """The file stem of the AVR image of ``profile`` (its .elf and .hex) that `twsbr build` writes."""
+    return _avr_stem(link, False, profile)
 
 
 def _avr_stem(link: str, use_float: bool, profile: str = "hil") -> str:

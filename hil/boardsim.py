@@ -187,13 +187,37 @@ def arm_hold(gains: Gains) -> int:
     return 2 << gains.estimator.calibration_log2
 
 
+class _UncheckedArm:
+    """A session with the standalone+telemetry image over the virtual board's UART and the unchecked
+    arm in it (`twsbr arm --skip-check`): a scored run is no board-check, and the image arms on a
+    command only (docs/board.md)."""
+
+    def __init__(self, vb: VirtualBoard):
+        from .protocol import Parser, encode
+
+        self.vb, self.encode, self.parser, self.sent = vb, encode, Parser(accept_direction="fw"), False
+        vb.feed(encode("mode", 0, 0, mode=0, nonce=0))  # nonce 0: refused, answered by the hello
+
+    def period(self, out: bytes) -> None:
+        hellos = [f for f in self.parser.feed(out) if f.name == "hello"]
+        if hellos and not self.sent:
+            from twsbr.codegen.protocol import ARM, MODES
+
+            n = hellos[-1]["nonce"]
+            self.vb.feed(self.encode("mode", 1, n, mode=MODES["standalone"], nonce=n)
+                         + self.encode("arm", 2, n, arm=ARM["arm_unchecked"]))
+            self.sent = True
+
+
 class BoardController:
     """A standalone image on the virtual board as the controller of :func:`~twsbr.plant.loop.run_loop`."""
 
     target, transport, realtime = "simavr", "board", False
 
-    def __init__(self, gains: Gains, vb: VirtualBoard, names: tuple[str, str | None], wiring: Wiring = Wiring()):
+    def __init__(self, gains: Gains, vb: VirtualBoard, names: tuple[str, str | None], wiring: Wiring = Wiring(),
+                 link: bool = False):
         self.vb, self.io = vb, BoardIO(gains, wiring)
+        self.link = link  # the standalone+telemetry image: it arms on a command only (sent by start)
         self.balance, self.steering = names
         self.per_volt = gains.actuator.pwm_top / gains.actuator.supply_voltage
         self.hold = arm_hold(gains)
@@ -205,8 +229,11 @@ class BoardController:
 
     def start(self, obs: Observation, held=()) -> None:
         x = (obs.x[0], obs.x[1], 0.0, 0.0, obs.x[4], 0.0)  # held still at the initial pose
+        arming = _UncheckedArm(self.vb) if self.link else None
         for k, raw in enumerate(held):
             p = self.io.drive(self.vb, raw, x, ahead=False)
+            if arming is not None:
+                arming.period(p.uart)
             if p.duty != (0.0, 0.0):  # armed: the law drives (the hand lets go now)
                 self.armed_after = k + 1
                 return
@@ -266,6 +293,7 @@ class Bench:
         self.broken: set[str] = set()
         self._stuck_at: tuple[int, int] | None = None
         self._idle = 0
+        self._reset = threading.Event()  # the RESET pin, pulsed before the next period (reset_pin)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
@@ -287,6 +315,11 @@ class Bench:
         if fault == "imu_reset":
             self.vb.imu_reset()
 
+    def reset_pin(self) -> None:
+        """The board's RESET pin pulsed before the next period (an Arduino's auto-reset: a port's
+        open raising DTR); safe to call while the bench runs in its thread."""
+        self._reset.set()
+
     def shove(self, dpsi: float) -> None:
         """A push on the body: its pitch rate changes by ``dpsi`` rad/s (and the hand lets go)."""
         x = self.state
@@ -295,6 +328,9 @@ class Bench:
 
     def step(self) -> BoardPeriod:
         """One period: sensors from the plant, the board, the plant moved by the motors (or held)."""
+        if self._reset.is_set():
+            self._reset.clear()
+            self.vb.reset_pin()
         x = self.state
         zero = (0.0,) * 6
         raw = self.sensors.read(x, self.f(x, self.v[0], self.v[1], 0.0, 0.0) if self.free else zero)

@@ -257,7 +257,6 @@ BUILD_TARGETS = ("host", "avr", "avr-can", "arm", "sim")
 PROFILES = ("hil", "standalone", "standalone+telemetry")  # twsbr.codegen.build.PROFILES, not imported (cheap --help)
 WIRING_FAULTS = ("left_motor", "right_motor", "left_encoder", "right_encoder", "swap_motors", "swap_encoders",
                  "imu_mirror=x", "imu_mirror=y", "imu_mirror=z")  # twsbr.hil.boardsim.Wiring.FAULTS
-BRINGUP_GAINS = Path("firmware/generated/gains.json")  # what `make firmware` builds and `make flash` flashes
 DIFF_FORMATS = ("text", "markdown", "json")  # twsbr.codegen.diff.FORMATS, not imported: every command would load jinja2
 
 
@@ -428,10 +427,31 @@ def cmd_target_report(args, out: Out) -> int:
     return EXIT_OK
 
 
+FLASH_PROFILE = "standalone+telemetry"  # what `flash` builds by default: the image bring-up talks to
+
+
+def _image_to_flash(args, out: Out) -> Path:
+    """``--hex`` as given, or the AVR image of ``--profile`` built now from ``--sources`` (checked
+    against its gains, as `twsbr build` does, with its build record) into ``--output``."""
+    if args.hex is not None:
+        if args.profile is not None:
+            raise UsageError("--hex flashes a built image and --profile builds one; give one of them")
+        return Path(args.hex)
+    from .codegen.build import avr_image_name
+
+    profile = args.profile or FLASH_PROFILE
+    build = argparse.Namespace(sources=args.sources, gains=args.gains, force=args.force, output=args.output,
+                               target=["avr"], profile=profile, json=False, quiet=out.quiet, verbose=out.verbose)
+    cmd_build(build, Out(build))
+    return Path(args.output) / f"{avr_image_name(profile)}.hex"
+
+
 def cmd_flash(args, out: Out) -> int:
     from .hil.board import flash
     from .hil.bringup import find_port
 
+    args.built = args.hex is None
+    args.hex = _image_to_flash(args, out)
     if not Path(args.hex).is_file():  # before looking for a board: the image is the first thing missing
         raise TwsbrError(f"{args.hex} does not exist: run `make firmware` (or twsbr build) first")
     from .hil.board import SERIAL_PROGRAMMERS
@@ -445,7 +465,8 @@ def cmd_flash(args, out: Out) -> int:
     out.more(log.strip())
     out.say(f"flashed {args.hex} through {port or 'usb'} with avrdude -c {args.programmer}"
             + (f" at {args.baud} baud" if args.programmer in SERIAL_PROGRAMMERS else ""))
-    out.result({"hex": str(args.hex), "port": port, "baud": args.baud, "programmer": args.programmer})
+    out.result({"hex": str(args.hex), "port": port, "baud": args.baud, "programmer": args.programmer,
+                "profile": args.profile or (FLASH_PROFILE if args.built else None)})
     return EXIT_OK
 
 
@@ -474,13 +495,23 @@ def cmd_monitor(args, out: Out) -> int:
     return EXIT_OK
 
 
+def _booted_note(tel, out: Out) -> None:
+    """Say so when the board (re)started as the port opened: what it had been told is gone."""
+    from .hil.bringup import LOST_ON_RESET
+
+    if tel.booted is not None:
+        out.say(f"note: the board at {tel.port} reset just before this command (its boot banner arrived: powered up, "
+                f"or the port's open pulsed DTR): {LOST_ON_RESET} start afresh")
+
+
 def cmd_arm(args, out: Out) -> int:
     from .hil.bringup import set_armed
 
     arm = args.command == "arm"
     tel, _ = _telemetry(args)
     with tel:
-        p = set_armed(tel, arm, args.wait)
+        p = set_armed(tel, arm, args.wait, skip_check=getattr(args, "skip_check", False))
+        _booted_note(tel, out)
     out.say(f"{'armed' if arm else 'disarmed'} ({', '.join(p.flags())}) at {tel.port}")
     out.result({"port": tel.port, "armed": p.armed, "status": p.flags(), "faults": p.fault_names()})
     return EXIT_OK
@@ -488,15 +519,37 @@ def cmd_arm(args, out: Out) -> int:
 
 def cmd_gain(args, out: Out) -> int:
     from .codegen.protocol import GAIN_ONE
-    from .hil.bringup import set_gains
+    from .hil.bringup import read_gains, set_gains
 
     tel, _ = _telemetry(args)
     with tel:
         rows = set_gains(tel, args.balance, args.steering)
+        _booted_note(tel, out)
+        in_force = read_gains(tel)
     q = {"balance": round(args.balance * GAIN_ONE) / GAIN_ONE, "steering": round(args.steering * GAIN_ONE) / GAIN_ONE}
-    out.say(f"gains balance {q['balance']:g}, steering {q['steering']:g} of the design at {tel.port} "
+    if in_force != (q["balance"], q["steering"]):
+        raise TwsbrError(f"the firmware at {tel.port} reports gains balance {in_force[0]:g}, steering {in_force[1]:g} "
+                         f"in force, not the {q['balance']:g} and {q['steering']:g} sent")
+    out.say(f"gains balance {q['balance']:g}, steering {q['steering']:g} of the design at {tel.port}, read back "
             f"({', '.join(rows[-1].flags())})")
     out.result({"port": tel.port, **q, "status": rows[-1].flags(), "faults": rows[-1].fault_names()})
+    return EXIT_OK
+
+
+def cmd_status(args, out: Out) -> int:
+    from .hil.bringup import status
+
+    tel, gains = _telemetry(args)
+    with tel:
+        st = status(tel, gains)
+        _booted_note(tel, out)
+    out.say(f"{st['image']} image {st['image_hash']} at {st['port']}"
+            + ("" if st["of_these_gains"] else f" (not the image of {args.gains})"))
+    out.say(f"  {'armed' if st['armed'] else 'disarmed'}, {'calibrated' if st['calibrated'] else 'calibrating'}; "
+            f"board-check {'passed (on record)' if st['checked'] else 'not on record: `twsbr board-check`'}")
+    out.say(f"  gains balance {st['gains']['balance']:g}, steering {st['gains']['steering']:g} of the design; "
+            f"faults {', '.join(st['faults']) or 'none'}; last reset {', '.join(st['reset']) or 'unknown'}")
+    out.result(st)
     return EXIT_OK
 
 
@@ -665,12 +718,34 @@ def _json(p) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout (and nothing else there)")
 
 
+def _bundled(kind: str):
+    """An argparse type: a file that exists as given, or the bundled robot/scenario of that name
+    (``hoverboard``, ``exp1``: no directory, no suffix), which works from the wheel as in the repo."""
+    what = kind[:-1]
+
+    def resolve(text: str) -> Path:
+        path = Path(text)
+        if path.is_file() or path.suffix or len(path.parts) != 1:
+            return path
+        bundled = resources.data_dir(kind) / f"{text}.toml"
+        if bundled.is_file():
+            return bundled
+        names = ", ".join(sorted(f.stem for f in resources.data_dir(kind).glob("*.toml")))
+        raise argparse.ArgumentTypeError(f"no {what} file {text!r} and no bundled {what} of that name; expected a file "
+                                         f"or one of {names}")
+
+    resolve.__name__ = f"{what} file or name"
+    return resolve
+
+
 def _robot(p) -> None:
-    p.add_argument("--robot", type=Path, default=None, help="robot file (default: the bundled robots/paper.toml)")
+    p.add_argument("--robot", type=_bundled("robots"), default=None,
+                   help="robot file, or the name of a bundled robot (paper, hoverboard, ...; default: paper)")
 
 
 def _gains(p, default=DEFAULT_GAINS) -> None:
-    p.add_argument("--gains", type=Path, default=default, help=f"gains file (default {default})")
+    p.add_argument("--gains", type=Path, default=default,
+                   help=f"gains file (default {default}: what `twsbr synth` and `twsbr run` write, here as in the repo)")
 
 
 def _port(p) -> None:
@@ -693,9 +768,11 @@ def _pair(p) -> None:
 
 def _scenario(p, required: bool = True) -> None:
     if required:
-        p.add_argument("--scenario", type=Path, required=True, help="scenario file (scenarios/*.toml)")
+        p.add_argument("--scenario", type=_bundled("scenarios"), required=True,
+                       help="scenario file, or the name of a bundled scenario (exp1, exp2, ...)")
     else:
-        p.add_argument("--scenario", type=Path, default=resources.scenario("exp1"), help="scenario file (default exp1)")
+        p.add_argument("--scenario", type=_bundled("scenarios"), default=resources.scenario("exp1"),
+                       help="scenario file, or the name of a bundled scenario (default exp1)")
 
 
 def _overwrite(p) -> None:
@@ -780,7 +857,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the firmware as an Arduino library or a PlatformIO project, from the same sources")
     p.add_argument("--arduino", type=Path, help="write an Arduino library (library.properties, src/, examples/) here")
     p.add_argument("--platformio", type=Path, help="write a PlatformIO project (platformio.ini, src/, include/) here")
-    _gains(p, BRINGUP_GAINS)
+    _gains(p)
     _pair(p)
     p.add_argument("--profile", default="standalone+telemetry", choices=PROFILES,
                    help="the firmware (default standalone+telemetry: the one bring-up talks to)")
@@ -819,7 +896,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("target-report", parents=common,
                        help="cycles per step and ISR, share of the period, flash and RAM (fixed vs float, simavr)")
-    _gains(p, Path("firmware/generated/gains.json"))
+    _gains(p)
     _scenario(p, required=False)
     _pair(p)
     p.add_argument("-o", "--output", type=Path, default=Path("build/target-report.json"),
@@ -827,8 +904,16 @@ def build_parser() -> argparse.ArgumentParser:
     _json(p)
     p.set_defaults(func=cmd_target_report)
 
-    p = sub.add_parser("flash", parents=common, help="flash the AVR image to a board with avrdude (-c arduino -p m328p)")
-    p.add_argument("--hex", type=Path, default=Path("build/fw/twsbr_fw_avr.hex"), help="image (default build/fw/twsbr_fw_avr.hex)")
+    p = sub.add_parser("flash", parents=common, help="build the AVR image of a profile and flash it with avrdude "
+                                                      "(-c arduino -p m328p)")
+    p.add_argument("--profile", choices=PROFILES, default=None,
+                   help=f"the image to build and flash (default {FLASH_PROFILE}: the one board-check, arm, monitor and "
+                        "gain talk to; standalone once the robot is checked, no link; hil for `twsbr hil` on the board)")
+    p.add_argument("--sources", type=Path, default=Path("firmware/generated"),
+                   help="the generated sources to build it from (default firmware/generated), checked against their gains")
+    p.add_argument("-o", "--output", type=Path, default=Path("build/fw"),
+                   help="directory of the image it builds (default build/fw)")
+    p.add_argument("--hex", type=Path, default=None, help="flash this image, built before, instead of building one")
     _port(p)
     p.add_argument("--baud", type=_count(300, 4_000_000), default=115200,
                    help="bootloader baud rate (default 115200; old Nano bootloaders use 57600)")
@@ -836,7 +921,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="avrdude programmer (-c): arduino (default: Optiboot over USB serial), or e.g. usbasp, avrisp, "
                         "stk500v1, stk500v2, wiring")
     p.add_argument("--gains", type=Path, default=None,
-                   help="the gains file the image was built from (default: the one its build.json names)")
+                   help="the gains file the image is built from (default: SOURCES/gains.json; with --hex the one its "
+                        "build.json names)")
     p.add_argument("--force", action="store_true",
                    help="flash an image without a build record (a hand-built one), or of a controller pair that fails at T")
     _json(p)
@@ -844,10 +930,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name, what, extra in (
         ("monitor", "live telemetry of the standalone+telemetry firmware: status, estimate, duties; CSV, plot", None),
-        ("arm", "arm the standalone+telemetry firmware (it arms once calibrated upright and still)", None),
+        ("arm", "arm the standalone+telemetry firmware once a board-check passed (it arms once calibrated upright "
+                "and still)", None),
         ("disarm", "disarm the standalone+telemetry firmware and hold it disarmed until `twsbr arm`", None),
         ("gain", "scale each law's output on the running standalone+telemetry firmware (1: as designed)", None),
         ("board-check", "drive each wheel briefly and check motors, encoders and IMU against the robot file", None),
+        ("status", "what the standalone+telemetry firmware says of itself: image hash, armed, calibrated, "
+                   "board-check record, gains, faults", None),
     ):
         p = sub.add_parser(name, parents=common, help=what)
         _port(p)
@@ -856,7 +945,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--timeout", type=_number(0, 600), default=5.0,
                        help="seconds any wait may take: for the firmware's hello, for each period, whatever else the "
                             "port sends (default 5)")
-        _gains(p, BRINGUP_GAINS)
+        _gains(p)
         if name == "monitor":
             p.add_argument("--periods", type=_count(1, 10_000_000), default=500, help="periods to watch (default 500)")
             p.add_argument("--every", type=_count(1, 100_000), default=10, help="print a line every N periods (default 10)")
@@ -873,15 +962,20 @@ def build_parser() -> argparse.ArgumentParser:
                                help=f"the {law} law's output, a fraction of the designed one from 0 (off) to 1 in "
                                     "steps of 1/128 (default 1)")
             p.set_defaults(func=cmd_gain)
+        elif name == "status":
+            p.set_defaults(func=cmd_status)
         else:
             p.add_argument("--wait", type=_count(1, 100_000), default=400,
                            help="periods to wait for the firmware to say it is done (default 400)")
+            if name == "arm":
+                p.add_argument("--skip-check", action="store_true",
+                               help="arm although no board-check has passed for the image since it was flashed")
             p.set_defaults(func=cmd_arm)
         _json(p)
 
     p = sub.add_parser("virtual-board", parents=common,
                        help="a standalone image on the virtual board in simavr, its UART on a pty: bring-up without a robot")
-    _gains(p, BRINGUP_GAINS)
+    _gains(p)
     p.add_argument("--image", default="standalone+telemetry", choices=PROFILES[1:],
                    help="the image (default standalone+telemetry: it talks to monitor, arm and board-check)")
     p.add_argument("--wiring", action="append", choices=WIRING_FAULTS, help="wire the virtual board wrong this way")
