@@ -644,6 +644,34 @@ def cmd_run(args, out: Out) -> int:
     return _verdict(worst, False, args.command)
 
 
+def cmd_new(args, out: Out) -> int:
+    """A robot file from what a builder measured: flags, and prompts for what is missing on a terminal."""
+    from .codegen.newrobot import QUANTITIES, SI_UNIT, NewRobotError, collect, robot_text
+    from .fsutil import write_atomic
+    from .plant.robot import parse_robot
+
+    given = {name: getattr(args, name.replace("-", "_")) for name in QUANTITIES if name != "name"}
+    ask = None
+    if sys.stdin.isatty() and not args.no_prompt:
+        def ask(q):
+            unit = SI_UNIT[q.kind]
+            text = input(f"{q.what}{' (' + unit + ')' if unit else ''}, VALUE[UNIT][:measured|datasheet|guessed]: ")
+            return text.strip() or None
+    if args.output.exists() and not args.overwrite:
+        raise NewRobotError(f"{args.output} exists: expected a new file (--overwrite replaces it)")
+    values = collect(given, ask, args.decoding)
+    text = robot_text(values, args.name, args.decoding)
+    robot = parse_robot(text, str(args.output))  # the file must load before it is written
+    write_atomic(args.output, text)
+    unknown = [line.split("=")[0].strip() for line in text.splitlines() if "UNKNOWN" in line and "=" in line]
+    out.say(f"wrote {args.output}: {robot.name}, L = {robot.plant.L:.4g} m, Jpsi = {robot.plant.Jpsi:.3g} kg m^2")
+    if unknown:
+        out.say(f"unknown (guessed, wide [uncertainty]): {', '.join(unknown)}; measure them with twsbr identify")
+    out.say(f"next: twsbr synth --robot {args.output}")
+    out.result({"output": str(args.output), "unknown": unknown, "uncertainty": robot.uncertainty.document()})
+    return EXIT_OK
+
+
 def cmd_completion(args, out: Out) -> int:
     import shtab
 
@@ -947,6 +975,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=Path("build"), help="output directory (default build/)")
     _json(p)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("new", parents=common,
+                       help="a robot file from a ruler, scales and a data sheet; [uncertainty] from how each is known")
+    from .codegen.newrobot import QUANTITIES, SI_UNIT
+    for q in QUANTITIES.values():
+        if q.name == "name":
+            p.add_argument("--name", default="robot", help="robot name (default robot)")
+            continue
+        unit = SI_UNIT[q.kind]
+        p.add_argument(f"--{q.name}", metavar="VALUE[UNIT][:SOURCE]",
+                       help=f"{q.what}{', ' + unit if unit else ''} (source default {q.source})")
+    p.add_argument("--decoding", default="x2", choices=("x1", "x2", "x4"),
+                   help="the firmware's quadrature decoding ([board] encoder_decoding, default x2)")
+    p.add_argument("--no-prompt", action="store_true", help="never prompt, even on a terminal: a missing value is an error")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    p.add_argument("-o", "--output", type=Path, required=True, help="the robot file to write")
+    _json(p)
+    p.set_defaults(func=cmd_new)
 
     p = sub.add_parser("completion", parents=common, help="print a shell completion script: twsbr completion bash > ~/.twsbr.bash")
     p.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell")
