@@ -106,7 +106,7 @@ class BoardIO:
     then :class:`Wiring` may mirror one.
     """
 
-    def __init__(self, gains: Gains, wiring: Wiring = Wiring()):
+    def __init__(self, gains: Gains, wiring: Wiring = Wiring(), truth=None):
         b: Board = gains.board
         self.board, self.wiring = b, wiring
         self.plant, self.T = gains.plant, gains.T
@@ -123,8 +123,13 @@ class BoardIO:
             m = "xyz".index(wiring.imu_mirror)
             axes[m] = tuple(-c for c in axes[m])
         self.chip_axes = tuple(axes)
-        # edges (x4 counts) per wheel radian, and each wheel's physical encoder direction
-        self.edges_per_rad = gains.sensors.encoder_cpr * 4 / DECODINGS[b.encoder_decoding] / (2 * math.pi)
+        # edges (x4 counts) per wheel radian, and each wheel's physical encoder direction; a truth
+        # (:class:`Truth`) has its own encoder, wheels and geometry
+        if truth is not None:
+            self.plant = truth.plant
+            self.edges_per_rad = truth.edges_per_rev / (2 * math.pi)
+        else:
+            self.edges_per_rad = gains.sensors.encoder_cpr * 4 / DECODINGS[b.encoder_decoding] / (2 * math.pi)
         self.enc_sign = (b.left_encoder * wiring.left_encoder, b.right_encoder * wiring.right_encoder)
         self.motor_sign = (b.left_motor * wiring.left_motor, b.right_motor * wiring.right_motor)
 
@@ -159,6 +164,40 @@ class BoardIO:
         vb.set_imu(*self.imu(raw, x))
         vb.set_encoders(*self.edges(x, ahead))
         return vb.run_period()
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The robot the virtual board really is, when it differs from the file its image was designed
+    from (``twsbr virtual-board --truth FILE``): the truth file's plant, its drivetrain (dead band,
+    battery, friction) and its encoder, whose edges per wheel revolution are its ``encoder_cpr``
+    in its own ``[board] encoder_decoding`` (the image counts them in the decoding it was built
+    for, so a truth in x1 against a file in x2 shows the decoding mismatch a builder makes)."""
+
+    robot: object  # twsbr.plant.robot.Robot
+
+    @classmethod
+    def load(cls, path) -> "Truth":
+        from twsbr.plant.robot import load_robot
+
+        return cls(load_robot(path))
+
+    @property
+    def plant(self):
+        return self.robot.plant
+
+    @property
+    def edges_per_rev(self) -> float:
+        return self.robot.sensors.encoder_cpr * 4 / DECODINGS[self.robot.board.encoder_decoding]
+
+    def effects(self, gains: Gains):
+        """The truth's drivetrain against the image's volts (duty x the file's supply_voltage)."""
+        from twsbr.plant.effects import Effects
+
+        a = self.robot.actuator
+        return Effects(supply=a.supply_voltage / gains.actuator.supply_voltage,
+                       supply_voltage=gains.actuator.supply_voltage, dead_band=a.dead_band,
+                       battery_resistance=a.battery_resistance, fc=self.plant.fc, fs=self.plant.breakaway)
 
 
 def with_board(gains: Gains, **changes) -> Gains:
@@ -250,14 +289,15 @@ class Bench:
 
     def __init__(self, gains: Gains, image: Path, lib: Path, wiring: Wiring = Wiring(), pose: float = 0.0,
                  noise: tuple[float, float] = (0.0, 0.0), gyro_bias: float = 0.0, seed: int = 1, pace: float = 0.0,
-                 catch: int = 20, substeps: int | None = None):
+                 catch: int = 20, substeps: int | None = None, truth: Truth | None = None):
         from twsbr.plant.loop import auto_substeps
 
-        self.gains, self.io = gains, BoardIO(gains, wiring)
+        self.gains, self.io, self.truth = gains, BoardIO(gains, wiring, truth), truth
+        plant = truth.plant if truth is not None else gains.plant
         self.vb = open_board(gains, image, lib, pty=True)
-        self.sensors = SensorModel(gains.plant, gains.sensors, noise[0], noise[1], seed, gyro_bias)
-        self.f = make_derivative(gains.plant, math)
-        self.substeps = substeps or auto_substeps(gains.plant, gains.T)
+        self.sensors = SensorModel(plant, gains.sensors, noise[0], noise[1], seed, gyro_bias)
+        self.f = make_derivative(plant, math, effects=truth.effects(gains) if truth is not None else None)
+        self.substeps = substeps or auto_substeps(plant, gains.T)
         self.pose, self.pace, self.catch = pose, pace, catch
         self.state = (0.0, pose, 0.0, 0.0, 0.0, 0.0)
         self.periods = self.armed_periods = 0
@@ -323,7 +363,7 @@ class Bench:
             x = rk4_period(self.f, x, v[0], v[1], self.periods * self.gains.T, self.gains.T, self.substeps)
             if not all(math.isfinite(c) for c in x) or abs(x[1]) > 1.5:  # on the floor: lying there until caught
                 x = (x[0], math.copysign(1.5, x[1]), 0.0, 0.0, x[4], 0.0)
-            spin = x[5] * self.gains.plant.W / (2 * self.gains.plant.R)
+            spin = x[5] * self.io.plant.W / (2 * self.io.plant.R)
             if max(abs(x[2] - spin), abs(x[2] + spin)) > self.gains.envelope.dtheta:  # a wheel runs away: grabbed
                 self.free, x = False, self._held_at(x)
             self.state = x

@@ -514,9 +514,10 @@ def cmd_virtual_board(args, out: Out) -> int:
     """A standalone image on the virtual board with its UART on a pty: a robot to bring up without one."""
     from . import api
     from .codegen.build import avr_firmware, sim_tools
-    from .hil.boardsim import Bench
+    from .hil.boardsim import Bench, Truth
 
     gains = api.load_gains(args.gains)
+    truth = Truth.load(args.truth) if args.truth else None
     fp = api.fixed_point(gains, gains.pair(force=True))
     import tempfile
 
@@ -525,7 +526,7 @@ def cmd_virtual_board(args, out: Out) -> int:
         img = avr_firmware(src.dir, profile=args.image)
         lib, _ = sim_tools()
         bench = Bench(gains, img.elf, lib, _wiring(args), pose=args.pose, noise=(args.gyro_noise, args.acc_noise),
-                      pace=args.pace)
+                      pace=args.pace, truth=truth)
         print(f"PTY {bench.pty_path}", flush=True)
         out.say(f"{args.image} image of {gains.robot.name} on the virtual board at {bench.pty_path} "
                 f"({'%gx real time' % args.pace if args.pace else 'as fast as the emulator goes'}); Ctrl-C stops it")
@@ -921,6 +922,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pace", type=_number(0, 1000, open_lo=False), default=1.0,
                    help="multiple of real time (default 1; 0: as fast as the emulator goes)")
     p.add_argument("--periods", type=_count(1, 2**40), default=2**40, help="stop after this many periods (default: Ctrl-C)")
+    p.add_argument("--truth", type=Path, metavar="FILE",
+                   help="a robot file the virtual robot really is (its plant, dead band, battery, encoder), where the "
+                        "image was designed from --gains' robot: what twsbr identify is tested against")
     _json(p)
     p.set_defaults(func=cmd_virtual_board)
 

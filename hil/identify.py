@@ -1,0 +1,534 @@
+"""``twsbr identify``: the robot's parameters from experiments the firmware runs (docs/identify.md).
+
+The standalone+telemetry image in check mode drives its motors open loop at the duties of
+``drive`` messages and reports its raw readings every period T.  Each experiment here is a
+sequence of short drive messages (:data:`CHUNK` periods each, re-sent every period): the
+firmware stops the motors on its own within :data:`CHUNK` periods of the last one, so a lost
+link stops an experiment; the host stops it on any fault bit, at its duty bound and its period
+bound.  The logs are fitted by ``scipy.optimize.least_squares`` on the model's own equations:
+
+* *motors* (robot on a stand, wheels free): each wheel ``J dw/dt = alpha u - beta w`` (Eq. 26,
+  per wheel) with ``u = sign(d) max(|d| - dead_band, 0) V_s`` (docs/effects.md's driver), in
+  closed form over each period (zero-order hold), against the encoder's counts: the lumped gain
+  ``alpha / beta`` and time constant ``J / beta``, the dead band, the polarity.  ``J = Jw + n^2 Jm``
+  from the file gives ``alpha = n Kt / Rm`` and ``beta = n Kt Kb / Rm + fm``: the model's only
+  motor parameters (Kt, Kb and Rm apart need the motor current, which the board does not sense).
+* *pendulum* (the robot hung upside down by its axle, wheels clamped): the swing
+  ``J_p ddpsi = -M g L sin psi - c dpsi`` against the gyro, twice: as it is and with a known mass
+  taped at a known distance below the axle; the two frequencies give ``L`` and ``Jpsi``.
+* *roll* (the robot pushed over a distance the user states): counts per metre, ``cpr / (2 pi R)``;
+  the ratio to the file's names a decoding mismatch (x1/x2/x4) and leaves the wheel radius.
+
+Every estimate carries a 95 % confidence interval from the fit's Jacobian (the residuals'
+variance times ``(J'J)^-1``, propagated to derived quantities by their own Jacobian).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twsbr.codegen.protocol import FAULTS
+from twsbr.contract import Gains
+from twsbr.errors import TwsbrError
+
+from .boardsim import Bench
+
+# The fit's intervals are of the noise; the model leaves out that the virtual board's (and a real
+# driver's) duty takes effect part-way into the period it was commanded for, which biased alpha and
+# beta by 0.3 % on the virtual board (docs/identify.md): no interval is narrower than this floor.
+MODEL_FLOOR = 0.01
+DEAD_BAND_FLOOR = 0.002  # share of the duty: the PWM's dither within a period
+CHUNK = 5  # periods each drive message runs for: the motors stop this long after the link's last one
+Z95 = 1.959964
+DECODING_RATIOS = (0.25, 0.5, 2.0, 4.0)  # what a count in another decoding than the firmware's makes of cpr
+
+
+class IdentifyError(TwsbrError):
+    """An experiment could not run or its fit says nothing (a fault, a wheel that did not move)."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    name: str
+    value: float
+    ci: tuple[float, float]  # 95 %
+    unit: str = ""
+
+    @property
+    def relative(self) -> float:
+        """The interval's half width over the value."""
+        return (self.ci[1] - self.ci[0]) / 2 / abs(self.value) if self.value else math.inf
+
+    def document(self) -> dict:
+        return {"value": self.value, "ci95": list(self.ci), "unit": self.unit}
+
+
+@dataclass
+class Result:
+    experiment: str
+    estimates: dict[str, Estimate]
+    notes: list[str] = field(default_factory=list)
+    fit: dict = field(default_factory=dict)  # t, measured, model: for the plot
+
+    def document(self) -> dict:
+        return {"experiment": self.experiment, "estimates": {k: e.document() for k, e in self.estimates.items()},
+                "notes": self.notes}
+
+
+def _ci(x: np.ndarray, jac: np.ndarray, resid: np.ndarray) -> np.ndarray:
+    """The parameters' covariance of a least-squares fit."""
+    dof = max(1, resid.size - x.size)
+    s2 = float(resid @ resid) / dof
+    return s2 * np.linalg.pinv(jac.T @ jac)
+
+
+def _derived(f, x: np.ndarray, cov: np.ndarray) -> tuple[float, float]:
+    """A function of the parameters and its standard deviation (delta method, numerical Jacobian)."""
+    v = f(x)
+    g = np.zeros_like(x)
+    for i in range(x.size):
+        h = 1e-6 * max(abs(x[i]), 1e-9)
+        xp = x.copy()
+        xp[i] += h
+        g[i] = (f(xp) - v) / h
+    return float(v), float(math.sqrt(max(0.0, g @ cov @ g)))
+
+
+def _est(name, v, sd, unit="", floor=0.0) -> Estimate:
+    half = max(Z95 * sd, floor)
+    return Estimate(name, v, (v - half, v + half), unit)
+
+
+def _unwrap16(v: list[int]) -> np.ndarray:
+    a = np.asarray(v, dtype=np.int64)
+    d = np.diff(a)
+    d = (d + 32768) % 65536 - 32768
+    return np.concatenate([[a[0]], a[0] + np.cumsum(d)])
+
+
+# --------------------------------------------------------------------------
+# running an experiment on the firmware
+# --------------------------------------------------------------------------
+def _check_mode(tel) -> None:
+    from .bringup import STATUS, newer
+
+    tel.connect("check", need=("check",))
+    for p in tel.periods(200):
+        if newer(p.ack, tel.opened) and p.status & STATUS["mode_check"] and p.raw:
+            return
+    raise IdentifyError("the firmware did not enter check mode")
+
+
+def drive_log(tel, duties: list[tuple[float, float]], q_per_duty: float, max_duty: float) -> list:
+    """Drive the duties (shares of the supply, one pair a period) and return each period's log.
+
+    Each period re-sends a drive message of :data:`CHUNK` periods, so the firmware stops within
+    CHUNK periods of a lost link; a fault bit stops the experiment (motors off, then an error).
+
+    Raises
+    ------
+    IdentifyError
+        On a duty beyond ``max_duty`` (before anything moves) or a fault.
+    """
+    worst = max((max(abs(a), abs(b)) for a, b in duties), default=0.0)
+    if worst > max_duty + 1e-12:
+        raise IdentifyError(f"experiment duty {worst:.3f}: expected at most the bound {max_duty:.3f}")
+    log = []
+    for dl, dr in duties + [(0.0, 0.0)] * 2:
+        tel.send("drive", duty_l=round(dl * q_per_duty), duty_r=round(dr * q_per_duty), periods=CHUNK)
+        p = tel.period()
+        if p.faults:
+            tel.send("drive", duty_l=0, duty_r=0, periods=1)
+            names = [n for n, b in FAULTS.items() if p.faults & b]
+            raise IdentifyError(f"experiment stopped: the firmware reports {', '.join(names)}")
+        log.append(p)
+    return log
+
+
+def q_per_duty(gains: Gains) -> float:
+    from twsbr.codegen.quantise import quantise
+
+    return gains.actuator.pwm_top * 2 ** quantise(gains, gains.pair(force=True)).duty_frac
+
+
+# --------------------------------------------------------------------------
+# motors
+# --------------------------------------------------------------------------
+def motor_duties(max_duty: float, on: int = 150, off: int = 150, levels=(0.25, 0.4, 0.6, 0.8, 1.0)) -> list[float]:
+    """Steps of each sign up to the duty bound, each followed by a coast to rest."""
+    out: list[float] = []
+    for frac in levels:
+        for sign in (1, -1):
+            out += [sign * frac * max_duty] * on + [0.0] * off
+    return out
+
+
+def _motor_model(params, d: np.ndarray, T: float, vs: float, counts_per_rad: float) -> np.ndarray:
+    """Counts a wheel turns in each period under the duties ``d`` (ZOH, exact over each period)."""
+    K, tau, db = params
+    u = np.sign(d) * np.maximum(np.abs(d) - db, 0.0) * vs
+    a = math.exp(-T / tau)
+    w = 0.0
+    out = np.empty(d.size)
+    for k in range(d.size):
+        target = K * u[k]
+        out[k] = (target * T + (w - target) * tau * (1 - a)) * counts_per_rad
+        w = target + (w - target) * a
+    return out
+
+
+def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: float, wheel: str) -> Result:
+    """Fit one wheel's gain, time constant and dead band to its counts per period (see module)."""
+    from scipy.optimize import least_squares
+
+    T, vs = gains.T, gains.actuator.supply_voltage
+    p = gains.plant
+    big = np.abs(d) > 0.5 * np.max(np.abs(d))
+    if not np.any(np.abs(counts) > 2):
+        raise IdentifyError(f"the {wheel} wheel did not move: is the motor connected, the robot on its stand?")
+    # a start: the steady speed at the largest steps, the file's time constant
+    guess_K = np.median(counts[big] / counts_per_rad / T / (d[big] * vs))
+    J = p.m * p.R**2 / 2 + p.n**2 * p.Jm
+    x0 = np.array([guess_K, J / p.beta, max(gains.actuator.dead_band, 0.005)])
+    res = least_squares(lambda x: _motor_model(x, d, T, vs, counts_per_rad) - counts, x0,
+                        bounds=([-np.inf, 1e-4, 0.0], [np.inf, 10.0, 0.5]), x_scale="jac")
+    cov = _ci(res.x, res.jac, res.fun)
+    K, tau, db = res.x
+    sd = np.sqrt(np.diag(cov))
+    est = {f"{wheel}_gain": _est(f"{wheel} gain alpha/beta", abs(K), sd[0], "rad/s/V"),
+           f"{wheel}_tau": _est(f"{wheel} time constant J/beta", tau, sd[1], "s"),
+           f"{wheel}_dead_band": _est(f"{wheel} dead band", db, sd[2], "share of the duty", DEAD_BAND_FLOOR)}
+    a, sa = _derived(lambda x: J * abs(x[0]) / x[1], res.x, cov)
+    b, sb = _derived(lambda x: J / x[1], res.x, cov)
+    est[f"{wheel}_alpha"] = _est(f"{wheel} alpha = n Kt/Rm", a, sa, "N m/V", MODEL_FLOOR * a)
+    est[f"{wheel}_beta"] = _est(f"{wheel} beta = n Kt Kb/Rm + fm", b, sb, "N m s/rad", MODEL_FLOOR * b)
+    notes = []
+    if K < 0:
+        notes.append(f"the {wheel} wheel turns backward for a forward duty: [board] {wheel}_motor (or its encoder, "
+                     "twsbr board-check says which) is the other way")
+    model = _motor_model(res.x, d, T, vs, counts_per_rad)
+    return Result("motors", est, notes, {"t": (np.arange(d.size) * T).tolist(), "measured": counts.tolist(),
+                                         "model": model.tolist(), "what": f"{wheel} counts per period"})
+
+
+def identify_motors(tel, gains: Gains, counts_per_rad: float | None = None, max_duty: float = 0.08) -> Result:
+    """The motor experiment: each wheel alone, steps up to ``max_duty``, then the fits.
+
+    ``counts_per_rad``: the encoder's counts per wheel radian (from :func:`identify_roll`; default the
+    file's ``encoder_cpr / 2 pi``).
+    """
+    cpr = counts_per_rad or gains.sensors.encoder_cpr / (2 * math.pi)
+    _check_mode(tel)
+    qd = q_per_duty(gains)
+    ds = motor_duties(max_duty)
+    merged = Result("motors", {})
+    alphas, betas = [], []
+    for wheel, side in (("left", 0), ("right", 1)):
+        log = drive_log(tel, [(x, 0.0) if side == 0 else (0.0, x) for x in ds], qd, max_duty)
+        enc = _unwrap16([p.raw["enc_l" if side == 0 else "enc_r"] for p in log])
+        applied = np.array([p.duty[side] for p in log], dtype=float) / qd
+        # the readings of period k are from before its duty: counts[k] = enc[k+1] - enc[k] under duty[k]
+        r = fit_motor(applied[:-1], np.diff(enc).astype(float), gains, cpr, wheel)
+        merged.estimates.update(r.estimates)
+        merged.notes += r.notes
+        merged.fit[wheel] = r.fit
+        alphas.append(r.estimates[f"{wheel}_alpha"])
+        betas.append(r.estimates[f"{wheel}_beta"])
+    for name, pair, unit in (("alpha", alphas, "N m/V"), ("beta", betas, "N m s/rad")):
+        v = (pair[0].value + pair[1].value) / 2
+        sd = math.hypot(pair[0].ci[1] - pair[0].value, pair[1].ci[1] - pair[1].value) / 2 / Z95
+        spread = abs(pair[0].value - pair[1].value) / 2
+        merged.estimates[name] = _est(name, v, math.hypot(sd, spread), unit, MODEL_FLOOR * v)
+    db = [merged.estimates[f"{w}_dead_band"] for w in ("left", "right")]
+    merged.estimates["dead_band"] = max(db, key=lambda e: e.value)
+    return merged
+
+
+# --------------------------------------------------------------------------
+# roll
+# --------------------------------------------------------------------------
+def identify_roll(tel, gains: Gains, distance: float, periods: int = 400, push=None) -> Result:
+    """Counts per metre while the robot is pushed ``distance`` metres straight ahead (motors off).
+
+    ``push()`` starts the push (the virtual board's hand; on a robot the user pushes it once the
+    command says so).  The ratio of the measured counts per metre to the file's
+    (``encoder_cpr / (2 pi R)``) near 1/4, 1/2, 2 or 4 names a decoding mismatch; the rest is the
+    wheel radius.
+    """
+    _check_mode(tel)
+    if push is not None:
+        push()
+    log = [tel.period() for _ in range(periods)]
+    enc = np.array([_unwrap16([p.raw[s] for p in log]) for s in ("enc_l", "enc_r")], dtype=float)
+    moved = enc[:, -1] - enc[:, 0]
+    if np.any(np.abs(moved) < 20):
+        raise IdentifyError(f"the wheels turned {moved[0]:.0f} and {moved[1]:.0f} counts: push the robot the whole "
+                            "distance while the command runs")
+    per_m = float(np.mean(np.abs(moved))) / distance
+    file_per_m = gains.sensors.encoder_cpr / (2 * math.pi * gains.plant.R)
+    ratio = per_m / file_per_m
+    # the count's quantisation and the user's distance: each wheel one count, the distance 1 %
+    sd = per_m * math.hypot(1.0 / float(np.mean(np.abs(moved))), 0.005)
+    est = {"counts_per_m": _est("counts per metre, cpr / (2 pi R)", per_m, sd, "1/m"),
+           "R_x_cpr_ratio": _est("counts per metre against the file's", ratio, sd / file_per_m)}
+    dec = min((1.0, *DECODING_RATIOS), key=lambda r: abs(math.log(ratio / r)))
+    notes = []
+    if dec != 1.0 and abs(math.log(ratio / dec)) < 0.25:
+        from twsbr.board import DECODINGS
+
+        mine = gains.board.encoder_decoding
+        theirs = next((k for k, f in DECODINGS.items() if f * dec == DECODINGS[mine]), None)
+        notes.append(f"decoding mismatch: the encoder gives {dec:g} x the file's counts per revolution; the file's "
+                     f"encoder_cpr = {gains.sensors.encoder_cpr} is "
+                     + (f"a count in {theirs} decoding" if theirs else "not of this encoder")
+                     + f" where the firmware decodes {mine}: encoder_cpr = {round(gains.sensors.encoder_cpr * dec)}")
+    else:
+        dec = 1.0
+    cpr = gains.sensors.encoder_cpr * dec
+    R = cpr / (2 * math.pi * per_m)
+    est["encoder_cpr"] = Estimate("encoder counts per wheel revolution, the file's decoding", cpr, (cpr, cpr), "counts")
+    est["R"] = _est("wheel radius", R, R * sd / per_m, "m")
+    if moved[0] * moved[1] < 0:
+        notes.append("the encoders count opposite ways for a straight push: one [board] *_encoder sign is wrong")
+    return Result("roll", est, notes, {"t": (np.arange(periods) * gains.T).tolist(),
+                                       "measured": (enc[0] - enc[0, 0]).tolist(), "what": "left counts"})
+
+
+# --------------------------------------------------------------------------
+# pendulum
+# --------------------------------------------------------------------------
+def _swing(params, n: int, T: float, sub: int = 4) -> np.ndarray:
+    """The pitch rate of the hung swing ``ddpsi = -w2 sin psi - c dpsi`` at each period (RK4)."""
+    w2, c, psi0, dpsi0 = params[:4]
+    h = T / sub
+    psi, dpsi = psi0, dpsi0
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = dpsi
+        for _ in range(sub):
+            def f(p, w):
+                return w, -w2 * math.sin(p) - c * w
+            k1 = f(psi, dpsi)
+            k2 = f(psi + h / 2 * k1[0], dpsi + h / 2 * k1[1])
+            k3 = f(psi + h / 2 * k2[0], dpsi + h / 2 * k2[1])
+            k4 = f(psi + h * k3[0], dpsi + h * k3[1])
+            psi += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            dpsi += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return out
+
+
+def fit_swing(gyro: np.ndarray, gains: Gains) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit ``(w2, c, psi0, dpsi0, bias)`` to a swing's gyro (raw LSB); returns the parameters, their
+    covariance and the model's gyro."""
+    from scipy.optimize import least_squares
+
+    T, lsb = gains.T, gains.sensors.gyro_lsb_per_rad_s
+    rate = gyro / lsb
+    bias0 = float(np.mean(rate))
+    zc = np.where(np.diff(np.sign(rate - bias0)) != 0)[0]
+    w0 = math.pi / (np.mean(np.diff(zc)) * T) if zc.size > 2 else 5.0
+    amp = float(np.max(np.abs(rate - bias0))) / w0
+    x0 = np.array([w0 * w0, 0.1, 0.0, rate[0] - bias0, bias0])
+    if abs(x0[3]) < 0.2 * amp * w0:
+        x0[2] = amp
+
+    def resid(x):
+        return (_swing(x, rate.size, T) + x[4] - rate) * lsb
+
+    res = least_squares(resid, x0, x_scale="jac")
+    cov = _ci(res.x, res.jac, res.fun)
+    return res.x, cov, (_swing(res.x, rate.size, T) + res.x[4]) * lsb
+
+
+def pendulum_from_swings(gains: Gains, swing1: tuple, swing2: tuple, added_mass: float, distance: float) -> Result:
+    """``L`` and ``Jpsi`` from two swings: ``w1^2 = M g L / J_p`` and
+    ``w2^2 = (M g L + m_a g d) / (J_p + m_a d^2)`` with ``J_p = Jpsi + M L^2 + 2 n^2 Jm`` (the rotors turn
+    with the body against the clamped wheels)."""
+    p = gains.plant
+    x1, c1, _ = swing1
+    x2, c2, _ = swing2
+    x = np.array([x1[0], x2[0]])
+    cov = np.diag([c1[0, 0], c2[0, 0]])
+    rot = 2 * p.n**2 * p.Jm
+
+    def jp(v):
+        return added_mass * (p.g * distance - v[1] * distance**2) / (v[1] - v[0])
+
+    def L(v):
+        return v[0] * jp(v) / (p.M * p.g)
+
+    def Jpsi(v):
+        return jp(v) - p.M * L(v) ** 2 - rot
+
+    if not x[1] > x[0]:
+        raise IdentifyError("the swing with the added mass is not faster: add the mass further below the axle "
+                            "than the centre of mass, or a heavier one")
+    est = {}
+    for name, f, unit in (("L", L, "m"), ("Jpsi", Jpsi, "kg m^2")):
+        v, sd = _derived(f, x, cov)
+        est[name] = _est(name, v, sd, unit)
+    est["omega"] = _est("swing frequency", math.sqrt(x1[0]), math.sqrt(c1[0, 0]) / (2 * math.sqrt(x1[0])), "rad/s")
+    return Result("pendulum", est, [], {})
+
+
+# --------------------------------------------------------------------------
+# the result as a robot file patch
+# --------------------------------------------------------------------------
+def patch(gains: Gains, results: list[Result]) -> dict[str, dict[str, float]]:
+    """The robot file's changes: the identified values, and ``[uncertainty]`` from their intervals.
+
+    Kt and Kb are written so that ``alpha`` and ``beta`` are the identified ones with the file's ``Rm``
+    and ``fm`` (the model depends on them through alpha and beta only)."""
+    p = gains.plant
+    est = {k: e for r in results for k, e in r.estimates.items()}
+    plant, unc, other = {}, {}, {}
+    if "alpha" in est:
+        a, b = est["alpha"], est["beta"]
+        kt = a.value * p.Rm / p.n
+        kb = (b.value - p.fm) / a.value
+        plant["Kt"], plant["Kb"] = kt, kb
+        unc["Kt"] = (min(1.0, a.ci[0] / a.value), max(1.0, a.ci[1] / a.value))
+        unc["Kb"] = (min(1.0, b.ci[0] / b.value), max(1.0, b.ci[1] / b.value))
+        db = est["dead_band"]
+        other["actuator.dead_band"] = db.value
+    if "R" in est:
+        plant["R"] = est["R"].value
+        r = est["R"]
+        unc["R"] = (min(1.0, r.ci[0] / r.value), max(1.0, r.ci[1] / r.value))
+        other["sensors.encoder_cpr"] = int(round(est["encoder_cpr"].value))
+    if "L" in est:
+        plant["com_height"], plant["pitch_inertia"] = est["L"].value, est["Jpsi"].value
+        for k in ("L", "Jpsi"):
+            e = est[k]
+            unc[k] = (min(1.0, e.ci[0] / e.value), max(1.0, e.ci[1] / e.value))
+    return {"plant": plant, "uncertainty": unc, "other": other}
+
+
+def patched_robot_text(source_text: str, changes: dict) -> str:
+    """The robot file's TOML with the identified values in place (tables kept, [uncertainty] replaced
+    for the identified quantities, the rest of it kept)."""
+    import tomllib
+
+    raw = tomllib.loads(source_text)
+    raw.setdefault("plant", {}).update(changes["plant"])
+    for dotted, v in changes["other"].items():
+        t, k = dotted.split(".")
+        raw.setdefault(t, {})[k] = v
+    unc = dict(raw.get("uncertainty", {}))
+    for k in ("H",):  # the centre of mass and the inertia are measured now: the height no longer stands for them
+        if "L" in changes["uncertainty"] and k in unc:
+            unc[k] = [1.0, 1.0]
+    unc.update({k: [round(lo, 6), round(hi, 6)] for k, (lo, hi) in changes["uncertainty"].items()})
+    raw["uncertainty"] = unc
+    return _toml(raw)
+
+
+def _toml(doc: dict) -> str:
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, float):
+            return repr(v)
+        return str(v)
+
+    lines = ["# identified by twsbr identify (docs/identify.md)"]
+    for table, body in doc.items():
+        lines += ["", f"[{table}]"] + [f"{k} = {val(v)}" for k, v in body.items()]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------
+# the virtual board's experiments: a stand, a hung swing, a push
+# --------------------------------------------------------------------------
+class StandBench(Bench):
+    """The virtual board's robot on a stand (``mode = "stand"``: the body held, the wheels free), hung
+    upside down by its axle with the wheels clamped (``"swing"``: :meth:`release` lets it swing, with an
+    optional added mass), or on the floor pushed by a hand (``"roll"``: :meth:`push`)."""
+
+    def __init__(self, *args, mode: str = "stand", **kw):
+        super().__init__(*args, **kw)
+        from twsbr.plant.effects import make_torques
+
+        if mode not in ("stand", "swing", "roll"):
+            raise IdentifyError(f"bench mode {mode!r}: expected stand, swing or roll")
+        self.mode = mode
+        p = self.io.plant
+        self.tau = make_torques(p, self.truth.effects(self.gains) if self.truth else _effects(self.gains))
+        self.Jwheel = p.m * p.R**2 / 2 + p.n**2 * p.Jm
+        self.w = [0.0, 0.0, 0.0, 0.0]  # wheel angles and speeds (stand); psi, dpsi (swing)
+        self.added = (0.0, 0.0)
+        self.push_to = None
+
+    def release(self, psi0: float, added_mass: float = 0.0, distance: float = 0.0) -> None:
+        self.w = [psi0, 0.0, 0.0, 0.0]
+        self.added = (added_mass, distance)
+
+    def push(self, distance: float, seconds: float = 2.0) -> None:
+        self.push_to = (self.periods, distance / self.io.plant.R, seconds)
+
+    def step(self):
+        T, p = self.gains.T, self.io.plant
+        zero = (0.0,) * 6
+        if self.mode == "swing":
+            psi, dpsi = self.w[0], self.w[1]
+            x = (0.0, math.pi + psi, 0.0, dpsi, 0.0, 0.0)
+        elif self.mode == "stand":
+            x = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        else:
+            theta = 0.0
+            if self.push_to is not None:
+                k0, th, secs = self.push_to
+                s = min(1.0, (self.periods + 1 - k0) * T / secs)  # where the wheels are at the tick
+                theta = th * (3 * s * s - 2 * s**3)  # a smooth push from rest to rest
+            x = (theta, 0.0, 0.0, 0.0, 0.0, 0.0)
+        raw = self.sensors.read(x, zero)
+        self.vb.set_imu(*self.io.imu(raw, x))
+        if self.mode == "stand":
+            e = self.io.edges_per_rad
+            wheel = [self.w[0] + T * self.w[1], self.w[2] + T * self.w[3]]  # read at the tick, the period's end
+            if self.io.wiring.swap_encoders:
+                wheel = wheel[::-1]
+            edges = tuple(int(math.floor(a * e)) * s for a, s in zip(wheel, self.io.enc_sign))
+        else:
+            edges = self.io.edges(x, ahead=False)
+        self.vb.set_encoders(*edges)
+        per = self.vb.run_period()
+        v = self.v = self.io.volts(per)
+        if v != (0.0, 0.0):
+            self.armed_periods += 1
+        self._advance(v, T)
+        self.periods += 1
+        return per
+
+    def _advance(self, v, T, sub: int = 20):
+        p = self.io.plant
+        h = T / sub
+        if self.mode == "stand":
+            for _ in range(sub):  # semi-implicit Euler on each free wheel at a fine step
+                tl, tr = self.tau(v[0], v[1], self.w[1], self.w[3])
+                self.w[1] += h * tl / self.Jwheel
+                self.w[3] += h * tr / self.Jwheel
+                self.w[0] += h * self.w[1]
+                self.w[2] += h * self.w[3]
+        elif self.mode == "swing":
+            ma, d = self.added
+            Jp = p.Jpsi + p.M * p.L**2 + 2 * p.n**2 * p.Jm + ma * d * d
+            mgl = p.M * p.g * p.L + ma * p.g * d
+            for _ in range(sub):
+                tl, tr = self.tau(0.0, 0.0, -self.w[1], -self.w[1])  # the rotors turn against the clamped wheels
+                acc = (-mgl * math.sin(self.w[0]) - (tl + tr)) / Jp  # the wheels' reaction on the body
+                self.w[1] += h * acc
+                self.w[0] += h * self.w[1]
+
+
+def _effects(gains: Gains):
+    from twsbr.plant.effects import effects_of
+
+    return effects_of(gains.plant, gains.actuator, gains.sensors)

@@ -1,0 +1,122 @@
+"""`twsbr identify` on the virtual board with a truth (issue 24, deliver 2 and 3): the standalone+telemetry
+image in check mode runs each experiment against a plant that differs from the file it was built from."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twsbr.codegen.build import avr_firmware
+from twsbr.codegen.quantise import quantise
+from twsbr.codegen.render import render
+from twsbr.contract import load_gains
+from twsbr.hil import identify as idf
+from twsbr.hil.boardsim import Truth
+from twsbr.hil.bringup import Telemetry
+from twsbr.plant.robot import parse_robot
+
+sys.path.insert(0, str(Path(__file__).parent))
+from stepped import NOISE  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+GAINS = ROOT / "firmware/generated/gains.json"
+
+
+def truth_text(gains) -> str:
+    """The acceptance's truth: H +20 %, Kt -10 %, Rm +15 %, a 4 % dead band, the encoder counted x1 where the file
+    says x2 (its encoder_cpr is of x1 decoding: the image, decoding x2, counts twice as many)."""
+    p = gains.plant
+    return f"""[plant]
+g = {p.g}
+m = {p.m}
+R = {p.R}
+M = {p.M}
+W = {p.W}
+D = {p.D}
+H = {p.H * 1.2}
+Jm = {p.Jm}
+Rm = {p.Rm * 1.15}
+Kb = {p.Kb}
+Kt = {p.Kt * 0.9}
+n = {p.n}
+fm = {p.fm}
+fw = {p.fw}
+[actuator]
+dead_band = 0.04
+supply_voltage = {gains.actuator.supply_voltage}
+limit = {gains.actuator.supply_voltage}
+[sensors]
+encoder_cpr = {gains.sensors.encoder_cpr}
+[board]
+encoder_decoding = "x1"
+"""
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return load_gains(GAINS)
+
+
+@pytest.fixture(scope="module")
+def truth(gains):
+    return Truth(parse_robot(truth_text(gains), "truth.toml"))
+
+
+@pytest.fixture(scope="module")
+def image(gains, sim_tools, tmp_path_factory):
+    gen = render(gains, quantise(gains, gains.pair()), tmp_path_factory.mktemp("gen")).dir
+    return avr_firmware(gen, profile="standalone+telemetry").elf, sim_tools[0]
+
+
+def _bench(gains, image, truth, mode, seed=1):
+    return idf.StandBench(gains, image[0], image[1], noise=NOISE, gyro_bias=262.0, seed=seed, truth=truth, mode=mode)
+
+
+def _holds(e, true) -> bool:
+    return e.ci[0] <= true <= e.ci[1]
+
+
+def test_roll_finds_the_counts_per_metre_and_names_the_decoding_mismatch(gains, image, truth):
+    with _bench(gains, image, truth, "roll") as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        r = idf.identify_roll(tel, gains, 0.5, push=lambda: b.push(0.5))
+    true_per_m = truth.edges_per_rev / 4 * 2 / (2 * math.pi * truth.plant.R)  # the image decodes x2
+    assert abs(r.estimates["counts_per_m"].value / true_per_m - 1) < 0.02
+    assert _holds(r.estimates["counts_per_m"], true_per_m)
+    assert any("decoding mismatch" in n and "x1 decoding" in n for n in r.notes), r.notes
+    assert r.estimates["encoder_cpr"].value == 2 * gains.sensors.encoder_cpr
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_motors_recover_alpha_beta_and_the_dead_band(gains, image, truth, seed):
+    cpr = 2 * gains.sensors.encoder_cpr / (2 * math.pi)  # the roll's
+    with _bench(gains, image, truth, "stand", seed) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        r = idf.identify_motors(tel, gains, cpr)
+    p = truth.plant
+    e = r.estimates
+    for name, true in (("alpha", p.alpha), ("beta", p.beta)):
+        assert abs(e[name].value / true - 1) < 0.03, (name, e[name], true)
+        assert _holds(e[name], true), (name, e[name], true)
+    for w in ("left", "right"):
+        assert abs(e[f"{w}_dead_band"].value - 0.04) < 0.005 and _holds(e[f"{w}_dead_band"], 0.04)
+    assert not r.notes
+    # the file had alpha and beta 28 % and 19 % high: the identified ones are the truth's, not the file's
+    assert abs(gains.plant.alpha / p.alpha - 1) > 0.2
+
+
+def test_an_experiment_stops_on_a_lost_link_and_at_its_bound(gains, image, truth):
+    with _bench(gains, image, truth, "stand") as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        idf._check_mode(tel)
+        qd = idf.q_per_duty(gains)
+        with pytest.raises(idf.IdentifyError, match="at most the bound"):
+            idf.drive_log(tel, [(0.3, 0.0)], qd, 0.25)
+        assert b.armed_periods == 0  # refused before anything moved
+        tel.send("drive", duty_l=round(0.06 * qd), duty_r=0, periods=idf.CHUNK)
+        tel.period()
+        start = b.periods  # the host goes silent: no further drive message
+        while b.v != (0.0, 0.0) or b.armed_periods == 0:
+            tel.period()
+        assert b.periods - start <= idf.CHUNK + 3
