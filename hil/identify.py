@@ -367,7 +367,7 @@ def pendulum_from_swings(gains: Gains, swing1: tuple, swing2: tuple, added_mass:
         raise IdentifyError("the swing with the added mass is not faster: add the mass further below the axle "
                             "than the centre of mass, or a heavier one")
     est = {}
-    for name, f, unit in (("L", L, "m"), ("Jpsi", Jpsi, "kg m^2")):
+    for name, f, unit in (("L", L, "m"), ("Jpsi", Jpsi, "kg m^2"), ("J_swing", jp, "kg m^2")):
         v, sd = _derived(f, x, cov)
         est[name] = _est(name, v, sd, unit)
     est["omega"] = _est("swing frequency", math.sqrt(x1[0]), math.sqrt(c1[0, 0]) / (2 * math.sqrt(x1[0])), "rad/s")
