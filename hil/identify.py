@@ -41,6 +41,7 @@ from .boardsim import Bench
 # beta by 0.3 % on the virtual board (docs/identify.md): no interval is narrower than this floor.
 MODEL_FLOOR = 0.01
 DEAD_BAND_FLOOR = 0.002  # share of the duty: the PWM's dither within a period
+SWING_START = 0.05  # rad/s: a swing let go from 0.1 rad gains this within its first period; the gyro's noise is 0.6 mrad/s
 CHUNK = 5  # periods each drive message runs for: the motors stop this long after the link's last one
 Z95 = 1.959964
 DECODING_RATIOS = (0.25, 0.5, 2.0, 4.0)  # what a count in another decoding than the firmware's makes of cpr
@@ -327,6 +328,11 @@ def fit_swing(gyro: np.ndarray, gains: Gains) -> tuple[np.ndarray, np.ndarray, n
 
     T, lsb = gains.T, gains.sensors.gyro_lsb_per_rad_s
     rate = gyro / lsb
+    # the log may begin before the release (periods still queued on the link): the swing's first period is
+    # the one before the rate leaves the hold's (its initial state is free in the fit)
+    moved = np.flatnonzero(np.abs(rate - rate[0]) > SWING_START)
+    start = max(0, int(moved[0]) - 1) if moved.size else 0
+    rate = rate[start:]
     bias0 = float(np.mean(rate))
     zc = np.where(np.diff(np.sign(rate - bias0)) != 0)[0]
     w0 = math.pi / (np.mean(np.diff(zc)) * T) if zc.size > 2 else 5.0
@@ -340,7 +346,9 @@ def fit_swing(gyro: np.ndarray, gains: Gains) -> tuple[np.ndarray, np.ndarray, n
 
     res = least_squares(resid, x0, x_scale="jac")
     cov = _ci(res.x, res.jac, res.fun)
-    return res.x, cov, (_swing(res.x, rate.size, T) + res.x[4]) * lsb
+    model = np.full(gyro.size, np.nan)
+    model[start:] = (_swing(res.x, rate.size, T) + res.x[4]) * lsb
+    return res.x, cov, model
 
 
 def pendulum_from_swings(gains: Gains, swing1: tuple, swing2: tuple, added_mass: float, distance: float) -> Result:
@@ -398,13 +406,31 @@ def patch(gains: Gains, results: list[Result]) -> dict[str, dict[str, float]]:
         plant["R"] = est["R"].value
         r = est["R"]
         unc["R"] = (min(1.0, r.ci[0] / r.value), max(1.0, r.ci[1] / r.value))
-        other["sensors.encoder_cpr"] = int(round(est["encoder_cpr"].value))
+        cpr = int(round(est["encoder_cpr"].value))
+        other["sensors.encoder_cpr"] = cpr
+        other.update(_envelope_in_int16(gains, cpr, r.value))
     if "L" in est:
         plant["com_height"], plant["pitch_inertia"] = est["L"].value, est["Jpsi"].value
         for k in ("L", "Jpsi"):
             e = est[k]
             unc[k] = (min(1.0, e.ci[0] / e.value), max(1.0, e.ci[1] / e.value))
     return {"plant": plant, "uncertainty": unc, "other": other}
+
+
+def _envelope_in_int16(gains: Gains, cpr: int, R: float) -> dict[str, float]:
+    """The ``[envelope]`` bounds whose encoder counts at ``cpr`` overflow the estimator's int16 counters
+    (codegen/estimator.py ``counters``), lowered to what they hold: a decoding that counts more per
+    revolution than the file said leaves the wheels less angle in the same counters."""
+    env, p, T = gains.envelope, gains.plant, gains.T
+    per = {"theta": cpr / math.pi, "dtheta": T * cpr / math.pi,
+           "phi": p.W * cpr / (2 * math.pi * R), "dphi": T * p.W * cpr / (2 * math.pi * R)}
+    out = {}
+    for name, ticks in per.items():
+        lim = 32000 / ticks
+        if getattr(env, name) > lim:
+            step = 10.0 ** (math.floor(math.log10(lim)) - 1)
+            out[f"envelope.{name}"] = math.floor(lim / step) * step
+    return out
 
 
 def patched_robot_text(source_text: str, changes: dict) -> str:
@@ -418,9 +444,12 @@ def patched_robot_text(source_text: str, changes: dict) -> str:
         t, k = dotted.split(".")
         raw.setdefault(t, {})[k] = v
     unc = dict(raw.get("uncertainty", {}))
-    for k in ("H",):  # the centre of mass and the inertia are measured now: the height no longer stands for them
-        if "L" in changes["uncertainty"] and k in unc:
-            unc[k] = [1.0, 1.0]
+    # what is measured now no longer varies on its own: the height stood for the centre of mass and the
+    # inertia; Rm and fm enter the model only through alpha and beta, which Kt and Kb now carry
+    for measured, known in (("L", ("H",)), ("Kt", ("Rm", "fm"))):
+        for k in known:
+            if measured in changes["uncertainty"] and k in unc:
+                unc[k] = [1.0, 1.0]
     unc.update({k: [round(lo, 6), round(hi, 6)] for k, (lo, hi) in changes["uncertainty"].items()})
     raw["uncertainty"] = unc
     return _toml(raw)
@@ -435,12 +464,19 @@ def _toml(doc: dict) -> str:
         if isinstance(v, (list, tuple)):
             return "[" + ", ".join(val(x) for x in v) + "]"
         if isinstance(v, float):
-            return repr(v)
-        return str(v)
+            return repr(float(v))  # a numpy float's repr is not TOML
+        return str(int(v)) if isinstance(v, (int, np.integer)) else str(v)
 
     lines = ["# identified by twsbr identify (docs/identify.md)"]
-    for table, body in doc.items():
-        lines += ["", f"[{table}]"] + [f"{k} = {val(v)}" for k, v in body.items()]
+
+    def table(name: str, body: dict) -> None:
+        lines.extend(["", f"[{name}]"] + [f"{k} = {val(v)}" for k, v in body.items() if not isinstance(v, dict)])
+        for k, v in body.items():
+            if isinstance(v, dict):
+                table(f"{name}.{k}", v)
+
+    for name, body in doc.items():
+        table(name, body)
     return "\n".join(lines) + "\n"
 
 
@@ -532,3 +568,221 @@ def _effects(gains: Gains):
     from twsbr.plant.effects import effects_of
 
     return effects_of(gains.plant, gains.actuator, gains.sensors)
+
+
+# --------------------------------------------------------------------------
+# the whole identification: a rig (the virtual board, a real one), the plan, the report
+# --------------------------------------------------------------------------
+EXPERIMENTS = ("roll", "motors", "pendulum")  # the order they run in: the roll's counts per radian feed the motors'
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What ``twsbr identify`` runs: its experiments and their bounds (docs/identify.md)."""
+
+    experiments: tuple[str, ...] = EXPERIMENTS
+    distance: float = 0.5  # m the robot is pushed in the roll
+    max_duty: float = 0.08  # share of the supply: the motors' bound
+    release: float = 0.3  # rad the hung robot is let go from
+    added_mass: float = 0.1  # kg taped below the axle for the second swing
+    added_distance: float = 0.15  # m below the axle
+    roll_periods: int = 400
+    swing_periods: int = 300
+
+
+class VirtualRig:
+    """The virtual board with a truth (hil/boardsim.py): each experiment on a fresh bench in its mode,
+    the bench playing the builder's hands (a stand, a push, a hung swing)."""
+
+    def __init__(self, gains: Gains, image, lib, truth, noise=(0.0, 0.0), gyro_bias: float = 0.0, seed: int = 1,
+                 timeout: float = 5.0):
+        self.gains, self.image, self.lib, self.truth = gains, image, lib, truth
+        self.noise, self.gyro_bias, self.seed, self.timeout = noise, gyro_bias, seed, timeout
+        self.port = "the virtual board"
+
+    def setup(self, what: str, **how):
+        """A context of ``(telemetry, hand)`` for the experiment ``what`` (roll, stand, swing); ``hand()``
+        does what the builder would (push the robot, let it swing)."""
+        from contextlib import contextmanager
+
+        from .bringup import Telemetry
+
+        @contextmanager
+        def ctx():
+            with StandBench(self.gains, self.image, self.lib, noise=self.noise, gyro_bias=self.gyro_bias,
+                            seed=self.seed, truth=self.truth, mode=what) as b, \
+                    Telemetry(b.pty_path, self.gains.board.baud, self.gains, self.timeout) as tel:
+                if what == "roll":
+                    yield tel, lambda: b.push(how["distance"])
+                elif what == "swing":
+                    yield tel, lambda: b.release(how["psi0"], how["added_mass"], how["distance"])
+                else:
+                    yield tel, lambda: None
+
+        return ctx()
+
+
+class PortRig:
+    """A real board at ``tel``'s port: the builder does what each experiment needs, told by ``ask`` (a
+    prompt that returns when they are ready; None: no prompts, the builder times it)."""
+
+    SETUPS = {
+        "roll": "put the robot on the floor, motors off, with {distance:g} m of straight floor ahead",
+        "stand": "put the robot on a stand: body held, both wheels free to spin in the air",
+        "swing": "hang the robot upside down by its axle, wheels clamped{mass}, and hold it at about {psi0:g} rad",
+    }
+    HANDS = {"roll": "push the robot {distance:g} m straight ahead now (you have 4 s), then stop it",
+             "swing": "let go now", "stand": ""}
+
+    def __init__(self, tel, ask=None):
+        self.tel, self.ask, self.port = tel, ask, tel.port
+
+    def setup(self, what: str, **how):
+        from contextlib import contextmanager
+
+        @contextmanager
+        def ctx():
+            mass = (f", {how['added_mass'] * 1e3:g} g taped {how['distance'] * 1e2:g} cm below the axle"
+                    if how.get("added_mass") else "")
+            self._tell(self.SETUPS[what].format(mass=mass, **how) + "; Enter when ready")
+
+            def hand():
+                if self.HANDS[what]:
+                    self._tell(self.HANDS[what].format(**how) + (" (Enter, then do it)" if self.ask else ""))
+                self.tel.drain()  # the periods logged next are after the hand's part
+
+            yield self.tel, hand
+
+        return ctx()
+
+    def _tell(self, text: str) -> None:
+        if self.ask is not None:
+            self.ask(text)
+
+
+def identify(rig, gains: Gains, plan: Plan = Plan(), say=lambda s: None) -> list[Result]:
+    """Run ``plan``'s experiments on ``rig`` (:class:`VirtualRig` or :class:`PortRig`) and fit them.
+
+    Raises
+    ------
+    IdentifyError
+        If an experiment is unknown, stops on a fault, or its fit says nothing.
+    """
+    unknown = [e for e in plan.experiments if e not in EXPERIMENTS]
+    if unknown:
+        raise IdentifyError(f"experiment {', '.join(unknown)}: expected {', '.join(EXPERIMENTS)}")
+    results, counts_per_rad = [], None
+    if "roll" in plan.experiments:
+        say(f"roll: {plan.distance:g} m")
+        with rig.setup("roll", distance=plan.distance) as (tel, hand):
+            r = identify_roll(tel, gains, plan.distance, plan.roll_periods, push=hand)
+        counts_per_rad = r.estimates["encoder_cpr"].value / (2 * math.pi)
+        results.append(r)
+    if "motors" in plan.experiments:
+        say(f"motors: each wheel, steps up to {plan.max_duty:g} of the supply")
+        with rig.setup("stand") as (tel, _):
+            results.append(identify_motors(tel, gains, counts_per_rad, plan.max_duty))
+    if "pendulum" in plan.experiments:
+        swings = []
+        for added, dist in ((0.0, 0.0), (plan.added_mass, plan.added_distance)):
+            say(f"pendulum: a hung swing from {plan.release:g} rad" + (f" with {added:g} kg at {dist:g} m" if added else ""))
+            with rig.setup("swing", psi0=plan.release, added_mass=added, distance=dist) as (tel, hand):
+                _check_mode(tel)
+                hand()
+                tel.drain()  # the periods logged are after the release
+                gyro = np.array([p.raw["gyro_y"] for p in tel.periods(plan.swing_periods)], dtype=float)
+            if np.ptp(gyro) < 0.1 * gains.sensors.gyro_lsb_per_rad_s:  # a swing from 0.1 rad peaks near 1 rad/s
+                raise IdentifyError("the robot did not swing: hang it free of the stand and let it go from the angle "
+                                    "asked")
+            swings.append((fit_swing(gyro, gains), gyro))
+        r = pendulum_from_swings(gains, swings[0][0], swings[1][0], plan.added_mass, plan.added_distance)
+        t = (np.arange(plan.swing_periods) * gains.T).tolist()
+        r.fit = {name: {"t": t, "measured": g.tolist(), "model": fit[2].tolist(), "what": f"gyro_y, {name} (LSB)"}
+                 for name, (fit, g) in zip(("swing", "swing with the mass"), swings)}
+        results.append(r)
+    return results
+
+
+def format_report(gains: Gains, results: list[Result], changes: dict) -> list[str]:
+    """The text report: each estimate with its interval, the notes, what the robot file gets."""
+    lines = []
+    for r in results:
+        lines.append(f"{r.experiment}:")
+        for e in r.estimates.values():
+            half = (e.ci[1] - e.ci[0]) / 2
+            lines.append(f"  {e.name:40s} {e.value:12.5g} +- {half:<10.3g} {e.unit}")
+        lines += [f"  ! {n}" for n in r.notes]
+    p = gains.plant
+    lines.append("robot file changes (the file's value -> identified):")
+    for k, v in changes["plant"].items():
+        old = {"com_height": p.L, "pitch_inertia": p.Jpsi}.get(k, getattr(p, k, None))
+        lines.append(f"  [plant] {k}: {old:.5g} -> {v:.5g}")
+    for dotted, v in changes["other"].items():
+        t, k = dotted.split(".")
+        lines.append(f"  [{t}] {k}: {getattr(getattr(gains, t), k)} -> {v:.5g}")
+    for k, (lo, hi) in changes["uncertainty"].items():
+        lines.append(f"  [uncertainty] {k}: [{lo:.4g}, {hi:.4g}]")
+    return lines
+
+
+def plot_fits(results: list[Result]) -> bytes:
+    """Each experiment's data beside its fitted model, as PNG bytes (one panel a fit)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    from .report import png_bytes
+
+    panels = []
+    for r in results:
+        fits = r.fit if "t" not in r.fit else {r.experiment: r.fit}
+        panels += [(f"{r.experiment}: {f['what']}", f) for f in fits.values() if f]
+    fig = Figure(figsize=(9, 2.4 * max(1, len(panels))))
+    for i, (title, f) in enumerate(panels):
+        ax = fig.add_subplot(len(panels), 1, i + 1)
+        ax.plot(f["t"], f["measured"], ".", ms=2, label="measured")
+        if "model" in f:
+            ax.plot(f["t"], f["model"], lw=1, label="fit")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("t [s]", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return png_bytes(fig)
+
+
+def truth_run(gains: Gains, sc, truth, pair=None):
+    """``sc`` through the firmware of ``gains`` (the in-process sil target) on the robot ``truth`` really is:
+    its plant, drivetrain (dead band, battery) and encoder as the image counts it, the image's IMU.  What an
+    identified robot file is for: its design balancing the robot the original file's may not.  Returns the
+    run, its scores and its outcome."""
+    import dataclasses
+    import tempfile
+
+    from twsbr.board import DECODINGS
+    from twsbr.codegen.quantise import quantise
+    from twsbr.codegen.render import render
+    from twsbr.plant.effects import effects_of
+    from twsbr.plant.loop import auto_substeps, run_loop
+
+    from .drive import with_drive
+    from .metrics import outcome, score
+    from .session import firmware_controller, period, sensor_model
+
+    pair = pair or gains.pair()
+    T = period(gains, sc)
+    plant = truth.plant
+    e = dataclasses.replace(effects_of(plant, truth.robot.actuator, gains.sensors, sc, T=T),
+                            supply=truth.robot.actuator.supply_voltage / gains.actuator.supply_voltage,
+                            supply_voltage=gains.actuator.supply_voltage)
+    counts = round(truth.edges_per_rev * DECODINGS[gains.board.encoder_decoding] / 4)  # per revolution, as the image counts
+    seen = dataclasses.replace(gains, sensors=dataclasses.replace(gains.sensors, encoder_cpr=counts))
+    fp = quantise(gains, pair)
+    with tempfile.TemporaryDirectory(prefix="twsbr_truth_") as work:
+        gen = render(gains, fp, work).dir
+        with firmware_controller("sil", gains, fp, gen, sc) as ctrl:
+            run = run_loop(plant, sc, with_drive(ctrl, sc, plant.R), T, sc.substeps or auto_substeps(plant, T, e),
+                           sensor_model(seen, sc, plant, e), effects=e)
+    m = score(run, sc.n_pitch, sc.n_yaw, gains.actuator.limit, rule=sc.cwpei_rule)
+    return run, m, outcome(run, m, gains.safety.tip_over)

@@ -673,6 +673,77 @@ def cmd_new(args, out: Out) -> int:
     return EXIT_OK
 
 
+def cmd_identify(args, out: Out) -> int:
+    """The robot's parameters from experiments the firmware runs (docs/identify.md): on the board at
+    ``--port``, or on the virtual board with ``--virtual-truth``; a report and a new robot file."""
+    import contextlib
+    import tempfile
+
+    from . import api
+    from .fsutil import write_atomic
+    from .hil import identify as idf
+    from .plant.robot import parse_robot
+
+    if args.port is not None and args.virtual_truth is not None:
+        raise UsageError("--port and --virtual-truth: expected one (a board, or the virtual board)")
+    gains = api.load_gains(args.gains)
+    robot_path = args.robot or resources.robot(Path(gains.robot.file).stem)
+    if args.output is not None and args.output.exists() and not args.overwrite:
+        raise UsageError(f"{args.output} exists: expected a new file (--overwrite replaces it)")
+    try:
+        source = Path(robot_path).read_bytes()
+    except OSError as exc:
+        raise UsageError(f"--robot {robot_path}: {exc.strerror}: expected the robot file {args.gains} was designed "
+                         f"from ({gains.robot.file})") from None
+    import hashlib
+
+    if hashlib.sha256(source).hexdigest() != gains.robot.sha256:
+        raise UsageError(f"--robot {robot_path} is not the robot file {args.gains} was designed from ({gains.robot.file}, "
+                         f"sha256 {gains.robot.sha256[:16]}...): expected that file")
+    plan = idf.Plan(tuple(args.experiment or idf.EXPERIMENTS), args.distance, args.max_duty, args.release,
+                    args.added_mass, args.added_distance)
+    with contextlib.ExitStack() as stack:
+        if args.virtual_truth is not None:
+            from .codegen.build import avr_firmware, sim_tools
+            from .hil.boardsim import Truth
+
+            truth = Truth.load(args.virtual_truth)
+            work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="twsbr_identify_")))
+            img = avr_firmware(api.render(gains, api.fixed_point(gains, gains.pair(force=True)), work / "fw").dir,
+                               profile="standalone+telemetry")
+            rig = idf.VirtualRig(gains, img.elf, sim_tools()[0], truth, (args.gyro_noise, args.acc_noise),
+                                 args.gyro_bias, args.seed, args.timeout)
+        else:
+            tel, _ = _telemetry(args)
+            stack.enter_context(tel)
+            ask = None
+            if not args.yes:
+                if not sys.stdin.isatty():
+                    raise UsageError("identify on a board asks you to set the robot up for each experiment: run it on a "
+                                     "terminal, or pass --yes and have each set-up ready when it starts")
+
+                def ask(text):
+                    input(f"{text} ")
+            rig = idf.PortRig(tel, ask)
+        results = idf.identify(rig, gains, plan, out.say)
+    changes = idf.patch(gains, results)
+    text = idf.patched_robot_text(source.decode(), changes)
+    robot = parse_robot(text, str(args.output or "identified.toml"))  # it must load before it is written
+    for line in idf.format_report(gains, results, changes):
+        out.say(line)
+    if args.plot is not None:
+        write_atomic(args.plot, idf.plot_fits(results))
+        out.say(f"wrote {args.plot}")
+    if args.output is not None:
+        write_atomic(args.output, text)
+        out.say(f"wrote {args.output}: {robot.name}; next: twsbr synth --robot {args.output}")
+    out.result({"port": rig.port, "experiments": [r.document() for r in results],
+                "changes": {k: {n: list(v) if isinstance(v, tuple) else v for n, v in d.items()} for k, d in changes.items()},
+                "output": str(args.output) if args.output is not None else None,
+                "plot": str(args.plot) if args.plot is not None else None})
+    return EXIT_OK
+
+
 def cmd_completion(args, out: Out) -> int:
     import shtab
 
@@ -742,6 +813,49 @@ def _hil_options(p) -> None:
     p.add_argument("--no-plot", action="store_true", help="write no PNG")
     p.add_argument("--exit-zero", action="store_true", help="exit 0 even when the robot does not balance")
     _json(p)
+
+
+def _identify_parser(sub, common) -> None:
+    from .hil.identify import EXPERIMENTS, Plan
+
+    d = Plan()
+    p = sub.add_parser("identify", parents=common,
+                       help="the robot's motors, encoders, centre of mass and pitch inertia from experiments the "
+                            "standalone+telemetry firmware runs; a new robot file with [uncertainty] from the intervals")
+    _port(p)
+    p.add_argument("--virtual-truth", type=Path, metavar="FILE",
+                   help="run on the virtual board instead of a board, its robot really FILE (as virtual-board --truth)")
+    p.add_argument("--baud", type=_count(300, 4_000_000), default=None,
+                   help="the link's baud rate (default: the gains' [board] baud)")
+    p.add_argument("--timeout", type=_number(0, 600), default=5.0, help="seconds any wait may take (default 5)")
+    _gains(p, BRINGUP_GAINS)
+    p.add_argument("--robot", type=Path, default=None,
+                   help="the robot file the gains were designed from (default: the bundled one the gains name)")
+    p.add_argument("--experiment", action="append", choices=EXPERIMENTS,
+                   help=f"run this experiment (repeat for more; default all, in the order {', '.join(EXPERIMENTS)})")
+    p.add_argument("--distance", type=_number(0.05, 10), default=d.distance,
+                   help=f"roll: the distance you push the robot, m (default {d.distance:g})")
+    p.add_argument("--max-duty", type=_number(0, 0.5), default=d.max_duty,
+                   help=f"motors: the largest duty, a share of the supply (default {d.max_duty:g})")
+    p.add_argument("--release", type=_number(0.05, 1.0), default=d.release,
+                   help=f"pendulum: the angle you let the hung robot go from, rad (default {d.release:g})")
+    p.add_argument("--added-mass", type=_number(0, 10), default=d.added_mass,
+                   help=f"pendulum: the mass taped below the axle for the second swing, kg (default {d.added_mass:g})")
+    p.add_argument("--added-distance", type=_number(0, 2), default=d.added_distance,
+                   help=f"pendulum: its distance below the axle, m (default {d.added_distance:g})")
+    p.add_argument("--yes", action="store_true", help="a board: no prompts (each set-up ready when it starts)")
+    p.add_argument("--gyro-noise", type=_number(0, 1000, open_lo=False), default=4.3,
+                   help="virtual board: gyro noise, raw LSB (default 4.3)")
+    p.add_argument("--acc-noise", type=_number(0, 10000, open_lo=False), default=43.0,
+                   help="virtual board: accelerometer noise, raw LSB (default 43)")
+    p.add_argument("--gyro-bias", type=_number(-32768, 32767, open_lo=False), default=262.0,
+                   help="virtual board: gyro bias, raw LSB (default 262)")
+    p.add_argument("--seed", type=_count(0, 2**32 - 1), default=1, help="virtual board: the noise's seed (default 1)")
+    p.add_argument("--plot", type=Path, metavar="FILE", help="write a PNG of each fit beside its data")
+    p.add_argument("-o", "--output", type=Path, help="write the identified robot file here")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --output")
+    _json(p)
+    p.set_defaults(func=cmd_identify)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -997,6 +1111,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="the robot file to write")
     _json(p)
     p.set_defaults(func=cmd_new)
+
+    _identify_parser(sub, common)
 
     p = sub.add_parser("completion", parents=common, help="print a shell completion script: twsbr completion bash > ~/.twsbr.bash")
     p.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell")
