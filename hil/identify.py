@@ -41,6 +41,8 @@ from .boardsim import Bench
 # beta by 0.3 % on the virtual board (docs/identify.md): no interval is narrower than this floor.
 MODEL_FLOOR = 0.01
 DEAD_BAND_FLOOR = 0.002  # share of the duty: the PWM's dither within a period
+ADDED_MASS_TOL, ADDED_DISTANCE_TOL = 0.0005, 0.001  # kg, m (95 %): a kitchen scale's gram, a ruler's millimetre
+WHEELS = ("clamped", "free")  # the hung swing's wheels: clamped to the stand, or free to turn
 SWING_START = 0.05  # rad/s: a swing let go from 0.1 rad gains this within its first period; the gyro's noise is 0.6 mrad/s
 CHUNK = 5  # periods each drive message runs for: the motors stop this long after the link's last one
 Z95 = 1.959964
@@ -181,8 +183,11 @@ def _motor_model(params, d: np.ndarray, T: float, vs: float, counts_per_rad: flo
     return out
 
 
-def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: float, wheel: str) -> Result:
-    """Fit one wheel's gain, time constant and dead band to its counts per period (see module)."""
+def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: float, wheel: str,
+              Jm: Estimate | None = None) -> Result:
+    """Fit one wheel's gain, time constant and dead band to its counts per period (see module).  ``Jm``: the
+    rotor's inertia from the pendulum (default the file's, taken as exact), whose interval widens alpha's and
+    beta's (the fit gives alpha / J and beta / J)."""
     from scipy.optimize import least_squares
 
     T, vs = gains.T, gains.actuator.supply_voltage
@@ -192,7 +197,9 @@ def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: f
         raise IdentifyError(f"the {wheel} wheel did not move: is the motor connected, the robot on its stand?")
     # a start: the steady speed at the largest steps, the file's time constant
     guess_K = np.median(counts[big] / counts_per_rad / T / (d[big] * vs))
-    J = p.m * p.R**2 / 2 + p.n**2 * p.Jm
+    jm = Jm.value if Jm is not None else p.Jm
+    J = p.m * p.R**2 / 2 + p.n**2 * jm
+    J_rel = p.n**2 * (Jm.ci[1] - Jm.value) / Z95 / J if Jm is not None else 0.0
     x0 = np.array([guess_K, J / p.beta, max(gains.actuator.dead_band, 0.005)])
     res = least_squares(lambda x: _motor_model(x, d, T, vs, counts_per_rad) - counts, x0,
                         bounds=([-np.inf, 1e-4, 0.0], [np.inf, 10.0, 0.5]), x_scale="jac")
@@ -204,6 +211,7 @@ def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: f
            f"{wheel}_dead_band": _est(f"{wheel} dead band", db, sd[2], "share of the duty", DEAD_BAND_FLOOR)}
     a, sa = _derived(lambda x: J * abs(x[0]) / x[1], res.x, cov)
     b, sb = _derived(lambda x: J / x[1], res.x, cov)
+    sa, sb = math.hypot(sa, a * J_rel), math.hypot(sb, b * J_rel)
     est[f"{wheel}_alpha"] = _est(f"{wheel} alpha = n Kt/Rm", a, sa, "N m/V", MODEL_FLOOR * a)
     est[f"{wheel}_beta"] = _est(f"{wheel} beta = n Kt Kb/Rm + fm", b, sb, "N m s/rad", MODEL_FLOOR * b)
     notes = []
@@ -215,7 +223,8 @@ def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: f
                                          "model": model.tolist(), "what": f"{wheel} counts per period"})
 
 
-def identify_motors(tel, gains: Gains, counts_per_rad: float | None = None, max_duty: float = 0.08) -> Result:
+def identify_motors(tel, gains: Gains, counts_per_rad: float | None = None, max_duty: float = 0.08,
+                    Jm: Estimate | None = None) -> Result:
     """The motor experiment: each wheel alone, steps up to ``max_duty``, then the fits.
 
     ``counts_per_rad``: the encoder's counts per wheel radian (from :func:`identify_roll`; default the
@@ -232,7 +241,7 @@ def identify_motors(tel, gains: Gains, counts_per_rad: float | None = None, max_
         enc = _unwrap16([p.raw["enc_l" if side == 0 else "enc_r"] for p in log])
         applied = np.array([p.duty[side] for p in log], dtype=float) / qd
         # the readings of period k are from before its duty: counts[k] = enc[k+1] - enc[k] under duty[k]
-        r = fit_motor(applied[:-1], np.diff(enc).astype(float), gains, cpr, wheel)
+        r = fit_motor(applied[:-1], np.diff(enc).astype(float), gains, cpr, wheel, Jm)
         merged.estimates.update(r.estimates)
         merged.notes += r.notes
         merged.fit[wheel] = r.fit
@@ -351,19 +360,28 @@ def fit_swing(gyro: np.ndarray, gains: Gains) -> tuple[np.ndarray, np.ndarray, n
     return res.x, cov, model
 
 
-def pendulum_from_swings(gains: Gains, swing1: tuple, swing2: tuple, added_mass: float, distance: float) -> Result:
+def pendulum_from_swings(gains: Gains, swing1: tuple, swing2: tuple, added_mass: float, distance: float,
+                         wheels: str = "clamped", clamped: tuple | None = None) -> Result:
     """``L`` and ``Jpsi`` from two swings: ``w1^2 = M g L / J_p`` and
-    ``w2^2 = (M g L + m_a g d) / (J_p + m_a d^2)`` with ``J_p = Jpsi + M L^2 + 2 n^2 Jm`` (the rotors turn
-    with the body against the clamped wheels)."""
+    ``w2^2 = (M g L + m_a g d) / (J_p + m_a d^2)``.  With the wheels clamped to the stand the rotors turn
+    n times the body's rate: ``J_p = Jpsi + M L^2 + 2 n^2 Jm``, and Jpsi inherits the file's Jm (81 % of
+    J_p on the paper's robot).  With the wheels free they turn with the body (their rotors' ``n^2 Jm``
+    on the wheels' speed relative to the body is 300 times the wheel's own inertia):
+    ``J_p = Jpsi + M L^2 + 2 Jw``, and a third swing, ``clamped``, with the wheels clamped gives
+    ``Jm = (J_clamped - J_p + 2 Jw) / (2 n^2)``."""
+    if wheels not in WHEELS:
+        raise IdentifyError(f"wheels {wheels!r}: expected {' or '.join(WHEELS)}")
     p = gains.plant
-    x1, c1, _ = swing1
-    x2, c2, _ = swing2
-    x = np.array([x1[0], x2[0]])
-    cov = np.diag([c1[0, 0], c2[0, 0]])
-    rot = 2 * p.n**2 * p.Jm
+    swings = [swing1, swing2] + ([clamped] if clamped is not None else [])
+    # the frequencies squared, then the added mass and its distance: the builder's scales and ruler
+    x = np.array([s[0][0] for s in swings] + [added_mass, distance])
+    cov = np.diag([s[1][0, 0] for s in swings] + [(ADDED_MASS_TOL / Z95) ** 2, (ADDED_DISTANCE_TOL / Z95) ** 2])
+    Jw = p.m * p.R**2 / 2
+    rot = 2 * Jw if wheels == "free" else 2 * p.n**2 * p.Jm
 
     def jp(v):
-        return added_mass * (p.g * distance - v[1] * distance**2) / (v[1] - v[0])
+        ma, d = v[-2], v[-1]
+        return ma * (p.g * d - v[1] * d**2) / (v[1] - v[0])
 
     def L(v):
         return v[0] * jp(v) / (p.M * p.g)
@@ -371,14 +389,23 @@ def pendulum_from_swings(gains: Gains, swing1: tuple, swing2: tuple, added_mass:
     def Jpsi(v):
         return jp(v) - p.M * L(v) ** 2 - rot
 
-    if not x[1] > x[0]:
-        raise IdentifyError("the swing with the added mass is not faster: add the mass further below the axle "
-                            "than the centre of mass, or a heavier one")
+    def Jm(v):  # the clamped swing's inertia from its frequency and the free swings' M g L
+        return (v[0] * jp(v) / v[2] - jp(v) + 2 * Jw) / (2 * p.n**2)
+
+    if abs(x[1] / x[0] - 1) < 0.02:  # the two frequencies must differ for L and J_p to come apart
+        raise IdentifyError(f"the swing with {added_mass:g} kg at {distance:g} m has the frequency of the one without "
+                            "(within 1 %): use a heavier mass, or another distance below the axle")
     est = {}
-    for name, f, unit in (("L", L, "m"), ("Jpsi", Jpsi, "kg m^2"), ("J_swing", jp, "kg m^2")):
+    quantities = [("L", L, "m"), ("Jpsi", Jpsi, "kg m^2"), ("J_swing", jp, "kg m^2")]
+    if clamped is not None:
+        if wheels != "free":
+            raise IdentifyError("a clamped swing gives the rotors' inertia against free-wheel swings: expected "
+                                "wheels = free for the first two")
+        quantities.append(("Jm", Jm, "kg m^2"))
+    for name, f, unit in quantities:
         v, sd = _derived(f, x, cov)
         est[name] = _est(name, v, sd, unit)
-    est["omega"] = _est("swing frequency", math.sqrt(x1[0]), math.sqrt(c1[0, 0]) / (2 * math.sqrt(x1[0])), "rad/s")
+    est["omega"] = _est("swing frequency", math.sqrt(x[0]), math.sqrt(cov[0, 0]) / (2 * math.sqrt(x[0])), "rad/s")
     return Result("pendulum", est, [], {})
 
 
@@ -411,9 +438,11 @@ def patch(gains: Gains, results: list[Result]) -> dict[str, dict[str, float]]:
         other.update(_envelope_in_int16(gains, cpr, r.value))
     if "L" in est:
         plant["com_height"], plant["pitch_inertia"] = est["L"].value, est["Jpsi"].value
-        for k in ("L", "Jpsi"):
+        for k in ("L", "Jpsi") + (("Jm",) if "Jm" in est else ()):
             e = est[k]
             unc[k] = (min(1.0, e.ci[0] / e.value), max(1.0, e.ci[1] / e.value))
+        if "Jm" in est:
+            plant["Jm"] = est["Jm"].value
     return {"plant": plant, "uncertainty": unc, "other": other}
 
 
@@ -499,12 +528,17 @@ class StandBench(Bench):
         self.tau = make_torques(p, self.truth.effects(self.gains) if self.truth else _effects(self.gains))
         self.Jwheel = p.m * p.R**2 / 2 + p.n**2 * p.Jm
         self.w = [0.0, 0.0, 0.0, 0.0]  # wheel angles and speeds (stand); psi, dpsi (swing)
-        self.added = (0.0, 0.0)
+        self.added, self.wheels = (0.0, 0.0), "clamped"
         self.push_to = None
 
-    def release(self, psi0: float, added_mass: float = 0.0, distance: float = 0.0) -> None:
-        self.w = [psi0, 0.0, 0.0, 0.0]
+    def release(self, psi0: float, added_mass: float = 0.0, distance: float = 0.0, wheels: str = "clamped") -> None:
+        """Let the hung robot swing from ``psi0`` with ``added_mass`` at ``distance`` below the axle, its wheels
+        clamped to the stand (the rotors turn n times the body's rate) or free (they turn with the body)."""
+        if wheels not in WHEELS:
+            raise IdentifyError(f"wheels {wheels!r}: expected {' or '.join(WHEELS)}")
+        self.w = [psi0, 0.0, 0.0, 0.0]  # psi, dpsi, and with free wheels each wheel's speed relative to the body
         self.added = (added_mass, distance)
+        self.wheels = wheels
 
     def push(self, distance: float, seconds: float = 2.0) -> None:
         self.push_to = (self.periods, distance / self.io.plant.R, seconds)
@@ -555,13 +589,33 @@ class StandBench(Bench):
                 self.w[2] += h * self.w[3]
         elif self.mode == "swing":
             ma, d = self.added
-            Jp = p.Jpsi + p.M * p.L**2 + 2 * p.n**2 * p.Jm + ma * d * d
             mgl = p.M * p.g * p.L + ma * p.g * d
+            if self.wheels == "free":
+                self._swing_free(p.Jpsi + p.M * p.L**2 + ma * d * d, mgl, h, sub)
+                return
+            Jp = p.Jpsi + p.M * p.L**2 + 2 * p.n**2 * p.Jm + ma * d * d
             for _ in range(sub):
                 tl, tr = self.tau(0.0, 0.0, -self.w[1], -self.w[1])  # the rotors turn against the clamped wheels
                 acc = (-mgl * math.sin(self.w[0]) - (tl + tr)) / Jp  # the wheels' reaction on the body
                 self.w[1] += h * acc
                 self.w[0] += h * self.w[1]
+
+
+    def _swing_free(self, Jb: float, mgl: float, h: float, sub: int) -> None:
+        """The body and two free wheels (each ``Jw`` about the axle, its rotor ``n^2 Jm`` on the wheel's speed
+        relative to the body, the unpowered motor's torque between them): Lagrange's equations in
+        ``(psi, w_l, w_r)``, the wheels' angles relative to the body."""
+        p = self.io.plant
+        Jw, Jr = p.m * p.R**2 / 2, p.n**2 * p.Jm
+        mass = np.array([[Jb + 2 * Jw, Jw, Jw], [Jw, Jw + Jr, 0.0], [Jw, 0.0, Jw + Jr]])
+        inv = np.linalg.inv(mass)
+        for _ in range(sub):
+            tl, tr = self.tau(0.0, 0.0, self.w[2], self.w[3])
+            acc = inv @ np.array([-mgl * math.sin(self.w[0]), tl, tr])
+            self.w[1] += h * acc[0]
+            self.w[2] += h * acc[1]
+            self.w[3] += h * acc[2]
+            self.w[0] += h * self.w[1]
 
 
 def _effects(gains: Gains):
@@ -573,7 +627,8 @@ def _effects(gains: Gains):
 # --------------------------------------------------------------------------
 # the whole identification: a rig (the virtual board, a real one), the plan, the report
 # --------------------------------------------------------------------------
-EXPERIMENTS = ("roll", "motors", "pendulum")  # the order they run in: the roll's counts per radian feed the motors'
+# the order they run in: the roll's counts per radian and the pendulum's rotor inertia feed the motors' fit
+EXPERIMENTS = ("roll", "pendulum", "motors")
 
 
 @dataclass(frozen=True)
@@ -586,6 +641,7 @@ class Plan:
     release: float = 0.3  # rad the hung robot is let go from
     added_mass: float = 0.1  # kg taped below the axle for the second swing
     added_distance: float = 0.15  # m below the axle
+    wheels: str = "free"  # the swings' wheels: free (then a third swing clamped, for the rotors) or clamped
     roll_periods: int = 400
     swing_periods: int = 300
 
@@ -615,7 +671,7 @@ class VirtualRig:
                 if what == "roll":
                     yield tel, lambda: b.push(how["distance"])
                 elif what == "swing":
-                    yield tel, lambda: b.release(how["psi0"], how["added_mass"], how["distance"])
+                    yield tel, lambda: b.release(how["psi0"], how["added_mass"], how["distance"], how["wheels"])
                 else:
                     yield tel, lambda: None
 
@@ -629,7 +685,7 @@ class PortRig:
     SETUPS = {
         "roll": "put the robot on the floor, motors off, with {distance:g} m of straight floor ahead",
         "stand": "put the robot on a stand: body held, both wheels free to spin in the air",
-        "swing": "hang the robot upside down by its axle, wheels clamped{mass}, and hold it at about {psi0:g} rad",
+        "swing": "hang the robot upside down by its axle, {how}{mass}, and hold it at about {psi0:g} rad",
     }
     HANDS = {"roll": "push the robot {distance:g} m straight ahead now (you have 4 s), then stop it",
              "swing": "let go now", "stand": ""}
@@ -644,7 +700,9 @@ class PortRig:
         def ctx():
             mass = (f", {how['added_mass'] * 1e3:g} g taped {how['distance'] * 1e2:g} cm below the axle"
                     if how.get("added_mass") else "")
-            self._tell(self.SETUPS[what].format(mass=mass, **how) + "; Enter when ready")
+            wheels = {"free": "wheels free to turn (on the motors' shafts, the robot on two loops of string round them "
+                      "by the wheels)", "clamped": "both wheels clamped to the stand"}.get(how.get("wheels"), "")
+            self._tell(self.SETUPS[what].format(mass=mass, how=wheels, **how) + "; Enter when ready")
 
             def hand():
                 if self.HANDS[what]:
@@ -678,29 +736,42 @@ def identify(rig, gains: Gains, plan: Plan = Plan(), say=lambda s: None) -> list
             r = identify_roll(tel, gains, plan.distance, plan.roll_periods, push=hand)
         counts_per_rad = r.estimates["encoder_cpr"].value / (2 * math.pi)
         results.append(r)
+    Jm = None
+    if "pendulum" in plan.experiments:
+        r = _pendulum(rig, gains, plan, say)
+        Jm = r.estimates.get("Jm")
+        results.append(r)
     if "motors" in plan.experiments:
         say(f"motors: each wheel, steps up to {plan.max_duty:g} of the supply")
         with rig.setup("stand") as (tel, _):
-            results.append(identify_motors(tel, gains, counts_per_rad, plan.max_duty))
-    if "pendulum" in plan.experiments:
-        swings = []
-        for added, dist in ((0.0, 0.0), (plan.added_mass, plan.added_distance)):
-            say(f"pendulum: a hung swing from {plan.release:g} rad" + (f" with {added:g} kg at {dist:g} m" if added else ""))
-            with rig.setup("swing", psi0=plan.release, added_mass=added, distance=dist) as (tel, hand):
-                _check_mode(tel)
-                hand()
-                tel.drain()  # the periods logged are after the release
-                gyro = np.array([p.raw["gyro_y"] for p in tel.periods(plan.swing_periods)], dtype=float)
-            if np.ptp(gyro) < 0.1 * gains.sensors.gyro_lsb_per_rad_s:  # a swing from 0.1 rad peaks near 1 rad/s
-                raise IdentifyError("the robot did not swing: hang it free of the stand and let it go from the angle "
-                                    "asked")
-            swings.append((fit_swing(gyro, gains), gyro))
-        r = pendulum_from_swings(gains, swings[0][0], swings[1][0], plan.added_mass, plan.added_distance)
-        t = (np.arange(plan.swing_periods) * gains.T).tolist()
-        r.fit = {name: {"t": t, "measured": g.tolist(), "model": fit[2].tolist(), "what": f"gyro_y, {name} (LSB)"}
-                 for name, (fit, g) in zip(("swing", "swing with the mass"), swings)}
-        results.append(r)
+            results.append(identify_motors(tel, gains, counts_per_rad, plan.max_duty, Jm))
     return results
+
+
+def _pendulum(rig, gains: Gains, plan: Plan, say) -> Result:
+    """The hung swings: as is and with the added mass (wheels ``plan.wheels``), and with free wheels a third
+    with them clamped, for the rotors' inertia."""
+    runs = [(0.0, 0.0, plan.wheels), (plan.added_mass, plan.added_distance, plan.wheels)]
+    if plan.wheels == "free":
+        runs.append((0.0, 0.0, "clamped"))
+    swings = []
+    for added, dist, wheels in runs:
+        say(f"pendulum: a hung swing from {plan.release:g} rad, wheels {wheels}"
+            + (f", {added:g} kg at {dist:g} m" if added else ""))
+        with rig.setup("swing", psi0=plan.release, added_mass=added, distance=dist, wheels=wheels) as (tel, hand):
+            _check_mode(tel)
+            hand()
+            tel.drain()  # the periods logged are after the release
+            gyro = np.array([p.raw["gyro_y"] for p in tel.periods(plan.swing_periods)], dtype=float)
+        if np.ptp(gyro) < 0.1 * gains.sensors.gyro_lsb_per_rad_s:  # a swing from 0.1 rad peaks near 1 rad/s
+            raise IdentifyError("the robot did not swing: hang it free of the stand and let it go from the angle asked")
+        swings.append((fit_swing(gyro, gains), gyro, f"wheels {wheels}" + (f", {added:g} kg" if added else "")))
+    r = pendulum_from_swings(gains, swings[0][0], swings[1][0], plan.added_mass, plan.added_distance, plan.wheels,
+                             swings[2][0] if len(swings) > 2 else None)
+    t = (np.arange(plan.swing_periods) * gains.T).tolist()
+    r.fit = {name: {"t": t, "measured": g.tolist(), "model": fit[2].tolist(), "what": f"gyro_y, {name} (LSB)"}
+             for fit, g, name in swings}
+    return r
 
 
 def format_report(gains: Gains, results: list[Result], changes: dict) -> list[str]:

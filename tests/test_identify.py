@@ -26,9 +26,10 @@ ROOT = Path(__file__).resolve().parent.parent
 GAINS = ROOT / "firmware/generated/gains.json"
 
 
-def truth_text(gains) -> str:
+def truth_text(gains, jm: float = 1.0) -> str:
     """The acceptance's truth: H +20 %, Kt -10 %, Rm +15 %, a 4 % dead band, the encoder counted x1 where the file
-    says x2 (its encoder_cpr is of x1 decoding: the image, decoding x2, counts twice as many)."""
+    says x2 (its encoder_cpr is of x1 decoding: the image, decoding x2, counts twice as many); the rotors' inertia
+    ``jm`` times the file's."""
     p = gains.plant
     return f"""[plant]
 g = {p.g}
@@ -38,7 +39,7 @@ M = {p.M}
 W = {p.W}
 D = {p.D}
 H = {p.H * 1.2}
-Jm = {p.Jm}
+Jm = {p.Jm * jm}
 Rm = {p.Rm * 1.15}
 Kb = {p.Kb}
 Kt = {p.Kt * 0.9}
@@ -80,8 +81,9 @@ def _holds(e, true) -> bool:
     return e.ci[0] <= true <= e.ci[1]
 
 
-def test_roll_finds_the_counts_per_metre_and_names_the_decoding_mismatch(gains, image, truth):
-    with _bench(gains, image, truth, "roll") as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_roll_finds_the_counts_per_metre_and_names_the_decoding_mismatch(gains, image, truth, seed):
+    with _bench(gains, image, truth, "roll", seed) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
         r = idf.identify_roll(tel, gains, 0.5, push=lambda: b.push(0.5))
     true_per_m = truth.edges_per_rev / 4 * 2 / (2 * math.pi * truth.plant.R)  # the image decodes x2
     assert abs(r.estimates["counts_per_m"].value / true_per_m - 1) < 0.02
@@ -122,19 +124,28 @@ def test_an_experiment_stops_on_a_lost_link_and_at_its_bound(gains, image, truth
         assert b.periods - start <= idf.CHUNK + 3
 
 
-def test_pendulum_recovers_the_centre_of_mass_and_the_pitch_inertia(gains, image, truth):
-    """Two hung swings, as is and with 100 g taped 0.15 m below the axle: L within 5 %, and the swing's inertia
-    Jpsi + M L^2 + 2 n^2 Jm within 2 %.  Jpsi alone is that less M L^2 and the rotors' 2 n^2 Jm, which is 81 % of it
-    on the paper's robot: its 10 % does not hold (docs/identify.md)."""
-    swings = []
-    for added, dist in ((0.0, 0.0), (0.1, 0.15)):
-        with _bench(gains, image, truth, "swing") as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
-            idf._check_mode(tel)
-            b.release(0.3, added, dist)
-            gyro = np.array([p.raw["gyro_y"] for p in tel.periods(300)], dtype=float)
-        swings.append(idf.fit_swing(gyro, gains))
-    r = idf.pendulum_from_swings(gains, swings[0], swings[1], 0.1, 0.15)
+def _swing(gains, image, truth, seed, added, dist, wheels):
+    with _bench(gains, image, truth, "swing", seed) as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        idf._check_mode(tel)
+        b.release(0.3, added, dist, wheels)
+        gyro = np.array([p.raw["gyro_y"] for p in tel.periods(300)], dtype=float)  # from before the release too
+    return idf.fit_swing(gyro, gains)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_pendulum_recovers_the_centre_of_mass_the_pitch_inertia_and_the_rotors(gains, image, seed):
+    """Two hung swings with the wheels free, as is and with 100 g taped 0.15 m below the axle, and one with them
+    clamped, on a truth whose rotors have 1.5 x the file's inertia: L within 5 %, Jpsi and Jm within 10 %, each
+    interval holding the truth.  The clamped-wheel pair on the same truth puts the rotors' 2 n^2 Jm (81 % of the
+    swing's inertia) into Jpsi: off by far more than 10 % (docs/identify.md)."""
+    truth = Truth(parse_robot(truth_text(gains, jm=1.5), "truth.toml"))
     p = truth.plant
-    assert abs(r.estimates["L"].value / p.L - 1) < 0.05, (r.estimates["L"], p.L)
-    j = p.Jpsi + p.M * p.L**2 + 2 * p.n**2 * p.Jm
-    assert abs(r.estimates["J_swing"].value / j - 1) < 0.05, (r.estimates["J_swing"], j)
+    free = [_swing(gains, image, truth, seed, a, d, "free") for a, d in ((0.0, 0.0), (0.1, 0.15))]
+    clamped = [_swing(gains, image, truth, seed, a, d, "clamped") for a, d in ((0.0, 0.0), (0.1, 0.15))]
+    e = idf.pendulum_from_swings(gains, free[0], free[1], 0.1, 0.15, "free", clamped[0]).estimates
+    for name, true, within in (("L", p.L, 0.05), ("Jpsi", p.Jpsi, 0.10), ("Jm", p.Jm, 0.10)):
+        assert abs(e[name].value / true - 1) < within, (name, e[name], true)
+        assert _holds(e[name], true), (name, e[name], true)
+    bad = idf.pendulum_from_swings(gains, clamped[0], clamped[1], 0.1, 0.15, "clamped").estimates
+    assert abs(bad["L"].value / p.L - 1) < 0.05
+    assert abs(bad["Jpsi"].value / p.Jpsi - 1) > 1.0

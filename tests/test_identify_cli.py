@@ -59,10 +59,11 @@ def test_identify_writes_a_robot_file_whose_uncertainty_is_the_intervals(identif
     assert abs(p.alpha / t.alpha - 1) < 0.03 and abs(p.beta / t.beta - 1) < 0.03
     assert abs(robot.actuator.dead_band - truth.robot.actuator.dead_band) < 0.005
     assert robot.sensors.encoder_cpr == 2 * gains.sensors.encoder_cpr  # the decoding mismatch, repaired
-    assert abs(p.L / t.L - 1) < 0.05
+    assert abs(p.L / t.L - 1) < 0.05 and abs(p.Jpsi / t.Jpsi - 1) < 0.10
     # [uncertainty] is each estimate's interval over its value, and that box holds the truth
     unc = robot.uncertainty.ranges
-    for key, name, true in (("Kt", "alpha", t.alpha), ("Kb", "beta", t.beta), ("L", "L", t.L)):
+    for key, name, true in (("Kt", "alpha", t.alpha), ("Kb", "beta", t.beta), ("L", "L", t.L), ("Jpsi", "Jpsi", t.Jpsi),
+                            ("Jm", "Jm", t.Jm)):
         e = est[name]
         lo, hi = unc[key]
         assert lo == pytest.approx(min(1.0, e["ci95"][0] / e["value"]), abs=1e-6)
