@@ -530,6 +530,7 @@ class StandBench(Bench):
         self.w = [0.0, 0.0, 0.0, 0.0]  # wheel angles and speeds (stand); psi, dpsi (swing)
         self.added, self.wheels = (0.0, 0.0), "clamped"
         self.push_to = None
+        self.glitch_at = None  # the period whose start resets the IMU (a glitch on its supply): a fault to stop on
 
     def release(self, psi0: float, added_mass: float = 0.0, distance: float = 0.0, wheels: str = "clamped") -> None:
         """Let the hung robot swing from ``psi0`` with ``added_mass`` at ``distance`` below the axle, its wheels
@@ -569,6 +570,9 @@ class StandBench(Bench):
         else:
             edges = self.io.edges(x, ahead=False)
         self.vb.set_encoders(*edges)
+        if self.glitch_at is not None and self.periods >= self.glitch_at:
+            self.glitch_at = None
+            self.vb.imu_reset()
         per = self.vb.run_period()
         v = self.v = self.io.volts(per)
         if v != (0.0, 0.0):

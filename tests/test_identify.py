@@ -149,3 +149,30 @@ def test_pendulum_recovers_the_centre_of_mass_the_pitch_inertia_and_the_rotors(g
     bad = idf.pendulum_from_swings(gains, clamped[0], clamped[1], 0.1, 0.15, "clamped").estimates
     assert abs(bad["L"].value / p.L - 1) < 0.05
     assert abs(bad["Jpsi"].value / p.Jpsi - 1) > 1.0
+
+
+def test_a_fault_stops_the_experiment_and_the_motors(gains, image, truth):
+    """The IMU resets (its supply glitches) while a wheel is driven: the firmware ends the drive in the period it
+    holds the fault (the drive message had periods left), and identify's drive stops with an error naming it."""
+    with _bench(gains, image, truth, "stand") as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        idf._check_mode(tel)
+        qd = idf.q_per_duty(gains)
+        tel.send("drive", duty_l=round(0.06 * qd), duty_r=0, periods=200)
+        p = tel.period()
+        while not p.duty[0]:
+            p = tel.period()
+        b.glitch_at = b.periods + 5
+        while not p.faults:
+            assert p.duty[0], "the drive ended before the fault"
+            p = tel.period()
+        assert "imu_reset" in p.fault_names() and p.duty == (0, 0)  # no more drive from the period it held it
+        for _ in range(20):  # and none after, though the message asked for 200 periods
+            assert tel.period().duty == (0, 0)
+    with _bench(gains, image, truth, "stand") as b, Telemetry(b.pty_path, gains.board.baud, gains) as tel:
+        idf._check_mode(tel)
+        b.glitch_at = b.periods + 50
+        with pytest.raises(idf.IdentifyError, match="imu_reset"):
+            idf.identify_motors(tel, gains, 2 * gains.sensors.encoder_cpr / (2 * math.pi))
+        for _ in range(idf.CHUNK + 2):
+            tel.period()
+        assert b.v == (0.0, 0.0)

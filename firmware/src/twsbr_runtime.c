@@ -483,6 +483,9 @@ static void led(twsbr_rt_t *rt, uint8_t imu_fault)
 static void check_period(twsbr_rt_t *rt, const twsbr_raw_t *raw)
 {
     int16_t l = 0, r = 0;
+    if (rt->faults & (uint16_t)~rt->drive_faults) { /* a fault since the drive began: it ends here */
+        rt->drive = 0;
+    }
     if (rt->drive) {
         --rt->drive;
         l = rt->drive_l;
@@ -636,6 +639,7 @@ void twsbr_rt_message(twsbr_rt_t *rt, const twsbr_msg_t *m)
             rt->drive_l = clamp_duty(m->u.drive.duty_l);
             rt->drive_r = clamp_duty(m->u.drive.duty_r);
             rt->drive = m->u.drive.periods;
+            rt->drive_faults = rt->faults;
         } else
 #endif
         {

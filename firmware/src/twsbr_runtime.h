@@ -51,6 +51,7 @@ typedef struct {
 #if TWSBR_PROFILE == TWSBR_PROFILE_TELEMETRY
     uint8_t drive;    /* check mode: periods of open-loop drive left */
     int16_t drive_l, drive_r;
+    uint16_t drive_faults; /* check mode: the fault bits when the drive began: a new one stops it */
 #endif
     /* tip-over from the sensors now (raw readings): the integrated gyro, the accelerometer at rest */
     int32_t tilt;     /* pitch from the gyro, pulled slowly towards the estimate: Q(TWSBR_Q_PSI + TWSBR_TILT_EXTRA) */
