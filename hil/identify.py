@@ -197,9 +197,7 @@ def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: f
         raise IdentifyError(f"the {wheel} wheel did not move: is the motor connected, the robot on its stand?")
     # a start: the steady speed at the largest steps, the file's time constant
     guess_K = np.median(counts[big] / counts_per_rad / T / (d[big] * vs))
-    jm = Jm.value if Jm is not None else p.Jm
-    J = p.m * p.R**2 / 2 + p.n**2 * jm
-    J_rel = p.n**2 * (Jm.ci[1] - Jm.value) / Z95 / J if Jm is not None else 0.0
+    J, J_rel = _wheel_inertia(gains, Jm)
     x0 = np.array([guess_K, J / p.beta, max(gains.actuator.dead_band, 0.005)])
     res = least_squares(lambda x: _motor_model(x, d, T, vs, counts_per_rad) - counts, x0,
                         bounds=([-np.inf, 1e-4, 0.0], [np.inf, 10.0, 0.5]), x_scale="jac")
@@ -221,6 +219,14 @@ def fit_motor(d: np.ndarray, counts: np.ndarray, gains: Gains, counts_per_rad: f
     model = _motor_model(res.x, d, T, vs, counts_per_rad)
     return Result("motors", est, notes, {"t": (np.arange(d.size) * T).tolist(), "measured": counts.tolist(),
                                          "model": model.tolist(), "what": f"{wheel} counts per period"})
+
+
+def _wheel_inertia(gains: Gains, Jm: Estimate | None) -> tuple[float, float]:
+    """A wheel's inertia with its rotor, ``Jw + n^2 Jm``, and its relative standard deviation from Jm's interval
+    (0: the file's Jm, taken as exact)."""
+    p = gains.plant
+    J = p.m * p.R**2 / 2 + p.n**2 * (Jm.value if Jm is not None else p.Jm)
+    return J, (p.n**2 * (Jm.ci[1] - Jm.value) / Z95 / J if Jm is not None else 0.0)
 
 
 def identify_motors(tel, gains: Gains, counts_per_rad: float | None = None, max_duty: float = 0.08,
@@ -247,11 +253,14 @@ def identify_motors(tel, gains: Gains, counts_per_rad: float | None = None, max_
         merged.fit[wheel] = r.fit
         alphas.append(r.estimates[f"{wheel}_alpha"])
         betas.append(r.estimates[f"{wheel}_beta"])
+    J_rel = _wheel_inertia(gains, Jm)[1]
     for name, pair, unit in (("alpha", alphas, "N m/V"), ("beta", betas, "N m s/rad")):
         v = (pair[0].value + pair[1].value) / 2
-        sd = math.hypot(pair[0].ci[1] - pair[0].value, pair[1].ci[1] - pair[1].value) / 2 / Z95
+        # each wheel's noise averages out; the inertia's share of the interval is the same J for both
+        noise = [max(0.0, ((e.ci[1] - e.value) / Z95) ** 2 - (e.value * J_rel) ** 2) for e in pair]
+        sd = math.sqrt(noise[0] + noise[1]) / 2
         spread = abs(pair[0].value - pair[1].value) / 2
-        merged.estimates[name] = _est(name, v, math.hypot(sd, spread), unit, MODEL_FLOOR * v)
+        merged.estimates[name] = _est(name, v, math.sqrt(sd**2 + spread**2 + (v * J_rel) ** 2), unit, MODEL_FLOOR * v)
     db = [merged.estimates[f"{w}_dead_band"] for w in ("left", "right")]
     merged.estimates["dead_band"] = max(db, key=lambda e: e.value)
     return merged

@@ -1103,7 +1103,7 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         unit = SI_UNIT[q.kind]
         p.add_argument(f"--{q.name}", metavar="VALUE[UNIT][:SOURCE]",
-                       help=f"{q.what}{', ' + unit if unit else ''} (source default {q.source})")
+                       help=f"{q.what}{', ' + unit if unit else ''} (source default {q.source})".replace("%", "%%"))
     p.add_argument("--decoding", default="x2", choices=("x1", "x2", "x4"),
                    help="the firmware's quadrature decoding ([board] encoder_decoding, default x2)")
     p.add_argument("--no-prompt", action="store_true", help="never prompt, even on a terminal: a missing value is an error")
