@@ -117,3 +117,21 @@ def test_an_identified_patch_keeps_the_rest_of_the_file(gains):
         for k, v in body.items():
             if (table, k) not in {("plant", "Kt"), ("uncertainty", "Kt"), ("uncertainty", "Rm"), ("uncertainty", "fm")}:
                 assert new[table][k] == v, (table, k)
+
+
+def test_identify_on_a_port_runs_the_experiment_there(gains, truth, sim_tools, tmp_path, capsys):
+    """`--port` (a board's path, here the virtual board's pty with the robot on its stand) and `--yes` (no prompts):
+    the motors experiment drives the wheels there and finds the truth's dead band."""
+    from stepped import NOISE
+
+    from twsbr.codegen.build import avr_firmware
+
+    img = avr_firmware(api.render(gains, api.fixed_point(gains, gains.pair(force=True)), tmp_path / "fw").dir,
+                       profile="standalone+telemetry")
+    with idf.StandBench(gains, img.elf, sim_tools[0], noise=NOISE, gyro_bias=262.0, truth=truth, mode="stand") as b:
+        rc = main(["identify", "--port", b.pty_path, "--yes", "--experiment", "motors", "--gains", str(GAINS), "--json"])
+        assert b.armed_periods > 0
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["port"] == b.pty_path and [e["experiment"] for e in doc["experiments"]] == ["motors"]
+    assert abs(doc["experiments"][0]["estimates"]["dead_band"]["value"] - truth.robot.actuator.dead_band) < 0.005
