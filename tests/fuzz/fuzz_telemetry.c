@@ -76,6 +76,7 @@ typedef struct {
     uint8_t auto_arm;
     uint8_t drive;            /* check-mode periods of open-loop drive left */
     int16_t drive_l, drive_r; /* its duties, clamped */
+    uint16_t drive_faults;    /* the fault bits when it began: a new one ends it */
     uint8_t gain_bal, gain_st;
     uint16_t faults; /* latched */
     uint8_t hello_owed;
@@ -308,12 +309,15 @@ static void fuzz_tick(const uint8_t *p, uint16_t latched_before)
                        && o[0].u.sensors_a.enc_r == fuzz_sensor[1] && o[0].u.sensors_a.gyro_y == fuzz_sensor[2]
                        && o[1].u.sensors_b.acc_x == fuzz_sensor[3] && o[1].u.sensors_b.acc_z == fuzz_sensor[4],
                    "check mode reports the readings of the period");
+        if (fuzz_rt.faults & (uint16_t)~md->drive_faults) {
+            fuzz_model.drive = 0; /* a fault since the drive began ends it */
+        }
         if (fuzz_model.drive) {
             FUZZ_CHECK(fuzz_motor[0] == md->drive_l && fuzz_motor[1] == md->drive_r,
                        "check mode drives the drive command's duties, clamped");
             --fuzz_model.drive;
         } else {
-            FUZZ_CHECK(fuzz_motor[0] == 0 && fuzz_motor[1] == 0, "check mode drives only for a drive command's periods");
+            FUZZ_CHECK(fuzz_motor[0] == 0 && fuzz_motor[1] == 0, "check mode drives only for a drive command's periods, none after a fault since it began");
         }
     } else {
         const twsbr_state_q_t *x = &fuzz_x_step;
@@ -432,6 +436,7 @@ static void fuzz_message(uint8_t id, uint8_t seq, const uint8_t *p, uint16_t lat
             md->drive = p[4];
             md->drive_l = fuzz_clamp(a);
             md->drive_r = fuzz_clamp(b);
+            md->drive_faults = fuzz_rt.faults;
         } else {
             FUZZ_CHECK(fuzz_rt.faults & TWSBR_FAULT_ARM_REFUSED, "a drive outside check mode is refused");
         }
