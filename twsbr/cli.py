@@ -701,7 +701,7 @@ def cmd_identify(args, out: Out) -> int:
         raise UsageError(f"--robot {robot_path} is not the robot file {args.gains} was designed from ({gains.robot.file}, "
                          f"sha256 {gains.robot.sha256[:16]}...): expected that file")
     plan = idf.Plan(tuple(args.experiment or idf.EXPERIMENTS), args.distance, args.max_duty, args.release,
-                    args.added_mass, args.added_distance)
+                    args.added_mass, args.added_distance, args.wheels)
     with contextlib.ExitStack() as stack:
         if args.virtual_truth is not None:
             from .codegen.build import avr_firmware, sim_tools
@@ -816,7 +816,7 @@ def _hil_options(p) -> None:
 
 
 def _identify_parser(sub, common) -> None:
-    from .hil.identify import EXPERIMENTS, Plan
+    from .hil.identify import EXPERIMENTS, WHEELS, Plan
 
     d = Plan()
     p = sub.add_parser("identify", parents=common,
@@ -843,6 +843,9 @@ def _identify_parser(sub, common) -> None:
                    help=f"pendulum: the mass taped below the axle for the second swing, kg (default {d.added_mass:g})")
     p.add_argument("--added-distance", type=_number(0, 2), default=d.added_distance,
                    help=f"pendulum: its distance below the axle, m (default {d.added_distance:g})")
+    p.add_argument("--wheels", choices=WHEELS, default=d.wheels,
+                   help="pendulum: the hung swings' wheels: free (default; then a third swing clamped, for the rotors' "
+                        "inertia) or clamped (Jpsi then rests on the file's Jm)")
     p.add_argument("--yes", action="store_true", help="a board: no prompts (each set-up ready when it starts)")
     p.add_argument("--gyro-noise", type=_number(0, 1000, open_lo=False), default=4.3,
                    help="virtual board: gyro noise, raw LSB (default 4.3)")
