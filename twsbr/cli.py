@@ -905,7 +905,7 @@ def _identify_parser(sub, common) -> None:
     p.add_argument("--baud", type=_count(300, 4_000_000), default=None,
                    help="the link's baud rate (default: the gains' [board] baud)")
     p.add_argument("--timeout", type=_number(0, 600), default=5.0, help="seconds any wait may take (default 5)")
-    _gains(p, BRINGUP_GAINS)
+    _gains(p)
     p.add_argument("--robot", type=Path, default=None,
                    help="the robot file the gains were designed from (default: the bundled one the gains name)")
     p.add_argument("--experiment", action="append", choices=EXPERIMENTS,
