@@ -1,7 +1,9 @@
-"""Shared fixtures: the bundled robots, synthesised once per session."""
+"""Shared fixtures: the bundled robots, synthesised once per run (once for all pytest-xdist workers)."""
 
 from __future__ import annotations
 
+import fcntl
+import pickle
 from pathlib import Path
 
 import pytest
@@ -30,14 +32,43 @@ def hoverboard_robot():
     return load_robot(ROBOTS / "hoverboard.toml")
 
 
-@pytest.fixture(scope="session")
-def paper_synthesis(paper_robot):
-    return synthesize(paper_robot)
+def _once(tmp_path_factory, worker_id: str, name: str, make):
+    """``make()``, computed by the first worker that asks and read back by the others (a pickle
+    under the run's shared temporary directory, behind a file lock): a synthesis over the box takes
+    tens of seconds, and each xdist worker would otherwise pay it again."""
+    if worker_id == "master":
+        return make()
+    root = tmp_path_factory.getbasetemp().parent
+    path = root / f"{name}.pickle"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.is_file():
+            return pickle.loads(path.read_bytes())
+        value = make()
+        tmp = path.with_suffix(".partial")
+        tmp.write_bytes(pickle.dumps(value))
+        tmp.replace(path)
+        return value
 
 
 @pytest.fixture(scope="session")
-def hoverboard_synthesis(hoverboard_robot):
-    return synthesize(hoverboard_robot)
+def paper_synthesis(paper_robot, tmp_path_factory, worker_id):
+    return _once(tmp_path_factory, worker_id, "paper_synthesis", lambda: synthesize(paper_robot))
+
+
+@pytest.fixture(scope="session")
+def hoverboard_synthesis(hoverboard_robot, tmp_path_factory, worker_id):
+    return _once(tmp_path_factory, worker_id, "hoverboard_synthesis", lambda: synthesize(hoverboard_robot))
+
+
+@pytest.fixture(scope="session")
+def heavy_gains(tmp_path_factory, worker_id):
+    return _once(tmp_path_factory, worker_id, "heavy_gains", lambda: gains_of(synthesize(load_robot(ROBOTS / "heavy.toml"))))
+
+
+@pytest.fixture(scope="session")
+def small_gains(tmp_path_factory, worker_id):
+    return _once(tmp_path_factory, worker_id, "small_gains", lambda: gains_of(synthesize(load_robot(ROBOTS / "small.toml"))))
 
 
 @pytest.fixture(scope="session")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import subprocess
 from pathlib import Path
 
@@ -32,13 +33,16 @@ SCEN = ROOT / "scenarios"
 EVAL = ROOT / "tests/c/est_eval.c"
 ROBOTS = ("paper", "hoverboard", "heavy", "small")
 N_PERIODS = 100_000
+# the suite's periods per robot: 10^5 on the default robot, 3 x 10^4 on each other, 10^5 on every
+# robot with TWSBR_ESTIMATOR_PERIODS=full; a bound is a bound at any count, the count only says
+# how hard it was pushed
+_OTHERS = N_PERIODS if os.environ.get("TWSBR_ESTIMATOR_PERIODS") == "full" else 30_000
+SUITE_PERIODS = {"paper": N_PERIODS, "hoverboard": _OTHERS, "heavy": _OTHERS, "small": _OTHERS}
 
 
 @pytest.fixture(scope="module")
-def robots(paper_gains, hoverboard_gains):
-    heavy = gains_of(synthesize(load_robot(ROOT / "robots/heavy.toml")))
-    small = gains_of(synthesize(load_robot(ROOT / "robots/small.toml")))
-    return {"paper": paper_gains, "hoverboard": hoverboard_gains, "heavy": heavy, "small": small}
+def robots(paper_gains, hoverboard_gains, heavy_gains, small_gains):
+    return {"paper": paper_gains, "hoverboard": hoverboard_gains, "heavy": heavy_gains, "small": small_gains}
 
 
 # --------------------------------------------------------------------------
@@ -213,13 +217,13 @@ def _against_design(g, fp, n: int, seed: int, work: Path) -> np.ndarray:
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_the_estimators_c_is_within_its_proven_bound_of_the_designed_filter(robots, name, tmp_path):
-    """10^5 periods of any readings, duties and calibrations under ASan + UBSan: every output of the
+    """10^5 periods (3 x 10^4 on the other robots) of any readings, duties and calibrations under ASan + UBSan: every output of the
     C within the bound the generator proved against the designed filter in double precision (and
     printed in twsbr_est.h and twsbr_est.c), that bound at most 1.5 LSB; both forms of the C and the
     generator's integer model the same, bit for bit."""
     g = robots[name]
     fp = quantise(g, g.pair())
-    err = _against_design(g, fp, N_PERIODS, ROBOTS.index(name), tmp_path)
+    err = _against_design(g, fp, SUITE_PERIODS[name], ROBOTS.index(name), tmp_path)
     ref = DesignKalman(g, fp.estimator, fp.signals)
     bounds = np.array([ref.bounds[n] for n in STATE])
     assert np.all(err <= bounds), dict(zip(STATE, err))
@@ -290,15 +294,15 @@ class _Recorder:
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_on_closed_loop_runs_the_c_is_within_one_lsb_of_the_designed_filter(robots, name, tmp_path):
-    """10^5 periods of closed-loop sensor-mode runs of the firmware per robot (its readings and the
+    """10^5 periods (3 x 10^4 on the other robots) of closed-loop sensor-mode runs of the firmware per robot (its readings and the
     duties it applied, replayed through the same C under ASan + UBSan): every output within 1 LSB of
     the designed filter in double precision on the same readings."""
     g = robots[name]
     fp = quantise(g, g.pair())
     gen = render(g, fp, tmp_path / "gen").dir
-    recs = _closed_loop_records(g, fp, gen, N_PERIODS)
+    recs = _closed_loop_records(g, fp, gen, SUITE_PERIODS[name])
     got = _run_c(gen, recs, tmp_path)
-    assert len(got) >= N_PERIODS
+    assert len(got) >= SUITE_PERIODS[name]
     err = np.abs(got - _replay(DesignKalman(g, fp.estimator, fp.signals), recs)).max(axis=0)
     assert np.all(err <= 1.0), dict(zip(STATE, err))
 

@@ -117,11 +117,12 @@ def test_an_experiment_stops_on_a_lost_link_and_at_its_bound(gains, image, truth
             idf.drive_log(tel, [(0.3, 0.0)], qd, 0.25)
         assert b.armed_periods == 0  # refused before anything moved
         tel.send("drive", duty_l=round(0.06 * qd), duty_r=0, periods=idf.CHUNK)
-        tel.period()
-        start = b.periods  # the host goes silent: no further drive message
+        tel.period()  # the host goes silent: no further drive message
         while b.v != (0.0, 0.0) or b.armed_periods == 0:
             tel.period()
-        assert b.periods - start <= idf.CHUNK + 3
+        # the periods the wheels were driven, counted by the bench itself (the host's reading of the
+        # telemetry lags the bench by what a loaded machine queues): one drive message's, no more
+        assert 0 < b.armed_periods <= idf.CHUNK + 1, b.armed_periods
 
 
 def _swing(gains, image, truth, seed, added, dist, wheels):
