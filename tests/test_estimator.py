@@ -24,7 +24,7 @@ from twsbr.codegen.verify import loop_through_estimator, local_gain
 from twsbr.errors import VerificationError
 from twsbr.hil.metrics import score
 from twsbr.hil.session import firmware_controller, firmware_run, reference_run
-from twsbr.plant.robot import load_robot, parse_robot
+from twsbr.plant.robot import parse_robot
 from twsbr.plant.scenario import load_scenario
 from twsbr.qformat import STATE
 
