@@ -19,6 +19,7 @@ never counted as one.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import sys
 import tempfile
@@ -70,7 +71,7 @@ class Chunk:
     names: tuple[str, ...]
     indices: tuple[int, ...]
     factors: tuple[tuple[float, ...], ...]
-    substeps: int  # the sweep's, the same for every run (the fastest plant of all its draws decides)
+    substeps: int  # the sweep's, the same for every run (the fastest plant at the box's corners decides)
 
 
 def read_ranges(path, where: str | None = None) -> dict[str, tuple[float, float]]:
@@ -230,8 +231,11 @@ def sweep(gains: Gains, balance: str, steering: str | None, ranges: dict, n: int
     pair = gains.pair(balance, steering or "none")
     ranges = ranges if ranges is not None else dict(gains.uncertainty.ranges)
     names, factors = draw(ranges, n, seed)
-    everything = [_plant(gains, names, row) for row in factors]
-    substeps = substeps_of(gains, scenario, run_effects(gains, scenario), [p for p, _ in everything])
+    # the RK4 steps of every run: enough for the fastest plant at the box's corners, so that run i
+    # is the same run in a sweep of any length (the draws' own fastest would differ with n)
+    corners = itertools.product(*(ranges[k] for k in names))
+    substeps = substeps_of(gains, scenario, run_effects(gains, scenario),
+                           [gains.plant] + [_plant(gains, names, c)[0] for c in corners])
     workers = workers or default_workers()
     size = batch or min(MAX_CHUNK, math.ceil(n / workers))
     steps = int(round(scenario.duration / period(gains, scenario)))
